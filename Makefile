@@ -1,0 +1,25 @@
+# mfeplan: one venv, one model, one pipeline.
+PY      ?= python3.11
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca1f5d38d7c24c0fce678d1589/gtm_design/config/T2_polynomial_aerodatabase.mat
+
+.PHONY: setup test bench clean
+
+setup: $(BIN)/python
+	$(BIN)/python -m pip install -q -e '.[test]'
+	@if [ -z "$$GTM_AERO_DB" ]; then $(BIN)/python -m models.gtm.fetch --url $(DB_URL) --out data/T2_polynomial_aerodatabase.mat; \
+	else $(BIN)/python -m models.gtm.fetch --check "$$GTM_AERO_DB"; fi
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+test:
+	$(BIN)/python -m pytest -q
+
+bench:
+	$(BIN)/python benchmarks/bench_trim.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,107 @@
+"""The GTM T2 6-DoF model compiled into CasADi Functions (SPEC §3-§11).
+
+The physics is written once, symbolically (aero build-up §6, engines §7, atmosphere §8,
+gravity and rigid body §9); every numeric use (trim, linearisation, simulation, batched
+sweeps through ``Function.map``) evaluates these Functions.
+
+Control vector ``u`` (20): the 18 entries of :data:`models.gtm.aero.SURFACES` [rad; gear 0/1]
+followed by the left and right throttle fractions [0..1].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from models import eom
+from models.atmosphere import atmosphere
+from models.gtm import aero, engines
+from models.gtm.geometry import B, CBAR, R_REF_ARS, S
+from models.gtm.mass import MassProperties
+from models.gtm.tables import AeroTables
+from models.units import G0
+
+N_U = len(aero.SURFACES) + 2
+CONTROLS = aero.SURFACES + ("THR_L", "THR_R")
+
+
+@dataclass(frozen=True, eq=False)
+class GTM:
+    """One configuration of the aircraft (damage case is structural); Functions built lazily, once."""
+
+    tables: AeroTables
+    damage_case: int = 0
+    stall_asymmetry: bool = False
+
+    @property
+    def mass_properties(self) -> MassProperties:
+        return MassProperties.t2(self.damage_case)
+
+    def _forces(self, x, u):
+        """Total force and moment about the CG, body axes [N, N m] (SPEC §3, §6.8, §7, §9)."""
+        mp = self.mass_properties
+        vb, w, h, phi, theta = x[0:3], x[3:6], x[8], x[9], x[10]
+        V, alpha, beta = eom.wind_angles(vb)
+        air = atmosphere(h)
+        qbar = 0.5 * air.rho * V**2
+        parts = aero.coefficients(self.tables, alpha, beta, V, w, u[0:18], self.damage_case,
+                                  self.stall_asymmetry)
+        C = parts.total
+        F_a = qbar * S * C[0:3]
+        M_a = qbar * S * ca.vertcat(B * C[3], CBAR * C[4], B * C[5]) + ca.cross(ca.DM(R_REF_ARS - mp.r_cg), F_a)
+        F_t, M_t = engines.forces_moments((u[18], u[19]), qbar, air.delta, S, mp.r_cg, w)
+        F = F_a + F_t + eom.gravity_body(mp.mass, G0, phi, theta)
+        return F, M_a + M_t, C, parts, qbar
+
+    @cached_property
+    def xdot(self) -> ca.Function:
+        """x_dot = f(x, u), 12 states (SPEC §9)."""
+        x, u = ca.SX.sym("x", 12), ca.SX.sym("u", N_U)
+        F, M, *_ = self._forces(x, u)
+        mp = self.mass_properties
+        return ca.Function("gtm_xdot", [x, u], [eom.rigid_body(x, F, M, mp.mass, mp.J)], ["x", "u"], ["xdot"])
+
+    @cached_property
+    def loads(self) -> ca.Function:
+        """(x, u) -> force [N], moment [N m], coefficients C (6), qbar [Pa]."""
+        x, u = ca.SX.sym("x", 12), ca.SX.sym("u", N_U)
+        F, M, C, _, qbar = self._forces(x, u)
+        return ca.Function("gtm_loads", [x, u], [F, M, C, qbar], ["x", "u"], ["F", "M", "C", "qbar"])
+
+    @cached_property
+    def aero_breakdown(self) -> ca.Function:
+        """(alpha, beta, V, pqr, surfaces18) -> every part of the build-up of SPEC §6."""
+        a, b, V = ca.SX.sym("alpha"), ca.SX.sym("beta"), ca.SX.sym("V")
+        pqr, s = ca.SX.sym("pqr", 3), ca.SX.sym("surf", 18)
+        c = aero.coefficients(self.tables, a, b, V, pqr, s, self.damage_case, self.stall_asymmetry)
+        return ca.Function("gtm_aero", [a, b, V, pqr, s],
+                           [c.basic, c.surfaces, c.rates, c.total, c.per_surface, c.blend_case, c.omega, c.osc],
+                           ["alpha", "beta", "V", "pqr", "surf"],
+                           ["basic", "surfaces", "rates", "total", "per_surface", "case", "omega", "osc"])
+
+    def reduced_expr(self, x8, u, h):
+        """8-state model [V, alpha, beta, p, q, r, phi, theta] at altitude h (SPEC §9), symbolic."""
+        V, alpha, beta = x8[0], x8[1], x8[2]
+        vb = eom.body_velocity(V, alpha, beta)
+        x12 = ca.vertcat(vb, x8[3:6], 0, 0, h, x8[6], x8[7], 0)
+        xd = self.xdot(x12, u)
+        return ca.vertcat(eom.wind_axis_rates(vb, xd[0:3]), xd[3:6], xd[9], xd[10])
+
+    @cached_property
+    def reduced(self) -> ca.Function:
+        x8, u, h = ca.SX.sym("x8", 8), ca.SX.sym("u", N_U), ca.SX.sym("h")
+        return ca.Function("gtm_x8dot", [x8, u, h], [self.reduced_expr(x8, u, h)], ["x8", "u", "h"], ["x8dot"])
+
+
+def load(path=None, damage_case: int = 0) -> GTM:
+    """Load NASA's tables (from ``$GTM_AERO_DB`` or ``data/``) and build the model."""
+    return GTM(AeroTables.load(path), damage_case)
+
+
+def numpy_out(f: ca.Function, *args) -> list[np.ndarray]:
+    """Evaluate a Function and return its outputs as numpy arrays."""
+    out = f(*args)
+    out = out if isinstance(out, tuple) else (out,)
+    return [np.array(o.full() if hasattr(o, "full") else o) for o in out]
