@@ -53,11 +53,49 @@ def _vec6(cx=0, cy=0, cz=0, cl=0, cm=0, cn=0):
     return ca.vertcat(cx, cy, cz, cl, cm, cn)
 
 
-def rudder_segment(t: AeroTables, a_deg, b_deg, d_deg):
+def _is_zero(x) -> bool:
+    """True when x is structurally the number 0 (a float or a constant SX/MX)."""
+    if isinstance(x, (int, float)):
+        return x == 0
+    return bool(x.is_zero()) if hasattr(x, "is_zero") else False
+
+
+class _Lookups:
+    """Evaluates each distinct table lookup once per expression graph.
+
+    Grouped controls feed the same symbol to several segments (all four elevators, both
+    rudder halves); a lookup with identical arguments is computed once and reused.
+    A lookup whose deflection argument is structurally zero returns exact zeros: every
+    increment table is zero at zero deflection (SPEC §5, checked on load).
+    """
+
+    def __init__(self):
+        self._seen = []
+
+    def __call__(self, table, *args):
+        for tab, old, value in self._seen:
+            if tab is table and all(_same(a, b) for a, b in zip(args, old)):
+                return value
+        value = table(*args)
+        self._seen.append((table, args, value))
+        return value
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, (int, float)) or isinstance(b, (int, float)):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and a == b
+    return bool(ca.is_equal(a, b, 2))
+
+
+def rudder_segment(look: _Lookups, t: AeroTables, a_deg, b_deg, d_deg):
     """Whole-rudder increment with NASA's mirror rule (SPEC §6.3): the table holds d <= 0;
     d >= 0 is M·dC6_rud(alpha, -beta, -|d|)."""
-    neg = t.rudder(a_deg, b_deg, ca.fmin(d_deg, 0.0))
-    pos = MIRROR * t.rudder(a_deg, -b_deg, -ca.fabs(d_deg))
+    if _is_zero(d_deg):
+        return ca.DM.zeros(6)
+    # in each branch the argument equals NASA's (d<0: d; d>=0: -|d| = -d), written so that
+    # the derivative at d = 0 is the one-sided slope rather than the zero of d|d|/dd
+    neg = look(t.rudder, a_deg, b_deg, d_deg)
+    pos = MIRROR * look(t.rudder, a_deg, -b_deg, -d_deg)
     return ca.if_else(d_deg >= 0, pos, neg)
 
 
@@ -94,7 +132,9 @@ def coefficients(t: AeroTables, alpha, beta, V, pqr, surf, damage_case: int = 0,
     surf : 18 surface values in ``SURFACES`` order [rad; gear 0/1]
     damage_case : NASA damage case 0 (none) or 1..6 (SPEC §11), structural
     """
+    look = _Lookups()
     a, b = alpha / DEG, beta / DEG
+    minus_b = -b
     s = [surf[i] / DEG for i in range(17)] + [surf[17]]
     gains = np.ones(18)
     if damage_case:
@@ -110,25 +150,37 @@ def coefficients(t: AeroTables, alpha, beta, V, pqr, surf, damage_case: int = 0,
 
     # §6.3 control surfaces: 18 six-vectors
     cols = [None] * 18
+    zero6 = ca.DM.zeros(6)
     stab = s[IDX["STAB"]]
-    e0 = t.elevator(a, b, stab, 0.0)
+    e0 = ca.DM.zeros(3) if _is_zero(stab) else look(t.elevator, a, b, stab, 0.0)
     cols[IDX["STAB"]] = _vec6(cx=e0[0], cz=e0[1], cm=e0[2])
     for name, arm in ELEVATOR_ARM.items():
-        d = ELEVATOR_SHARE * (t.elevator(a, b, stab, s[IDX[name]]) - e0)
+        e = s[IDX[name]]
+        if _is_zero(e) and _is_zero(stab):
+            cols[IDX[name]] = zero6
+            continue
+        d = ELEVATOR_SHARE * (look(t.elevator, a, b, stab, e) - e0)
         cols[IDX[name]] = _vec6(cx=d[0], cz=d[1], cm=d[2], cl=arm * d[1], cn=-arm * d[0])
-    cols[IDX["AILR"]] = t.aileron(a, b, s[IDX["AILR"]])
-    cols[IDX["AILL"]] = MIRROR * t.aileron(a, -b, s[IDX["AILL"]])
+    ail_r, ail_l = s[IDX["AILR"]], s[IDX["AILL"]]
+    cols[IDX["AILR"]] = zero6 if _is_zero(ail_r) else look(t.aileron, a, b, ail_r)
+    cols[IDX["AILL"]] = zero6 if _is_zero(ail_l) else MIRROR * look(t.aileron, a, minus_b, ail_l)
     for name, split in RUDDER_SPLIT.items():
-        cols[IDX[name]] = split * rudder_segment(t, a, b, s[IDX[name]])
+        cols[IDX[name]] = split * rudder_segment(look, t, a, b, s[IDX[name]])
     for name in ("SPLLOB", "SPLLIB", "SPLRIB", "SPLROB"):
-        right = name.startswith("SPLR")
-        raw = t.spoiler(a, b, s[IDX[name]]) if right else MIRROR * t.spoiler(a, -b, s[IDX[name]])
+        d = s[IDX[name]]
+        if _is_zero(d):
+            cols[IDX[name]] = zero6
+            continue
+        raw = look(t.spoiler, a, b, d) if name.startswith("SPLR") else MIRROR * look(t.spoiler, a, minus_b, d)
         cols[IDX[name]] = SPOILER_SPLIT["inboard" if name.endswith("IB") else "outboard"] * raw
     for name in ("FLAPLOB", "FLAPLIB", "FLAPRIB", "FLAPROB"):
         cols[IDX[name]] = t.flaps[name.lower()] * s[IDX[name]]
-    g = t.gear_down(a)
-    gear = ca.if_else(s[IDX["GEAR"]] != 0, 1.0, 0.0)
-    cols[IDX["GEAR"]] = gear * _vec6(cx=g[0], cz=g[1], cm=g[2])
+    if _is_zero(s[IDX["GEAR"]]):
+        cols[IDX["GEAR"]] = zero6
+    else:
+        g = t.gear_down(a)
+        gear = ca.if_else(s[IDX["GEAR"]] != 0, 1.0, 0.0)
+        cols[IDX["GEAR"]] = gear * _vec6(cx=g[0], cz=g[1], cm=g[2])
     per_surface = ca.horzcat(*[gains[i] * cols[i] for i in range(18)])
     surfaces = ca.sum2(per_surface)
 
@@ -141,7 +193,7 @@ def coefficients(t: AeroTables, alpha, beta, V, pqr, surf, damage_case: int = 0,
         wh = ca.fmin(ca.fmax(omega * B_FT / (2 * v_n), -OMEGA_HAT_MAX), OMEGA_HAT_MAX)
         P, Q, R = t.p(a, ph), t.q(a, qh), t.r(a, rh)
         rates = (_vec6(cy=P[0], cl=P[1], cn=P[2]) + _vec6(cx=Q[0], cz=Q[1], cm=Q[2])
-                 + _vec6(cy=R[0], cl=R[1], cn=R[2]) + t.rotary(a, wh, b))
+                 + _vec6(cy=R[0], cl=R[1], cn=R[2]) + look(t.rotary, a, wh, b))
     else:  # §6.5: no blending, no rotary term, clipped tables scaled per damage case
         case, omega, osc = ca.SX(3), ca.SX(0), ca.vertcat(p, q, r)
         ph, qh, rh = p * B_FT / (2 * v_n), q * CBAR_FT / (2 * v_n), r * B_FT / (2 * v_n)

@@ -55,13 +55,22 @@ class GTM:
         F = F_a + F_t + eom.gravity_body(mp.mass, G0, phi, theta)
         return F, M_a + M_t, C, parts, qbar
 
-    @cached_property
-    def xdot(self) -> ca.Function:
-        """x_dot = f(x, u), 12 states (SPEC §9)."""
-        x, u = ca.SX.sym("x", 12), ca.SX.sym("u", N_U)
+    def xdot_expr(self, x, u):
+        """x_dot = f(x, u), 12 states (SPEC §9), built symbolically from expressions.
+
+        Entries of ``u`` that are the constant 0 drop their table lookups (exactly: every
+        increment table is zero at zero deflection), so a graph built for grouped controls
+        is several times cheaper than the generic one.
+        """
         F, M, *_ = self._forces(x, u)
         mp = self.mass_properties
-        return ca.Function("gtm_xdot", [x, u], [eom.rigid_body(x, F, M, mp.mass, mp.J)], ["x", "u"], ["xdot"])
+        return eom.rigid_body(x, F, M, mp.mass, mp.J)
+
+    @cached_property
+    def xdot(self) -> ca.Function:
+        """x_dot = f(x, u), 12 states, every control free (SPEC §9)."""
+        x, u = ca.SX.sym("x", 12), ca.SX.sym("u", N_U)
+        return ca.Function("gtm_xdot", [x, u], [self.xdot_expr(x, u)], ["x", "u"], ["xdot"])
 
     @cached_property
     def loads(self) -> ca.Function:
@@ -86,7 +95,7 @@ class GTM:
         V, alpha, beta = x8[0], x8[1], x8[2]
         vb = eom.body_velocity(V, alpha, beta)
         x12 = ca.vertcat(vb, x8[3:6], 0, 0, h, x8[6], x8[7], 0)
-        xd = self.xdot(x12, u)
+        xd = self.xdot_expr(x12, u)
         return ca.vertcat(eom.wind_axis_rates(vb, xd[0:3]), xd[3:6], xd[9], xd[10])
 
     @cached_property

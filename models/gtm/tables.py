@@ -44,7 +44,7 @@ def clip_to(x, axis: np.ndarray):
     return ca.fmin(ca.fmax(x, float(axis[0])), float(axis[-1]))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AeroTables:
     """The interpolants of SPEC §5, built once; each maps degrees/nondimensional rates to
     coefficient increments. ``axes`` keeps the breakpoints needed for clipping."""
@@ -76,6 +76,13 @@ class AeroTables:
         a, be = b["alpha"], b["beta"]
         if np.any(db["dC3_sym"]["data"] != 0):  # SPEC §6.2: all zeros in NASA's file
             raise aerodb.AeroDatabaseError("dC3_sym is not all zeros; this build-up assumes NASA's v0.2 file")
+        zero_slices = {"dC6_rud": rud["data"][:, :, rud["rud"] == 0], "dC6_ail": ail["data"][:, :, ail["ail"] == 0],
+                       "dC6_spo": spo["data"][:, :, spo["spo"] == 0],
+                       "dC3_ele": ele["data"][:, :, ele["stab"] == 0][:, :, :, ele["elev"] == 0],
+                       "dC3_lgr up": lgr["data"][:, 0], "dC6_w": w["data"][:, w["what"] == 0]}
+        for name, sl in zero_slices.items():  # SPEC §5: every increment is zero at zero deflection
+            if sl.size == 0 or np.any(sl != 0):
+                raise aerodb.AeroDatabaseError(f"{name} is not zero at zero deflection; unexpected database")
         da, db_ = dmg["bas"]["alpha"], dmg["bas"]["beta"]
         return cls(
             basic=interpolant("C6_bas", [a, be], b["data"]),
