@@ -286,10 +286,11 @@ class TrimResult:
         d.update(residual=self.residual, status=self.status_name, violations=list(self.violations),
                  stable=self.stable, marginal=self.marginal, controllable=self.controllable,
                  controllability_rank=self.controllability_rank,
-                 eigenvalues=[[z.real, z.imag] for z in self.eigenvalues],
+                 eigenvalues=[[z.real, z.imag] for z in self.eigenvalues if np.isfinite(z)],
                  h_m=self.h, V_mps=self.V, gamma_deg=self.gamma / DEG, psidot_degps=self.psidot / DEG,
                  failure=self.failure)
-        return d
+        # strict JSON: a quantity that does not exist (not converged) is null, never NaN
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 @dataclass(frozen=True)
@@ -382,9 +383,13 @@ class Trimmer:
         """Batched root finding on columns of P, Z0 (6 x N).
 
         Newton with the exact AD Jacobian where no Jacobian is given, Broyden updates of a
-        neighbour's Jacobian otherwise (continuation); a fresh Jacobian whenever the
-        residual fails to halve. Steps are clipped to 0.2 rad / 0.2 throttle.
-        Returns (Z, R, J, iterations) with R the final residuals (6 x N).
+        neighbour's Jacobian otherwise (continuation); a fresh exact Jacobian whenever the
+        residual fails to halve. Steps are clipped to 0.2 rad / 0.2 throttle and halved (up
+        to three times) where they do not reduce max |r|; where no halving helps the full
+        step is taken anyway (non-monotone: crossing a stall branch or a table kink can
+        raise |r| for one step). The best iterate is kept; a point whose best has not
+        improved for four iterations is abandoned (outside the trimmable region).
+        Returns (Z, R, J, iterations): the best iterates and their residuals (6 x N).
         """
         pb = self.problem
         Z = Z0.copy()
@@ -395,13 +400,19 @@ class Trimmer:
         else:
             (R,) = pb.eval("residual", Z, P)
             J = J0.copy()
+
+        def inf_norm(r):
+            nr = np.abs(r).max(axis=0)
+            nr[~np.isfinite(nr)] = np.inf
+            return nr
+
         its = np.zeros(n, int)
-        norm = np.abs(R).max(axis=0)
-        norm[~np.isfinite(norm)] = np.inf
-        best_it = np.zeros(n, int)          # iteration of the last improvement
+        norm = inf_norm(R)
+        Zb, Rb, best = Z.copy(), R.copy(), norm.copy()
+        best_it = np.zeros(n, int)          # iteration of the last improvement of the best
         alive = np.ones(n, bool)
         for it in range(max_iter):
-            act = np.flatnonzero(alive & (norm > TOL))
+            act = np.flatnonzero(alive & (best > TOL))
             if act.size == 0:
                 break
             Ja, Ra = J[act], R[:, act].T
@@ -411,12 +422,22 @@ class Trimmer:
                 dz = -np.linalg.solve(Ja, Ra[..., None])[..., 0]
             except np.linalg.LinAlgError:  # a singular Jacobian in the batch: least squares
                 dz = -np.einsum("nij,nj->ni", np.linalg.pinv(Ja), Ra)
-            scale = np.maximum(1.0, np.abs(dz).max(axis=1) / 0.2)
-            dz /= scale[:, None]
+            dz /= np.maximum(1.0, np.abs(dz).max(axis=1) / 0.2)[:, None]
             Zn = Z[:, act] + dz.T
             (Rn,) = pb.eval("residual", Zn, P[:, act])
-            nn = np.abs(Rn).max(axis=0)
-            nn[~np.isfinite(nn)] = np.inf
+            nn = inf_norm(Rn)
+            full = (dz.copy(), Zn.copy(), Rn.copy(), nn.copy())
+            for _ in range(3):   # backtracking
+                bad = np.flatnonzero(~(nn < norm[act]))
+                if bad.size == 0:
+                    break
+                dz[bad] *= 0.5
+                Zt = Z[:, act[bad]] + dz[bad].T
+                (Rt,) = pb.eval("residual", Zt, P[:, act[bad]])
+                Zn[:, bad], Rn[:, bad], nn[bad] = Zt, Rt, inf_norm(Rt)
+            worse = np.flatnonzero(~(nn < norm[act]) & np.isfinite(full[3]))
+            dz[worse], Zn[:, worse], Rn[:, worse], nn[worse] = (full[0][worse], full[1][:, worse],
+                                                                full[2][:, worse], full[3][worse])
             its[act] += 1
             # Broyden's good update: J += (dr - J dz) dz^T / dz^T dz
             dr = (Rn - R[:, act]).T
@@ -424,20 +445,20 @@ class Trimmer:
             upd = (dr - np.einsum("nij,nj->ni", Ja, dz)) / np.maximum(denom, 1e-300)[:, None]
             upd[~(denom > 0) | ~np.isfinite(upd).all(axis=1)] = 0.0
             J[act] = Ja + upd[:, :, None] * dz[:, None, :]
-            better = nn < norm[act]
-            acc = act[better]
+            take = np.isfinite(nn)
             slow = act[~(nn < 0.5 * norm[act] + TOL)]
-            Z[:, acc], R[:, acc], norm[acc] = Zn[:, better], Rn[:, better], nn[better]
-            best_it[acc] = it
-            # give up on points that stopped improving: outside the trimmable region
-            alive &= ~((it - best_it >= 4) | ((it >= 12) & (norm > 1e-3)))
+            Z[:, act[take]], R[:, act[take]], norm[act[take]] = Zn[:, take], Rn[:, take], nn[take]
+            improved = nn < best[act]
+            acc = act[improved]
+            Zb[:, acc], Rb[:, acc], best[acc], best_it[acc] = Zn[:, improved], Rn[:, improved], nn[improved], it
+            alive &= ~((it - best_it >= 4) | ((it >= 12) & (best > 1e-3)))
             # where the residual did not halve, restart from an exact Jacobian
-            slow = slow[(norm[slow] > TOL) & alive[slow]]
+            slow = slow[(best[slow] > TOL) & alive[slow]]
             if slow.size:
                 Rs, Js = pb.eval("newton", Z[:, slow], P[:, slow])
                 J[slow], R[:, slow] = _blocks(Js, slow.size), Rs
-                norm[slow] = np.abs(Rs).max(axis=0)
-        return Z, R, J, its
+                norm[slow] = inf_norm(Rs)
+        return Zb, Rb, J, its
 
     # -- classification
     def classify(self, X8: np.ndarray, G: np.ndarray, h: np.ndarray):
@@ -619,7 +640,7 @@ def linear_analysis(A: np.ndarray, B: np.ndarray, V: np.ndarray):
     wb = np.linalg.norm(np.einsum("nik,nij->nkj", W, B), axis=2) / np.linalg.norm(W, axis=1)
     uncontrollable = wb < PBH_RTOL * scale[:, None]
     rank = n - uncontrollable.sum(axis=1)
-    gap = np.abs(lam[:, :, None] - lam[:, None, :]) + np.eye(n) * np.inf
+    gap = np.where(np.eye(n, dtype=bool), np.inf, np.abs(lam[:, :, None] - lam[:, None, :]))
     repeated = (gap < 1e-6 * np.maximum(1.0, np.abs(lam))[:, :, None]).any(axis=(1, 2)) & finite
     if repeated.any():
         rank[repeated] = _pbh_rank(A[repeated], B[repeated], lam[repeated], scale[repeated])
@@ -646,3 +667,87 @@ def _pbh_rank(A, B, lam, scale):
             s = np.linalg.svd(M, compute_uv=False)
             rank[i] -= n - int((s > PBH_RTOL * scale[i]).sum())
     return rank
+
+
+# ----------------------------------------------------------------------------- command line
+def _cli_rows(batch: TrimBatch) -> list[dict]:
+    return [batch.result(i).to_json_dict() for i in range(len(batch))]
+
+
+def _print_human(d: dict) -> None:
+    print(f"{d['failure']}: h {d['h_m']:.1f} m, V {d['V_mps']:.2f} m/s, gamma {d['gamma_deg']:.2f} deg, "
+          f"psidot {d['psidot_degps']:.2f} deg/s -> {d['status']} (residual {d['residual']:.1e})")
+    for k in ("alpha_deg", "beta_deg", "phi_deg", "theta_deg", "p_degps", "q_degps", "r_degps", "throttle",
+              "elevator_deg", "aileron_deg", "rudder_deg"):
+        print(f"  {k:<14}{d[k]:>12.5f}")
+    print(f"  violations    {', '.join(d['violations']) or 'none'}")
+    print(f"  stable {d['stable']} (marginal {d['marginal']}), controllable {d['controllable']} "
+          f"(rank {d['controllability_rank']})")
+    print("  eigenvalues   " + ", ".join(f"{re:.4f}{im:+.4f}j" for re, im in d["eigenvalues"]))
+
+
+def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
+    import pandas as pd
+
+    df = pd.read_csv(src)
+    need = ["h_m", "V_mps", "gamma_deg", "psidot_degps", "failure"]
+    missing = [c for c in need if c not in df.columns]
+    if missing:
+        raise TrimInputError(f"{src} lacks columns {missing}; it needs {need}")
+    rows: list[dict | None] = [None] * len(df)
+    trimmers: dict = {}
+    for label, part in df.groupby("failure", sort=False):
+        f = Failure.parse(str(label))
+        s = Structure.of(f)
+        base = trimmers.get(s.key)
+        tr = base.with_failure(f) if base is not None else Trimmer(tables, f)
+        trimmers.setdefault(s.key, tr)
+        b = tr.trim_points(part.h_m.to_numpy(float), part.V_mps.to_numpy(float),
+                           part.gamma_deg.to_numpy(float) * DEG, part.psidot_degps.to_numpy(float) * DEG)
+        for i, d in zip(part.index, _cli_rows(b)):
+            rows[i] = d
+    table = pd.DataFrame([{k: (json.dumps(v) if isinstance(v, list) else v) for k, v in d.items()} for d in rows])
+    table.to_csv(out, index=False)
+    print(f"trimmed {len(table)} rows ({int((table.status != 'not converged').sum())} converged) -> {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m envelope.trim``: one trim (``--json`` for machines) or a CSV of trims."""
+    from models.gtm.aerodb import AeroDatabaseError
+
+    ap = argparse.ArgumentParser(prog="python -m envelope.trim", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--h-m", type=float, help="altitude [m]")
+    ap.add_argument("--v-mps", type=float, help="true airspeed [m/s]")
+    ap.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle [deg] (default 0)")
+    ap.add_argument("--psidot-degps", type=float, default=0.0, help="turn rate [deg/s], > 0 right (default 0)")
+    ap.add_argument("--failure", default="none", help="none | rudder-jam:DEG | aileron-jam:DEG | "
+                    "elevator-jam:DEG | damage:K | ... (models.failures)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--csv", metavar="IN", help="trim every row of IN (h_m, V_mps, gamma_deg, psidot_degps, failure)")
+    ap.add_argument("--out", metavar="OUT", help="CSV written by --csv")
+    ap.add_argument("--db", help="NASA aero database (default: $GTM_AERO_DB, else data/)")
+    args = ap.parse_args(argv)
+    try:
+        if args.csv:
+            if not args.out:
+                ap.error("--csv needs --out")
+            return _trim_csv(AeroTables.load(args.db), args.csv, args.out)
+        if args.h_m is None or args.v_mps is None:
+            ap.error("give --h-m and --v-mps (or --csv IN --out OUT)")
+        failure = Failure.parse(args.failure)
+        check_manoeuvres(args.h_m, args.v_mps, args.gamma_deg * DEG, args.psidot_degps * DEG)
+        tr = Trimmer(AeroTables.load(args.db), failure)
+        d = tr.trim(args.h_m, args.v_mps, args.gamma_deg * DEG, args.psidot_degps * DEG).to_json_dict()
+    except (TrimInputError, FailureError, AeroDatabaseError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(d))
+    else:
+        _print_human(d)
+    return 0 if d["status"] != "not converged" else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,53 @@
+"""Shared fixtures. Tests that need NASA's aero database skip where it is absent, except
+under CI (``CI`` set), where a missing database is an error."""
+from __future__ import annotations
+
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import pytest
+
+SHARED_GTM = Path(__file__).resolve().parents[1].parent / "shared" / "gtm"
+
+
+def _db_or_skip():
+    from models.gtm import aerodb
+
+    try:
+        return aerodb.locate()
+    except aerodb.AeroDatabaseError as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI needs NASA's aero database: {exc}")
+        pytest.skip(f"NASA aero database unavailable: {exc}")
+
+
+@pytest.fixture(scope="session")
+def tables():
+    from models.gtm.tables import AeroTables
+
+    return AeroTables.load(_db_or_skip())
+
+
+@lru_cache(maxsize=None)
+def _trimmer(tables, failure: str, jit: bool):
+    from envelope.trim import Trimmer
+
+    return Trimmer(tables, failure, jit=jit)
+
+
+@pytest.fixture(scope="session")
+def trimmer(tables):
+    """trimmer(failure, jit=False) -> a Trimmer built once per session."""
+    return lambda failure="none", jit=False: _trimmer(tables, failure, jit)
+
+
+@pytest.fixture(scope="session")
+def shared_json():
+    def read(name):
+        path = SHARED_GTM / name
+        if not path.is_file():
+            pytest.skip(f"{path} not present")
+        return json.loads(path.read_text())
+    return read
