@@ -1,0 +1,165 @@
+"""Trim invariants: physics that must hold whatever the numbers (SPEC §9, §10)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envelope import trim as T
+from models.eom import body_velocity
+from models.gtm.model import GTM
+from models.units import DEG
+
+
+def xdot_at(tables, failure, r) -> np.ndarray:
+    """The plain 12-state x_dot of SPEC §9 at a returned trim, with every control as trimmed."""
+    from models.failures import Failure
+    import casadi as ca
+
+    f = Failure.parse(failure)
+    s = T.Structure.of(f)
+    g = ca.DM([r.elevator, r.aileron, r.rudder, r.throttle])
+    u = ca.DM(T.controls_vector(ca.SX(g), ca.DM([v for _, v in f.jams]) if f.jams else ca.DM(), f))
+    vb = np.array(body_velocity(r.V, r.alpha, r.beta)).ravel()
+    x = np.r_[vb, r.p, r.q, r.r, 0.0, 0.0, r.h, r.phi, r.theta, 0.3]
+    assert s.free_groups
+    return np.array(GTM(tables, f.damage_case).xdot(x, u).full()).ravel()
+
+
+CASES = [("none", 0, 60, 0, 0), ("none", 3048, 55, -3, 4), ("rudder-jam:10", 3048, 50, -5, -3),
+         ("rudder-jam:10", 6000, 60, 2, 2), ("rudder-jam:0", 0, 45, 0, 1), ("aileron-jam:3", 1000, 55, -1, 2),
+         ("elevator-left-jam:-1", 1000, 55, 0, 0), ("rudder-upper-jam:15", 2000, 55, -2, -2)]
+
+
+@pytest.mark.parametrize("failure,h,V,gamma_deg,psidot_degps", CASES)
+def test_state_derivatives_vanish_at_trim(tables, trimmer, failure, h, V, gamma_deg, psidot_degps):
+    """u_dot..r_dot recomputed by the plain 6-DoF Function are < 1e-8; phi_dot = theta_dot = 0
+    and psi_dot is the commanded turn rate; the climb rate is V sin(gamma)."""
+    r = trimmer(failure).trim(h, V, gamma_deg * DEG, psidot_degps * DEG)
+    assert r.status != T.NOT_CONVERGED, r
+    xd = xdot_at(tables, failure, r)
+    assert np.abs(xd[0:6]).max() < 1e-8
+    assert abs(xd[9]) < 1e-12 and abs(xd[10]) < 1e-12
+    assert xd[11] == pytest.approx(psidot_degps * DEG, abs=1e-12)
+    assert xd[8] == pytest.approx(V * np.sin(gamma_deg * DEG), abs=1e-9)
+
+
+def test_rudder_jam_positive_needs_positive_sideslip(trimmer):
+    """A rudder jammed at +10 deg (TE left) yaws the nose left; level straight flight is held
+    with beta > 0 (SPEC §2 signs) and aileron against the rolling moment."""
+    r = trimmer("rudder-jam:10").trim(3048, 55, 0.0, 0.0)
+    assert r.status != T.NOT_CONVERGED and r.rudder == pytest.approx(10 * DEG)
+    assert r.beta > 1 * DEG
+    m = trimmer("rudder-jam:-10").trim(3048, 55, 0.0, 0.0)
+    assert m.beta < -1 * DEG
+
+
+@pytest.mark.parametrize("gamma_deg,psidot_degps", [(0, 0), (-3, 5), (2, -4)])
+def test_rudder_free_trims_have_zero_sideslip(trimmer, gamma_deg, psidot_degps):
+    r = trimmer("none").trim(1000, 55, gamma_deg * DEG, psidot_degps * DEG)
+    assert r.status != T.NOT_CONVERGED and abs(r.beta) <= 1e-9
+
+
+def test_rudder_jammed_at_zero_is_not_unimpaired(trimmer):
+    """``rudder-jam:0`` keeps the rudder at 0 and frees beta; ``none`` keeps beta = 0."""
+    a = trimmer("none").trim(1000, 55, 0.0, 5 * DEG)
+    b = trimmer("rudder-jam:0").trim(1000, 55, 0.0, 5 * DEG)
+    assert abs(a.rudder) > 1e-4 and a.beta == 0.0
+    assert b.rudder == 0.0 and abs(b.beta) > 1e-4
+
+
+def test_left_and_right_turns_mirror(trimmer):
+    """Unimpaired: a right turn and the mirrored left turn agree, up to the small asymmetries
+    SPEC §5 and §7 name (tables not exactly symmetric, engine toe and tilt, CG offset)."""
+    tr = trimmer("none")
+    r = tr.trim(1000, 55, -2 * DEG, 6 * DEG)
+    l = tr.trim(1000, 55, -2 * DEG, -6 * DEG)
+    assert r.alpha == pytest.approx(l.alpha, abs=0.05 * DEG)
+    assert r.theta == pytest.approx(l.theta, abs=0.05 * DEG)
+    assert r.throttle == pytest.approx(l.throttle, abs=0.005)
+    assert r.elevator == pytest.approx(l.elevator, abs=0.1 * DEG)
+    assert r.phi == pytest.approx(-l.phi, abs=0.1 * DEG)
+    assert r.r == pytest.approx(-l.r, rel=1e-3)
+    assert r.aileron == pytest.approx(-l.aileron, abs=1.5 * DEG)
+    assert r.rudder == pytest.approx(-l.rudder, abs=1.5 * DEG)
+    assert r.phi > 10 * DEG  # a right turn banks right
+
+
+def test_batched_trim_equals_single_trims(trimmer):
+    tr = trimmer("rudder-jam:10")
+    h, V, g, p = np.array([0, 3048, 6000.]), np.array([45, 55, 65.]), np.array([-4, 0, 3.]) * DEG, np.array([-5, 0, 5.]) * DEG
+    b = tr.trim_points(h, V, g, p)
+    for i in range(3):
+        s = tr.trim(h[i], V[i], g[i], p[i])
+        np.testing.assert_allclose(b.x8[i], [s.V, s.alpha, s.beta, s.p, s.q, s.r, s.phi, s.theta], atol=1e-9)
+        assert b.status[i] == s.status and b.stable[i] == s.stable and b.controllable[i] == s.controllable
+
+
+def test_grid_continuation_agrees_with_pointwise_trims(trimmer):
+    """trim_grid (continuation) returns the same trims as cold single-point solves."""
+    tr = trimmer("rudder-jam:10")
+    hs, gs, ps, vs = np.array([3048.]), np.array([-5, 0]) * DEG, np.array([-4, 0, 4]) * DEG, np.arange(40, 71, 5.0)
+    grid = tr.trim_grid(hs, vs, gs, ps)
+    assert len(grid) == 1 * 2 * 3 * 7
+    conv = grid.status != T.NOT_CONVERGED
+    assert conv.mean() > 0.9
+    pts = tr.trim_points(grid.h[conv], grid.V[conv], grid.gamma[conv], grid.psidot[conv],
+                         guess=grid.z[conv].T)
+    np.testing.assert_allclose(pts.x8, grid.x8[conv], atol=1e-9)
+    cold = [tr.trim(grid.h[i], grid.V[i], grid.gamma[i], grid.psidot[i]) for i in np.flatnonzero(conv)[::5]]
+    for c, i in zip(cold, np.flatnonzero(conv)[::5]):
+        if c.status != T.NOT_CONVERGED:
+            assert c.alpha == pytest.approx(grid.x8[i, 1], abs=1e-7)
+
+
+def test_jit_and_vm_agree(trimmer):
+    a = trimmer("rudder-jam:10", jit=True).trim(3048, 50, -2 * DEG, 3 * DEG)
+    b = trimmer("rudder-jam:10", jit=False).trim(3048, 50, -2 * DEG, 3 * DEG)
+    np.testing.assert_allclose(a.unknowns, b.unknowns, atol=1e-10)
+    np.testing.assert_allclose(np.sort_complex(np.array(a.eigenvalues)), np.sort_complex(np.array(b.eigenvalues)),
+                               atol=1e-6)
+
+
+def test_limits_are_reported(trimmer):
+    """A slow trim needs alpha > 10.5 deg: converged, status 'limits violated', 'alpha' named."""
+    r = trimmer("none").trim(0, 28, 0.0, 0.0)
+    assert r.status == T.LIMITS_VIOLATED and "alpha" in r.violations
+    steep = trimmer("none").trim(0, 60, 0.0, 10 * DEG)     # bank > 30 deg
+    assert steep.status == T.LIMITS_VIOLATED and "phi" in steep.violations
+
+
+# ------------------------------------------------------------------ linear analysis
+def test_eigenvalues_of_known_systems():
+    """Stability and PBH controllability on systems with known answers."""
+    n = 8
+    A = np.diag([-1.0, -2, -3, -4, -5, -6, -7, -0.005])     # one marginal root
+    B = np.ones((n, 2))
+    lam, stable, marginal, ctrb, rank = T.linear_analysis(A[None], B[None], np.ones(1))
+    assert stable[0] and marginal[0] and ctrb[0] and rank[0] == 8
+    np.testing.assert_allclose(np.sort(lam[0].real), np.sort(np.diag(A)))
+    B2 = B.copy()
+    B2[2] = 0.0                                             # mode -3 cannot be reached
+    A2 = A.copy()
+    A2[7, 7] = 0.5                                          # unstable
+    lam, stable, marginal, ctrb, rank = T.linear_analysis(A2[None], B2[None], np.ones(1))
+    assert not stable[0] and not ctrb[0] and rank[0] == 7
+
+
+def test_modal_and_rank_pbh_tests_agree(trimmer):
+    """The eigenvector PBH test used for speed equals the SVD rank test on real linearisations,
+    including one made uncontrollable by removing every input but throttle."""
+    tr = trimmer("rudder-jam:10")
+    b = tr.trim_points(np.full(6, 3048.0), np.linspace(40, 70, 6), np.zeros(6), np.linspace(-5, 5, 6) * DEG)
+    ok = b.status != T.NOT_CONVERGED
+    X8, G = b.x8[ok].T, b.g[ok].T
+    PJ = np.vstack([b.h[ok]] + [np.full(ok.sum(), v) for v in tr._jam])
+    A, B = tr.problem.eval("linearise", X8, G, PJ)
+    A = A.reshape(8, -1, 8).transpose(1, 0, 2)
+    B = B.reshape(8, -1, 4).transpose(1, 0, 2)
+    for Bsel in (B[:, :, [0, 1, 3]], B[:, :, [3]]):
+        lam, _, _, _, rank = T.linear_analysis(A, Bsel, X8[0])
+        An, Bn = A.copy(), Bsel.copy()
+        An[:, 0, :] /= X8[0][:, None]
+        An[:, :, 0] *= X8[0][:, None]
+        Bn[:, 0, :] /= X8[0][:, None]
+        scale = np.maximum(1.0, np.abs(np.concatenate([An, Bn], axis=2)).max(axis=(1, 2)))
+        np.testing.assert_array_equal(rank, T._pbh_rank(An, Bn, lam, scale))
