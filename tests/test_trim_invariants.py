@@ -27,7 +27,9 @@ def xdot_at(tables, failure, r) -> np.ndarray:
 
 CASES = [("none", 0, 60, 0, 0), ("none", 3048, 55, -3, 4), ("rudder-jam:10", 3048, 50, -5, -3),
          ("rudder-jam:10", 6000, 60, 2, 2), ("rudder-jam:0", 0, 45, 0, 1), ("aileron-jam:3", 1000, 55, -1, 2),
-         ("elevator-left-jam:-1", 1000, 55, 0, 0), ("rudder-upper-jam:15", 2000, 55, -2, -2)]
+         ("elevator-left-jam:-1", 1000, 55, 0, 0), ("rudder-upper-jam:15", 2000, 55, -2, -2),
+         ("damage:1", 1000, 55, 0, 2), ("damage:2", 1000, 55, -2, 0), ("damage:3", 1000, 55, 0, 0),
+         ("damage:4", 1000, 55, 0, -2), ("damage:5", 1000, 55, 1, 0), ("damage:6", 1000, 55, 0, 1)]
 
 
 @pytest.mark.parametrize("failure,h,V,gamma_deg,psidot_degps", CASES)
