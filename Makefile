@@ -4,7 +4,7 @@ VENV    ?= .venv
 BIN     := $(VENV)/bin
 DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca1f5d38d7c24c0fce678d1589/gtm_design/config/T2_polynomial_aerodatabase.mat
 
-.PHONY: setup test bench clean
+.PHONY: setup test bench database figures clean
 
 setup: $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[test]'
@@ -20,6 +20,14 @@ test:
 
 bench:
 	$(BIN)/python benchmarks/bench_trim.py
+
+database: data/mfe.h5
+
+data/mfe.h5: configs/database.toml
+	$(BIN)/python -m pipelines.database --config configs/database.toml --out $@ --resume
+
+figures: data/mfe.h5
+	$(BIN)/python -m pipelines.figures envelope --db data/mfe.h5 --out out/figures
 
 clean:
 	rm -rf $(VENV) build *.egg-info

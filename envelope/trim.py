@@ -187,8 +187,8 @@ class TrimProblem:
     with p = [h, V, gamma, psidot, jam angles...].
     """
 
-    def __init__(self, model: GTM, structure: Structure, jit: bool = True):
-        self.model, self.structure = model, structure
+    def __init__(self, model: GTM, structure: Structure, jit: bool = True, threads: int = 2):
+        self.model, self.structure, self.threads = model, structure, threads
         n_jam = len(structure.failure.jams)
         z, p = ca.SX.sym("z", 6), ca.SX.sym("p", 4 + n_jam)
         h, V, gamma, psidot, jams = p[0], p[1], p[2], p[3], p[4:]
@@ -218,11 +218,11 @@ class TrimProblem:
         self._maps: dict = {}
 
     def mapped(self, name: str, n: int) -> ca.Function:
-        """``Function.map(n, "thread", 2)`` of one of the Functions, built once per size."""
+        """``Function.map(n, "thread", threads)`` of one of the Functions, built once per size."""
         key = (name, n)
         if key not in self._maps:
             f = getattr(self, name)
-            self._maps[key] = f if n == 1 else f.map(n, "thread", 2)
+            self._maps[key] = f if n == 1 else f.map(n, "thread", self.threads) if self.threads > 1 else f.map(n)
         return self._maps[key]
 
     def eval(self, name: str, *args) -> list[np.ndarray]:
@@ -340,12 +340,12 @@ class Trimmer:
     """
 
     def __init__(self, tables: AeroTables, failure: Failure | str = "none", jit: bool = True,
-                 problem: TrimProblem | None = None):
+                 problem: TrimProblem | None = None, threads: int = 2):
         self.failure = Failure.parse(failure) if isinstance(failure, str) else failure
         self.structure = Structure.of(self.failure)
         if problem is not None and problem.structure.key != self.structure.key:
             raise ValueError("problem was built for another failure structure")
-        self.problem = problem or TrimProblem(GTM(tables, self.failure.damage_case), self.structure, jit)
+        self.problem = problem or TrimProblem(GTM(tables, self.failure.damage_case), self.structure, jit, threads)
         self._jam = np.array([v for _, v in self.failure.jams], float)
 
     def with_failure(self, failure: Failure | str) -> "Trimmer":

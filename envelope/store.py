@@ -1,0 +1,258 @@
+"""The MFE database on disk: HDF5 with a netCDF-4 compatible layout (readable by h5py, and by
+``xarray.open_dataset(path, engine="h5netcdf")``).
+
+Dimensions (each a dimension scale): ``failure`` (index; ``failure_label`` and
+``failure_degree_deg`` name it), ``h`` [m], ``gamma`` [rad], ``psidot`` [rad/s], ``V`` [m/s],
+``mode`` (eigenvalue index), ``k`` (boundary point). Every trim output is a variable over
+(failure, h, gamma, psidot, V), SI units in its ``units`` attribute; status codes and flags are
+documented with CF ``flag_values``/``flag_masks`` and ``flag_meanings``. Boundaries are over
+(failure, h, gamma, k). Root attributes: the resolved config, project version and git
+revision, the aero database's sha256, the creation time and a digest of the whole content.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from envelope import boundary
+from envelope.trim import STATUS_NAMES, VIOLATION_NAMES
+
+FORMAT = "mfeplan-mfe/1"
+STATE_VARS = (("V_trim", 0, "m s-1"), ("alpha", 1, "rad"), ("beta", 2, "rad"), ("p", 3, "rad s-1"),
+              ("q", 4, "rad s-1"), ("r", 5, "rad s-1"), ("phi", 6, "rad"), ("theta", 7, "rad"))
+CONTROL_VARS = (("elevator", 0, "rad"), ("aileron", 1, "rad"), ("rudder", 2, "rad"), ("throttle", 3, "1"))
+FLAGS01 = {"stable": "all Re(lambda) < 0.01 1/s (marginal roots count as stable)",
+           "marginal": "some |Re(lambda)| < 0.01 1/s",
+           "controllable": "full-rank controllability matrix, lost surfaces removed from the inputs (PBH)",
+           "in_mfe": "converged, within the SPEC §10 limits, and stable or controllable (paper §II.B)"}
+DIMS5 = ("failure", "h", "gamma", "psidot", "V")
+REQUIRED = ("failure", "h", "gamma", "psidot", "V", "mode", "k", "failure_label", "failure_degree_deg",
+            "alpha", "beta", "phi", "theta", "p", "q", "r", "throttle", "elevator", "aileron", "rudder",
+            "residual", "status", "violations", "stable", "marginal", "controllable", "controllability_rank",
+            "in_mfe", "eigenvalue_real", "eigenvalue_imag", "boundary_V", "boundary_psidot", "boundary_flags",
+            "boundary_islands", "boundary_area")
+
+
+def _git_revision() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                              cwd=Path(__file__).resolve().parent).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mfeplan")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def content_digest(f: h5py.File) -> str:
+    """sha256 over every dataset's name, dtype, shape and values (attributes excluded)."""
+    h = hashlib.sha256()
+    for name in sorted(f.keys()):
+        ds = f[name]
+        if not isinstance(ds, h5py.Dataset):
+            continue
+        data = ds[()]
+        if data.dtype.kind == "O":
+            data = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in data.ravel()])
+            raw = "\x00".join(data).encode()
+        else:
+            raw = np.ascontiguousarray(data).tobytes()
+        h.update(f"{name}|{data.dtype.str}|{data.shape}|".encode())
+        h.update(raw)
+    return h.hexdigest()
+
+
+def write(out: Path, cfg, results: list[dict]) -> dict:
+    """Assemble slab results (in ``tasks`` order: failure-major, then h) into ``out``.
+
+    ``cfg``: the resolved configuration (failures, h_m, gamma, psidot, V_mps, K, to_json()).
+    Written to a temporary file and renamed when complete.
+    """
+    from models.failures import Failure
+    from models.gtm import aerodb
+
+    out = Path(out)
+    nf, nh = len(cfg.failures), len(cfg.h_m)
+    ng, npsi, nv, K = len(cfg.gamma), len(cfg.psidot), len(cfg.V_mps), cfg.K
+
+    def stack(key):
+        a = np.stack([r[key] for r in results])
+        return a.reshape((nf, nh) + a.shape[1:])
+
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    comp = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+    with h5py.File(tmp, "w") as f:
+        def coord(name, data, units, long_name):
+            ds = f.create_dataset(name, data=data)
+            ds.attrs.update(units=units, long_name=long_name)
+            ds.make_scale(name)
+            return ds
+
+        scales = {"failure": coord("failure", np.arange(nf, dtype=np.int32), "1", "failure index"),
+                  "h": coord("h", np.array(cfg.h_m), "m", "geometric altitude"),
+                  "gamma": coord("gamma", np.asarray(cfg.gamma), "rad", "flight-path angle"),
+                  "psidot": coord("psidot", np.asarray(cfg.psidot), "rad s-1", "turn rate, > 0 right"),
+                  "V": coord("V", np.array(cfg.V_mps), "m s-1", "true airspeed"),
+                  "mode": coord("mode", np.arange(8, dtype=np.int8), "1", "eigenvalue index"),
+                  "k": coord("k", np.arange(K, dtype=np.int16), "1", "boundary point, counter-clockwise")}
+
+        def var(name, data, dims, units, long_name, **attrs):
+            chunks = None
+            if data.ndim >= 5:
+                chunks = (1, 1) + data.shape[2:]
+            ds = f.create_dataset(name, data=data, chunks=chunks, **(comp if data.ndim >= 3 else {}))
+            ds.attrs.update(units=units, long_name=long_name, **attrs)
+            for i, d in enumerate(dims):
+                ds.dims[i].attach_scale(scales[d])
+            return ds
+
+        labels = np.array(cfg.failures, dtype=object)
+        ds = f.create_dataset("failure_label", data=labels, dtype=h5py.string_dtype())
+        ds.attrs.update(units="1", long_name="failure as models.failures text ('none' = unimpaired)")
+        ds.dims[0].attach_scale(scales["failure"])
+        deg = np.array([Failure.parse(lb).degree_deg for lb in cfg.failures])
+        var("failure_degree_deg", deg, ("failure",), "degree", "jam angle; NaN for the unimpaired aircraft")
+        x8, g = stack("x8"), stack("g")
+        for name, j, units in STATE_VARS[1:]:
+            var(name, x8[..., j], DIMS5, units, name)
+        for name, j, units in CONTROL_VARS:
+            var(name, g[..., j], DIMS5, units, f"{name} (grouped command; jam value where lost)")
+        var("residual", stack("residual"), DIMS5, "s-1", "max |scaled trim residual|")
+        var("status", stack("status").astype(np.int8), DIMS5, "1", "trim status",
+            flag_values=np.array(list(STATUS_NAMES), np.int8),
+            flag_meanings=" ".join(v.replace(" ", "_") for v in STATUS_NAMES.values()))
+        var("violations", stack("violations").astype(np.int16), DIMS5, "1", "violated SPEC §10 limits",
+            flag_masks=np.array([1 << i for i in range(len(VIOLATION_NAMES))], np.int16),
+            flag_meanings=" ".join(VIOLATION_NAMES))
+        for name, text in FLAGS01.items():
+            var(name, stack(name).astype(np.int8), DIMS5, "1", text, flag_values=np.array([0, 1], np.int8),
+                flag_meanings="false true")
+        var("controllability_rank", stack("controllability_rank").astype(np.int8), DIMS5, "1",
+            "rank of the controllability matrix (8 = full)")
+        var("iterations", stack("iterations").astype(np.int16), DIMS5, "1", "solver iterations")
+        eig = stack("eigenvalues")
+        var("eigenvalue_real", eig.real.astype(np.float32), DIMS5 + ("mode",), "s-1",
+            "Re of the eigenvalues of the 8-state linearisation (central differences)")
+        var("eigenvalue_imag", eig.imag.astype(np.float32), DIMS5 + ("mode",), "s-1", "Im of the eigenvalues")
+        bd = ("failure", "h", "gamma", "k")
+        var("boundary_V", stack("boundary_V"), bd, "m s-1", "MFE slice boundary, true airspeed")
+        var("boundary_psidot", stack("boundary_psidot"), bd, "rad s-1", "MFE slice boundary, turn rate")
+        var("boundary_flags", stack("boundary_flags").astype(np.int8), bd[:3], "1", "boundary flags",
+            flag_masks=np.array(list(boundary.FLAG_NAMES), np.int8),
+            flag_meanings=" ".join(v.replace(" ", "_") for v in boundary.FLAG_NAMES.values()))
+        var("boundary_islands", stack("boundary_islands").astype(np.int16), bd[:3], "1", "separate MFE regions")
+        var("boundary_area", stack("boundary_area"), bd[:3], "m s-1 rad s-1", "area of the boundary region")
+        in_mfe = int(stack("in_mfe").sum())
+        f.attrs.update(format=FORMAT, title="GTM T2 manoeuvring flight envelope (mfeplan)",
+                       config=cfg.to_json(), mfeplan_version=_version(), git_revision=_git_revision(),
+                       aero_db_sha256=aerodb.SHA256, created_utc=datetime.now(timezone.utc).isoformat(),
+                       trims=int(cfg.n_trims), in_mfe_count=in_mfe,
+                       refine_trims=int(sum(int(r["refine_trims"]) for r in results)),
+                       Conventions="CF-1.8")
+        f.attrs["content_sha256"] = content_digest(f)
+        f.attrs["complete"] = np.int8(1)
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, out)
+    return {"trims": int(cfg.n_trims), "in_mfe": in_mfe, "slabs": len(results),
+            "refine_trims": int(sum(int(r["refine_trims"]) for r in results)),
+            "size_mb": out.stat().st_size / 1e6}
+
+
+def check(path: Path) -> list[str]:
+    """Every reason ``path`` is not a complete, consistent database (empty list: it is)."""
+    path = Path(path)
+    if not path.is_file():
+        return [f"{path} does not exist"]
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        return [f"{path} is not a readable HDF5 file: {exc}"]
+    problems = []
+    with f:
+        if f.attrs.get("format") != FORMAT:
+            problems.append(f"format is {f.attrs.get('format')!r}, expected {FORMAT!r}")
+        if int(f.attrs.get("complete", 0)) != 1:
+            problems.append("the file is not marked complete")
+        missing = [n for n in REQUIRED if n not in f]
+        if missing:
+            return problems + [f"missing variables {missing}"]
+        shape = tuple(f[d].shape[0] for d in DIMS5)
+        for name in REQUIRED:
+            ds = f[name]
+            if "units" not in ds.attrs:
+                problems.append(f"{name} has no units attribute")
+            if ds.ndim >= 5 and ds.shape[:5] != shape:
+                problems.append(f"{name} has shape {ds.shape}, expected {shape}+")
+        try:
+            cfg = json.loads(f.attrs["config"])
+            if len(cfg["h_m"]) != shape[1] or len(cfg["V_mps"]) != shape[4]:
+                problems.append("the stored config does not match the dimensions")
+        except (KeyError, ValueError) as exc:
+            problems.append(f"unreadable config attribute: {exc}")
+        status = f["status"][()]
+        if not np.isin(status, list(STATUS_NAMES)).all():
+            problems.append("status holds codes outside 0, 1, 2")
+        want = (status == 0) & ((f["stable"][()] == 1) | (f["controllable"][()] == 1))
+        if not np.array_equal(want, f["in_mfe"][()] == 1):
+            problems.append("in_mfe disagrees with status, stable and controllable")
+        conv = status != 1
+        if np.isnan(f["alpha"][()][conv]).any():
+            problems.append("converged trims with NaN states")
+        flags = f["boundary_flags"][()]
+        bv = f["boundary_V"][()]
+        empty = (flags & boundary.EMPTY) != 0
+        if np.isnan(bv[~empty]).any() or not np.isnan(bv[empty]).all():
+            problems.append("boundaries disagree with their empty flags")
+        member_any = (f["in_mfe"][()] == 1).any(axis=(3, 4))
+        if not np.array_equal(member_any, ~empty):
+            problems.append("slices with MFE points lack a boundary (or the reverse)")
+        digest = f.attrs.get("content_sha256")
+        if digest != content_digest(f):
+            problems.append("content digest mismatch: the file was altered or damaged")
+    return problems
+
+
+@dataclass(frozen=True)
+class Boundaries:
+    """Every slice boundary of a database: V, psidot (failure, h, gamma, K) [m/s, rad/s]."""
+
+    failure_label: tuple[str, ...]
+    failure_degree_deg: np.ndarray
+    h: np.ndarray
+    gamma: np.ndarray
+    V_axis: np.ndarray
+    psidot_axis: np.ndarray
+    V: np.ndarray
+    psidot: np.ndarray
+    flags: np.ndarray
+    area: np.ndarray
+    sha256: str
+
+    def index(self, label: str) -> int:
+        return self.failure_label.index(label)
+
+
+def read_boundaries(path: Path) -> Boundaries:
+    """The boundaries and axes of a database (checked to be complete)."""
+    with h5py.File(path, "r") as f:
+        if int(f.attrs.get("complete", 0)) != 1:
+            raise ValueError(f"{path} is not a complete MFE database; run python -m pipelines.database --check")
+        labels = tuple(x.decode() if isinstance(x, bytes) else str(x) for x in f["failure_label"][()])
+        return Boundaries(labels, f["failure_degree_deg"][()], f["h"][()], f["gamma"][()], f["V"][()],
+                          f["psidot"][()], f["boundary_V"][()], f["boundary_psidot"][()],
+                          f["boundary_flags"][()], f["boundary_area"][()], str(f.attrs["content_sha256"]))

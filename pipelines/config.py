@@ -1,0 +1,153 @@
+"""The envelope-database configuration: a validated TOML file as a frozen dataclass.
+
+    [failure]
+    kind = "rudder"                      # jammed surface (models.failures: rudder, aileron-left, ...)
+    degrees_deg = {start = 0, stop = 25, step = 2.5}    # or a list
+    unimpaired = true                    # also the unimpaired aircraft ("none")
+
+    [grid]                               # each axis: a list, or {start, stop, step} (stop included)
+    h_m = [0, 1000, 3048]
+    gamma_deg = {start = -5, stop = 5, step = 1}
+    psidot_degps = {start = -12, stop = 12, step = 0.5}
+    V_mps = {start = 26, stop = 100, step = 1}
+
+    [boundary]
+    K = 64                               # boundary points per slice
+    refine_steps = 6                     # bisection halvings along crossing edges
+
+    [solver]
+    jit = true                           # compile the trim Functions to C
+"""
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models.failures import Failure, FailureError
+from models.units import DEG
+
+SECTIONS = {"failure": {"kind", "degrees_deg", "unimpaired"},
+            "grid": {"h_m", "gamma_deg", "psidot_degps", "V_mps"},
+            "boundary": {"K", "refine_steps"}, "solver": {"jit"}}
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be built: says which key and why."""
+
+
+def _axis(spec, name: str) -> tuple[float, ...]:
+    if isinstance(spec, dict):
+        if set(spec) != {"start", "stop", "step"}:
+            raise ConfigError(f"{name}: give a list or {{start, stop, step}}, got keys {sorted(spec)}")
+        start, stop, step = (float(spec[k]) for k in ("start", "stop", "step"))
+        if not step > 0 or stop < start:
+            raise ConfigError(f"{name}: need step > 0 and stop >= start, got {spec}")
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        values = start + step * np.arange(n)
+    elif isinstance(spec, list) and spec:
+        values = np.array(spec, dtype=float)
+    else:
+        raise ConfigError(f"{name}: give a non-empty list or {{start, stop, step}}")
+    if not np.all(np.isfinite(values)):
+        raise ConfigError(f"{name}: values must be finite numbers")
+    if values.size > 1 and not np.all(np.diff(values) > 0):
+        raise ConfigError(f"{name}: values must be strictly increasing")
+    return tuple(float(np.round(v, 10)) for v in values)
+
+
+@dataclass(frozen=True)
+class DatabaseConfig:
+    """Resolved grid (inputs' units: m, deg, deg/s, m/s) and options."""
+
+    kind: str
+    degrees_deg: tuple[float, ...]
+    unimpaired: bool
+    h_m: tuple[float, ...]
+    gamma_deg: tuple[float, ...]
+    psidot_degps: tuple[float, ...]
+    V_mps: tuple[float, ...]
+    K: int = 64
+    refine_steps: int = 6
+    jit: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DatabaseConfig":
+        for sec, val in d.items():
+            if sec not in SECTIONS:
+                raise ConfigError(f"unknown section [{sec}]; sections are {sorted(SECTIONS)}")
+            extra = set(val) - SECTIONS[sec]
+            if extra:
+                raise ConfigError(f"unknown key(s) {sorted(extra)} in [{sec}]; allowed: {sorted(SECTIONS[sec])}")
+        f, g = d.get("failure", {}), d.get("grid", {})
+        for key in ("h_m", "gamma_deg", "psidot_degps", "V_mps"):
+            if key not in g:
+                raise ConfigError(f"[grid] needs {key}")
+        b, s = d.get("boundary", {}), d.get("solver", {})
+        cfg = cls(kind=str(f.get("kind", "rudder")),
+                  degrees_deg=_axis(f.get("degrees_deg", []), "failure.degrees_deg") if f.get("degrees_deg") else (),
+                  unimpaired=bool(f.get("unimpaired", True)),
+                  h_m=_axis(g["h_m"], "grid.h_m"), gamma_deg=_axis(g["gamma_deg"], "grid.gamma_deg"),
+                  psidot_degps=_axis(g["psidot_degps"], "grid.psidot_degps"), V_mps=_axis(g["V_mps"], "grid.V_mps"),
+                  K=int(b.get("K", 64)), refine_steps=int(b.get("refine_steps", 6)), jit=bool(s.get("jit", True)))
+        cfg.validate()
+        return cfg
+
+    @classmethod
+    def load(cls, path: str | Path) -> "DatabaseConfig":
+        path = Path(path)
+        try:
+            d = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path} is not valid TOML: {exc}") from None
+        try:
+            return cls.from_dict(d)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+
+    def validate(self) -> None:
+        if not self.degrees_deg and not self.unimpaired:
+            raise ConfigError("no failure to sweep: give [failure] degrees_deg or unimpaired = true")
+        try:
+            self.failures  # every label parses, every jam within travel
+        except FailureError as exc:
+            raise ConfigError(f"[failure]: {exc}") from None
+        if min(self.V_mps) <= 0:
+            raise ConfigError("grid.V_mps: airspeeds must be > 0")
+        if max(abs(g) for g in self.gamma_deg) >= 90:
+            raise ConfigError("grid.gamma_deg: |gamma| must be below 90 deg")
+        if min(self.h_m) < -500 or max(self.h_m) > 11000:
+            raise ConfigError("grid.h_m: altitudes must lie in -500 .. 11000 m (SPEC §8)")
+        if len(self.V_mps) < 2 or len(self.psidot_degps) < 2:
+            raise ConfigError("grid: V_mps and psidot_degps need at least two values for a boundary")
+        if not 8 <= self.K <= 4096:
+            raise ConfigError("boundary.K must lie in 8 .. 4096")
+        if not 0 <= self.refine_steps <= 20:
+            raise ConfigError("boundary.refine_steps must lie in 0 .. 20")
+
+    @property
+    def failures(self) -> tuple[str, ...]:
+        """Failure labels: 'none' first (when asked for), then each jam degree."""
+        labels = (["none"] if self.unimpaired else []) + [Failure.jam(self.kind, d).label for d in self.degrees_deg]
+        return tuple(labels)
+
+    @property
+    def gamma(self) -> np.ndarray:
+        return np.array(self.gamma_deg) * DEG
+
+    @property
+    def psidot(self) -> np.ndarray:
+        return np.array(self.psidot_degps) * DEG
+
+    @property
+    def n_trims(self) -> int:
+        return len(self.failures) * len(self.h_m) * len(self.gamma_deg) * len(self.psidot_degps) * len(self.V_mps)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)

@@ -1,0 +1,226 @@
+"""Build the manoeuvring-flight-envelope database (paper §II.B): ``make database``.
+
+    python -m pipelines.database --config configs/database.toml --out data/mfe.h5
+    python -m pipelines.database --config C --out F --resume          # after an interruption
+    python -m pipelines.database --config C --out F --scheduler tcp://host:8786   # Dask cluster
+    python -m pipelines.database --config C --out F --dry-run
+    python -m pipelines.database --check F
+
+Work is split into slabs (one failure, one altitude: the gamma x psidot x V grid), run in a
+local process pool (one per core) or on a Dask distributed cluster. Each finished slab is
+saved at once (atomically) beside the output, in ``F.parts/``; an interrupted build (Ctrl-C,
+SIGTERM, SIGKILL) resumed with ``--resume`` recomputes nothing that was finished. The HDF5 file
+is written to a temporary name and renamed only when complete, so it is never left half-written.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from envelope import store
+from envelope.sweep import SlabTask, run_slab
+from pipelines.config import ConfigError, DatabaseConfig
+
+RATE_PER_CORE = 3000.0     # trims per second per core, grid + boundary refinement (measured, README)
+
+
+def tasks(cfg: DatabaseConfig, threads: int = 1) -> list[SlabTask]:
+    """Slabs in (failure, h) order: index i = failure * n_h + h."""
+    return [SlabTask(f, h, tuple(cfg.gamma), tuple(cfg.psidot), cfg.V_mps, cfg.K, cfg.refine_steps, cfg.jit, threads)
+            for f in cfg.failures for h in cfg.h_m]
+
+
+def _part_path(parts: Path, i: int) -> Path:
+    return parts / f"slab-{i:05d}.npz"
+
+
+def _save_part(parts: Path, i: int, out: dict) -> None:
+    tmp = parts / f".slab-{i:05d}.{os.getpid()}.tmp.npz"
+    np.savez(tmp, **out)
+    os.replace(tmp, _part_path(parts, i))
+
+
+def _load_part(parts: Path, i: int) -> dict | None:
+    p = _part_path(parts, i)
+    if not p.is_file():
+        return None
+    try:
+        with np.load(p) as z:
+            return {k: z[k] for k in z.files}
+    except Exception:  # a damaged part is recomputed, never trusted
+        p.unlink(missing_ok=True)
+        return None
+
+
+def _config_digest(cfg: DatabaseConfig) -> str:
+    return hashlib.sha256(cfg.to_json().encode()).hexdigest()
+
+
+def _prepare_parts(out: Path, cfg: DatabaseConfig, resume: bool) -> Path:
+    parts = out.with_name(out.name + ".parts")
+    stamp = parts / "config.json"
+    if parts.exists():
+        if not resume:
+            raise ConfigError(f"{parts} holds the slabs of an unfinished build; rerun with --resume to finish "
+                              f"it, or delete {parts} to start over")
+        old = json.loads(stamp.read_text()).get("digest") if stamp.is_file() else None
+        if old != _config_digest(cfg):
+            raise ConfigError(f"{parts} was built from another configuration; delete it or resume with the "
+                              "same --config")
+    parts.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps({"digest": _config_digest(cfg), "config": json.loads(cfg.to_json())}))
+    return parts
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def build(cfg: DatabaseConfig, out: Path, resume: bool = False, scheduler: str | None = None,
+          workers: int | None = None, progress: bool = True) -> dict:
+    """Run every slab not yet saved, then write the HDF5 file. Returns a summary dict."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    parts = _prepare_parts(out, cfg, resume)
+    todo_tasks = tasks(cfg)
+    done = {i for i in range(len(todo_tasks)) if _part_path(parts, i).is_file()}
+    todo = [i for i in range(len(todo_tasks)) if i not in done]
+    t0 = time.perf_counter()
+    bar = tqdm(total=cfg.n_trims, unit="trim", unit_scale=True, disable=not progress, smoothing=0.1,
+               desc="trims", file=sys.stderr)
+    bar.update(sum(todo_tasks[i].n_trims for i in done))
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        if todo:
+            if scheduler:
+                _run_dask(scheduler, todo_tasks, todo, parts, bar)
+            else:
+                _run_local(todo_tasks, todo, parts, bar, workers or os.cpu_count() or 1)
+    except (KeyboardInterrupt, _Terminated):
+        bar.close()
+        n = sum(_part_path(parts, i).is_file() for i in range(len(todo_tasks)))
+        raise KeyboardInterrupt(f"interrupted: {n} of {len(todo_tasks)} slabs are saved in {parts}; "
+                                f"finish with --resume") from None
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    bar.close()
+    results = []
+    for i in range(len(todo_tasks)):
+        r = _load_part(parts, i)
+        if r is None:  # damaged part: recompute here
+            r = run_slab(todo_tasks[i])
+            _save_part(parts, i, r)
+        results.append(r)
+    summary = store.write(out, cfg, results)
+    shutil.rmtree(parts, ignore_errors=True)
+    summary["seconds"] = time.perf_counter() - t0
+    return summary
+
+
+def _run_local(all_tasks, todo, parts, bar, workers: int) -> None:
+    if workers <= 1:
+        for i in todo:
+            _save_part(parts, i, run_slab(all_tasks[i]))
+            bar.update(all_tasks[i].n_trims)
+        return
+    import multiprocessing as mp
+
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    try:
+        futures = {ex.submit(run_slab, all_tasks[i]): i for i in todo}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            _save_part(parts, i, fut.result())
+            bar.update(all_tasks[i].n_trims)
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in list(getattr(ex, "_processes", {}).values()):
+            p.terminate()
+        raise
+    ex.shutdown()
+
+
+def _run_dask(address: str, all_tasks, todo, parts, bar) -> None:
+    from distributed import Client, as_completed as dask_completed
+
+    with Client(address) as client:
+        futures = {client.submit(run_slab, all_tasks[i], pure=False, key=f"slab-{i}-{os.getpid()}"): i for i in todo}
+        try:
+            for fut in dask_completed(list(futures)):
+                i = futures[fut]
+                _save_part(parts, i, fut.result())
+                bar.update(all_tasks[i].n_trims)
+        except BaseException:
+            client.cancel(list(futures))
+            raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipelines.database", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", help="TOML grid (configs/database.toml)")
+    ap.add_argument("--out", help="HDF5 file to write")
+    ap.add_argument("--resume", action="store_true", help="finish an interrupted build")
+    ap.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler to run the slabs on")
+    ap.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    ap.add_argument("--dry-run", action="store_true", help="print the number of trims and an estimated time")
+    ap.add_argument("--check", metavar="FILE", help="verify a database's integrity and completeness")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    if args.check:
+        problems = store.check(Path(args.check))
+        if problems:
+            for p in problems:
+                print(f"error: {p}", file=sys.stderr)
+            return 1
+        print(f"ok: {args.check} is complete and consistent")
+        return 0
+    if not args.config:
+        ap.error("--config is required (or --check FILE)")
+    try:
+        cfg = DatabaseConfig.load(args.config)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    n_cores = args.workers or os.cpu_count() or 1
+    if args.dry_run:
+        for f in cfg.failures:
+            print(f"{f}: {cfg.n_trims // len(cfg.failures)} trims in {len(cfg.h_m)} slabs")
+        est = cfg.n_trims / (RATE_PER_CORE * n_cores) + 10.0
+        print(f"trims={cfg.n_trims} estimated_s={est:.0f}")
+        return 0
+    if not args.out:
+        ap.error("--out is required")
+    from models.gtm.aerodb import AeroDatabaseError, locate
+
+    try:
+        locate()
+        s = build(cfg, Path(args.out), args.resume, args.scheduler, args.workers, not args.no_progress)
+    except (ConfigError, AeroDatabaseError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        print(f"\n{exc}", file=sys.stderr)
+        return 130
+    print(f"refine_trims={s['refine_trims']} slabs={s['slabs']} size_mb={s['size_mb']:.1f}")
+    print(f"trims={s['trims']} in_mfe={s['in_mfe']} seconds={s['seconds']:.1f} file={args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
