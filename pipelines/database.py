@@ -171,6 +171,39 @@ def _run_dask(address: str, all_tasks, todo, parts, bar) -> None:
             raise
 
 
+def report(path: Path) -> dict:
+    """Physics sanity of a database (paper Figs. 1 and 3): containment of the 10 deg jam MFE
+    in the unimpaired one, area against jam angle at 10 000 ft and gamma = -5 deg, and the
+    level-flight (gamma = 0, psidot = 0) speed range in the MFE at sea level and 6000 m."""
+    import h5py
+
+    b = store.read_boundaries(path)
+    out: dict = {}
+    with h5py.File(path, "r") as f:
+        member = f["in_mfe"][()] == 1
+    ig0 = int(np.argmin(np.abs(b.gamma)))
+    ip0 = int(np.argmin(np.abs(b.psidot_axis)))
+    if "none" in b.failure_label and "rudder-jam:10" in b.failure_label:
+        jam, free = member[b.index("rudder-jam:10")], member[b.index("none")]
+        out["jam10_points_in_unimpaired_fraction"] = float((jam & free).sum() / max(jam.sum(), 1))
+        out["jam10_points_in_unimpaired_by_h"] = {f"{h:g}": float((jam[i] & free[i]).sum() / max(jam[i].sum(), 1))
+                                                  for i, h in enumerate(b.h)}
+    ih = int(np.argmin(np.abs(b.h - 3048.0)))
+    ig = int(np.argmin(np.abs(b.gamma - np.deg2rad(-5))))
+    out["area_at_10000ft_gamma_m5"] = {lb: float(b.area[i, ih, ig]) for i, lb in enumerate(b.failure_label)}
+    speeds = {}
+    for lb in ("none", "rudder-jam:10"):
+        if lb not in b.failure_label:
+            continue
+        for h in (0.0, 6000.0):
+            i = int(np.argmin(np.abs(b.h - h)))
+            row = member[b.index(lb), i, ig0, ip0]
+            V = b.V_axis[row]
+            speeds[f"{lb}@{b.h[i]:g}m"] = [float(V.min()), float(V.max())] if V.size else None
+    out["level_flight_V_range_mps"] = speeds
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.database", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", help="TOML grid (configs/database.toml)")
@@ -180,8 +213,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     ap.add_argument("--dry-run", action="store_true", help="print the number of trims and an estimated time")
     ap.add_argument("--check", metavar="FILE", help="verify a database's integrity and completeness")
+    ap.add_argument("--report", metavar="FILE", help="print the physics sanity figures of a database (JSON)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    if args.report:
+        print(json.dumps(report(Path(args.report)), indent=1))
+        return 0
     if args.check:
         problems = store.check(Path(args.check))
         if problems:

@@ -1,0 +1,178 @@
+"""The MFE database pipeline on the smoke grid (configs/smoke.toml): layout, content against
+one-by-one trims, integrity checks, resume after a kill, and Dask."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from envelope import store
+from envelope.sweep import in_mfe
+from pipelines import database
+from pipelines.config import ConfigError, DatabaseConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "configs" / "smoke.toml"
+
+
+@pytest.fixture(scope="module")
+def smoke_db(tables, tmp_path_factory):
+    out = tmp_path_factory.mktemp("db") / "smoke.h5"
+    assert database.main(["--config", str(SMOKE), "--out", str(out), "--no-progress", "--workers", "1"]) == 0
+    return out
+
+
+def _cmd(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "pipelines.database", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_layout_h5py(smoke_db):
+    cfg = DatabaseConfig.load(SMOKE)
+    with h5py.File(smoke_db, "r") as f:
+        assert [f[d].shape[0] for d in store.DIMS5] == [len(cfg.failures), len(cfg.h_m), len(cfg.gamma_deg),
+                                                        len(cfg.psidot_degps), len(cfg.V_mps)]
+        for name, ds in f.items():
+            assert "units" in ds.attrs, name
+        assert f["status"].attrs["flag_meanings"] == "converged not_converged limits_violated"
+        assert [d.label or d[0].name.strip("/") for d in f["alpha"].dims] == list(store.DIMS5)
+        for key in ("config", "mfeplan_version", "git_revision", "aero_db_sha256", "created_utc"):
+            assert key in f.attrs
+        assert json.loads(f.attrs["config"])["K"] == cfg.K
+        labels = [x.decode() if isinstance(x, bytes) else x for x in f["failure_label"][()]]
+        assert labels == list(cfg.failures) and np.isnan(f["failure_degree_deg"][0])
+        assert f["boundary_V"].shape == (len(cfg.failures), len(cfg.h_m), len(cfg.gamma_deg), cfg.K)
+        assert f["in_mfe"][()].sum() > 0
+
+
+def test_opens_with_xarray(smoke_db):
+    xr = pytest.importorskip("xarray")
+    with xr.open_dataset(smoke_db, engine="h5netcdf") as ds:
+        assert set(store.DIMS5) <= set(ds.dims) and ds.alpha.dims == store.DIMS5
+        assert ds.V.attrs["units"] == "m s-1" and ds.alpha.attrs["units"] == "rad"
+        assert int(ds.in_mfe.sum()) == int(ds.attrs["in_mfe_count"])
+
+
+def test_stored_trims_match_one_by_one_trims(smoke_db, trimmer):
+    """Sampled stored points re-trimmed singly: same state, same status, same membership."""
+    rng = np.random.default_rng(3)
+    with h5py.File(smoke_db, "r") as f:
+        labels = [x.decode() if isinstance(x, bytes) else x for x in f["failure_label"][()]]
+        axes = [f[d][()] for d in store.DIMS5[1:]]
+        status, member = f["status"][()], f["in_mfe"][()]
+        alpha, phi, thr = f["alpha"][()], f["phi"][()], f["throttle"][()]
+        members = np.argwhere(member == 1)
+        others = np.argwhere((member == 0) & (status != 1))
+        for idx in np.vstack([members[rng.choice(len(members), 12, replace=False)],
+                              others[rng.choice(len(others), 6, replace=False)]]):
+            fi, ih, ig, ip, iv = idx
+            tr = trimmer(labels[fi])
+            r = tr.trim(axes[0][ih], axes[3][iv], axes[1][ig], axes[2][ip])
+            assert r.status == status[tuple(idx)], idx
+            assert r.alpha == pytest.approx(alpha[tuple(idx)], abs=1e-8)
+            assert r.phi == pytest.approx(phi[tuple(idx)], abs=1e-8)
+            assert r.throttle == pytest.approx(thr[tuple(idx)], abs=1e-8)
+            assert bool(in_mfe(r.status, r.stable, r.controllable)) == bool(member[tuple(idx)])
+
+
+def test_boundaries_enclose_members(smoke_db):
+    """Every member grid point lies inside (or within a cell of) its slice's boundary polygon."""
+    from matplotlib.path import Path as MPath
+
+    b = store.read_boundaries(smoke_db)
+    with h5py.File(smoke_db, "r") as f:
+        member = f["in_mfe"][()] == 1
+    dv, dp = np.diff(b.V_axis[:2])[0], np.diff(b.psidot_axis[:2])[0]
+    Vg, Pg = np.meshgrid(b.V_axis, b.psidot_axis)
+    for fi, ih, ig in np.ndindex(b.flags.shape):
+        if b.flags[fi, ih, ig] & 1:
+            assert not member[fi, ih, ig].any()
+            continue
+        poly = MPath(np.column_stack([b.V[fi, ih, ig] / dv, b.psidot[fi, ih, ig] / dp]))
+        pts = np.column_stack([Vg[member[fi, ih, ig]] / dv, Pg[member[fi, ih, ig]] / dp])
+        assert poly.contains_points(pts, radius=1.01).all() or poly.contains_points(pts, radius=-1.01).all()
+
+
+def test_check_accepts_good_and_rejects_damaged(smoke_db, tmp_path):
+    assert database.main(["--check", str(smoke_db)]) == 0
+    altered = tmp_path / "altered.h5"
+    altered.write_bytes(smoke_db.read_bytes())
+    with h5py.File(altered, "r+") as f:
+        f["alpha"][0, 0, 0, 0, 0] = 1.0
+    assert any("digest" in p for p in store.check(altered))
+    assert database.main(["--check", str(altered)]) == 1
+    truncated = tmp_path / "truncated.h5"
+    truncated.write_bytes(smoke_db.read_bytes()[:50_000])
+    assert database.main(["--check", str(truncated)]) == 1
+    assert database.main(["--check", str(tmp_path / "absent.h5")]) == 1
+
+
+def test_dry_run(capsys):
+    assert database.main(["--config", str(SMOKE), "--dry-run"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    n = DatabaseConfig.load(SMOKE).n_trims
+    assert last.startswith(f"trims={n} estimated_s=")
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[grid]\nh_m=[0]\n", "needs gamma_deg"),
+    ("[grid]\nh_m=[0]\ngamma_deg=[0]\npsidot_degps=[0,1]\nV_mps=[50,40]\n", "strictly increasing"),
+    ("[failure]\nkind='rudder'\ndegrees_deg=[40]\n[grid]\nh_m=[0]\ngamma_deg=[0]\npsidot_degps=[0,1]\nV_mps=[40,50]\n",
+     "travel"),
+    ("[grid]\nh_m=[0]\ngamma_deg=[0]\npsidot_degps=[0,1]\nV_mps=[40,50]\nspeed=3\n", "unknown key"),
+    ("[grid\n", "not valid TOML"),
+])
+def test_bad_config(tmp_path, capsys, text, match):
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        DatabaseConfig.load(p)
+    assert database.main(["--config", str(p), "--dry-run"]) == 2
+    assert match.split()[0] in capsys.readouterr().err
+
+
+def _content(path):
+    with h5py.File(path, "r") as f:
+        return f.attrs["content_sha256"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_interrupted_build_resumes_identically(smoke_db, tmp_path, sig):
+    out = tmp_path / "mfe.h5"
+    parts = tmp_path / "mfe.h5.parts"
+    p = _cmd("--config", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress")
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(parts.glob("slab-*.npz"))) < 2:
+        time.sleep(0.05)
+    os.kill(p.pid, sig)
+    _, err = p.communicate(timeout=60)
+    assert not out.exists(), "no half-written database"
+    saved = len(list(parts.glob("slab-*.npz")))
+    assert saved >= 2
+    if sig == signal.SIGTERM:
+        assert p.returncode == 130 and "--resume" in err
+    q = _cmd("--config", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress")   # no --resume
+    assert q.wait(timeout=120) == 2 and "--resume" in q.stderr.read()
+    r = _cmd("--config", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress", "--resume")
+    assert r.wait(timeout=300) == 0, r.stderr.read()
+    assert _content(out) == _content(smoke_db)
+    assert not parts.exists()
+    assert database.main(["--check", str(out)]) == 0
+
+
+def test_dask_cluster_gives_identical_results(smoke_db, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "dask.h5"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        assert database.main(["--config", str(SMOKE), "--out", str(out), "--no-progress",
+                              "--scheduler", cluster.scheduler_address]) == 0
+    assert _content(out) == _content(smoke_db)
