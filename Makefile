@@ -4,7 +4,7 @@ VENV    ?= .venv
 BIN     := $(VENV)/bin
 DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca1f5d38d7c24c0fce678d1589/gtm_design/config/T2_polynomial_aerodatabase.mat
 
-.PHONY: setup test bench database figures clean
+.PHONY: setup test bench database estimator figures clean
 
 setup: $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[test]'
@@ -20,11 +20,16 @@ test:
 
 bench:
 	$(BIN)/python benchmarks/bench_trim.py
+	$(BIN)/python benchmarks/bench_estimator.py
 
 database: data/mfe.h5
 
 data/mfe.h5: configs/database.toml
 	$(BIN)/python -m pipelines.database --config configs/database.toml --out $@ --resume
+
+estimator: data/mfe.h5
+	$(BIN)/python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/default
+	$(BIN)/python -m envelope.evaluate --db data/mfe.h5 --figure out/figures
 
 figures: data/mfe.h5
 	$(BIN)/python -m pipelines.figures envelope --db data/mfe.h5 --out out/figures

@@ -51,3 +51,14 @@ def shared_json():
             pytest.skip(f"{path} not present")
         return json.loads(path.read_text())
     return read
+
+
+@pytest.fixture(scope="session")
+def smoke_db(tables, tmp_path_factory):
+    """The smoke database (configs/smoke.toml), built once per session."""
+    from pipelines import database
+
+    out = tmp_path_factory.mktemp("db") / "smoke.h5"
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
+    assert database.main(["--config", str(cfg), "--out", str(out), "--no-progress", "--workers", "1"]) == 0
+    return out

@@ -23,13 +23,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.toml"
 
 
-@pytest.fixture(scope="module")
-def smoke_db(tables, tmp_path_factory):
-    out = tmp_path_factory.mktemp("db") / "smoke.h5"
-    assert database.main(["--config", str(SMOKE), "--out", str(out), "--no-progress", "--workers", "1"]) == 0
-    return out
-
-
 def _cmd(*args, **kw):
     return subprocess.Popen([sys.executable, "-m", "pipelines.database", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)

@@ -1,0 +1,112 @@
+"""The neural envelope estimator: training on the smoke database, held-out metrics, save/load,
+numpy = torch = CasADi, and bad input."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envelope import store
+from envelope.estimator import Estimator, EstimatorError, default_path
+from envelope.evaluate import evaluate
+
+
+@pytest.fixture(scope="module")
+def tiny(smoke_db, tmp_path_factory):
+    from envelope.train import train
+
+    est = train(store.read_boundaries(smoke_db), hold_out=(10.0,), hidden=12, max_epochs=1500, patience=400,
+                val_fraction=0.2, progress=False)
+    path = tmp_path_factory.mktemp("est")
+    est.save(path)
+    return path
+
+
+def test_held_out_degree_metrics(tiny, smoke_db):
+    """Trained on 0 and 20 deg only (4 slices each), the 10 deg envelope is still found."""
+    est = Estimator.load(tiny)
+    assert est.meta["held_out_degrees_deg"] == [10.0] and est.meta["train_degrees_deg"] == [0.0, 20.0]
+    res = evaluate(est, store.read_boundaries(smoke_db), [10.0])
+    assert res["median_iou"] > 0.6
+    assert res["false_safe_area"] < 0.25
+    assert res["false_safe_area_conservative"] <= res["false_safe_area"] + 1e-12
+    assert 0 <= res["area_given_up_conservative"] < 0.5
+
+
+def test_training_degrees_are_fitted(tiny, smoke_db):
+    res = evaluate(Estimator.load(tiny), store.read_boundaries(smoke_db), [0.0, 20.0])
+    assert res["median_iou"] > 0.85
+
+
+def test_numpy_equals_torch(tiny):
+    import torch
+
+    est = Estimator.load(tiny)
+    w = est.weights
+    x = np.random.default_rng(0).uniform(-1, 1, (50, 3))
+    t = [torch.tensor(a) for a in (w.W1, w.b1, w.W2, w.b2, w.W3, w.b3)]
+    tx = torch.tensor(x, dtype=torch.float32)
+    a = torch.tanh(torch.einsum("mi,nih->nmh", tx, t[0]) + t[1][:, None])
+    a = torch.tanh(torch.einsum("nmh,nhk->nmk", a, t[2]) + t[3][:, None])
+    ref = (torch.einsum("nmh,nho->nmo", a, t[4]) + t[5][:, None]).numpy()
+    np.testing.assert_allclose(w.forward(x), ref, atol=1e-6)
+
+
+def test_save_load_round_trip(tiny, tmp_path):
+    est = Estimator.load(tiny)
+    est.save(tmp_path / "copy")
+    again = Estimator.load(tmp_path / "copy")
+    V1, P1, ok1 = est.boundary(1000.0, -0.05, 5.0)
+    V2, P2, ok2 = again.boundary(1000.0, -0.05, 5.0)
+    np.testing.assert_array_equal(V1, V2)
+    np.testing.assert_array_equal(P1, P2)
+    assert again.meta == est.meta
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.05])
+def test_casadi_equals_numpy(tiny, margin):
+    est = Estimator.load(tiny).conservative(margin)
+    f = est.casadi()
+    rng = np.random.default_rng(1)
+    for h, g, d in zip(rng.uniform(0, 3048, 5), rng.uniform(-0.09, 0, 5), rng.uniform(0, 20, 5)):
+        V, P, _ = est.boundary(h, g, d)
+        Vc, Pc, _ = f(h, g, d)
+        np.testing.assert_allclose(np.array(Vc).ravel(), V[0], atol=1e-9)
+        np.testing.assert_allclose(np.array(Pc).ravel(), P[0], atol=1e-9)
+
+
+def test_envelope_contains(tiny):
+    est = Estimator.load(tiny)
+    env = est.envelope(10.0)
+    assert env.V.shape == (len(est.meta["h"]), len(est.meta["gamma"]), est.K)
+    ih, ig = 0, 1
+    c = (env.V[ih, ig].mean(), env.psidot[ih, ig].mean())
+    inside = env.contains(env.h[ih], c[0], env.gamma[ig], c[1])
+    far = env.contains(env.h[ih], 500.0, env.gamma[ig], 0.0)
+    assert inside and not far
+    grid = env.contains(np.full((3, 4), env.h[ih]), np.full((3, 4), c[0]), env.gamma[ig], c[1])
+    assert grid.shape == (3, 4) and grid.all()
+    lim = env.limits()
+    assert np.all(lim["V_min"][env.exists] < lim["V_max"][env.exists])
+
+
+def test_bad_input(tiny):
+    est = Estimator.load(tiny)
+    with pytest.raises(EstimatorError, match="outside the trained range"):
+        est.envelope(25.0)
+    est.envelope(25.0, allow_extrapolation=True)
+    with pytest.raises(EstimatorError, match="NaN"):
+        est.envelope(float("nan"))
+    with pytest.raises(EstimatorError, match="NaN"):
+        est.envelope(5.0).contains(0.0, float("nan"), 0.0, 0.0)
+    with pytest.raises(EstimatorError, match="make estimator"):
+        Estimator.load(tiny.parent / "nowhere")
+
+
+def test_shipped_default_estimator():
+    path = default_path()
+    if not (path / "weights.npz").is_file():
+        pytest.skip("no shipped estimator in this checkout")
+    est = Estimator.load()
+    env = est.envelope(12.5)
+    assert env.exists.any() and est.meta["held_out_degrees_deg"]
+    assert (path / "weights.npz").stat().st_size < 1_000_000
