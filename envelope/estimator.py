@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
@@ -45,11 +46,16 @@ class Weights:
     W3: np.ndarray
     b3: np.ndarray
 
+    @cached_property
+    def _f64(self):
+        return tuple(np.asarray(a, float) for a in (self.W1, self.b1, self.W2, self.b2, self.W3, self.b3))
+
     def forward(self, x: np.ndarray) -> np.ndarray:
-        """x (m, 3) normalised inputs -> (n, m, 2) normalised outputs, float64."""
-        a = np.tanh(np.einsum("mi,nih->nmh", x, self.W1.astype(float)) + self.b1[:, None, :])
-        a = np.tanh(np.einsum("nmh,nhk->nmk", a, self.W2.astype(float)) + self.b2[:, None, :])
-        return np.einsum("nmh,nho->nmo", a, self.W3.astype(float)) + self.b3[:, None, :]
+        """x (m, 3) normalised inputs -> (n, m, 2) normalised outputs, float64 (batched matmul)."""
+        W1, b1, W2, b2, W3, b3 = self._f64
+        a = np.tanh(x @ W1 + b1[:, None, :])
+        a = np.tanh(a @ W2 + b2[:, None, :])
+        return a @ W3 + b3[:, None, :]
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,8 +96,9 @@ class Estimator:
         (path / "meta.json").write_text(json.dumps(self.meta, indent=1, sort_keys=True))
 
     def conservative(self, margin: float | None = None) -> "Estimator":
-        """The same estimator with each slice shrunk about its centroid by ``margin`` (normalised;
-        default: the one calibrated at training time)."""
+        """The same estimator with every boundary point moved inward along its normal by
+        ``margin`` (in coordinates normalised by the database's V and psidot ranges; default:
+        the margin calibrated at training time). A slice thinner than twice the margin vanishes."""
         m = self.meta.get("conservative_margin", 0.0) if margin is None else margin
         return Estimator(self.weights, self.meta, float(m))
 
@@ -122,10 +129,18 @@ class Estimator:
         V = v0 + (y[: self.K, :, 0].T + 1) * (v1 - v0) / 2
         P = p0 + (y[: self.K, :, 1].T + 1) * (p1 - p0) / 2
         area = (y[self.K, :, 0] + 1) / 2
+        exists = area > EMPTY_AREA
         if self.margin:
-            cV, cP = V.mean(axis=1, keepdims=True), P.mean(axis=1, keepdims=True)
-            V, P = cV + (V - cV) * (1 - self.margin), cP + (P - cP) * (1 - self.margin)
-        return V, P, area > EMPTY_AREA
+            sV, sP = (v1 - v0), (p1 - p0)
+            u, w = V / sV, P / sP
+            tu, tw = np.roll(u, -1, 1) - np.roll(u, 1, 1), np.roll(w, -1, 1) - np.roll(w, 1, 1)
+            nrm = np.hypot(tu, tw) + 1e-12
+            u2, w2 = u - self.margin * tw / nrm, w + self.margin * tu / nrm   # inward normal (CCW)
+            a0 = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1)
+            a1 = 0.5 * (u2 * np.roll(w2, -1, 1) - np.roll(u2, -1, 1) * w2).sum(1)
+            exists &= (a1 > 0) & (a1 < a0)
+            V, P = u2 * sV, w2 * sP
+        return V, P, exists
 
     def envelope(self, degree: float, allow_extrapolation: bool = False) -> "Envelope":
         """The whole envelope of one failure degree on the database's (h, gamma) grid."""
@@ -156,8 +171,11 @@ class Estimator:
         V = ca.vertcat(*[v0 + (o[0] + 1) * (v1 - v0) / 2 for o in outs[: self.K]])
         P = ca.vertcat(*[p0 + (o[1] + 1) * (p1 - p0) / 2 for o in outs[: self.K]])
         if self.margin:
-            cV, cP = ca.sum1(V) / self.K, ca.sum1(P) / self.K
-            V, P = cV + (V - cV) * (1 - self.margin), cP + (P - cP) * (1 - self.margin)
+            u, w = V / (v1 - v0), P / (p1 - p0)
+            nxt, prv = list(range(1, self.K)) + [0], [self.K - 1] + list(range(self.K - 1))
+            tu, tw = u[nxt] - u[prv], w[nxt] - w[prv]
+            nrm = ca.sqrt(tu**2 + tw**2) + 1e-12
+            V, P = (u - self.margin * tw / nrm) * (v1 - v0), (w + self.margin * tu / nrm) * (p1 - p0)
         area = (outs[self.K][0] + 1) / 2
         return ca.Function("envelope_boundary", [hs, gs, ds], [V, P, area], ["h", "gamma", "degree"],
                            ["V", "psidot", "area"])

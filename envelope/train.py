@@ -7,8 +7,8 @@ K + 1 tanh MLPs (3 -> H -> H -> 2) packed along a leading network axis and train
 with torch on the CPU (full batch, Adam, fixed seed, early stopping on a validation split of
 the training degrees). Failure degrees listed in ``--hold-out`` never enter training; they
 are what ``python -m envelope.evaluate`` measures. The conservative margin (slices shrunk
-about their centroid) is calibrated on the validation split so that its false-safe area
-stays below ``--false-safe-bound``. Written: ``weights.npz`` (float32 arrays) + ``meta.json``.
+inward along the normals) is calibrated by leave-one-degree-out models so that the false-safe
+area of a degree never trained on stays below ``--false-safe-bound``. Written: ``weights.npz`` (float32 arrays) + ``meta.json``.
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from envelope import store
 from envelope.estimator import Estimator, Weights
 
 DEFAULT_HOLD_OUT = (2.5, 7.5, 12.5, 17.5, 22.5)
+GAP_SCALE = 0.25     # interpolation error ~ gap^2: half the gap, a quarter of the margin
 
 
 def dataset(b: store.Boundaries, degrees: list[float]):
@@ -43,14 +44,14 @@ def dataset(b: store.Boundaries, degrees: list[float]):
 
 def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed: int = 0, max_epochs: int = 20000,
           patience: int = 1500, lr: float = 3e-3, val_fraction: float = 0.15, false_safe_bound: float = 0.005,
-          progress: bool = True) -> Estimator:
+          progress: bool = True, calibrate: bool = True) -> Estimator:
     import torch
     from tqdm import tqdm
 
     t0 = time.perf_counter()
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    degs = [float(d) for d in b.failure_degree_deg if np.isfinite(d)]
+    degs = [round(float(d), 6) for d in b.failure_degree_deg if np.isfinite(d)]
     held = [d for d in degs if any(np.isclose(d, h) for h in hold_out)]
     train_deg = [d for d in degs if d not in held]
     if len(train_deg) < 2:
@@ -126,29 +127,48 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
             "config": {"hidden": hidden, "lr": lr, "patience": patience, "max_epochs": max_epochs,
                        "val_fraction": val_fraction, "false_safe_bound": false_safe_bound}}
     est = Estimator(w, meta)
-    meta["conservative_margin"] = calibrate_margin(est, b, X[val], false_safe_bound)
+    if calibrate:
+        # conservative margin by leave-one-degree-out: each interior training degree predicted
+        # by a model that never saw it (a gap twice the held-out one: a pessimistic calibration)
+        pairs = [(est, X[val])]
+        for d in train_deg[1:-1]:
+            sub = train(b, tuple(hold_out) + (d,), hidden, seed, max(2000, max_epochs // 4), patience, lr,
+                        val_fraction, false_safe_bound, progress=False, calibrate=False)
+            Xd, _, _, _ = dataset(b, [d])
+            pairs.append((sub, Xd))
+        raw = calibrate_margin(pairs, b, false_safe_bound)
+        # a left-out degree sits mid-way in a gap twice the training spacing; a held-out one
+        # mid-way in one spacing: interpolation error scales with the squared gap, so 1/4
+        meta["conservative_margin_loo"] = raw
+        meta["conservative_margin"] = raw * GAP_SCALE
+        meta["conservative_calibration"] = ("leave-one-degree-out over " + ", ".join(f"{d:g}" for d in train_deg[1:-1])
+                                            + f", scaled by {GAP_SCALE} for half the gap")
     meta["training_time_s"] = time.perf_counter() - t0
     return Estimator(w, meta)
 
 
-def calibrate_margin(est: Estimator, b: store.Boundaries, Xval: np.ndarray, bound: float) -> float:
-    """Smallest centroid shrink (normalised) whose false-safe area on the validation slices
-    is below ``bound``."""
+def false_safe(est: Estimator, b: store.Boundaries, X: np.ndarray) -> float:
+    """Area of the estimate outside the truth over the estimate's area, on slices X (n, 3)."""
     from envelope.evaluate import _norm, slice_metrics
 
-    for m in np.arange(0.0, 0.31, 0.005):
-        e = est.conservative(m)
-        V, P, ok = e.boundary(Xval[:, 0], Xval[:, 1], Xval[:, 2], allow_extrapolation=True)
-        outside = area = 0.0
-        for n, (h, g, d) in enumerate(Xval):
-            fi = int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0])
-            ih, ig = int(np.argmin(np.abs(b.h - h))), int(np.argmin(np.abs(b.gamma - g)))
-            t = None if b.flags[fi, ih, ig] & 1 else _norm(b.V[fi, ih, ig], b.psidot[fi, ih, ig], b)
-            s = slice_metrics(t, _norm(V[n], P[n], b) if ok[n] else None)
-            outside, area = outside + s["outside"], area + s["est_area"]
-        if area == 0 or outside / area <= bound:
+    V, P, ok = est.boundary(X[:, 0], X[:, 1], X[:, 2], allow_extrapolation=True)
+    outside = area = 0.0
+    for n, (h, g, d) in enumerate(X):
+        fi = int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0])
+        ih, ig = int(np.argmin(np.abs(b.h - h))), int(np.argmin(np.abs(b.gamma - g)))
+        t = None if b.flags[fi, ih, ig] & 1 else _norm(b.V[fi, ih, ig], b.psidot[fi, ih, ig], b)
+        s = slice_metrics(t, _norm(V[n], P[n], b) if ok[n] else None)
+        outside, area = outside + s["outside"], area + s["est_area"]
+    return outside / area if area else 0.0
+
+
+def calibrate_margin(models: list[tuple[Estimator, np.ndarray]], b: store.Boundaries, bound: float) -> float:
+    """Smallest inward margin (normalised) whose false-safe area is below ``bound`` for every
+    (estimator, slices it never saw) pair."""
+    for m in np.arange(0.0, 0.2001, 0.0025):
+        if all(false_safe(e.conservative(m), b, X) <= bound for e, X in models):
             return float(m)
-    return 0.3
+    return 0.2
 
 
 def main(argv: list[str] | None = None) -> int:

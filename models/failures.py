@@ -50,7 +50,7 @@ class Failure:
         """The failure degree used to index envelopes: the jam angle [deg], NaN for none."""
         if not self.jams:
             return math.nan if self.damage_case == 0 else float(self.damage_case)
-        return self.jams[0][1] / DEG
+        return round(self.jams[0][1] / DEG, 9)
 
     @property
     def jammed(self) -> dict[str, float]:

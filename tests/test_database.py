@@ -55,25 +55,37 @@ def test_opens_with_xarray(smoke_db):
 
 
 def test_stored_trims_match_one_by_one_trims(smoke_db, trimmer):
-    """Sampled stored points re-trimmed singly: same state, same status, same membership."""
+    """Sampled stored points re-trimmed singly: the same state, status and membership. MFE
+    members are trimmed cold; other converged points (often beyond the limits, reached by
+    continuation) from the stored unknowns, which must be a root."""
+    from envelope.trim import Structure
+
     rng = np.random.default_rng(3)
     with h5py.File(smoke_db, "r") as f:
         labels = [x.decode() if isinstance(x, bytes) else x for x in f["failure_label"][()]]
         axes = [f[d][()] for d in store.DIMS5[1:]]
-        status, member = f["status"][()], f["in_mfe"][()]
-        alpha, phi, thr = f["alpha"][()], f["phi"][()], f["throttle"][()]
-        members = np.argwhere(member == 1)
-        others = np.argwhere((member == 0) & (status != 1))
-        for idx in np.vstack([members[rng.choice(len(members), 12, replace=False)],
-                              others[rng.choice(len(others), 6, replace=False)]]):
-            fi, ih, ig, ip, iv = idx
-            tr = trimmer(labels[fi])
-            r = tr.trim(axes[0][ih], axes[3][iv], axes[1][ig], axes[2][ip])
-            assert r.status == status[tuple(idx)], idx
-            assert r.alpha == pytest.approx(alpha[tuple(idx)], abs=1e-8)
-            assert r.phi == pytest.approx(phi[tuple(idx)], abs=1e-8)
-            assert r.throttle == pytest.approx(thr[tuple(idx)], abs=1e-8)
-            assert bool(in_mfe(r.status, r.stable, r.controllable)) == bool(member[tuple(idx)])
+        data = {k: f[k][()] for k in ("status", "in_mfe", "alpha", "beta", "phi", "throttle", "elevator",
+                                      "aileron", "rudder")}
+    status, member = data["status"], data["in_mfe"]
+    members = np.argwhere(member == 1)
+    others = np.argwhere((member == 0) & (status != 1))
+    picks = [(i, True) for i in members[rng.choice(len(members), 12, replace=False)]]
+    picks += [(i, False) for i in others[rng.choice(len(others), 8, replace=False)]]
+    for idx, cold in picks:
+        fi, ih, ig, ip, iv = idx
+        key = tuple(idx)
+        tr = trimmer(labels[fi])
+        h, V, g, p = axes[0][ih], axes[3][iv], axes[1][ig], axes[2][ip]
+        if cold:
+            r = tr.trim(h, V, g, p)
+        else:
+            z = np.array([[data[u][key]] for u in Structure.of(tr.failure).unknowns])
+            r = tr.trim_points(h, V, g, p, guess=z).result(0)
+            assert r.iterations <= 2, "a stored trim must already be a root"
+        assert r.status == status[key], idx
+        for name in ("alpha", "phi", "throttle", "beta"):
+            assert getattr(r, name) == pytest.approx(data[name][key], abs=1e-8), (idx, name)
+        assert bool(in_mfe(r.status, r.stable, r.controllable)) == bool(member[key])
 
 
 def test_boundaries_enclose_members(smoke_db):

@@ -1,0 +1,125 @@
+"""A first guess for the planner: a terrain-aware route plus a descent loop.
+
+1. Route: shortest 8-connected path on a coarse grid (``scipy.sparse.csgraph.dijkstra``) from
+   the start to the runway through cells a straight descent toward the runway at gamma_d
+   would clear: a cell is blocked when terrain + required clearance exceeds
+   h_runway + d_runway tan(gamma_d) (the descent cone) or the start altitude.
+2. Altitude: the route is flown at gamma_d from the altitude h_a = h_rw + L_route tan(gamma_d);
+   any excess altitude h_0 - h_a is lost first in one circular loop tangent to the initial
+   heading, turning the way the impaired envelope turns best, long enough to need no
+   steeper path than gamma_d.
+
+The guess need not be feasible; the collocation solves repair it. One wide loop (not a tight
+helix) is what a minimum-effort optimum looks like, and what a 20-node mesh can represent.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from planner.ocp import Runway, State
+from planner.terrain import Clearance, Terrain
+
+GAMMA_D = np.deg2rad(3.5)
+
+
+class NoRoute(RuntimeError):
+    """No corridor through the terrain from the start to the runway."""
+
+
+def route(terrain: Terrain, clearance: Clearance, start: State, runway: Runway, cell: float = 400.0,
+          margin: float = 15_000.0, gamma_d: float = GAMMA_D) -> np.ndarray:
+    """Polyline (m, 2) from start to runway avoiding blocked cells."""
+    x0, x1 = min(start.x, runway.x) - margin, max(start.x, runway.x) + margin
+    y0, y1 = min(start.y, runway.y) - margin, max(start.y, runway.y) + margin
+    xs, ys = np.arange(x0, x1 + cell, cell), np.arange(y0, y1 + cell, cell)
+    X, Y = np.meshgrid(xs, ys)
+    z = terrain.elevation(X, Y) + clearance.required(X, Y)
+    cone = runway.h + clearance.distance(X, Y) * np.tan(gamma_d)
+    blocked = z > np.minimum(cone, start.h)
+    for px, py in ((start.x, start.y), (runway.x, runway.y)):   # the end points themselves are free
+        blocked[int(np.argmin(np.abs(ys - py))), int(np.argmin(np.abs(xs - px)))] = False
+    ny, nx = X.shape
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    rows, cols, wts = [], [], []
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        ya, xa = slice(max(0, -dy), ny - max(0, dy)), slice(max(0, -dx), nx - max(0, dx))
+        yb, xb = slice(ya.start + dy, ya.stop + dy), slice(xa.start + dx, xa.stop + dx)
+        a, b = idx[ya, xa], idx[yb, xb]
+        ok = ~blocked.ravel()[a.ravel()] & ~blocked.ravel()[b.ravel()]
+        rows.append(a.ravel()[ok])
+        cols.append(b.ravel()[ok])
+        wts.append(np.full(ok.sum(), cell * np.hypot(dx, dy)))
+    n = nx * ny
+    G = coo_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+    s = idx[int(np.argmin(np.abs(ys - start.y))), int(np.argmin(np.abs(xs - start.x)))]
+    t = idx[int(np.argmin(np.abs(ys - runway.y))), int(np.argmin(np.abs(xs - runway.x)))]
+    dist, pred = dijkstra(G, directed=False, indices=s, return_predecessors=True)
+    if not np.isfinite(dist[t]):
+        raise NoRoute("no corridor through the terrain reaches the runway within the descent cone "
+                      f"(gamma {np.rad2deg(gamma_d):.1f} deg, clearance {clearance.h_cl:.0f} m)")
+    path = [t]
+    while path[-1] != s:
+        path.append(pred[path[-1]])
+    path = path[::-1]
+    pts = np.column_stack([X.ravel()[path], Y.ravel()[path]])
+    pts[0], pts[-1] = (start.x, start.y), (runway.x, runway.y)
+    return _simplify(pts, blocked, xs, ys)
+
+
+def _simplify(pts: np.ndarray, blocked, xs, ys) -> np.ndarray:
+    """Drop intermediate points while the straight segment stays in free cells."""
+    def free(a, b):
+        n = int(np.ceil(np.hypot(*(b - a)) / (xs[1] - xs[0]) * 2)) + 2
+        s = a + np.linspace(0, 1, n)[:, None] * (b - a)
+        ix = np.clip(np.round((s[:, 0] - xs[0]) / (xs[1] - xs[0])).astype(int), 0, len(xs) - 1)
+        iy = np.clip(np.round((s[:, 1] - ys[0]) / (ys[1] - ys[0])).astype(int), 0, len(ys) - 1)
+        return not blocked[iy, ix][1:-1].any()
+
+    out, i = [pts[0]], 0
+    while i < len(pts) - 1:
+        j = len(pts) - 1
+        while j > i + 1 and not free(pts[i], pts[j]):
+            j -= 1
+        out.append(pts[j])
+        i = j
+    return np.array(out)
+
+
+def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, turn_sign: float = 1.0,
+                  gamma_d: float = GAMMA_D, n: int = 2000):
+    """A path sampled at n points: times t, states (n, 4), controls (n, 3), final time."""
+    r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
+    seg = np.diff(r, axis=0)
+    L_route = np.hypot(seg[:, 0], seg[:, 1]).sum()
+    h_a = runway.h + L_route * np.tan(gamma_d)
+    excess = max(start.h - h_a, 0.0)
+    L_loop = excess / np.tan(gamma_d)
+    pts, heads = [], []
+    if L_loop > 0:
+        rho = L_loop / (2 * np.pi)
+        c = np.array([start.x, start.y]) + turn_sign * rho * np.array([-np.sin(start.psi), np.cos(start.psi)])
+        a = np.linspace(0, 2 * np.pi, 400)
+        ang0 = start.psi - turn_sign * np.pi / 2
+        loop = c + rho * np.column_stack([np.cos(ang0 + turn_sign * a), np.sin(ang0 + turn_sign * a)])
+        pts.append(loop)
+    pts.append(r)
+    P = np.vstack(pts)
+    d = np.r_[0.0, np.cumsum(np.hypot(*np.diff(P, axis=0).T))]
+    keep = np.r_[True, np.diff(d) > 1e-6]
+    P, d = P[keep], d[keep]
+    s = np.linspace(0, d[-1], n)
+    x, y = np.interp(s, d, P[:, 0]), np.interp(s, d, P[:, 1])
+    psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
+    psi += np.round((start.psi - psi[0]) / (2 * np.pi)) * 2 * np.pi
+    h = np.where(s <= L_loop, start.h - s * np.tan(gamma_d) if L_loop > 0 else start.h,
+                 h_a - (s - L_loop) * np.tan(gamma_d))
+    h = np.maximum(h, runway.h)
+    h[-1] = runway.h
+    gamma = np.arctan2(np.gradient(h), np.gradient(s))
+    t = s / (V * np.cos(gamma))
+    psidot = np.gradient(psi, t)
+    X = np.column_stack([x, y, h, psi])
+    U = np.column_stack([np.full(n, V), gamma, psidot])
+    return t, X, U, float(t[-1])

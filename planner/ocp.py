@@ -1,0 +1,229 @@
+"""The trajectory optimal control problem (paper eqs. 27-35, 47), transcribed by LGR collocation.
+
+States x = (x, y, h, psi) [m, m, m, rad]; controls u = (V, gamma, psidot) [m/s, rad, rad/s]:
+
+    x_dot = V cos(gamma) cos(psi),  y_dot = V cos(gamma) sin(psi),  h_dot = V sin(gamma),
+    psi_dot = psidot                                                   (eqs. 27-30)
+
+free final time, cost J = int_0^tf u^T R u dt (+ an optional terminal cost for the piecewise
+mode), initial state at the failure, final position and elevation at the runway threshold
+(optional final heading), and path constraints at every node: (V, gamma, psidot) inside the
+estimated impaired envelope at the node's altitude, and terrain clearance.
+
+An :class:`OCP` is one NLP for one mesh, built once (IPOPT via ``casadi.nlpsol``) and solved
+many times: start and runway enter through the variable bounds, the terminal target through
+parameters. Variables are scaled to O(1).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from planner.collocation import Mesh
+from planner.envelope_constraint import EnvelopeConstraint
+from planner.terrain import Clearance, Terrain
+
+DEG = np.pi / 180
+SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
+SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
+SCALE_T = 1e3
+IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
+         "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
+         "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}
+
+
+@dataclass(frozen=True)
+class State:
+    """Horizontal position x, y [m], altitude h [m], heading psi [rad] (0 = +x, > 0 toward +y)."""
+
+    x: float
+    y: float
+    h: float
+    psi: float
+
+    def array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.h, self.psi])
+
+
+@dataclass(frozen=True)
+class Runway:
+    """Threshold position and elevation [m]; optional landing heading [rad]."""
+
+    x: float
+    y: float
+    h: float
+    heading: float | None = None
+
+
+@dataclass(frozen=True)
+class Weights:
+    """R = diag(R_V, R_gamma, R_psidot) of the cost u^T R u, each control normalised by a
+    reference value: 100 m/s, 20 deg, 20 deg/s. (With a larger weight on gamma the optimum
+    trades descent angle for path length and takes hours to land.)"""
+
+    V: float = 1 / 100.0**2
+    gamma: float = 1 / (20 * DEG) ** 2
+    psidot: float = 1 / (20 * DEG) ** 2
+
+    def array(self) -> np.ndarray:
+        return np.array([self.V, self.gamma, self.psidot])
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """Everything the NLP depends on symbolically (terrain, envelope, clearance, weights)."""
+
+    terrain: Terrain
+    clearance: Clearance
+    envelope: EnvelopeConstraint
+    weights: Weights = field(default_factory=Weights)
+    h_max: float = 12_000.0
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A solved mesh: state times t (n+1,), states X (n+1, 4), controls U (n, 3) at the nodes."""
+
+    mesh: Mesh
+    t0: float
+    tf: float
+    X: np.ndarray
+    U: np.ndarray
+    cost: float
+    success: bool
+    status: str
+    iterations: int
+    solve_s: float
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.t0 + (self.mesh.tau_states + 1) * (self.tf - self.t0) / 2
+
+    @property
+    def t_nodes(self) -> np.ndarray:
+        return self.t[:-1]
+
+    def tau_of(self, t) -> np.ndarray:
+        return 2 * (np.asarray(t, float) - self.t0) / (self.tf - self.t0) - 1
+
+    def states_at(self, t) -> np.ndarray:
+        return self.mesh.interpolate_states(self.X, np.clip(self.tau_of(t), -1, 1))
+
+    def controls_at(self, t) -> np.ndarray:
+        return self.mesh.interpolate_controls(self.U, np.clip(self.tau_of(t), -1, 1))
+
+    def dense(self, per_interval: int = 10):
+        """Times, states, controls at ``per_interval`` points in every node interval."""
+        ts = self.t
+        pts = np.concatenate([np.linspace(a, b, per_interval, endpoint=False) for a, b in zip(ts[:-1], ts[1:])]
+                             + [ts[-1:]])
+        return pts, self.states_at(pts), self.controls_at(pts)
+
+
+def dynamics(X, U):
+    """Eqs. 27-30 (CasADi or numpy rows): columns x, y, h, psi; V, gamma, psidot."""
+    V, g, r = U[0], U[1], U[2]
+    cos = ca.cos if isinstance(V, (ca.SX, ca.MX)) else np.cos
+    sin = ca.sin if isinstance(V, (ca.SX, ca.MX)) else np.sin
+    return [V * cos(g) * cos(X[3]), V * cos(g) * sin(X[3]), V * sin(g), r]
+
+
+class OCP:
+    """One NLP: ``mesh`` nodes, built once; :meth:`solve` takes start, runway and guess."""
+
+    def __init__(self, problem: Problem, mesh: Mesh, terminal_cost: bool = False):
+        self.problem, self.mesh, self.terminal_cost = problem, mesh, terminal_cost
+        n = mesh.n_nodes
+        self.n = n
+        Xs = ca.SX.sym("X", 4, n + 1)
+        Us = ca.SX.sym("U", 3, n)
+        Ts = ca.SX.sym("tf")
+        p = ca.SX.sym("p", 7)          # terminal target x, y, h, psi; weights on position, heading; t0
+        X = ca.diag(ca.DM(SCALE_X)) @ Xs
+        U = ca.diag(ca.DM(SCALE_U)) @ Us
+        tf = Ts * SCALE_T
+        dt = (tf - p[6]) / 2
+        D = ca.DM(mesh.D)
+        f = ca.vertcat(*[ca.horzcat(*dynamics([X[i, k] for i in range(4)], [U[j, k] for j in range(3)]))
+                         for k in range(n)])                                   # n x 4
+        defect = (D @ X.T - dt * f) @ ca.DM(np.diag(1 / SCALE_X))              # n x 4
+        g = [ca.vec(defect.T)]
+        lbg, ubg = [np.zeros(4 * n)], [np.zeros(4 * n)]
+        env, ter = problem.envelope, problem.terrain
+        path = []
+        for k in range(n):
+            path.append(env.expr(X[2, k], U[0, k], U[1, k], U[2, k]))
+        for k in range(1, n):          # the fixed end points are checked by the scenario, not here
+            path.extend(c / 100.0 for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
+        g.append(ca.vertcat(*path))
+        n_path = len(path)
+        lbg.append(np.zeros(n_path))
+        ubg.append(np.full(n_path, np.inf))
+        self.n_path = n_path
+        # optional final heading: sin(psi_f - psi_rw) = 0, cos >= 0 (bounds switched per solve)
+        self._heading_idx = sum(len(a) for a in lbg)
+        g.append(ca.vertcat(ca.sin(X[3, n] - p[3]), ca.cos(X[3, n] - p[3])))
+        lbg.append(np.array([-np.inf, -np.inf]))
+        ubg.append(np.array([np.inf, np.inf]))
+        w = ca.DM(mesh.weights)
+        R = problem.weights.array()
+        L = sum(R[j] * U[j, :] ** 2 for j in range(3))
+        J = dt * ca.dot(w, L.T)
+        if terminal_cost:
+            dist2 = ((X[0, n] - p[0]) ** 2 + (X[1, n] - p[1]) ** 2) / 1e6
+            J = J + p[4] * dist2 + p[5] * (1 - ca.cos(X[3, n] - p[3]))
+        self._J = J
+        self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
+                                                 "g": ca.vertcat(*g), "p": p}, IPOPT)
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+
+    def bounds(self, start: State | np.ndarray, runway: Runway | None, t0: float = 0.0, tf_range=(1.0, 1e5),
+               final_h: float | None = None, final_free: bool = False):
+        """Variable bounds: start fixed; final position/elevation at the runway unless free."""
+        n = self.n
+        prob = self.problem
+        env = prob.envelope
+        xlo = np.tile(np.array([-1e7, -1e7, -500.0, -1e4])[:, None], (1, n + 1))
+        xhi = np.tile(np.array([1e7, 1e7, prob.h_max, 1e4])[:, None], (1, n + 1))
+        s = start.array() if isinstance(start, State) else np.asarray(start, float)
+        xlo[:, 0] = xhi[:, 0] = s
+        if runway is not None and not final_free:
+            xlo[0:3, n] = xhi[0:3, n] = (runway.x, runway.y, runway.h)
+        if final_h is not None:
+            xlo[2, n] = xhi[2, n] = final_h
+        ulo = np.tile(np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]])[:, None], (1, n))
+        uhi = np.tile(np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]])[:, None], (1, n))
+        lbx = np.concatenate([(xlo / SCALE_X[:, None]).ravel(order="F"), (ulo / SCALE_U[:, None]).ravel(order="F"),
+                              [max(tf_range[0], t0 + 1.0) / SCALE_T]])
+        ubx = np.concatenate([(xhi / SCALE_X[:, None]).ravel(order="F"), (uhi / SCALE_U[:, None]).ravel(order="F"),
+                              [tf_range[1] / SCALE_T]])
+        return lbx, ubx
+
+    def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], params=None,
+              heading: float | None = None, t0: float = 0.0) -> Solution:
+        X0, U0, tf0 = guess
+        x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
+                             [tf0 / SCALE_T]])
+        x0 = np.clip(x0, lbx, ubx)
+        p = np.zeros(7) if params is None else np.asarray(params, float).copy()
+        p[6] = t0
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        if heading is not None:
+            p[3] = heading
+            i = self._heading_idx
+            lbg[i], ubg[i], lbg[i + 1] = 0.0, 0.0, 0.0
+        t = time.perf_counter()
+        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
+        solve_s = time.perf_counter() - t
+        st = self.solver.stats()
+        w = np.array(r["x"]).ravel()
+        n = self.n
+        X = (w[: 4 * (n + 1)].reshape(n + 1, 4) * SCALE_X)
+        U = (w[4 * (n + 1): 4 * (n + 1) + 3 * n].reshape(n, 3) * SCALE_U)
+        tf = float(w[-1] * SCALE_T)
+        return Solution(self.mesh, t0, tf, X, U, float(r["f"]), bool(st["success"]), str(st["return_status"]),
+                        int(st.get("iter_count", -1)), solve_s)

@@ -1,0 +1,108 @@
+"""One-piece planning with mesh continuation (paper §III; eqs. 36-47).
+
+The whole descent is one NLP, solved first on a coarse mesh and then on finer ones
+(default 20 -> 100 -> 200 -> 300 -> 400 nodes of degree-4 LGR intervals), each solution
+interpolated as the next initial guess. A final dense check (10 points per node interval)
+finds where the path cuts terrain between nodes; those intervals are split and the problem
+solved again (low node counts cut kilometres into 2 km-wide hills). NLPs are built once per
+mesh and reused.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.collocation import Mesh
+from planner.guess import initial_guess
+from planner.ocp import OCP, Problem, Runway, Solution, State
+
+
+class NoSafeTrajectory(RuntimeError):
+    """The planner found no trajectory satisfying the envelope and terrain constraints."""
+
+
+@dataclass(frozen=True)
+class Step:
+    nodes: int
+    solve_s: float
+    build_s: float
+    iterations: int
+    status: str
+    cost: float
+
+
+def clearance_margin(problem: Problem, X: np.ndarray) -> np.ndarray:
+    """Height above terrain minus the required clearance [m] at states X (m, 4)."""
+    ter, cl = problem.terrain, problem.clearance
+    return X[:, 2] - ter.elevation(X[:, 0], X[:, 1]) - cl.required(X[:, 0], X[:, 1])
+
+
+class OnePiece:
+    """Mesh-continuation solver for one problem; OCPs cached per mesh."""
+
+    def __init__(self, problem: Problem, degree: int = 4):
+        self.problem, self.degree = problem, degree
+        self._ocps: dict = {}
+
+    def ocp(self, mesh: Mesh) -> tuple[OCP, float]:
+        if mesh not in self._ocps:
+            t = time.perf_counter()
+            self._ocps[mesh] = (OCP(self.problem, mesh), time.perf_counter() - t)
+            return self._ocps[mesh]
+        return self._ocps[mesh][0], 0.0
+
+    def mesh(self, nodes: int) -> Mesh:
+        return Mesh.uniform(max(1, nodes // self.degree), self.degree)
+
+    def first_guess(self, start: State, runway: Runway, V0: float):
+        turn = np.sign(self.problem.envelope.center(start.h, -0.05)[1]) or 1.0
+        return initial_guess(self.problem.terrain, self.problem.clearance, start, runway, V0, turn_sign=turn)
+
+    def _guess_on(self, mesh: Mesh, src) -> tuple[np.ndarray, np.ndarray, float]:
+        if isinstance(src, Solution):
+            tf = src.tf
+            ts = (mesh.tau_states + 1) * tf / 2
+            return src.states_at(ts), src.controls_at(ts[:-1]), tf
+        t, X, U, tf = src
+        ts = (mesh.tau_states + 1) * tf / 2
+        Xg = np.column_stack([np.interp(ts, t, X[:, i]) for i in range(4)])
+        Ug = np.column_stack([np.interp(ts[:-1], t, U[:, i]) for i in range(3)])
+        return Xg, Ug, tf
+
+    def solve_mesh(self, mesh: Mesh, start: State, runway: Runway, src) -> tuple[Solution, Step]:
+        ocp, build_s = self.ocp(mesh)
+        lbx, ubx = ocp.bounds(start, runway)
+        sol = ocp.solve(lbx, ubx, self._guess_on(mesh, src), heading=runway.heading)
+        return sol, Step(mesh.n_nodes, sol.solve_s, build_s, sol.iterations, sol.status, sol.cost)
+
+    def solve(self, start: State, runway: Runway, V0: float = 60.0, schedule=(20, 100, 200, 300, 400),
+              refine_rounds: int = 3, guess=None) -> tuple[Solution, list[Step]]:
+        src = guess if guess is not None else self.first_guess(start, runway, V0)
+        steps: list[Step] = []
+        sol = None
+        for nodes in schedule:
+            sol, st = self.solve_mesh(self.mesh(nodes), start, runway, src if sol is None else sol)
+            steps.append(st)
+        for _ in range(refine_rounds):
+            bad = self.cutting_intervals(sol)
+            if not bad.size:
+                break
+            breaks = list(sol.mesh.breaks)
+            new = sorted(set(breaks) | {0.5 * (breaks[i] + breaks[i + 1]) for i in bad})
+            mesh = Mesh(tuple(new), (self.degree,) * (len(new) - 1))
+            sol, st = self.solve_mesh(mesh, start, runway, sol)
+            steps.append(st)
+        if not sol.success or self.cutting_intervals(sol).size:
+            raise NoSafeTrajectory(f"no safe trajectory: IPOPT ended with '{sol.status}' on {sol.mesh.n_nodes} nodes"
+                                   + (" and the path still cuts the terrain" if self.cutting_intervals(sol).size else ""))
+        return sol, steps
+
+    def cutting_intervals(self, sol: Solution, per_interval: int = 10, tol: float = 1.0) -> np.ndarray:
+        """Mesh intervals where the dense path violates the clearance by more than tol [m]."""
+        t, X, _ = sol.dense(per_interval)
+        bad = clearance_margin(self.problem, X) < -tol
+        if not bad.any():
+            return np.array([], int)
+        return np.unique(sol.mesh.interval_of(sol.tau_of(t[bad])))

@@ -1,0 +1,196 @@
+"""Terrain for the planner: a protocol with two implementations (paper eq. 48; DEM grids).
+
+Every terrain gives its elevation numerically (numpy, for checks and figures) and its
+clearance constraints symbolically (CasADi, for the NLP), each written ``c(x, y, h) >= 0``.
+
+* :class:`GaussianTerrain` -- the Max-Set-of-Gaussians landscape of the paper's eq. 48,
+  z(x, y) = max_i A_i exp(-((x - x_i)/sx_i)^2 - ((y - y_i)/sy_i)^2). The clearance is imposed
+  against each Gaussian separately: h >= g_i + h_cl for every i is exactly h >= max_i g_i + h_cl,
+  and stays smooth.
+* :class:`GridTerrain` -- gridded elevation (a DEM with its geo-reference, from ``.npz`` or
+  GeoTIFF) through a CasADi B-spline interpolant.
+
+Clearance (default 2000 ft = 609.6 m) tapers inside the approach zone, a disc of radius
+R_a (default 10 km) around the runway: the required height above terrain is
+h_cl * min(1, d / R_a) (a smooth minimum), d the horizontal distance to the threshold, so
+that the aircraft can descend to the runway along a path no steeper than h_cl / R_a.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+CLEARANCE_M = 609.6
+APPROACH_RADIUS_M = 10_000.0
+R_EARTH = 6_371_000.0
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """Required height above terrain: h_cl outside the approach zone around (x_rw, y_rw),
+    tapering linearly to 0 at the threshold."""
+
+    h_cl: float = CLEARANCE_M
+    runway_xy: tuple[float, float] = (0.0, 0.0)
+    approach_radius: float = APPROACH_RADIUS_M
+
+    def distance(self, x, y):
+        return np.hypot(np.asarray(x) - self.runway_xy[0], np.asarray(y) - self.runway_xy[1])
+
+    def required(self, x, y):
+        """numpy: h_cl * min(1, d / R_a)."""
+        return self.h_cl * np.minimum(1.0, self.distance(x, y) / self.approach_radius)
+
+    def required_expr(self, x, y):
+        """CasADi, smooth: the same with min(a, b) ~ (a + b - sqrt((a - b)^2 + eps^2)) / 2."""
+        d = ca.sqrt((x - self.runway_xy[0]) ** 2 + (y - self.runway_xy[1]) ** 2 + 1.0)
+        a, b, eps = 1.0, d / self.approach_radius, 0.02
+        return self.h_cl * (a + b - ca.sqrt((a - b) ** 2 + eps**2)) / 2
+
+    def outside_zone(self, x, y) -> np.ndarray:
+        return self.distance(x, y) >= self.approach_radius
+
+
+class Terrain(Protocol):
+    def elevation(self, x, y) -> np.ndarray:
+        """Terrain elevation [m] at horizontal positions [m] (numpy, vectorised)."""
+
+    def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
+        """Symbolic constraints, each >= 0, for height h above terrain at (x, y)."""
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) [m] of the data."""
+
+
+@dataclass(frozen=True)
+class Peak:
+    """One Gaussian: centre (x, y) [m], height A [m], widths sx, sy [m]."""
+
+    x: float
+    y: float
+    height: float
+    sx: float
+    sy: float
+
+
+@dataclass(frozen=True)
+class GaussianTerrain:
+    """Max-Set-of-Gaussians landscape (paper eq. 48) over a flat base at ``base`` [m]."""
+
+    peaks: tuple[Peak, ...]
+    base: float = 0.0
+    bounds: tuple[float, float, float, float] = (-50_000.0, 50_000.0, -50_000.0, 50_000.0)
+
+    def _g(self, p: Peak, x, y, exp=np.exp):
+        return p.height * exp(-((x - p.x) / p.sx) ** 2 - ((y - p.y) / p.sy) ** 2)
+
+    def elevation(self, x, y):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        z = np.full(np.broadcast(x, y).shape, self.base)
+        for p in self.peaks:
+            z = np.maximum(z, self._g(p, x, y))
+        return z
+
+    def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
+        req = clearance.required_expr(x, y)
+        return [h - self.base - req] + [h - self._g(p, x, y, ca.exp) - req for p in self.peaks]
+
+    @property
+    def extent(self):
+        return self.bounds
+
+
+@dataclass(frozen=True, eq=False)
+class GridTerrain:
+    """A DEM: elevation[iy, ix] on axes x (east) and y (north) [m], local to an origin."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    name: str = "dem"
+
+    def __post_init__(self):
+        if self.z.shape != (len(self.y), len(self.x)):
+            raise ValueError(f"DEM shape {self.z.shape} does not match axes ({len(self.y)}, {len(self.x)})")
+        if not (np.all(np.diff(self.x) > 0) and np.all(np.diff(self.y) > 0)):
+            raise ValueError("DEM axes must be strictly increasing")
+        if not np.all(np.isfinite(self.z)):
+            raise ValueError("DEM holds NaN or infinite elevations; fill the voids first")
+        object.__setattr__(self, "_spline", ca.interpolant(self.name, "bspline", [self.x, self.y],
+                                                          self.z.T.ravel(order="F")))
+        from scipy.interpolate import RectBivariateSpline
+        object.__setattr__(self, "_np", RectBivariateSpline(self.y, self.x, self.z, kx=3, ky=3))
+
+    @classmethod
+    def from_lonlat(cls, lon: np.ndarray, lat: np.ndarray, z: np.ndarray, name: str = "dem",
+                    sea_level_floor: bool = True) -> "GridTerrain":
+        """Geographic grid (degrees; rows along lat) to local metres about its centre
+        (equirectangular), water (< 0) floored at sea level where asked."""
+        lon, lat, z = np.asarray(lon, float), np.asarray(lat, float), np.asarray(z, float)
+        if lat[0] > lat[-1]:
+            lat, z = lat[::-1], z[::-1]
+        lat0, lon0 = lat.mean(), lon.mean()
+        x = np.deg2rad(lon - lon0) * R_EARTH * np.cos(np.deg2rad(lat0))
+        y = np.deg2rad(lat - lat0) * R_EARTH
+        if sea_level_floor:
+            z = np.maximum(z, 0.0)
+        return cls(x, y, z, name)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GridTerrain":
+        """``.npz`` (matplotlib's sample DEM conventions: ``topo``/``longitude``/``latitude`` or
+        ``elevation`` with ``xmin, xmax, ymin, ymax``; or ``x``, ``y``, ``z`` in metres) or
+        GeoTIFF (needs ``rasterio``). ``sample:NAME`` loads matplotlib's sample data."""
+        path = str(path)
+        if path.startswith("sample:"):
+            import matplotlib.cbook as cbook
+            data = cbook.get_sample_data(path.split(":", 1)[1])
+            return cls._from_npz(data, path)
+        if path.lower().endswith((".tif", ".tiff")):
+            try:
+                import rasterio
+            except ImportError:
+                raise ValueError(f"{path}: reading GeoTIFF needs rasterio (pip install rasterio), "
+                                 "or convert the DEM to .npz with x, y, z arrays") from None
+            with rasterio.open(path) as src:
+                z = src.read(1).astype(float)
+                t = src.transform
+                lon = t.c + t.a * (np.arange(src.width) + 0.5)
+                lat = t.f + t.e * (np.arange(src.height) + 0.5)
+            return cls.from_lonlat(lon, lat, z, Path(path).stem)
+        with np.load(path) as data:
+            return cls._from_npz(data, path)
+
+    @classmethod
+    def _from_npz(cls, d, name):
+        keys = set(d.files)
+        if {"x", "y", "z"} <= keys:
+            return cls(np.asarray(d["x"], float), np.asarray(d["y"], float), np.asarray(d["z"], float), "dem")
+        if {"topo", "longitude", "latitude"} <= keys:
+            return cls.from_lonlat(d["longitude"], d["latitude"], d["topo"], "dem")
+        if {"elevation", "xmin", "xmax", "ymin", "ymax"} <= keys:
+            z = np.asarray(d["elevation"], float)
+            lon = np.linspace(float(d["xmin"]), float(d["xmax"]), z.shape[1])
+            lat = np.linspace(float(d["ymin"]), float(d["ymax"]), z.shape[0])
+            return cls.from_lonlat(lon, lat, z, "dem")
+        raise ValueError(f"{name}: unknown DEM layout {sorted(keys)}; give x, y, z arrays in metres")
+
+    def elevation(self, x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        xc = np.clip(x, self.x[0], self.x[-1])
+        yc = np.clip(y, self.y[0], self.y[-1])
+        return self._np.ev(yc.ravel(), xc.ravel()).reshape(x.shape)
+
+    def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
+        xc = ca.fmin(ca.fmax(x, float(self.x[0])), float(self.x[-1]))
+        yc = ca.fmin(ca.fmax(y, float(self.y[0])), float(self.y[-1]))
+        return [h - self._spline(ca.vertcat(xc, yc)) - clearance.required_expr(x, y)]
+
+    @property
+    def extent(self):
+        return (float(self.x[0]), float(self.x[-1]), float(self.y[0]), float(self.y[-1]))
