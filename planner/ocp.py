@@ -157,8 +157,12 @@ class OCP:
         path = []
         for k in range(n):
             path.append(env.expr(X[2, k], U[0, k], U[1, k], U[2, k]))
-        for k in range(1, n):          # the fixed end points are checked by the scenario, not here
+        # the fixed start (and, in one piece, the runway) is checked by the scenario; a free end is constrained
+        for k in range(1, n + 1 if terminal_cost else n):
+            if k == n:
+                first_end = len(path)
             path.extend(c / 100.0 for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
+        self._end_rows = (4 * n + first_end, 4 * n + len(path)) if terminal_cost else None
         g.append(ca.vertcat(*path))
         n_path = len(path)
         lbg.append(np.zeros(n_path))
@@ -204,7 +208,9 @@ class OCP:
         return lbx, ubx
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], params=None,
-              heading: float | None = None, t0: float = 0.0) -> Solution:
+              heading: float | None = None, t0: float = 0.0, end_fixed: bool = False) -> Solution:
+        """Solve from a guess (states (n+1, 4), controls (n, 3), tf); ``end_fixed`` drops the
+        terrain rows of a final state fixed at the runway (checked by the scenario)."""
         X0, U0, tf0 = guess
         x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
                              [tf0 / SCALE_T]])
@@ -212,6 +218,8 @@ class OCP:
         p = np.zeros(7) if params is None else np.asarray(params, float).copy()
         p[6] = t0
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        if end_fixed and self._end_rows:
+            lbg[self._end_rows[0]:self._end_rows[1]] = -np.inf
         if heading is not None:
             p[3] = heading
             i = self._heading_idx

@@ -1,0 +1,133 @@
+"""Piecewise real-time planning (paper §III.B), guided so that it always reaches the runway.
+
+The paper plans greedily, segment by segment (each a fixed altitude loss, few nodes, a
+terminal cost toward the runway), which can wander and ends up 25 % costlier than the
+one-piece optimum. Here a coarse whole-path *guide* is solved first (the one-piece problem
+on a 20-node mesh: a fraction of a second); each segment then starts where the last ended
+(warm-started from the guide) and ends at the guide's altitude one step lower, with a
+terminal cost on the distance to the guide's position and heading there. The guide is a
+cost-to-go: following it keeps the sum of segment costs close to the one-piece optimum, and
+the last segment ends exactly at the runway threshold. Segments are capped in duration so
+that level stretches of the guide are split too.
+
+``stream()`` yields segment k + 1 while the consumer flies segment k, and records each
+segment's planning time against its traverse time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from planner.collocation import Mesh
+from planner.ocp import OCP, Problem, Runway, Solution, State
+from planner.onepiece import NoSafeTrajectory, OnePiece
+
+W_POSITION = 50.0      # terminal weight on squared distance to the guide [1/km^2]
+W_HEADING = 20.0       # terminal weight on 1 - cos(heading error)
+
+
+@dataclass(frozen=True)
+class Segment:
+    index: int
+    solution: Solution
+    plan_s: float
+    traverse_s: float
+    final: bool
+    running_cost: float
+
+    @property
+    def realtime(self) -> bool:
+        """Planned faster than the previous segment takes to fly (the real-time condition)."""
+        return self.plan_s < self.traverse_s
+
+
+def running_cost(problem: Problem, sol: Solution) -> float:
+    """int u^T R u dt of a solution (without terminal costs)."""
+    R = problem.weights.array()
+    L = (sol.U**2 * R).sum(axis=1)
+    return float((sol.tf - sol.t0) / 2 * sol.mesh.weights @ L)
+
+
+class Piecewise:
+    """Segment-by-segment planner; the segment NLP is built once and reused."""
+
+    def __init__(self, problem: Problem, drop_m: float = 200.0, nodes: int = 5, max_segment_s: float = 150.0,
+                 guide_nodes: int = 20, degree: int = 4):
+        self.problem, self.drop, self.max_s = problem, drop_m, max_segment_s
+        self.mesh = Mesh.uniform(1, nodes)
+        t = time.perf_counter()
+        self.seg_ocp = OCP(problem, self.mesh, terminal_cost=True)
+        self.build_s = time.perf_counter() - t
+        self.onepiece = OnePiece(problem, degree)
+        self.guide_nodes = guide_nodes
+
+    def guide(self, start: State, runway: Runway, V0: float) -> Solution:
+        op = self.onepiece
+        sol, _ = op.solve_mesh(op.mesh(self.guide_nodes), start, runway, op.first_guess(start, runway, V0))
+        if not sol.success:
+            sol2, _ = op.solve_mesh(op.mesh(2 * self.guide_nodes), start, runway, sol)
+            if not sol2.success:
+                raise NoSafeTrajectory(f"no safe trajectory: the whole-path guide failed ({sol2.status})")
+            sol = sol2
+        return sol
+
+    def _target_time(self, guide: Solution, t_now: float, h_now: float) -> float:
+        """Guide time where its altitude is one drop below h_now (capped in duration)."""
+        ts = np.linspace(t_now, guide.tf, 400)
+        hs = guide.states_at(ts)[:, 2]
+        below = np.flatnonzero(hs <= h_now - self.drop)
+        t_end = ts[below[0]] if below.size else guide.tf
+        return min(t_end, t_now + self.max_s, guide.tf)
+
+    def stream(self, start: State, runway: Runway, V0: float = 60.0, guide: Solution | None = None
+               ) -> Iterator[Segment]:
+        t_start = time.perf_counter()
+        guide = guide or self.guide(start, runway, V0)
+        state, t_now, k = start.array(), 0.0, 0
+        first_plan = time.perf_counter() - t_start      # the guide counts toward the first segment
+        while True:
+            t0 = time.perf_counter()
+            t_end = self._target_time(guide, t_now, state[2])
+            final = t_end >= guide.tf - 1e-6 or guide.tf - t_end < 0.25 * (t_end - t_now)
+            if final:
+                t_end = guide.tf
+            ts = t_now + (self.mesh.tau_states + 1) * (t_end - t_now) / 2
+            Xg, Ug = guide.states_at(ts), guide.controls_at(ts[:-1])
+            Xg[0] = state
+            target = guide.states_at([t_end])[0]
+            ocp = self.seg_ocp
+            dur = t_end - t_now
+            lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
+                                  tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
+                                  final_h=None if final else target[2], final_free=not final)
+            params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
+            sol = ocp.solve(lbx, ubx, (Xg, Ug, t_end), params=params, t0=t_now,
+                            heading=runway.heading if final else None, end_fixed=final)
+            if not sol.success:
+                raise NoSafeTrajectory(f"no safe trajectory: segment {k} failed ({sol.status})")
+            plan_s = time.perf_counter() - t0 + (first_plan if k == 0 else 0.0)
+            seg = Segment(k, sol, plan_s, sol.tf - sol.t0, final, running_cost(self.problem, sol))
+            yield seg
+            if final:
+                return
+            state, t_now, k = sol.X[-1].copy(), sol.tf, k + 1
+
+    def plan(self, start: State, runway: Runway, V0: float = 60.0) -> list[Segment]:
+        return list(self.stream(start, runway, V0))
+
+
+def concatenate(segments: list[Segment]):
+    """Node times, states and controls of a piecewise plan (segment joints not repeated)."""
+    t, X, U = [], [], []
+    for s in segments:
+        t.append(s.solution.t_nodes)
+        X.append(s.solution.X[:-1])
+        U.append(s.solution.U)
+    last = segments[-1].solution
+    t.append(last.t[-1:])
+    X.append(last.X[-1:])
+    U.append(last.U[-1:])
+    return np.concatenate(t), np.vstack(X), np.vstack(U)
