@@ -494,7 +494,7 @@ class Trimmer:
         viol = np.zeros((n, len(VIOLATION_NAMES)), bool)
         for j, name in enumerate(VIOLATION_NAMES):
             lo, hi = LIMITS[name]
-            viol[:, j] = conv & ((vals[name] < lo - 1e-12) | (vals[name] > hi + 1e-12))
+            viol[:, j] = conv & ((vals[name] < lo - 1e-9) | (vals[name] > hi + 1e-9))   # 1e-9: round-off
         status = np.where(~conv, NOT_CONVERGED, np.where(viol.any(axis=1), LIMITS_VIOLATED, CONVERGED))
         eig = np.full((n, 8), np.nan + 0j)
         stable, marginal, ctrb = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)

@@ -56,7 +56,8 @@ class EnvelopeConstraint:
         ok = env.exists
         object.__setattr__(self, "V_bounds", (float(env.V[ok].min()), float(env.V[ok].max())))
         object.__setattr__(self, "psidot_bounds", (float(env.psidot[ok].min()), float(env.psidot[ok].max())))
-        object.__setattr__(self, "gamma_bounds", (float(env.gamma[0]), float(env.gamma[-1])))
+        # strictly inside the limits of SPEC §10 (-5 <= gamma <= 5 deg), which the trim checks exactly
+        object.__setattr__(self, "gamma_bounds", (float(env.gamma[0]) + 1e-6, float(env.gamma[-1]) - 1e-6))
 
     def expr(self, h, V, gamma, psidot):
         """r(theta, h, gamma) - |u| (>= 0 inside), CasADi, normalised units."""

@@ -31,6 +31,7 @@ DEG = np.pi / 180
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
 SCALE_T = 1e3
+CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
          "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
          "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}
@@ -117,11 +118,16 @@ class Solution:
         return self.mesh.interpolate_controls(self.U, np.clip(self.tau_of(t), -1, 1))
 
     def dense(self, per_interval: int = 10):
-        """Times, states, controls at ``per_interval`` points in every node interval."""
+        """Times, states, controls at ``per_interval`` points in every node interval. States
+        follow the collocation polynomials; controls, the manoeuvre sequence actually flown,
+        blend linearly from node to node (a polynomial through the nodes would overshoot
+        limits that the nodes sit on)."""
         ts = self.t
         pts = np.concatenate([np.linspace(a, b, per_interval, endpoint=False) for a, b in zip(ts[:-1], ts[1:])]
                              + [ts[-1:]])
-        return pts, self.states_at(pts), self.controls_at(pts)
+        Uext = np.vstack([self.U, self.U[-1:]])       # LGR has no control at tau = +1: hold the last
+        U = np.column_stack([np.interp(pts, ts, Uext[:, j]) for j in range(3)])
+        return pts, self.states_at(pts), U
 
 
 def dynamics(X, U):
@@ -161,7 +167,8 @@ class OCP:
         for k in range(1, n + 1 if terminal_cost else n):
             if k == n:
                 first_end = len(path)
-            path.extend(c / 100.0 for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
+            path.extend((c - CLEARANCE_BUFFER_M) / 100.0
+                        for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
         self._end_rows = (4 * n + first_end, 4 * n + len(path)) if terminal_cost else None
         g.append(ca.vertcat(*path))
         n_path = len(path)

@@ -63,6 +63,13 @@ class Piecewise:
         self.build_s = time.perf_counter() - t
         self.onepiece = OnePiece(problem, degree)
         self.guide_nodes = guide_nodes
+        self._fine_ocp: OCP | None = None
+
+    def _fine(self) -> OCP:
+        """The segment NLP on three intervals of the same degree (built on first need)."""
+        if self._fine_ocp is None:
+            self._fine_ocp = OCP(self.problem, Mesh.uniform(3, self.mesh.degrees[0]), terminal_cost=True)
+        return self._fine_ocp
 
     def guide(self, start: State, runway: Runway, V0: float) -> Solution:
         op = self.onepiece
@@ -106,6 +113,15 @@ class Piecewise:
             params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
             sol = ocp.solve(lbx, ubx, (Xg, Ug, t_end), params=params, t0=t_now,
                             heading=runway.heading if final else None, end_fixed=final)
+            if sol.success and self.onepiece.cutting_intervals(sol).size:
+                # the path cuts terrain between the few nodes: the same segment on a finer mesh
+                fine = self._fine()
+                ts = t_now + (fine.mesh.tau_states + 1) * (t_end - t_now) / 2
+                lbx, ubx = fine.bounds(state, runway if final else None, t0=t_now,
+                                       tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
+                                       final_h=None if final else target[2], final_free=not final)
+                sol = fine.solve(lbx, ubx, (sol.states_at(ts), sol.controls_at(ts[:-1]), sol.tf), params=params,
+                                 t0=t_now, heading=runway.heading if final else None, end_fixed=final)
             if not sol.success:
                 raise NoSafeTrajectory(f"no safe trajectory: segment {k} failed ({sol.status})")
             plan_s = time.perf_counter() - t0 + (first_plan if k == 0 else 0.0)

@@ -1,0 +1,83 @@
+"""``python -m planner --scenario S --mode one-piece|piecewise --out DIR``
+
+Writes DIR/summary.json, DIR/trajectory.csv and the figures. Exit 0 for a feasible plan,
+2 for "no safe trajectory" (the reason in the summary and on stderr), 1 for an error.
+The directory is written under a temporary name and renamed when complete.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+
+def write_outputs(res, sc, out: Path) -> None:
+    import pandas as pd
+
+    from planner import figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(res.summary, indent=1, default=float))
+    if res.histories is None:
+        return
+    pd.DataFrame(res.histories.table()).to_csv(out / "trajectory.csv", index=False)
+    h = res.histories
+    P = {res.summary["mode"]: __import__("numpy").column_stack([h.x, h.y, h.h])}
+    figures.trajectory_3d(sc.terrain, P, sc.runway, out)
+    figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, out)
+    figures.time_histories(h, out)
+    figures.trim_points(res.envelope, h, out)
+    if res.segments:
+        figures.segment_times(res.segments, out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m planner", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", required=True)
+    ap.add_argument("--mode", choices=("one-piece", "piecewise"), default=None,
+                    help="default: the scenario's [planner] mode")
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--estimator", default=None, help="estimator directory (default: the shipped one)")
+    ap.add_argument("--no-trim-check", action="store_true", help="skip the dense trim check")
+    args = ap.parse_args(argv)
+    from envelope.estimator import Estimator, EstimatorError
+    from envelope.trim import Trimmer
+    from models.gtm.aerodb import AeroDatabaseError
+    from models.gtm.tables import AeroTables
+    from planner.plan import run
+    from planner.scenario import Scenario, ScenarioError
+
+    try:
+        sc = Scenario.load(args.scenario)
+        est = Estimator.load(args.estimator)
+        trimmer = Trimmer(AeroTables.load(), sc.failure_label, jit=False)
+        res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
+    except (ScenarioError, EstimatorError, AeroDatabaseError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{args.out.name}.", dir=args.out.parent))
+    try:
+        write_outputs(res, sc, tmp)
+        if args.out.exists():
+            shutil.rmtree(args.out)
+        os.replace(tmp, args.out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    s = res.summary
+    if not s["feasible"]:
+        print(f"no safe trajectory: {s.get('reason')}", file=sys.stderr)
+        return 2
+    print(f"{s['mode']}: planned in {s['planning_time_s']:.2f} s, {s['segments']} segment(s), {s['nodes']} nodes, "
+          f"traverse {s['traverse_time_s']:.0f} s, cost {s['cost']:.2f}, min clearance {s['min_clearance_m']:.0f} m, "
+          f"envelope violations {s['envelope_violations']}, re-trim failures {s['retrim_failures']} "
+          f"({s['retrim_ms_per_manoeuvre']:.2f} ms each) -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,95 @@
+"""Plan a scenario end to end: envelope estimate, trajectory (one piece or piecewise),
+re-trim of every manoeuvre, dense verification; results as a summary and histories."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from envelope.estimator import Estimator
+from envelope.trim import Trimmer
+from planner.envelope_constraint import EnvelopeConstraint
+from planner.ocp import Problem
+from planner.onepiece import NoSafeTrajectory, OnePiece
+from planner.piecewise import Piecewise, concatenate
+from planner.retrim import Histories, retrim
+from planner.scenario import Scenario
+from planner.verify import verify
+
+PAPER_TABLE2 = {"one_piece_planning_s": 844.0, "segment_planning_s": 1.2, "retrim_s_per_manoeuvre": 0.35,
+                "envelope_estimate_s": 2.2, "piecewise_cost_ratio": 1.25}
+
+
+@dataclass
+class PlanResult:
+    summary: dict
+    histories: Histories | None = None
+    solutions: list = field(default_factory=list)
+    segments: list = field(default_factory=list)
+    envelope: object = None
+    problem: Problem | None = None
+
+
+def problem_for(sc: Scenario, estimator: Estimator) -> tuple[Problem, object, float]:
+    t = time.perf_counter()
+    env = estimator.envelope(sc.failure_degree_deg)
+    ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None)
+    return Problem(sc.terrain, sc.clearance, ec), env, time.perf_counter() - t
+
+
+def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_check: bool = True) -> PlanResult:
+    """Plan ``sc``; raises nothing for an infeasible request: ``summary['feasible']`` says."""
+    stage: dict[str, float] = {}
+    t_all = time.perf_counter()
+    problem, env, stage["envelope"] = problem_for(sc, estimator)
+    summary = {"scenario": sc.name, "mode": mode, "failure": sc.failure_label, "feasible": False}
+    t = time.perf_counter()
+    segments, sols = [], []
+    try:
+        if mode == "one-piece":
+            op = OnePiece(problem, sc.options.degree)
+            sol, steps = op.solve(sc.start, sc.runway, sc.V0, sc.options.continuation)
+            sols = [sol]
+            tn, X, U = sol.t, sol.X, np.vstack([sol.U, sol.U[-1:]])     # hold the last manoeuvre
+            summary.update(nodes=int(sol.mesh.n_nodes), segments=1, cost=float(sol.cost),
+                           continuation=[{"nodes": s.nodes, "solve_s": s.solve_s, "build_s": s.build_s,
+                                          "iterations": s.iterations, "status": s.status} for s in steps])
+        else:
+            pw = Piecewise(problem, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
+            for seg in pw.stream(sc.start, sc.runway, sc.V0):
+                segments.append(seg)
+            sols = [s.solution for s in segments]
+            tn, X, U = concatenate(segments)
+            ps = [s.plan_s for s in segments]
+            summary.update(nodes=int(sum(s.solution.mesh.n_nodes for s in segments)), segments=len(segments),
+                           cost=float(sum(s.running_cost for s in segments)), segment_planning_s=ps,
+                           segment_traverse_s=[s.traverse_s for s in segments],
+                           segment_median_ms=1e3 * float(np.median(ps[1:] if len(ps) > 1 else ps)),
+                           segment_max_ms=1e3 * float(max(ps[1:] if len(ps) > 1 else ps)),
+                           first_segment_s=ps[0], realtime=all(s.realtime for s in segments[1:]))
+    except NoSafeTrajectory as exc:
+        summary.update(reason=str(exc), planning_time_s=time.perf_counter() - t, stage_s=stage)
+        return PlanResult(summary, envelope=env, problem=problem)
+    except Exception as exc:                 # the guide's route search, etc.
+        from planner.guess import NoRoute
+        if isinstance(exc, NoRoute):
+            summary.update(reason=f"no safe trajectory: {exc}", planning_time_s=time.perf_counter() - t, stage_s=stage)
+            return PlanResult(summary, envelope=env, problem=problem)
+        raise
+    stage["plan"] = summary["planning_time_s"] = time.perf_counter() - t
+    hist = retrim(trimmer, tn, X, U)
+    stage["retrim"] = hist.retrim_s
+    t = time.perf_counter()
+    check = verify(problem, env, sols, trimmer if trim_check else None)
+    stage["verify"] = time.perf_counter() - t
+    summary.update(feasible=check["clearance_violations"] == 0, traverse_time_s=float(tn[-1] - tn[0]),
+                   min_clearance_m=check["min_clearance_m"], envelope_violations=check["envelope_violations"],
+                   trim_envelope_violations=check.get("trim_envelope_violations"),
+                   clearance_violations=check["clearance_violations"], dense_points=check["dense_points"],
+                   retrim_failures=hist.failures, retrim_ms_per_manoeuvre=hist.ms_per_manoeuvre,
+                   envelope_estimate_ms=1e3 * stage["envelope"], stage_s=stage,
+                   total_s=time.perf_counter() - t_all, paper_table2=PAPER_TABLE2)
+    if not summary["feasible"]:
+        summary["reason"] = f"the dense check found {check['clearance_violations']} points below the clearance"
+    return PlanResult(summary, hist, sols, segments, env, problem)
