@@ -98,14 +98,17 @@ class Piecewise:
         while True:
             t0 = time.perf_counter()
             t_end = self._target_time(guide, t_now, state[2])
-            final = t_end >= guide.tf - 1e-6 or guide.tf - t_end < 0.25 * (t_end - t_now)
+            h_left = guide.states_at([t_end])[0][2] - guide.X[-1, 2]
+            # the approach to the threshold is one segment, on the finer mesh: a short last
+            # piece would have to dive at the runway from wherever the previous one ended
+            final = t_end >= guide.tf - 1e-6 or h_left < self.drop or guide.tf - t_end < 0.5 * self.max_s
             if final:
                 t_end = guide.tf
-            ts = t_now + (self.mesh.tau_states + 1) * (t_end - t_now) / 2
+            ocp = self._fine() if final else self.seg_ocp
+            ts = t_now + (ocp.mesh.tau_states + 1) * (t_end - t_now) / 2
             Xg, Ug = guide.states_at(ts), guide.controls_at(ts[:-1])
             Xg[0] = state
             target = guide.states_at([t_end])[0]
-            ocp = self.seg_ocp
             dur = t_end - t_now
             lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
                                   tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
@@ -113,7 +116,7 @@ class Piecewise:
             params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
             sol = ocp.solve(lbx, ubx, (Xg, Ug, t_end), params=params, t0=t_now,
                             heading=runway.heading if final else None, end_fixed=final)
-            if sol.success and self.onepiece.cutting_intervals(sol).size:
+            if sol.success and not final and self.onepiece.cutting_intervals(sol).size:
                 # the path cuts terrain between the few nodes: the same segment on a finer mesh
                 fine = self._fine()
                 ts = t_now + (fine.mesh.tau_states + 1) * (t_end - t_now) / 2

@@ -45,6 +45,11 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
     problem, env, stage["envelope"] = problem_for(sc, estimator)
     summary = {"scenario": sc.name, "mode": mode, "failure": sc.failure_label, "feasible": False}
     t = time.perf_counter()
+    ground = float(sc.terrain.elevation(sc.start.x, sc.start.y))
+    if sc.start.h < ground + 1.0:
+        summary.update(reason=f"no safe trajectory: the aircraft starts inside the terrain (h = {sc.start.h:.0f} m, "
+                              f"ground {ground:.0f} m)", planning_time_s=0.0, stage_s=stage)
+        return PlanResult(summary, envelope=env, problem=problem)
     segments, sols = [], []
     try:
         if mode == "one-piece":

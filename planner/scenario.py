@@ -133,9 +133,5 @@ class Scenario:
         if self.runway.h < rw_ground - 1.0:
             raise ScenarioError(f"[runway] the threshold (h = {self.runway.h:.0f} m) lies inside the terrain "
                                 f"({rw_ground:.0f} m there); put it on the ground")
-        ground = float(self.terrain.elevation(self.start.x, self.start.y))
-        if self.start.h <= ground + 1.0:
-            raise ScenarioError(f"[start] the aircraft (h = {self.start.h:.0f} m) is inside the terrain "
-                                f"({ground:.0f} m there)")
         if self.start.h <= self.runway.h:
             raise ScenarioError("[start] the aircraft must start above the runway")
