@@ -185,7 +185,7 @@ class OCP:
         L = sum(R[j] * U[j, :] ** 2 for j in range(3))
         J = dt * ca.dot(w, L.T)
         if terminal_cost:
-            dist2 = ((X[0, n] - p[0]) ** 2 + (X[1, n] - p[1]) ** 2) / 1e6
+            dist2 = ((X[0, n] - p[0]) ** 2 + (X[1, n] - p[1]) ** 2 + 10 * (X[2, n] - p[2]) ** 2) / 1e6
             J = J + p[4] * dist2 + p[5] * (1 - ca.cos(X[3, n] - p[3]))
         self._J = J
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
@@ -204,8 +204,8 @@ class OCP:
         xlo[:, 0] = xhi[:, 0] = s
         if runway is not None and not final_free:
             xlo[0:3, n] = xhi[0:3, n] = (runway.x, runway.y, runway.h)
-        if final_h is not None:
-            xlo[2, n] = xhi[2, n] = final_h
+        if final_h is not None:           # end no lower than final_h[0], no higher than final_h[1]
+            xlo[2, n], xhi[2, n] = final_h
         ulo = np.tile(np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]])[:, None], (1, n))
         uhi = np.tile(np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]])[:, None], (1, n))
         lbx = np.concatenate([(xlo / SCALE_X[:, None]).ravel(order="F"), (ulo / SCALE_U[:, None]).ravel(order="F"),

@@ -25,7 +25,7 @@ from planner.collocation import Mesh
 from planner.ocp import OCP, Problem, Runway, Solution, State
 from planner.onepiece import NoSafeTrajectory, OnePiece
 
-W_POSITION = 50.0      # terminal weight on squared distance to the guide [1/km^2]
+W_POSITION = 50.0      # terminal weight on squared distance to the guide [1/km^2] (altitude counted 10x)
 W_HEADING = 20.0       # terminal weight on 1 - cos(heading error)
 
 
@@ -91,51 +91,65 @@ class Piecewise:
 
     def stream(self, start: State, runway: Runway, V0: float = 60.0, guide: Solution | None = None
                ) -> Iterator[Segment]:
+        """Segments in flight order. The guide has its own clock ``tg``: each segment aims at
+        the guide's point one altitude step below the one it last aimed at, so that flying a
+        segment faster or slower than the guide never desynchronises the two."""
         t_start = time.perf_counter()
         guide = guide or self.guide(start, runway, V0)
-        state, t_now, k = start.array(), 0.0, 0
+        state, t_now, tg, k = start.array(), 0.0, 0.0, 0
+        replanned = False
         first_plan = time.perf_counter() - t_start      # the guide counts toward the first segment
         while True:
             t0 = time.perf_counter()
-            t_end = self._target_time(guide, t_now, state[2])
-            h_left = guide.states_at([t_end])[0][2] - guide.X[-1, 2]
+            tg_end = self._target_time(guide, tg, state[2])
+            h_left = guide.states_at([tg_end])[0][2] - guide.X[-1, 2]
             # the approach to the threshold is one segment, on the finer mesh: a short last
             # piece would have to dive at the runway from wherever the previous one ended
-            final = t_end >= guide.tf - 1e-6 or h_left < self.drop or guide.tf - t_end < 0.5 * self.max_s
+            final = tg_end >= guide.tf - 1e-6 or h_left < self.drop or guide.tf - tg_end < 0.5 * self.max_s
             if final:
-                t_end = guide.tf
-            ocp = self._fine() if final else self.seg_ocp
-            ts = t_now + (ocp.mesh.tau_states + 1) * (t_end - t_now) / 2
-            Xg, Ug = guide.states_at(ts), guide.controls_at(ts[:-1])
-            Xg[0] = state
-            target = guide.states_at([t_end])[0]
-            dur = t_end - t_now
-            lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
-                                  tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
-                                  final_h=None if final else target[2], final_free=not final)
+                tg_end = guide.tf
+            dur = max(tg_end - tg, 1.0)
+            target = guide.states_at([tg_end])[0]
             params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
-            sol = ocp.solve(lbx, ubx, (Xg, Ug, t_end), params=params, t0=t_now,
-                            heading=runway.heading if final else None, end_fixed=final)
-            if sol.success and not final and self.onepiece.cutting_intervals(sol).size:
-                # the path cuts terrain between the few nodes: the same segment on a finer mesh
-                fine = self._fine()
-                ts = t_now + (fine.mesh.tau_states + 1) * (t_end - t_now) / 2
-                lbx, ubx = fine.bounds(state, runway if final else None, t0=t_now,
-                                       tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
-                                       final_h=None if final else target[2], final_free=not final)
-                sol = fine.solve(lbx, ubx, (sol.states_at(ts), sol.controls_at(ts[:-1]), sol.tf), params=params,
-                                 t0=t_now, heading=runway.heading if final else None, end_fixed=final)
+            sol = None
+            for ocp in ((self._fine(),) if final else (self.seg_ocp, self._fine())):
+                tau = (ocp.mesh.tau_states + 1) / 2
+                if sol is None:
+                    Xg, Ug = guide.states_at(tg + tau * dur), guide.controls_at(tg + tau[:-1] * dur)
+                    Xg[0] = state
+                    tf0 = t_now + dur
+                else:            # the coarse segment cut terrain or failed: refine from it
+                    Xg, Ug, tf0 = sol.states_at(sol.t0 + tau * (sol.tf - sol.t0)), sol.controls_at(
+                        sol.t0 + tau[:-1] * (sol.tf - sol.t0)), sol.tf
+                lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
+                                      tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
+                                      final_h=None if final else (target[2] - 0.5 * self.drop, state[2]),
+                                      final_free=not final)
+                sol = ocp.solve(lbx, ubx, (Xg, Ug, tf0), params=params, t0=t_now,
+                                heading=runway.heading if final else None, end_fixed=final)
+                if sol.success and (final or not self.onepiece.cutting_intervals(sol).size):
+                    break
+            if not sol.success and not replanned:
+                # recovery: a fresh guide from where the aircraft is now, then carry on
+                guide = self.guide(State(*state), runway, float(np.clip(state_speed(sol), *self.problem.envelope.V_bounds)))
+                tg, replanned = 0.0, True
+                continue
             if not sol.success:
                 raise NoSafeTrajectory(f"no safe trajectory: segment {k} failed ({sol.status})")
+            replanned = False
             plan_s = time.perf_counter() - t0 + (first_plan if k == 0 else 0.0)
             seg = Segment(k, sol, plan_s, sol.tf - sol.t0, final, running_cost(self.problem, sol))
             yield seg
             if final:
                 return
-            state, t_now, k = sol.X[-1].copy(), sol.tf, k + 1
+            state, t_now, tg, k = sol.X[-1].copy(), sol.tf, tg_end, k + 1
 
     def plan(self, start: State, runway: Runway, V0: float = 60.0) -> list[Segment]:
         return list(self.stream(start, runway, V0))
+
+
+def state_speed(sol: Solution) -> float:
+    return float(sol.U[0, 0]) if np.isfinite(sol.U[0, 0]) else 50.0
 
 
 def concatenate(segments: list[Segment]):

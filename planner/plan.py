@@ -88,7 +88,8 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
     t = time.perf_counter()
     check = verify(problem, env, sols, trimmer if trim_check else None)
     stage["verify"] = time.perf_counter() - t
-    summary.update(feasible=check["clearance_violations"] == 0, traverse_time_s=float(tn[-1] - tn[0]),
+    summary.update(feasible=check["clearance_violations"] == 0 and check["envelope_violations"] == 0,
+                   traverse_time_s=float(tn[-1] - tn[0]),
                    min_clearance_m=check["min_clearance_m"], envelope_violations=check["envelope_violations"],
                    trim_envelope_violations=check.get("trim_envelope_violations"),
                    clearance_violations=check["clearance_violations"], dense_points=check["dense_points"],
@@ -96,5 +97,6 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
                    envelope_estimate_ms=1e3 * stage["envelope"], stage_s=stage,
                    total_s=time.perf_counter() - t_all, paper_table2=PAPER_TABLE2)
     if not summary["feasible"]:
-        summary["reason"] = f"the dense check found {check['clearance_violations']} points below the clearance"
+        summary["reason"] = (f"no safe trajectory: the dense check found {check['clearance_violations']} points below "
+                             f"the clearance and {check['envelope_violations']} outside the estimated envelope")
     return PlanResult(summary, hist, sols, segments, env, problem)
