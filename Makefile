@@ -4,7 +4,7 @@ VENV    ?= .venv
 BIN     := $(VENV)/bin
 DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca1f5d38d7c24c0fce678d1589/gtm_design/config/T2_polynomial_aerodatabase.mat
 
-.PHONY: setup test bench database estimator figures clean
+.PHONY: setup test bench database estimator figures plan clean
 
 setup: $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[test]'
@@ -21,6 +21,7 @@ test:
 bench:
 	$(BIN)/python benchmarks/bench_trim.py
 	$(BIN)/python benchmarks/bench_estimator.py
+	$(BIN)/python benchmarks/bench_planner.py
 
 database: data/mfe.h5
 
@@ -30,6 +31,9 @@ data/mfe.h5: configs/database.toml
 estimator: data/mfe.h5
 	$(BIN)/python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/default
 	$(BIN)/python -m envelope.evaluate --db data/mfe.h5 --figure out/figures
+
+plan: setup
+	$(BIN)/python -m pipelines.emergency --scenario scenarios/paper.toml --out out/paper
 
 figures: data/mfe.h5
 	$(BIN)/python -m pipelines.figures envelope --db data/mfe.h5 --out out/figures

@@ -31,7 +31,9 @@ DEG = np.pi / 180
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
 SCALE_T = 1e3
-CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
+UDOT_MAX = (0.5, 0.5 * np.pi / 180, 0.5 * np.pi / 180)   # manoeuvre transitions: m/s^2, rad/s, rad/s^2
+CLEARANCE_BUFFER_M = 30.0    # kept above the required clearance at the nodes: the path between them and
+                             # the tracking error of the flown aircraft (6-DoF check: a few metres to tens)
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
          "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
          "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}
@@ -170,6 +172,14 @@ class OCP:
             path.extend((c - CLEARANCE_BUFFER_M) / 100.0
                         for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
         self._end_rows = (4 * n + first_end, 4 * n + len(path)) if terminal_cost else None
+        # transitions between consecutive manoeuvres no faster than an aircraft can fly them:
+        # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf)
+        dtau = np.diff(mesh.tau)
+        for j, rate in enumerate(UDOT_MAX):
+            for k in range(n - 1):
+                span = rate * dt * dtau[k]
+                path.append((span - (U[j, k + 1] - U[j, k])) / SCALE_U[j])
+                path.append((span + (U[j, k + 1] - U[j, k])) / SCALE_U[j])
         g.append(ca.vertcat(*path))
         n_path = len(path)
         lbg.append(np.zeros(n_path))
@@ -193,8 +203,10 @@ class OCP:
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
 
     def bounds(self, start: State | np.ndarray, runway: Runway | None, t0: float = 0.0, tf_range=(1.0, 1e5),
-               final_h: float | None = None, final_free: bool = False):
-        """Variable bounds: start fixed; final position/elevation at the runway unless free."""
+               final_h: float | None = None, final_free: bool = False, u0: np.ndarray | None = None,
+               u0_dt: float = 0.0):
+        """Variable bounds: start fixed; final position/elevation at the runway unless free;
+        the first control within UDOT_MAX * u0_dt of ``u0`` (continuity with the previous segment)."""
         n = self.n
         prob = self.problem
         env = prob.envelope
@@ -208,6 +220,10 @@ class OCP:
             xlo[2, n], xhi[2, n] = final_h
         ulo = np.tile(np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]])[:, None], (1, n))
         uhi = np.tile(np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]])[:, None], (1, n))
+        if u0 is not None:
+            span = np.array(UDOT_MAX) * max(u0_dt, 0.0) + 1e-9
+            ulo[:, 0] = np.maximum(ulo[:, 0], np.minimum(u0 - span, uhi[:, 0]))
+            uhi[:, 0] = np.minimum(uhi[:, 0], np.maximum(u0 + span, ulo[:, 0]))
         lbx = np.concatenate([(xlo / SCALE_X[:, None]).ravel(order="F"), (ulo / SCALE_U[:, None]).ravel(order="F"),
                               [max(tf_range[0], t0 + 1.0) / SCALE_T]])
         ubx = np.concatenate([(xhi / SCALE_X[:, None]).ravel(order="F"), (uhi / SCALE_U[:, None]).ravel(order="F"),

@@ -97,6 +97,7 @@ class Piecewise:
         t_start = time.perf_counter()
         guide = guide or self.guide(start, runway, V0)
         state, t_now, tg, k = start.array(), 0.0, 0.0, 0
+        u_last = None            # the previous segment's last manoeuvre: the next starts near it
         replanned = False
         first_plan = time.perf_counter() - t_start      # the guide counts toward the first segment
         while True:
@@ -105,7 +106,7 @@ class Piecewise:
             h_left = guide.states_at([tg_end])[0][2] - guide.X[-1, 2]
             # the approach to the threshold is one segment, on the finer mesh: a short last
             # piece would have to dive at the runway from wherever the previous one ended
-            final = tg_end >= guide.tf - 1e-6 or h_left < self.drop or guide.tf - tg_end < 0.5 * self.max_s
+            final = tg_end >= guide.tf - 1e-6 or h_left < 2 * self.drop or guide.tf - tg_end < self.max_s
             if final:
                 tg_end = guide.tf
             dur = max(tg_end - tg, 1.0)
@@ -124,7 +125,8 @@ class Piecewise:
                 lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
                                       tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
                                       final_h=None if final else (target[2] - 0.5 * self.drop, state[2]),
-                                      final_free=not final)
+                                      final_free=not final, u0=u_last,
+                                      u0_dt=0.5 * dur * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2)
                 sol = ocp.solve(lbx, ubx, (Xg, Ug, tf0), params=params, t0=t_now,
                                 heading=runway.heading if final else None, end_fixed=final)
                 if sol.success and (final or not self.onepiece.cutting_intervals(sol).size):
@@ -143,6 +145,7 @@ class Piecewise:
             if final:
                 return
             state, t_now, tg, k = sol.X[-1].copy(), sol.tf, tg_end, k + 1
+            u_last = sol.U[-1].copy()
 
     def plan(self, start: State, runway: Runway, V0: float = 60.0) -> list[Segment]:
         return list(self.stream(start, runway, V0))

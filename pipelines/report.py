@@ -1,0 +1,69 @@
+"""``report.html``: one self-contained page (plotly.js inlined) with an interactive 3-D view of
+terrain, planned and flown paths, the time histories, and the envelope with the chosen trim points."""
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def write_report(path: Path, sc, summary: dict, hist, flight, envelope) -> Path:
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    from planner.figures import terrain_grid
+
+    P = np.column_stack([hist.x, hist.y, hist.h])
+    F = np.column_stack([flight.x, flight.y, flight.h])
+    X, Y, Z = terrain_grid(sc.terrain, [P, F], n=90)
+    f3 = go.Figure([
+        go.Surface(x=X / 1e3, y=Y / 1e3, z=Z, colorscale="Earth", opacity=0.75, showscale=False, name="terrain"),
+        go.Scatter3d(x=P[:, 0] / 1e3, y=P[:, 1] / 1e3, z=P[:, 2], mode="lines", line=dict(width=5, color="red"),
+                     name="planned"),
+        go.Scatter3d(x=F[::10, 0] / 1e3, y=F[::10, 1] / 1e3, z=F[::10, 2], mode="lines",
+                     line=dict(width=3, color="blue"), name="flown (6-DoF)"),
+        go.Scatter3d(x=[sc.runway.x / 1e3], y=[sc.runway.y / 1e3], z=[sc.runway.h], mode="markers",
+                     marker=dict(size=6, color="black", symbol="square"), name="runway"),
+    ])
+    f3.update_layout(title="terrain and paths (x north, y east) [km, m]", height=650,
+                     scene=dict(xaxis_title="x [km]", yaxis_title="y [km]", zaxis_title="h [m]"))
+    rows = [("h", "h [m]", 1.0), ("V", "V [m/s]", 1.0), ("alpha", "α [deg]", 180 / np.pi),
+            ("phi", "φ [deg]", 180 / np.pi), ("beta", "β [deg]", 180 / np.pi), ("theta", "θ [deg]", 180 / np.pi)]
+    ft = make_subplots(rows=len(rows), cols=1, shared_xaxes=True, subplot_titles=[r[1] for r in rows])
+    for i, (k, label, s) in enumerate(rows, start=1):
+        ft.add_trace(go.Scatter(x=hist.t, y=getattr(hist, k) * s, name=f"planned {k}", line=dict(color="red")), i, 1)
+        ft.add_trace(go.Scatter(x=flight.t[::10], y=getattr(flight, k)[::10] * s, name=f"flown {k}",
+                                line=dict(color="blue")), i, 1)
+    ft.update_layout(height=1300, title="time histories: planned (re-trimmed) and flown", showlegend=False)
+    fe = go.Figure()
+    ig = int(np.argmin(np.abs(envelope.gamma - np.median(hist.gamma))))
+    for ih, h in enumerate(envelope.h):
+        if envelope.exists[ih, ig]:
+            fe.add_trace(go.Scatter(x=np.r_[envelope.V[ih, ig], envelope.V[ih, ig, :1]],
+                                    y=np.rad2deg(np.r_[envelope.psidot[ih, ig], envelope.psidot[ih, ig, :1]]),
+                                    mode="lines", name=f"envelope h = {h:.0f} m"))
+    fe.add_trace(go.Scatter(x=hist.V, y=np.rad2deg(hist.psidot), mode="markers", name="chosen trim points",
+                            marker=dict(color=hist.h, colorscale="Viridis", size=6, showscale=True,
+                                        colorbar=dict(title="h [m]"))))
+    fe.update_layout(title=f"estimated impaired envelope (γ = {np.rad2deg(envelope.gamma[ig]):.0f}° slices) "
+                           "and the planned manoeuvres", xaxis_title="V [m/s]", yaxis_title="ψ̇ [deg/s]", height=550)
+    keys = ("verdict", "mode", "failure", "time_to_first_segment_s", "planning_time_s", "traverse_time_s", "cost",
+            "min_clearance_m", "sim_min_clearance_m", "sim_max_tracking_error_m", "sim_max_alpha_deg",
+            "sim_max_phi_deg", "sim_limit_exceedances", "segments", "nodes", "retrim_ms_per_manoeuvre")
+    table = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(json.dumps(summary.get(k), default=float))}</td></tr>"
+                    for k in keys)
+    parts = [f3.to_html(full_html=False, include_plotlyjs=True, div_id="view3d"),
+             ft.to_html(full_html=False, include_plotlyjs=False, div_id="histories"),
+             fe.to_html(full_html=False, include_plotlyjs=False, div_id="envelope")]
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>mfeplan: {html.escape(sc.name)}</title>
+<style>body{{font-family:sans-serif;margin:1.5em}} table{{border-collapse:collapse}}
+th,td{{border:1px solid #ccc;padding:3px 8px;text-align:left}}</style></head>
+<body><h1>Emergency plan: {html.escape(sc.name)} ({html.escape(summary.get('failure', ''))})</h1>
+<table id="summary">{table}</table>
+{''.join(parts)}
+</body></html>"""
+    path.write_text(page, encoding="utf-8")
+    return path
