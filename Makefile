@@ -6,16 +6,17 @@ DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca
 
 .PHONY: setup test bench database estimator figures plan clean
 
-setup: $(BIN)/python
-	$(BIN)/python -m pip install -q -e '.[test]'
+setup: $(VENV)/.installed
 	@if [ -z "$$GTM_AERO_DB" ]; then $(BIN)/python -m models.gtm.fetch --url $(DB_URL) --out data/T2_polynomial_aerodatabase.mat; \
 	else $(BIN)/python -m models.gtm.fetch --check "$$GTM_AERO_DB"; fi
 
-$(BIN)/python:
-	$(PY) -m venv $(VENV)
+$(VENV)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
 
-test:
+test: setup
 	$(BIN)/python -m pytest -q
 
 bench:

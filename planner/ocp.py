@@ -32,8 +32,10 @@ SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
 SCALE_T = 1e3
 UDOT_MAX = (0.5, 0.5 * np.pi / 180, 0.5 * np.pi / 180)   # manoeuvre transitions: m/s^2, rad/s, rad/s^2
-CLEARANCE_BUFFER_M = 30.0    # kept above the required clearance at the nodes: the path between them and
-                             # the tracking error of the flown aircraft (6-DoF check: a few metres to tens)
+CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
+SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are flown: plus the tracking error
+                             # of the 6-DoF aircraft (a few metres to tens); 30 m on the one-piece meshes
+                             # leads IPOPT astray at 200+ nodes on the paper's terrain
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
          "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
          "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}
@@ -143,7 +145,12 @@ def dynamics(X, U):
 class OCP:
     """One NLP: ``mesh`` nodes, built once; :meth:`solve` takes start, runway and guess."""
 
-    def __init__(self, problem: Problem, mesh: Mesh, terminal_cost: bool = False):
+    def __init__(self, problem: Problem, mesh: Mesh, terminal_cost: bool = False, rate_limits: bool | None = None,
+                 flown: bool | None = None):
+        """``flown`` (default: ``terminal_cost``, i.e. a real-time segment) adds the manoeuvre
+        transition limits and the larger clearance buffer of plans that are flown as they come."""
+        flown = terminal_cost if flown is None else flown
+        rate_limits = flown if rate_limits is None else rate_limits
         self.problem, self.mesh, self.terminal_cost = problem, mesh, terminal_cost
         n = mesh.n_nodes
         self.n = n
@@ -165,17 +172,20 @@ class OCP:
         path = []
         for k in range(n):
             path.append(env.expr(X[2, k], U[0, k], U[1, k], U[2, k]))
+        buffer = SEGMENT_BUFFER_M if flown else CLEARANCE_BUFFER_M
         # the fixed start (and, in one piece, the runway) is checked by the scenario; a free end is constrained
         for k in range(1, n + 1 if terminal_cost else n):
             if k == n:
                 first_end = len(path)
-            path.extend((c - CLEARANCE_BUFFER_M) / 100.0
+            path.extend((c - buffer) / 100.0
                         for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
         self._end_rows = (4 * n + first_end, 4 * n + len(path)) if terminal_cost else None
         # transitions between consecutive manoeuvres no faster than an aircraft can fly them:
-        # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf)
+        # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf). On by default for
+        # the real-time segments, which are flown; on the fine one-piece meshes they make IPOPT
+        # crawl (an option there).
         dtau = np.diff(mesh.tau)
-        for j, rate in enumerate(UDOT_MAX):
+        for j, rate in enumerate(UDOT_MAX if rate_limits else ()):
             for k in range(n - 1):
                 span = rate * dt * dtau[k]
                 path.append((span - (U[j, k + 1] - U[j, k])) / SCALE_U[j])

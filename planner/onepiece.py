@@ -42,14 +42,14 @@ def clearance_margin(problem: Problem, X: np.ndarray) -> np.ndarray:
 class OnePiece:
     """Mesh-continuation solver for one problem; OCPs cached per mesh."""
 
-    def __init__(self, problem: Problem, degree: int = 4):
-        self.problem, self.degree = problem, degree
+    def __init__(self, problem: Problem, degree: int = 4, flown: bool = False):
+        self.problem, self.degree, self.flown = problem, degree, flown
         self._ocps: dict = {}
 
     def ocp(self, mesh: Mesh) -> tuple[OCP, float]:
         if mesh not in self._ocps:
             t = time.perf_counter()
-            self._ocps[mesh] = (OCP(self.problem, mesh), time.perf_counter() - t)
+            self._ocps[mesh] = (OCP(self.problem, mesh, flown=self.flown), time.perf_counter() - t)
             return self._ocps[mesh]
         return self._ocps[mesh][0], 0.0
 

@@ -61,7 +61,7 @@ class Piecewise:
         t = time.perf_counter()
         self.seg_ocp = OCP(problem, self.mesh, terminal_cost=True)
         self.build_s = time.perf_counter() - t
-        self.onepiece = OnePiece(problem, degree)
+        self.onepiece = OnePiece(problem, degree, flown=True)      # the guide: flown-plan settings
         self.guide_nodes = guide_nodes
         self._fine_ocp: OCP | None = None
 

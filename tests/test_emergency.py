@@ -1,0 +1,100 @@
+"""The main job end to end on a small scenario: files, summary fields, and a verdict computed
+from the 6-DoF simulation; report.html rendered in headless Chromium where installed."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from tests.test_planner import MINI, _toml
+
+FIELDS = ("time_to_first_segment_s", "stage_s", "sim_min_clearance_m", "sim_max_tracking_error_m",
+          "sim_max_alpha_deg", "sim_max_phi_deg", "sim_limit_exceedances", "verdict", "cost", "traverse_time_s",
+          "min_clearance_m", "segments")
+
+
+@pytest.fixture(scope="module")
+def job(tables, tmp_path_factory):
+    d = tmp_path_factory.mktemp("job")
+    scen = d / "mini.toml"
+    scen.write_text(_toml(MINI))
+    out = d / "out"
+    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(scen), "--out", str(out)],
+                       capture_output=True, text=True, timeout=900)
+    return p, out
+
+
+def test_files_and_summary(job):
+    p, out = job
+    assert p.returncode in (0, 3), p.stderr
+    for name in ("trajectory.h5", "trajectory.csv", "summary.json", "report.html", "flown_vs_planned.png",
+                 "contour_map.png", "trajectory_3d.png", "time_histories.png", "trim_points.png"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    for k in FIELDS:
+        assert k in s, k
+    assert s["time_to_first_segment_s"] < 5.0
+    for k in ("envelope", "plan", "retrim", "simulate"):
+        assert k in s["stage_s"]
+    assert "verdict:" in p.stdout and "time to first segment" in p.stdout
+    with h5py.File(out / "trajectory.h5") as f:
+        assert f["planned/alpha"].attrs["units"] == "rad" and f["flown/h"].attrs["units"] == "m"
+        assert len(f["flown/t"]) > len(f["planned/t"])
+
+
+def test_verdict_comes_from_the_simulation(job, tables):
+    """Recompute the verdict from the flown trajectory stored in the file; and a flight that
+    hits a hill gets a different verdict than its plan."""
+    from planner.scenario import Scenario
+    from planner.simulate import Flight, assess
+
+    _, out = job
+    s = json.loads((out / "summary.json").read_text())
+    sc = Scenario.from_dict(MINI)
+    with h5py.File(out / "trajectory.h5") as f:
+        fl = Flight(**{k: f[f"flown/{k}"][()] for k in ("t", "x", "y", "h", "V", "alpha", "beta", "phi", "theta",
+                                                         "psi", "tracking_error")}, controls=f["flown/controls"][()],
+                    sim_s=0.0)
+    again = assess(fl, sc.terrain, sc.clearance)
+    assert again["verdict"] == s["verdict"]
+    assert again["sim_min_clearance_m"] == pytest.approx(s["sim_min_clearance_m"])
+    assert s["sim_min_clearance_m"] != s["min_clearance_m"]            # flown, not planned
+    low = Flight(**{**fl.__dict__, "h": fl.h - 2000.0})
+    assert "terrain" in assess(low, sc.terrain, sc.clearance)["verdict"]
+    rolled = Flight(**{**fl.__dict__, "phi": fl.phi + np.deg2rad(40.0)})
+    assert "phi" in assess(rolled, sc.terrain, sc.clearance)["verdict"]
+
+
+def test_bad_scenario_leaves_no_output(tmp_path):
+    scen = tmp_path / "bad.toml"
+    scen.write_text(_toml({**MINI, "runway": {"x_m": 6000.0, "y_m": 3000.0, "h_m": 0.0}}))
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(scen), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1 and "inside the terrain" in p.stderr and not out.exists()
+    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(tmp_path / "none.toml")],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1 and "not found" in p.stderr
+
+
+def test_report_renders_in_headless_chromium(job, tmp_path):
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.skip("Chromium is not installed (Debian packages chromium, chromium-driver; CI installs them)")
+    _, out = job
+    shot = out.parent / "report.png"
+    p = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
+                        "--virtual-time-budget=8000", "--window-size=1400,2400", f"--screenshot={shot}",
+                        (out / "report.html").as_uri()], capture_output=True, text=True, timeout=120)
+    assert shot.is_file() and shot.stat().st_size > 20_000
+    console = [ln for ln in p.stderr.splitlines() if "CONSOLE" in ln and ("Error" in ln or "error" in ln)]
+    assert not console, console
+    dom = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=8000",
+                          "--dump-dom", (out / "report.html").as_uri()], capture_output=True, text=True, timeout=120)
+    for div in ('id="view3d"', 'id="histories"', 'id="envelope"', "plotly"):
+        assert div in dom.stdout, div
