@@ -149,11 +149,23 @@ def _content(path):
         return f.attrs["content_sha256"]
 
 
+@pytest.fixture(scope="module")
+def longer(tables, tmp_path_factory):
+    """The smoke grid over seven altitudes (28 slabs, long enough to be interrupted), built once whole."""
+    d = tmp_path_factory.mktemp("longer")
+    cfg = d / "longer.toml"
+    cfg.write_text(SMOKE.read_text().replace("h_m = [0, 3048]", "h_m = [0, 1000, 2000, 3048, 4000, 5000, 6000]"))
+    ref = d / "ref.h5"
+    assert database.main(["--config", str(cfg), "--out", str(ref), "--no-progress", "--workers", "1"]) == 0
+    return cfg, ref
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_interrupted_build_resumes_identically(smoke_db, tmp_path, sig):
+def test_interrupted_build_resumes_identically(longer, tmp_path, sig):
+    config, reference = longer
     out = tmp_path / "mfe.h5"
     parts = tmp_path / "mfe.h5.parts"
-    p = _cmd("--config", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress")
+    p = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress")
     deadline = time.time() + 120
     while time.time() < deadline and len(list(parts.glob("slab-*.npz"))) < 2:
         time.sleep(0.05)
@@ -164,11 +176,12 @@ def test_interrupted_build_resumes_identically(smoke_db, tmp_path, sig):
     assert saved >= 2
     if sig == signal.SIGTERM:
         assert p.returncode == 130 and "--resume" in err
-    q = _cmd("--config", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress")   # no --resume
+    assert saved < 28, "the build finished before it could be interrupted"
+    q = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress")   # no --resume
     assert q.wait(timeout=120) == 2 and "--resume" in q.stderr.read()
-    r = _cmd("--config", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress", "--resume")
+    r = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress", "--resume")
     assert r.wait(timeout=300) == 0, r.stderr.read()
-    assert _content(out) == _content(smoke_db)
+    assert _content(out) == _content(reference)
     assert not parts.exists()
     assert database.main(["--check", str(out)]) == 0
 
