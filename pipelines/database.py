@@ -9,7 +9,8 @@
 Work is split into slabs (one failure, one altitude: the gamma x psidot x V grid), run in a
 local process pool (one per core) or on a Dask distributed cluster. Each finished slab is
 saved at once (atomically) beside the output, in ``F.parts/``; an interrupted build (Ctrl-C,
-SIGTERM, SIGKILL) resumed with ``--resume`` recomputes nothing that was finished. The HDF5 file
+SIGTERM: stops after the slab in progress; SIGKILL) resumed with ``--resume`` recomputes
+nothing that was finished. The HDF5 file
 is written to a temporary name and renamed only when complete, so it is never left half-written.
 """
 from __future__ import annotations
@@ -21,6 +22,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -83,11 +85,7 @@ def _prepare_parts(out: Path, cfg: DatabaseConfig, resume: bool) -> Path:
 
 
 class _Terminated(Exception):
-    pass
-
-
-def _on_sigterm(signum, frame):
-    raise _Terminated()
+    """SIGTERM: stop at the next slab boundary, with every finished slab saved."""
 
 
 def build(cfg: DatabaseConfig, out: Path, resume: bool = False, scheduler: str | None = None,
@@ -105,13 +103,14 @@ def build(cfg: DatabaseConfig, out: Path, resume: bool = False, scheduler: str |
     bar = tqdm(total=cfg.n_trims, unit="trim", unit_scale=True, disable=not progress, smoothing=0.1,
                desc="trims", file=sys.stderr)
     bar.update(sum(todo_tasks[i].n_trims for i in done))
-    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    stop = threading.Event()           # set by SIGTERM; the runners stop between slabs
+    old = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     try:
         if todo:
             if scheduler:
-                _run_dask(scheduler, todo_tasks, todo, parts, bar)
+                _run_dask(scheduler, todo_tasks, todo, parts, bar, stop)
             else:
-                _run_local(todo_tasks, todo, parts, bar, workers or os.cpu_count() or 1)
+                _run_local(todo_tasks, todo, parts, bar, workers or os.cpu_count() or 1, stop)
     except (KeyboardInterrupt, _Terminated):
         bar.close()
         n = sum(_part_path(parts, i).is_file() for i in range(len(todo_tasks)))
@@ -133,11 +132,13 @@ def build(cfg: DatabaseConfig, out: Path, resume: bool = False, scheduler: str |
     return summary
 
 
-def _run_local(all_tasks, todo, parts, bar, workers: int) -> None:
+def _run_local(all_tasks, todo, parts, bar, workers: int, stop: threading.Event) -> None:
     if workers <= 1:
         for i in todo:
             _save_part(parts, i, run_slab(all_tasks[i]))
             bar.update(all_tasks[i].n_trims)
+            if stop.is_set():
+                raise _Terminated()
         return
     import multiprocessing as mp
 
@@ -148,6 +149,8 @@ def _run_local(all_tasks, todo, parts, bar, workers: int) -> None:
             i = futures[fut]
             _save_part(parts, i, fut.result())
             bar.update(all_tasks[i].n_trims)
+            if stop.is_set():
+                raise _Terminated()
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)
         for p in list(getattr(ex, "_processes", {}).values()):
@@ -156,7 +159,7 @@ def _run_local(all_tasks, todo, parts, bar, workers: int) -> None:
     ex.shutdown()
 
 
-def _run_dask(address: str, all_tasks, todo, parts, bar) -> None:
+def _run_dask(address: str, all_tasks, todo, parts, bar, stop: threading.Event) -> None:
     from distributed import Client, as_completed as dask_completed
 
     with Client(address) as client:
@@ -166,6 +169,8 @@ def _run_dask(address: str, all_tasks, todo, parts, bar) -> None:
                 i = futures[fut]
                 _save_part(parts, i, fut.result())
                 bar.update(all_tasks[i].n_trims)
+                if stop.is_set():
+                    raise _Terminated()
         except BaseException:
             client.cancel(list(futures))
             raise

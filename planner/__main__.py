@@ -14,6 +14,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 
 def write_outputs(res, sc, out: Path) -> None:
     import pandas as pd
@@ -26,7 +28,7 @@ def write_outputs(res, sc, out: Path) -> None:
         return
     pd.DataFrame(res.histories.table()).to_csv(out / "trajectory.csv", index=False)
     h = res.histories
-    P = {res.summary["mode"]: __import__("numpy").column_stack([h.x, h.y, h.h])}
+    P = {res.summary["mode"]: np.column_stack([h.x, h.y, h.h])}
     figures.trajectory_3d(sc.terrain, P, sc.runway, out)
     figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, out)
     figures.time_histories(h, out)

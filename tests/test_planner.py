@@ -160,7 +160,6 @@ def test_dynamics_hold_between_nodes(mini_plans):
 
 
 def test_cli_contract(tables, tmp_path):
-    import tomllib  # noqa: F401
     import subprocess
     import sys
 
