@@ -60,10 +60,11 @@ class Piecewise:
         self.mesh = Mesh.uniform(1, nodes)
         t = time.perf_counter()
         self.seg_ocp = OCP(problem, self.mesh, terminal_cost=True)
+        # the finer segment NLP too, now: built mid-flight it would cost one segment 0.1 s
+        self._fine_ocp: OCP | None = OCP(problem, Mesh.uniform(3, nodes), terminal_cost=True)
         self.build_s = time.perf_counter() - t
         self.onepiece = OnePiece(problem, degree, flown=True)      # the guide: flown-plan settings
         self.guide_nodes = guide_nodes
-        self._fine_ocp: OCP | None = None
 
     def _fine(self) -> OCP:
         """The segment NLP on three intervals of the same degree (built on first need)."""
@@ -99,7 +100,8 @@ class Piecewise:
         state, t_now, tg, k = start.array(), 0.0, 0.0, 0
         u_last = None            # the previous segment's last manoeuvre: the next starts near it
         replanned = False
-        first_plan = time.perf_counter() - t_start      # the guide counts toward the first segment
+        # the guide and the segment NLPs' construction count toward the first segment
+        first_plan = time.perf_counter() - t_start + self.build_s
         while True:
             t0 = time.perf_counter()
             tg_end = self._target_time(guide, tg, state[2])
