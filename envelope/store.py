@@ -87,7 +87,7 @@ def write(out: Path, cfg, results: list[dict]) -> dict:
 
     out = Path(out)
     nf, nh = len(cfg.failures), len(cfg.h_m)
-    ng, npsi, nv, K = len(cfg.gamma), len(cfg.psidot), len(cfg.V_mps), cfg.K
+    K = cfg.K
 
     def stack(key):
         a = np.stack([r[key] for r in results])

@@ -20,8 +20,7 @@ import math
 import os
 import sys
 import tempfile
-from dataclasses import asdict, dataclass, field
-from functools import cached_property
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np

@@ -96,7 +96,7 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     h_a = runway.h + L_route * np.tan(gamma_d)
     excess = max(start.h - h_a, 0.0)
     L_loop = excess / np.tan(gamma_d)
-    pts, heads = [], []
+    pts = []
     if L_loop > 0:
         rho = L_loop / (2 * np.pi)
         c = np.array([start.x, start.y]) + turn_sign * rho * np.array([-np.sin(start.psi), np.cos(start.psi)])

@@ -3,7 +3,6 @@
 constants of t2_params.json."""
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
@@ -12,7 +11,7 @@ from models.atmosphere import atmosphere
 from models.gtm import aero, aerodb, engines
 from models.gtm.aero import IDX, SURFACES
 from models.gtm.model import GTM, N_U
-from models.units import DEG, FT, KT, LBF, SLUG
+from models.units import DEG, FT, LBF, SLUG
 
 N_SURF = len(SURFACES)
 

@@ -2,8 +2,6 @@
 h = 800 ft, standard day, wings level, beta = 0, rudder and aileron free, gamma = 0."""
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 import pytest
 from scipy.optimize import brentq
