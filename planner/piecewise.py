@@ -61,16 +61,25 @@ class Piecewise:
         t = time.perf_counter()
         self.seg_ocp = OCP(problem, self.mesh, terminal_cost=True)
         # the finer segment NLP too, now: built mid-flight it would cost one segment 0.1 s
-        self._fine_ocp: OCP | None = OCP(problem, Mesh.uniform(3, nodes), terminal_cost=True)
+        self._fine_ocp: OCP | None = OCP(problem, Mesh.uniform(2, nodes), terminal_cost=True)
+        self._finest_ocp = OCP(problem, Mesh.uniform(3, nodes), terminal_cost=True)
         self.build_s = time.perf_counter() - t
         self.onepiece = OnePiece(problem, degree, flown=True)      # the guide: flown-plan settings
         self.guide_nodes = guide_nodes
 
     def _fine(self) -> OCP:
-        """The segment NLP on three intervals of the same degree (built on first need)."""
+        """The segment NLP on two intervals of the same degree (built up front)."""
         if self._fine_ocp is None:
             self._fine_ocp = OCP(self.problem, Mesh.uniform(3, self.mesh.degrees[0]), terminal_cost=True)
         return self._fine_ocp
+
+    def _dense_ok(self, sol: Solution) -> bool:
+        """Between its nodes too, the segment clears the terrain and stays in the estimated envelope."""
+        if self.onepiece.cutting_intervals(sol).size:
+            return False
+        t, X, U = sol.dense(10)
+        env = self.problem.envelope.envelope
+        return bool(env.contains(np.clip(X[:, 2], env.h[0], env.h[-1]), U[:, 0], U[:, 1], U[:, 2]).all())
 
     def guide(self, start: State, runway: Runway, V0: float) -> Solution:
         op = self.onepiece
@@ -115,7 +124,8 @@ class Piecewise:
             target = guide.states_at([tg_end])[0]
             params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
             sol = None
-            for ocp in ((self._fine(),) if final else (self.seg_ocp, self._fine())):
+            chain = (self._fine(), self._finest_ocp) if final else (self.seg_ocp, self._fine(), self._finest_ocp)
+            for ocp in chain:
                 tau = (ocp.mesh.tau_states + 1) / 2
                 if sol is None:
                     Xg, Ug = guide.states_at(tg + tau * dur), guide.controls_at(tg + tau[:-1] * dur)
@@ -131,7 +141,7 @@ class Piecewise:
                                       u0_dt=0.5 * dur * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2)
                 sol = ocp.solve(lbx, ubx, (Xg, Ug, tf0), params=params, t0=t_now,
                                 heading=runway.heading if final else None, end_fixed=final)
-                if sol.success and (final or not self.onepiece.cutting_intervals(sol).size):
+                if sol.success and (ocp is chain[-1] or self._dense_ok(sol)):
                     break
             if not sol.success and not replanned:
                 # recovery: a fresh guide from where the aircraft is now, then carry on
