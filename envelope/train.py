@@ -23,7 +23,6 @@ from envelope import store
 from envelope.estimator import Estimator, Weights
 
 DEFAULT_HOLD_OUT = (2.5, 7.5, 12.5, 17.5, 22.5)
-GAP_SCALE = 0.25     # interpolation error ~ gap^2: half the gap, a quarter of the margin
 
 
 def dataset(b: store.Boundaries, degrees: list[float]):
@@ -131,18 +130,28 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
         # conservative margin by leave-one-degree-out: each interior training degree predicted
         # by a model that never saw it (a gap twice the held-out one: a pessimistic calibration)
         pairs = [(est, X[val])]
-        for d in train_deg[1:-1]:
+        interior = train_deg[1:-1]
+        loo = [interior[i] for i in np.unique(np.linspace(0, len(interior) - 1, min(4, len(interior))).round().astype(int))] \
+            if interior else []
+        for d in loo:
             sub = train(b, tuple(hold_out) + (d,), hidden, seed, max(2000, max_epochs // 4), patience, lr,
                         val_fraction, false_safe_bound, progress=False, calibrate=False)
             Xd, _, _, _ = dataset(b, [d])
             pairs.append((sub, Xd))
         raw = calibrate_margin(pairs, b, false_safe_bound)
-        # a left-out degree sits mid-way in a gap twice the training spacing; a held-out one
-        # mid-way in one spacing: interpolation error scales with the squared gap, so 1/4
+        # interpolation error grows with the squared distance to the nearest training degree:
+        # scale the leave-one-out margin by (held-out distance / left-out distance)^2
+        def nearest(d, pool):
+            return min(abs(d - x) for x in pool if abs(d - x) > 1e-9)
+        scale = 1.0
+        if loo and held:
+            dh = float(np.median([nearest(d, train_deg) for d in held]))
+            dl = float(np.median([nearest(d, [x for x in train_deg if x != d]) for d in loo]))
+            scale = min(1.0, (dh / dl) ** 2)
         meta["conservative_margin_loo"] = raw
-        meta["conservative_margin"] = raw * GAP_SCALE
-        meta["conservative_calibration"] = ("leave-one-degree-out over " + ", ".join(f"{d:g}" for d in train_deg[1:-1])
-                                            + f", scaled by {GAP_SCALE} for half the gap")
+        meta["conservative_margin"] = raw * scale
+        meta["conservative_calibration"] = ("leave-one-degree-out over " + ", ".join(f"{d:g}" for d in loo)
+                                            + f", scaled by {scale:g} = (held-out / left-out distance to training)^2")
     meta["training_time_s"] = time.perf_counter() - t0
     return Estimator(w, meta)
 
