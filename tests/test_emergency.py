@@ -82,19 +82,33 @@ def test_bad_scenario_leaves_no_output(tmp_path):
     assert p.returncode == 1 and "not found" in p.stderr
 
 
+BROWSER_NOISE = ("GL Driver Message", "WebGL", "Canvas2D", "willReadFrequently")
+
+
+def _console_messages(exe: str, url: str, shot) -> list[str]:
+    """Console lines a page produced in headless Chromium, less the browser's own GPU diagnostics.
+    (Chromium logs every console level as INFO:CONSOLE, errors included.)"""
+    p = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
+                        "--virtual-time-budget=8000", "--window-size=1400,2400", f"--screenshot={shot}", url],
+                       capture_output=True, text=True, timeout=120)
+    return [ln for ln in p.stderr.splitlines() if ":CONSOLE" in ln and not any(n in ln for n in BROWSER_NOISE)]
+
+
 def test_report_renders_in_headless_chromium(job, tmp_path):
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
         pytest.skip("Chromium is not installed (Debian packages chromium, chromium-driver; CI installs them)")
+    # the check itself must see a page's errors: a negative control
+    bad = tmp_path / "bad.html"
+    bad.write_text('<html><body><script>console.error("planted"); undefined_function();</script></body></html>')
+    planted = _console_messages(exe, bad.as_uri(), tmp_path / "bad.png")
+    assert any("planted" in ln for ln in planted) and any("undefined_function" in ln for ln in planted)
     _, out = job
     shot = out.parent / "report.png"
-    p = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
-                        "--virtual-time-budget=8000", "--window-size=1400,2400", f"--screenshot={shot}",
-                        (out / "report.html").as_uri()], capture_output=True, text=True, timeout=120)
+    console = _console_messages(exe, (out / "report.html").as_uri(), shot)
     assert shot.is_file() and shot.stat().st_size > 20_000
-    console = [ln for ln in p.stderr.splitlines() if "CONSOLE" in ln and ("Error" in ln or "error" in ln)]
     assert not console, console
     dom = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=8000",
                           "--dump-dom", (out / "report.html").as_uri()], capture_output=True, text=True, timeout=120)
-    for div in ('id="view3d"', 'id="histories"', 'id="envelope"', "plotly"):
+    for div in ('id="view3d"', 'id="histories"', 'id="envelope"', "plotly", "main-svg"):
         assert div in dom.stdout, div
