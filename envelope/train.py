@@ -23,6 +23,7 @@ from envelope import store
 from envelope.estimator import Estimator, Weights
 
 DEFAULT_HOLD_OUT = (2.5, 7.5, 12.5, 17.5, 22.5)
+LOO_EPOCHS = 0.3      # leave-one-out calibration models get this fraction of the epoch budget
 
 
 def dataset(b: store.Boundaries, degrees: list[float]):
@@ -41,8 +42,8 @@ def dataset(b: store.Boundaries, degrees: list[float]):
     return np.array(X), np.array(Y), np.array(M), np.array(A)
 
 
-def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed: int = 0, max_epochs: int = 20000,
-          patience: int = 1500, lr: float = 3e-3, val_fraction: float = 0.15, false_safe_bound: float = 0.005,
+def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed: int = 0, max_epochs: int = 10000,
+          patience: int = 1500, lr: float = 5e-3, val_fraction: float = 0.15, false_safe_bound: float = 0.005,
           progress: bool = True, calibrate: bool = True) -> Estimator:
     import torch
     from tqdm import tqdm
@@ -94,7 +95,8 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
         return (err[:, sel].sum(1) / w.sum(1).clamp(min=1)).sum()
 
     opt = torch.optim.Adam(params, lr=lr)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=300, min_lr=1e-5)
+    # cosine decay over the epoch budget: for a fixed budget it ends lower than a plateau schedule
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max_epochs, eta_min=lr * 1e-3)
     best, best_state, best_epoch = np.inf, None, 0
     bar = tqdm(range(max_epochs), desc="training", unit="epoch", disable=not progress, file=sys.stderr, mininterval=0.5)
     for epoch in bar:
@@ -102,10 +104,10 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
         loss = loss_on(~tv)
         loss.backward()
         opt.step()
+        sched.step()
         if epoch % 10 == 0:
             with torch.no_grad():
                 v = float(loss_on(tv))
-            sched.step(v)
             if v < best:
                 best, best_epoch = v, epoch
                 best_state = [p.detach().clone() for p in params]
@@ -134,7 +136,7 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
         loo = [interior[i] for i in np.unique(np.linspace(0, len(interior) - 1, min(4, len(interior))).round().astype(int))] \
             if interior else []
         for d in loo:
-            sub = train(b, tuple(hold_out) + (d,), hidden, seed, max(2000, max_epochs // 4), patience, lr,
+            sub = train(b, tuple(hold_out) + (d,), hidden, seed, max(1000, int(LOO_EPOCHS * max_epochs)), patience, lr,
                         val_fraction, false_safe_bound, progress=False, calibrate=False)
             Xd, _, _, _ = dataset(b, [d])
             pairs.append((sub, Xd))
@@ -188,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated failure degrees kept out of training (default %(default)s)")
     ap.add_argument("--hidden", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-epochs", type=int, default=20000)
+    ap.add_argument("--max-epochs", type=int, default=10000)
     ap.add_argument("--false-safe-bound", type=float, default=0.005)
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)

@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import sys
 import tempfile
 from dataclasses import dataclass, field
@@ -150,15 +151,18 @@ def _compile(f: ca.Function, jit: bool) -> ca.Function:
     f = ca.Function(f.name(), f.sx_in(), ca.cse(f.call(f.sx_in())), f.name_in(), f.name_out())
     if not jit:
         return f
+    workdir = tempfile.mkdtemp(prefix="mfeplan-jit-")
     try:
-        opts = {"flags": ["-O2"], "verbose": False, "directory": tempfile.mkdtemp(prefix="mfeplan-jit-") + os.sep}
+        opts = {"flags": ["-O2"], "verbose": False, "directory": workdir + os.sep, "cleanup": False}
         fj = ca.Function(f.name(), f.sx_in(), f.call(f.sx_in()), f.name_in(), f.name_out(),
-                         {"jit": True, "compiler": "shell", "jit_options": opts})
+                         {"jit": True, "compiler": "shell", "jit_options": opts, "jit_cleanup": False})
         fj(*[np.zeros(f.size_in(i)) for i in range(f.n_in())])
         return fj
     except Exception as exc:  # no C compiler: same results, slower
         print(f"warning: CasADi JIT unavailable ({exc}); using the CasADi VM", file=sys.stderr)
         return f
+    finally:                  # the library is loaded by now: we, not CasADi, remove the build files
+        shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _blocks(J: np.ndarray, n: int) -> np.ndarray:

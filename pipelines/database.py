@@ -27,6 +27,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from envelope import store
@@ -84,6 +85,14 @@ def _prepare_parts(out: Path, cfg: DatabaseConfig, resume: bool) -> Path:
     return parts
 
 
+def up_to_date(out: Path, cfg: DatabaseConfig) -> bool:
+    """``out`` exists, passes ``store.check`` and was built from ``cfg`` (no unfinished parts)."""
+    if not out.is_file() or out.with_name(out.name + ".parts").exists() or store.check(out):
+        return False
+    with h5py.File(out, "r") as f:
+        return json.loads(f.attrs["config"]) == json.loads(cfg.to_json())
+
+
 class _Terminated(Exception):
     """SIGTERM: stop at the next slab boundary, with every finished slab saved."""
 
@@ -95,6 +104,12 @@ def build(cfg: DatabaseConfig, out: Path, resume: bool = False, scheduler: str |
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if resume and up_to_date(out, cfg):
+        print(f"{out} is complete and was built from this configuration: nothing to do", file=sys.stderr)
+        with h5py.File(out, "r") as f:
+            return {"trims": int(f.attrs["trims"]), "in_mfe": int(f.attrs["in_mfe_count"]),
+                    "slabs": len(tasks(cfg)), "refine_trims": int(f.attrs["refine_trims"]),
+                    "size_mb": out.stat().st_size / 1e6, "seconds": 0.0}
     parts = _prepare_parts(out, cfg, resume)
     todo_tasks = tasks(cfg)
     done = {i for i in range(len(todo_tasks)) if _part_path(parts, i).is_file()}

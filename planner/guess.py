@@ -4,8 +4,9 @@
    the start to the runway through cells a straight descent toward the runway at gamma_d
    would clear: a cell is blocked when terrain + required clearance exceeds
    h_runway + d_runway tan(gamma_d) (the descent cone) or the start altitude.
-2. Altitude: the route is flown at gamma_d from the altitude h_a = h_rw + L_route tan(gamma_d);
-   any excess altitude h_0 - h_a is lost first in one circular loop tangent to the initial
+2. Altitude: a start within 4.5 deg of the runway along the route flies the route straight down;
+   otherwise the route is flown at gamma_d from the altitude h_a = h_rw + L_route tan(gamma_d),
+   and the excess altitude h_0 - h_a is lost first in one circular loop tangent to the initial
    heading, turning the way the impaired envelope turns best, long enough to need no
    steeper path than gamma_d.
 
@@ -22,6 +23,7 @@ from planner.ocp import Runway, State
 from planner.terrain import Clearance, Terrain
 
 GAMMA_D = np.deg2rad(3.5)
+GAMMA_STRAIGHT = np.deg2rad(4.5)   # steepest straight-in descent of a guess (the limit is 5 deg)
 
 
 class NoRoute(RuntimeError):
@@ -93,9 +95,13 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     seg = np.diff(r, axis=0)
     L_route = np.hypot(seg[:, 0], seg[:, 1]).sum()
-    h_a = runway.h + L_route * np.tan(gamma_d)
-    excess = max(start.h - h_a, 0.0)
-    L_loop = excess / np.tan(gamma_d)
+    if start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):
+        # straight in: the route itself loses the height, no loop (a loop in the guess stays a
+        # loop in the optimum: IPOPT keeps the guess's topology)
+        gamma_r, h_a, L_loop = np.arctan2(max(start.h - runway.h, 0.0), L_route), start.h, 0.0
+    else:
+        gamma_r, h_a = gamma_d, runway.h + L_route * np.tan(gamma_d)
+        L_loop = (start.h - h_a) / np.tan(gamma_d)
     pts = []
     if L_loop > 0:
         rho = L_loop / (2 * np.pi)
@@ -114,7 +120,7 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
     psi += np.round((start.psi - psi[0]) / (2 * np.pi)) * 2 * np.pi
     h = np.where(s <= L_loop, start.h - s * np.tan(gamma_d) if L_loop > 0 else start.h,
-                 h_a - (s - L_loop) * np.tan(gamma_d))
+                 h_a - (s - L_loop) * np.tan(gamma_r))
     h = np.maximum(h, runway.h)
     h[-1] = runway.h
     gamma = np.arctan2(np.gradient(h), np.gradient(s))

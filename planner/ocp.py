@@ -176,8 +176,11 @@ class OCP:
         for k in range(1, n + 1 if terminal_cost else n):
             if k == n:
                 first_end = len(path)
-            path.extend((c - buffer) / 100.0
-                        for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], problem.clearance))
+            # the buffer tapers in the approach zone as the required clearance does (a constant
+            # one would hold the aircraft above the threshold until the last node)
+            cl = problem.clearance
+            taper = cl.required_expr(X[0, k], X[1, k]) / cl.h_cl if cl.h_cl > 0 else 1.0
+            path.extend((c - buffer * taper) / 100.0 for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], cl))
         self._end_rows = (4 * n + first_end, 4 * n + len(path)) if terminal_cost else None
         # transitions between consecutive manoeuvres no faster than an aircraft can fly them:
         # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf). On by default for

@@ -3,8 +3,8 @@
 The whole descent is one NLP, solved first on a coarse mesh and then on finer ones
 (default 20 -> 100 -> 200 -> 300 -> 400 nodes of degree-4 LGR intervals), each solution
 interpolated as the next initial guess. A final dense check (10 points per node interval)
-finds where the path cuts terrain between nodes; those intervals are split and the problem
-solved again (low node counts cut kilometres into 2 km-wide hills). NLPs are built once per
+finds where the path cuts terrain or leaves the envelope between nodes; those intervals are
+split and the problem solved again (low node counts cut kilometres into 2 km-wide hills). NLPs are built once per
 mesh and reused.
 """
 from __future__ import annotations
@@ -85,19 +85,38 @@ class OnePiece:
         for nodes in schedule:
             sol, st = self.solve_mesh(self.mesh(nodes), start, runway, src if sol is None else sol)
             steps.append(st)
-        for _ in range(refine_rounds):
-            bad = self.cutting_intervals(sol)
+        sol = self.refine(sol, start, runway, refine_rounds, steps)
+        if not sol.success or self.cutting_intervals(sol).size:
+            raise NoSafeTrajectory(f"no safe trajectory: IPOPT ended with '{sol.status}' on {sol.mesh.n_nodes} nodes"
+                                   + (" and the path still cuts the terrain" if self.cutting_intervals(sol).size else ""))
+        return sol, steps
+
+    def refine(self, sol: Solution, start: State, runway: Runway, rounds: int = 3, steps: list | None = None
+               ) -> Solution:
+        """Split the mesh intervals whose dense path cuts the terrain and solve again, up to
+        ``rounds`` times (the last successful solution is kept)."""
+        for _ in range(rounds):
+            bad = self.bad_intervals(sol)
             if not bad.size:
                 break
             breaks = list(sol.mesh.breaks)
             new = sorted(set(breaks) | {0.5 * (breaks[i] + breaks[i + 1]) for i in bad})
             mesh = Mesh(tuple(new), (self.degree,) * (len(new) - 1))
-            sol, st = self.solve_mesh(mesh, start, runway, sol)
-            steps.append(st)
-        if not sol.success or self.cutting_intervals(sol).size:
-            raise NoSafeTrajectory(f"no safe trajectory: IPOPT ended with '{sol.status}' on {sol.mesh.n_nodes} nodes"
-                                   + (" and the path still cuts the terrain" if self.cutting_intervals(sol).size else ""))
-        return sol, steps
+            nxt, st = self.solve_mesh(mesh, start, runway, sol)
+            if steps is not None:
+                steps.append(st)
+            if not nxt.success and sol.success:
+                break
+            sol = nxt
+        return sol
+
+    def bad_intervals(self, sol: Solution, per_interval: int = 10) -> np.ndarray:
+        """Mesh intervals whose dense path cuts the terrain or leaves the estimated envelope."""
+        t, X, U = sol.dense(per_interval)
+        env = self.problem.envelope.envelope
+        out = ~env.contains(np.clip(X[:, 2], env.h[0], env.h[-1]), U[:, 0], U[:, 1], U[:, 2])
+        leaving = np.unique(sol.mesh.interval_of(sol.tau_of(t[out]))) if out.any() else np.array([], int)
+        return np.union1d(self.cutting_intervals(sol, per_interval), leaving).astype(int)
 
     def cutting_intervals(self, sol: Solution, per_interval: int = 10, tol: float = 1.0) -> np.ndarray:
         """Mesh intervals where the dense path violates the clearance by more than tol [m]."""

@@ -27,6 +27,7 @@ from planner.onepiece import NoSafeTrajectory, OnePiece
 
 W_POSITION = 50.0      # terminal weight on squared distance to the guide [1/km^2] (altitude counted 10x)
 W_HEADING = 20.0       # terminal weight on 1 - cos(heading error)
+FINAL_INTERVAL_S = 50.0  # approach mesh: one collocation interval per 50 s of the approach
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ class Piecewise:
     """Segment-by-segment planner; the segment NLP is built once and reused."""
 
     def __init__(self, problem: Problem, drop_m: float = 200.0, nodes: int = 5, max_segment_s: float = 150.0,
-                 guide_nodes: int = 20, degree: int = 4):
+                 guide_nodes: int = 20, degree: int = 4, guide_refine: int = 3):
         self.problem, self.drop, self.max_s = problem, drop_m, max_segment_s
         self.mesh = Mesh.uniform(1, nodes)
         t = time.perf_counter()
@@ -63,9 +64,10 @@ class Piecewise:
         # the finer segment NLP too, now: built mid-flight it would cost one segment 0.1 s
         self._fine_ocp: OCP | None = OCP(problem, Mesh.uniform(2, nodes), terminal_cost=True)
         self._finest_ocp = OCP(problem, Mesh.uniform(3, nodes), terminal_cost=True)
+        self._final_ocps: dict[int, OCP] = {}
         self.build_s = time.perf_counter() - t
         self.onepiece = OnePiece(problem, degree, flown=True)      # the guide: flown-plan settings
-        self.guide_nodes = guide_nodes
+        self.guide_nodes, self.guide_refine = guide_nodes, guide_refine
 
     def _fine(self) -> OCP:
         """The segment NLP on two intervals of the same degree (built up front)."""
@@ -73,13 +75,21 @@ class Piecewise:
             self._fine_ocp = OCP(self.problem, Mesh.uniform(3, self.mesh.degrees[0]), terminal_cost=True)
         return self._fine_ocp
 
+    def _final(self, duration: float) -> tuple[OCP, OCP]:
+        """The approach NLPs: one interval per ``FINAL_INTERVAL_S`` of the approach (then 1.5 times
+        as many), so that its manoeuvres stay ~10 s apart however long it is. Built when first
+        needed, while an earlier segment is flown; the build counts in that segment's time."""
+        m = int(np.clip(np.ceil(duration / FINAL_INTERVAL_S), 2, 12))
+        pair = []
+        for k in (m, int(np.ceil(1.5 * m))):
+            if k not in self._final_ocps:
+                self._final_ocps[k] = OCP(self.problem, Mesh.uniform(k, self.mesh.degrees[0]), terminal_cost=True)
+            pair.append(self._final_ocps[k])
+        return tuple(pair)
+
     def _dense_ok(self, sol: Solution) -> bool:
         """Between its nodes too, the segment clears the terrain and stays in the estimated envelope."""
-        if self.onepiece.cutting_intervals(sol).size:
-            return False
-        t, X, U = sol.dense(10)
-        env = self.problem.envelope.envelope
-        return bool(env.contains(np.clip(X[:, 2], env.h[0], env.h[-1]), U[:, 0], U[:, 1], U[:, 2]).all())
+        return not self.onepiece.bad_intervals(sol).size
 
     def guide(self, start: State, runway: Runway, V0: float) -> Solution:
         op = self.onepiece
@@ -89,7 +99,9 @@ class Piecewise:
             if not sol2.success:
                 raise NoSafeTrajectory(f"no safe trajectory: the whole-path guide failed ({sol2.status})")
             sol = sol2
-        return sol
+        # a coarse guide cuts kilometres into hills between its nodes, and segments that follow
+        # it get cornered on the slope: split its bad intervals as the one-piece solve does
+        return op.refine(sol, start, runway, self.guide_refine)
 
     def _target_time(self, guide: Solution, t_now: float, h_now: float) -> float:
         """Guide time where its altitude is one drop below h_now (capped in duration)."""
@@ -124,7 +136,7 @@ class Piecewise:
             target = guide.states_at([tg_end])[0]
             params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
             sol = None
-            chain = (self._fine(), self._finest_ocp) if final else (self.seg_ocp, self._fine(), self._finest_ocp)
+            chain = self._final(dur) if final else (self.seg_ocp, self._fine(), self._finest_ocp)
             for ocp in chain:
                 tau = (ocp.mesh.tau_states + 1) / 2
                 if sol is None:
@@ -136,7 +148,7 @@ class Piecewise:
                         sol.t0 + tau[:-1] * (sol.tf - sol.t0)), sol.tf
                 lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
                                       tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
-                                      final_h=None if final else (target[2] - 0.5 * self.drop, state[2]),
+                                      final_h=None if final else (target[2] - 0.5 * self.drop, min(state[2], target[2] + 0.1 * self.drop)),
                                       final_free=not final, u0=u_last,
                                       u0_dt=0.5 * dur * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2)
                 sol = ocp.solve(lbx, ubx, (Xg, Ug, tf0), params=params, t0=t_now,

@@ -33,6 +33,8 @@ class PlanResult:
 
 def problem_for(sc: Scenario, estimator: Estimator) -> tuple[Problem, object, float]:
     t = time.perf_counter()
+    if sc.options.flight_margin:           # tracking headroom on top of the estimator's own margin
+        estimator = estimator.conservative(estimator.margin + sc.options.flight_margin)
     env = estimator.envelope(sc.failure_degree_deg)
     ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None)
     return Problem(sc.terrain, sc.clearance, ec), env, time.perf_counter() - t

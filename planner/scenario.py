@@ -31,6 +31,8 @@ class PlannerOptions:
     segment_drop_m: float = 200.0
     segment_nodes: int = 5
     frozen_envelope: bool = False
+    flight_margin: float = 0.03   # inward offset of the planning envelope (normalised by the database's
+                                  # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +116,14 @@ class Scenario:
         opts = PlannerOptions(str(p.get("mode", "piecewise")), tuple(int(n) for n in p.get("continuation",
                               (20, 100, 200, 300, 400))), int(p.get("degree", 4)),
                               float(p.get("segment_drop_m", 200.0)), int(p.get("segment_nodes", 5)),
-                              bool(p.get("frozen_envelope", False)))
+                              bool(p.get("frozen_envelope", False)),
+                              num("planner", "flight_margin", p.get("flight_margin", PlannerOptions.flight_margin)))
+        extra = set(p) - set(PlannerOptions.__dataclass_fields__)
+        if extra:
+            raise ScenarioError(f"[planner] unknown key(s) {sorted(extra)}; allowed: "
+                                f"{sorted(PlannerOptions.__dataclass_fields__)}")
+        if not 0.0 <= opts.flight_margin < 0.2:
+            raise ScenarioError(f"[planner] flight_margin must be in [0, 0.2), got {opts.flight_margin:g}")
         if opts.mode not in ("piecewise", "one-piece"):
             raise ScenarioError(f"[planner] mode must be 'piecewise' or 'one-piece', got {opts.mode!r}")
         sc = cls(str(d.get("name", default_name)), str(f.get("kind", "rudder")),

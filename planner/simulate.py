@@ -8,7 +8,8 @@ re-trimmed manoeuvres under a tracking controller:
   gains scheduled in time (linear between nodes), about the scheduled trim states and controls;
 * outer loop: altitude error -> flight-path (pitch) correction, cross-track and heading errors
   -> bank correction, along-track error -> speed correction (all clipped); the bank reference is
-  clamped at 26 deg and an alpha protection lowers the alpha and pitch references above 9 deg;
+  clamped at 26 deg and an alpha protection lowers the alpha and pitch references above
+  max(9 deg, trim alpha + 0.3 deg);
 * actuators as in NASA's simulation (SPEC §12): first-order servos of 5 Hz bandwidth, 300 deg/s
   rate limit, position limits elevator [-30, +20] deg, aileron +-20 deg; throttle in [0, 1]
   through a first-order lag of 0.5 s (our assumption: SPEC §7 gives no spool dynamics);
@@ -40,7 +41,8 @@ Q_SCALE = np.array([1.0, 2 * DEG, 2 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5
 R_SCALE = {"elevator": 5 * DEG, "aileron": 5 * DEG, "rudder": 5 * DEG, "throttle": 0.1}
 K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, rad/rad, (m/s)/m
 PHI_REF_MAX = 26 * DEG                           # bank reference clamp, inside the 30 deg limit
-ALPHA_PROTECT, K_ALPHA = 9.0 * DEG, 6.0          # alpha protection: onset, gain on the excess [rad/rad]
+ALPHA_PROTECT, K_ALPHA = 9.0 * DEG, 6.0          # alpha protection: lowest onset, gain on the excess [rad/rad]
+ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
 
 
 @dataclass(frozen=True)
@@ -144,8 +146,9 @@ def simulate(tables, failure, hist, dt: float = 0.02, t_end: float | None = None
     x8 = ca.vertcat(V, alpha, beta, w[0], w[1], w[2], phi, theta)
     ref = xr + ca.vertcat(d_V, 0, 0, 0, 0, 0, d_phi, d_gamma)
     ref[6] = ca.fmin(ca.fmax(ref[6], -PHI_REF_MAX), PHI_REF_MAX)     # corrections never command the bank limit
-    # angle-of-attack protection: above ALPHA_PROTECT the pitch and alpha references come down
-    over = ca.fmax(alpha - ALPHA_PROTECT, 0.0)
+    # angle-of-attack protection: above max(ALPHA_PROTECT, trim alpha + margin) the pitch and
+    # alpha references come down (it guards the excursions, never the scheduled trim itself)
+    over = ca.fmax(alpha - ca.fmax(ALPHA_PROTECT, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
     ref[1] = ref[1] - K_ALPHA * over
     ref[7] = ref[7] - K_ALPHA * over
     du = -ca.mtimes(Kt, x8 - ref)

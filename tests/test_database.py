@@ -2,6 +2,7 @@
 one-by-one trims, integrity checks, resume after a kill, and Dask."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -194,3 +195,16 @@ def test_dask_cluster_gives_identical_results(smoke_db, tmp_path):
         assert database.main(["--config", str(SMOKE), "--out", str(out), "--no-progress",
                               "--scheduler", cluster.scheduler_address]) == 0
     assert _content(out) == _content(smoke_db)
+
+
+def test_resume_keeps_a_complete_database(smoke_db, tmp_path, capsys):
+    """--resume on a finished build from the same config recomputes nothing; another config rebuilds."""
+    out = tmp_path / "done.h5"
+    out.write_bytes(smoke_db.read_bytes())
+    before = out.stat().st_mtime_ns
+    assert database.main(["--config", str(SMOKE), "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert "nothing to do" in capsys.readouterr().err
+    assert out.stat().st_mtime_ns == before
+    cfg = DatabaseConfig.load(SMOKE)
+    assert database.up_to_date(out, cfg)
+    assert not database.up_to_date(out, dataclasses.replace(cfg, h_m=(0.0,)))

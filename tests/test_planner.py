@@ -229,3 +229,32 @@ def test_bad_scenarios():
         Scenario.from_dict({k: v for k, v in MINI.items() if k != "runway"})
     with pytest.raises(ScenarioError, match="must be a number"):
         Scenario.from_dict({**MINI, "start": {**MINI["start"], "h_m": "high"}})
+    with pytest.raises(ScenarioError, match="flight_margin"):
+        Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "flight_margin": -0.1}})
+    with pytest.raises(ScenarioError, match="unknown key"):
+        Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "segment_node": 5}})
+
+
+def test_straight_in_approach_is_flown_straight():
+    """From a 4-deg glide path 6 km before the threshold over flat ground, the approach goes
+    straight in: no loop, no dive at the end (the clearance buffer of flown plans tapers to the
+    threshold as the required clearance does; a constant one cannot be met near the runway)."""
+    from envelope.estimator import Estimator
+    from planner.piecewise import Piecewise, concatenate
+    from planner.plan import problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.from_dict({**MINI, "start": {"x_m": 0.0, "y_m": 0.0, "h_m": 420.0, "heading_deg": 0.0,
+                                               "V_mps": 40.0},
+                             "runway": {"x_m": 6000.0, "y_m": 0.0, "h_m": 0.0},
+                             "terrain": {"kind": "gaussians", "clearance_m": 300.0, "approach_radius_m": 10000.0,
+                                         "peaks": []}})
+    problem, _, _ = problem_for(sc, Estimator.load().conservative())
+    segs = Piecewise(problem).plan(sc.start, sc.runway, 40.0)
+    assert segs[-1].final and all(s.solution.success for s in segs)
+    t, X, U = concatenate(segs)
+    assert np.abs(np.rad2deg(X[:, 3])).max() < 10.0                      # heading stays on the runway's
+    assert np.all(np.diff(X[:, 0]) > 0)                                  # always closer to the threshold
+    path = np.hypot(np.diff(X[:, 0]), np.diff(X[:, 1])).sum()
+    assert path < 1.02 * 6000.0
+    assert np.abs(np.diff(U[:, 0])).max() < 2.0                          # no last-second speed change
