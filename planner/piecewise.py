@@ -62,30 +62,25 @@ class Piecewise:
         t = time.perf_counter()
         self.seg_ocp = OCP(problem, self.mesh, terminal_cost=True)
         # the finer segment NLP too, now: built mid-flight it would cost one segment 0.1 s
-        self._fine_ocp: OCP | None = OCP(problem, Mesh.uniform(2, nodes), terminal_cost=True)
+        self._fine_ocp = OCP(problem, Mesh.uniform(2, nodes), terminal_cost=True)
         self._finest_ocp = OCP(problem, Mesh.uniform(3, nodes), terminal_cost=True)
         self._final_ocps: dict[int, OCP] = {}
         self.build_s = time.perf_counter() - t
         self.onepiece = OnePiece(problem, degree, flown=True)      # the guide: flown-plan settings
         self.guide_nodes, self.guide_refine = guide_nodes, guide_refine
 
-    def _fine(self) -> OCP:
-        """The segment NLP on two intervals of the same degree (built up front)."""
-        if self._fine_ocp is None:
-            self._fine_ocp = OCP(self.problem, Mesh.uniform(3, self.mesh.degrees[0]), terminal_cost=True)
-        return self._fine_ocp
-
-    def _final(self, duration: float) -> tuple[OCP, OCP]:
-        """The approach NLPs: one interval per ``FINAL_INTERVAL_S`` of the approach (then 1.5 times
-        as many), so that its manoeuvres stay ~10 s apart however long it is. Built when first
-        needed, while an earlier segment is flown; the build counts in that segment's time."""
+    def _final(self, duration: float) -> tuple:
+        """The approach NLPs, as builders: one interval per ``FINAL_INTERVAL_S`` of the approach
+        (then 1.5 times as many), so that its manoeuvres stay ~10 s apart however long it is.
+        Each is built when first needed; the build counts in the approach segment's time."""
         m = int(np.clip(np.ceil(duration / FINAL_INTERVAL_S), 2, 12))
-        pair = []
-        for k in (m, int(np.ceil(1.5 * m))):
+
+        def build(k: int) -> OCP:
             if k not in self._final_ocps:
                 self._final_ocps[k] = OCP(self.problem, Mesh.uniform(k, self.mesh.degrees[0]), terminal_cost=True)
-            pair.append(self._final_ocps[k])
-        return tuple(pair)
+            return self._final_ocps[k]
+
+        return (lambda: build(m)), (lambda: build(int(np.ceil(1.5 * m))))
 
     def _dense_ok(self, sol: Solution) -> bool:
         """Between its nodes too, the segment clears the terrain and stays in the estimated envelope."""
@@ -127,7 +122,7 @@ class Piecewise:
             t0 = time.perf_counter()
             tg_end = self._target_time(guide, tg, state[2])
             h_left = guide.states_at([tg_end])[0][2] - guide.X[-1, 2]
-            # the approach to the threshold is one segment, on the finer mesh: a short last
+            # the approach to the threshold is one segment, on its own mesh: a short last
             # piece would have to dive at the runway from wherever the previous one ended
             final = tg_end >= guide.tf - 1e-6 or h_left < 2 * self.drop or guide.tf - tg_end < self.max_s
             if final:
@@ -136,8 +131,10 @@ class Piecewise:
             target = guide.states_at([tg_end])[0]
             params = np.r_[target[:4], 0.0 if final else W_POSITION, 0.0 if final else W_HEADING, t_now]
             sol = None
-            chain = self._final(dur) if final else (self.seg_ocp, self._fine(), self._finest_ocp)
-            for ocp in chain:
+            chain = self._final(dur) if final else (lambda: self.seg_ocp, lambda: self._fine_ocp,
+                                                    lambda: self._finest_ocp)
+            for i, make in enumerate(chain):
+                ocp, last = make(), i == len(chain) - 1
                 tau = (ocp.mesh.tau_states + 1) / 2
                 if sol is None:
                     Xg, Ug = guide.states_at(tg + tau * dur), guide.controls_at(tg + tau[:-1] * dur)
@@ -148,12 +145,13 @@ class Piecewise:
                         sol.t0 + tau[:-1] * (sol.tf - sol.t0)), sol.tf
                 lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
                                       tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
-                                      final_h=None if final else (target[2] - 0.5 * self.drop, min(state[2], target[2] + 0.1 * self.drop)),
+                                      final_h=None if final else (target[2] - 0.5 * self.drop,
+                                                                  min(state[2], target[2] + 0.1 * self.drop)),
                                       final_free=not final, u0=u_last,
                                       u0_dt=0.5 * dur * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2)
                 sol = ocp.solve(lbx, ubx, (Xg, Ug, tf0), params=params, t0=t_now,
                                 heading=runway.heading if final else None, end_fixed=final)
-                if sol.success and (ocp is chain[-1] or self._dense_ok(sol)):
+                if sol.success and (last or self._dense_ok(sol)):
                     break
             if not sol.success and not replanned:
                 # recovery: a fresh guide from where the aircraft is now, then carry on

@@ -31,7 +31,7 @@ def job(tables, tmp_path_factory):
 
 def test_files_and_summary(job):
     p, out = job
-    assert p.returncode in (0, 3), p.stderr
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr       # planned, and flyable in 6-DoF
     for name in ("trajectory.h5", "trajectory.csv", "summary.json", "report.html", "flown_vs_planned.png",
                  "contour_map.png", "trajectory_3d.png", "time_histories.png", "trim_points.png"):
         assert (out / name).is_file(), name
@@ -39,6 +39,8 @@ def test_files_and_summary(job):
     for k in FIELDS:
         assert k in s, k
     assert s["time_to_first_segment_s"] < 5.0
+    assert s["verdict"] == "flyable" and s["sim_min_clearance_m"] >= 300.0
+    assert s["sim_max_tracking_error_m"] < 100.0 and s["sim_max_alpha_deg"] <= 10.5 and s["sim_max_phi_deg"] <= 30.0
     for k in ("envelope", "plan", "retrim", "simulate"):
         assert k in s["stage_s"]
     assert "verdict:" in p.stdout and "time to first segment" in p.stdout
