@@ -20,6 +20,7 @@ test: setup
 	$(BIN)/python -m pytest -q
 
 bench:
+	$(BIN)/python -m pytest -q -m slow
 	$(BIN)/python benchmarks/bench_trim.py
 	$(BIN)/python benchmarks/bench_estimator.py
 	$(BIN)/python benchmarks/bench_planner.py
