@@ -3,7 +3,9 @@
 1. Route: shortest 8-connected path on a coarse grid (``scipy.sparse.csgraph.dijkstra``) from
    the start to the runway through cells a straight descent toward the runway at gamma_d
    would clear: a cell is blocked when terrain + required clearance exceeds
-   h_runway + d_runway tan(gamma_d) (the descent cone) or the start altitude.
+   h_runway + d_runway tan(gamma_d) (the descent cone) or the start altitude. Where that
+   leaves no corridor (a start low on a slope, mid-flight), cells under the descent cone from
+   the start, h_0 - d_start tan(gamma_d), are free too.
 2. Altitude: a start within 4.5 deg of the runway along the route flies the route straight down;
    otherwise the route is flown at gamma_d from the altitude h_a = h_rw + L_route tan(gamma_d),
    and the excess altitude h_0 - h_a is lost first in one circular loop tangent to the initial
@@ -31,14 +33,17 @@ class NoRoute(RuntimeError):
 
 
 def route(terrain: Terrain, clearance: Clearance, start: State, runway: Runway, cell: float = 400.0,
-          margin: float = 15_000.0, gamma_d: float = GAMMA_D) -> np.ndarray:
-    """Polyline (m, 2) from start to runway avoiding blocked cells."""
+          margin: float = 15_000.0, gamma_d: float = GAMMA_D, from_start: bool = False) -> np.ndarray:
+    """Polyline (m, 2) from start to runway avoiding blocked cells. ``from_start`` also frees the
+    cells under the descent cone from the start (for a start low on a slope, mid-flight)."""
     x0, x1 = min(start.x, runway.x) - margin, max(start.x, runway.x) + margin
     y0, y1 = min(start.y, runway.y) - margin, max(start.y, runway.y) + margin
     xs, ys = np.arange(x0, x1 + cell, cell), np.arange(y0, y1 + cell, cell)
     X, Y = np.meshgrid(xs, ys)
     z = terrain.elevation(X, Y) + clearance.required(X, Y)
     cone = runway.h + clearance.distance(X, Y) * np.tan(gamma_d)
+    if from_start:      # also what a descent at gamma_d from the start clears
+        cone = np.maximum(cone, start.h - np.hypot(X - start.x, Y - start.y) * np.tan(gamma_d))
     blocked = z > np.minimum(cone, start.h)
     for px, py in ((start.x, start.y), (runway.x, runway.y)):   # the end points themselves are free
         blocked[int(np.argmin(np.abs(ys - py))), int(np.argmin(np.abs(xs - px)))] = False
@@ -92,7 +97,10 @@ def _simplify(pts: np.ndarray, blocked, xs, ys) -> np.ndarray:
 def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, turn_sign: float = 1.0,
                   gamma_d: float = GAMMA_D, n: int = 2000):
     """A path sampled at n points: times t, states (n, 4), controls (n, 3), final time."""
-    r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
+    try:
+        r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
+    except NoRoute:
+        r = route(terrain, clearance, start, runway, gamma_d=gamma_d, from_start=True)
     seg = np.diff(r, axis=0)
     L_route = np.hypot(seg[:, 0], seg[:, 1]).sum()
     if start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):

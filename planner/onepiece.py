@@ -91,12 +91,12 @@ class OnePiece:
                                    + (" and the path still cuts the terrain" if self.cutting_intervals(sol).size else ""))
         return sol, steps
 
-    def refine(self, sol: Solution, start: State, runway: Runway, rounds: int = 3, steps: list | None = None
-               ) -> Solution:
-        """Split the mesh intervals whose dense path cuts the terrain and solve again, up to
-        ``rounds`` times (the last successful solution is kept)."""
+    def refine(self, sol: Solution, start: State, runway: Runway, rounds: int = 3, steps: list | None = None,
+               envelope: bool = True) -> Solution:
+        """Split the mesh intervals whose dense path cuts the terrain (or, with ``envelope``, leaves
+        the envelope) and solve again, up to ``rounds`` times (the last successful solution is kept)."""
         for _ in range(rounds):
-            bad = self.bad_intervals(sol)
+            bad = self.bad_intervals(sol) if envelope else self.cutting_intervals(sol)
             if not bad.size:
                 break
             breaks = list(sol.mesh.breaks)

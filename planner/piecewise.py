@@ -95,8 +95,9 @@ class Piecewise:
                 raise NoSafeTrajectory(f"no safe trajectory: the whole-path guide failed ({sol2.status})")
             sol = sol2
         # a coarse guide cuts kilometres into hills between its nodes, and segments that follow
-        # it get cornered on the slope: split its bad intervals as the one-piece solve does
-        return op.refine(sol, start, runway, self.guide_refine)
+        # it get cornered on the slope: split its cutting intervals as the one-piece solve does
+        # (the segments themselves are checked against the envelope between their nodes)
+        return op.refine(sol, start, runway, self.guide_refine, envelope=False)
 
     def _target_time(self, guide: Solution, t_now: float, h_now: float) -> float:
         """Guide time where its altitude is one drop below h_now (capped in duration)."""

@@ -258,3 +258,23 @@ def test_straight_in_approach_is_flown_straight():
     path = np.hypot(np.diff(X[:, 0]), np.diff(X[:, 1])).sum()
     assert path < 1.02 * 6000.0
     assert np.abs(np.diff(U[:, 0])).max() < 2.0                          # no last-second speed change
+
+
+def test_envelope_constraint_admits_nothing_past_the_networks_boundary(monkeypatch):
+    """The NLP's smooth envelope (polar B-splines) lies inside the networks' own boundary, on
+    the database's slices and midway between them; without the bulge correction it does not."""
+    import planner.envelope_constraint as ecm
+    from envelope.estimator import Estimator
+
+    env = Estimator.load().conservative().envelope(20.0)
+    H, G = np.meshgrid(np.r_[env.h, 0.5 * (env.h[1:] + env.h[:-1])],
+                       np.r_[env.gamma, 0.5 * (env.gamma[1:] + env.gamma[:-1])], indexing="ij")
+    bV, bP, ok = env.estimator.boundary(H.ravel(), G.ravel(), np.full(H.size, 20.0), allow_extrapolation=True)
+    h, g = np.repeat(H.ravel()[ok], bV.shape[1]), np.repeat(G.ravel()[ok], bV.shape[1])
+
+    def worst(ec):                      # > 0: the NLP admits a point on (or past) the true boundary
+        return float(ec.value(h, bV[ok].ravel(), g, bP[ok].ravel()).max())
+
+    assert worst(ecm.EnvelopeConstraint(env)) <= 1e-3
+    monkeypatch.setattr(ecm, "CORRECTION_ROUNDS", 0)
+    assert worst(ecm.EnvelopeConstraint(env)) > 0.01
