@@ -4,8 +4,8 @@
     python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/default   # make estimator
 
 K + 1 tanh MLPs (3 -> H -> H -> 2) packed along a leading network axis and trained together
-with torch on the CPU (full batch, Adam, fixed seed, early stopping on a validation split of
-the training degrees). Failure degrees listed in ``--hold-out`` never enter training; they
+with torch on the CPU (full batch, Adam with a cosine learning-rate decay, fixed seed, early
+stopping on a validation split of the training degrees). Failure degrees listed in ``--hold-out`` never enter training; they
 are what ``python -m envelope.evaluate`` measures. The conservative margin (slices shrunk
 inward along the normals) is calibrated by leave-one-degree-out models so that the false-safe
 area of a degree never trained on stays below ``--false-safe-bound``. Written: ``weights.npz`` (float32 arrays) + ``meta.json``.
