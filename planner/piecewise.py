@@ -99,6 +99,12 @@ class Piecewise:
         # (the segments themselves are checked against the envelope between their nodes)
         return op.refine(sol, start, runway, self.guide_refine, envelope=False)
 
+    def _final_h(self, h_now: float, h_target: float) -> tuple[float, float]:
+        """A segment ends within -drop/2 .. +drop/10 of the guide's altitude step, never above
+        where it starts (and at most drop/2 below that, should it already be under the step)."""
+        hi = min(h_now, h_target + 0.1 * self.drop)
+        return min(h_target, hi) - 0.5 * self.drop, hi
+
     def _target_time(self, guide: Solution, t_now: float, h_now: float) -> float:
         """Guide time where its altitude is one drop below h_now (capped in duration)."""
         ts = np.linspace(t_now, guide.tf, 400)
@@ -146,8 +152,7 @@ class Piecewise:
                         sol.t0 + tau[:-1] * (sol.tf - sol.t0)), sol.tf
                 lbx, ubx = ocp.bounds(state, runway if final else None, t0=t_now,
                                       tf_range=(t_now + 0.3 * dur, t_now + 3.0 * dur + 10.0),
-                                      final_h=None if final else (target[2] - 0.5 * self.drop,
-                                                                  min(state[2], target[2] + 0.1 * self.drop)),
+                                      final_h=None if final else self._final_h(state[2], target[2]),
                                       final_free=not final, u0=u_last,
                                       u0_dt=0.5 * dur * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2)
                 sol = ocp.solve(lbx, ubx, (Xg, Ug, tf0), params=params, t0=t_now,

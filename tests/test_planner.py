@@ -278,3 +278,16 @@ def test_envelope_constraint_admits_nothing_past_the_networks_boundary(monkeypat
     assert worst(ecm.EnvelopeConstraint(env)) <= 1e-3
     monkeypatch.setattr(ecm, "CORRECTION_ROUNDS", 0)
     assert worst(ecm.EnvelopeConstraint(env)) > 0.01
+
+
+@pytest.mark.parametrize("h_now,h_target", [(5000.0, 4800.0), (4700.0, 4800.0), (4500.0, 4800.0), (4800.0, 4810.0)])
+def test_segment_end_altitude_window(h_now, h_target):
+    """The window a segment must end in: near the guide's step, never above the start, and never
+    empty (an aircraft already below the guide's step once gave IPOPT lbx > ubx)."""
+    from types import SimpleNamespace
+
+    from planner.piecewise import Piecewise
+
+    lo, hi = Piecewise._final_h(SimpleNamespace(drop=200.0), h_now, h_target)
+    assert lo < hi <= h_now
+    assert hi <= h_target + 20.0 and lo <= h_target - 100.0
