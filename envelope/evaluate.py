@@ -50,20 +50,29 @@ def slice_metrics(true_xy: np.ndarray | None, est_xy: np.ndarray | None) -> dict
             "inside_true": float((t & e).sum() * cell)}
 
 
+def slice_pairs(est: Estimator, b: store.Boundaries, X: np.ndarray) -> list[tuple]:
+    """(true, estimated) boundary polygons, normalised (None = empty), of the database slices
+    X (n, 3) = (h [m], gamma [rad], degree [deg])."""
+    V, P, ok = est.boundary(X[:, 0], X[:, 1], X[:, 2], allow_extrapolation=True)
+    pairs = []
+    for n, (h, g, d) in enumerate(X):
+        fi = int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0])
+        ih, ig = int(np.argmin(np.abs(b.h - h))), int(np.argmin(np.abs(b.gamma - g)))
+        t_xy = None if b.flags[fi, ih, ig] & 1 else _norm(b.V[fi, ih, ig], b.psidot[fi, ih, ig], b)
+        pairs.append((t_xy, _norm(V[n], P[n], b) if ok[n] else None))
+    return pairs
+
+
 def evaluate_degree(est: Estimator, b: store.Boundaries, fi: int, conservative: Estimator | None = None) -> dict:
     """Metrics of one failure (database index fi) over all its (h, gamma) slices."""
-    deg = float(b.failure_degree_deg[fi])
     H, G = np.meshgrid(b.h, b.gamma, indexing="ij")
+    X = np.column_stack([H.ravel(), G.ravel(), np.full(H.size, float(b.failure_degree_deg[fi]))])
     out = {}
     for mode, e in (("plain", est), ("conservative", conservative)):
         if e is None:
             continue
-        V, P, ok = e.boundary(H.ravel(), G.ravel(), np.full(H.size, deg), allow_extrapolation=True)
         ious, errs, errmax, outside, est_area, true_area, kept = [], [], [], 0.0, 0.0, 0.0, 0.0
-        for n, (ih, ig) in enumerate(np.ndindex(H.shape)):
-            empty = bool(b.flags[fi, ih, ig] & 1)
-            t_xy = None if empty else _norm(b.V[fi, ih, ig], b.psidot[fi, ih, ig], b)
-            e_xy = _norm(V[n], P[n], b) if ok[n] else None
+        for t_xy, e_xy in slice_pairs(e, b, X):
             m = slice_metrics(t_xy, e_xy)
             if not (t_xy is None and e_xy is None):
                 ious.append(m["iou"])

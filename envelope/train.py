@@ -160,17 +160,11 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
 
 def false_safe(est: Estimator, b: store.Boundaries, X: np.ndarray) -> float:
     """Area of the estimate outside the truth over the estimate's area, on slices X (n, 3)."""
-    from envelope.evaluate import _norm, slice_metrics
+    from envelope.evaluate import slice_metrics, slice_pairs
 
-    V, P, ok = est.boundary(X[:, 0], X[:, 1], X[:, 2], allow_extrapolation=True)
-    outside = area = 0.0
-    for n, (h, g, d) in enumerate(X):
-        fi = int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0])
-        ih, ig = int(np.argmin(np.abs(b.h - h))), int(np.argmin(np.abs(b.gamma - g)))
-        t = None if b.flags[fi, ih, ig] & 1 else _norm(b.V[fi, ih, ig], b.psidot[fi, ih, ig], b)
-        s = slice_metrics(t, _norm(V[n], P[n], b) if ok[n] else None)
-        outside, area = outside + s["outside"], area + s["est_area"]
-    return outside / area if area else 0.0
+    m = [slice_metrics(t, e) for t, e in slice_pairs(est, b, X)]
+    area = sum(s["est_area"] for s in m)
+    return sum(s["outside"] for s in m) / area if area else 0.0
 
 
 def calibrate_margin(models: list[tuple[Estimator, np.ndarray]], b: store.Boundaries, bound: float) -> float:
