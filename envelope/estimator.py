@@ -14,6 +14,8 @@ function as a CasADi expression for the planner.
 from __future__ import annotations
 
 import json
+import pickle
+import zipfile
 from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
@@ -23,6 +25,8 @@ import numpy as np
 
 DEFAULT_DIR = "default"              # package data: envelope/estimator_data/default/
 EMPTY_AREA = 0.01                    # a slice whose predicted normalised area is below this is empty
+META_KEYS = ("K", "hidden", "input_lo", "input_hi", "V_range", "psidot_range", "h", "gamma", "train_degrees_deg",
+             "kind")
 
 
 class EstimatorError(ValueError):
@@ -81,11 +85,69 @@ class Estimator:
         try:
             with np.load(path / "weights.npz") as z:
                 w = Weights(*(z[k] for k in ("W1", "b1", "W2", "b2", "W3", "b3")))
-            meta = json.loads((path / "meta.json").read_text())
-        except (OSError, KeyError, ValueError) as exc:
+            meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
             raise EstimatorError(f"cannot load an estimator from {path}: {exc}; train one with "
                                  "`python -m envelope.train --db data/mfe.h5 --out DIR` (or `make estimator`)") from None
-        return cls(w, meta)
+        est = cls(w, meta)
+        est._check_consistent(path)
+        return est
+
+    def _check_consistent(self, path) -> None:
+        """The metadata and the weights must describe the same networks (a meta.json from one
+        training beside the weights of another would evaluate to nonsense)."""
+        m, w = self.meta, self.weights
+        if not isinstance(m, dict):
+            raise EstimatorError(f"{path}/meta.json is not a JSON object")
+        missing = sorted(set(META_KEYS) - set(m))
+        if missing:
+            raise EstimatorError(f"{path}/meta.json lacks key(s) {missing}; retrain with `python -m envelope.train`")
+        try:
+            K, H = int(m["K"]), int(m["hidden"])
+            n = w.W1.shape[0]
+            shapes_ok = (w.W1.shape == (n, 3, H) and w.b1.shape == (n, H) and w.W2.shape == (n, H, H)
+                         and w.b2.shape == (n, H) and w.W3.shape == (n, H, 2) and w.b3.shape == (n, 2))
+            ranges = [np.asarray(m[k], float) for k in ("input_lo", "input_hi", "V_range", "psidot_range")]
+            grids = [np.asarray(m[k], float) for k in ("h", "gamma", "train_degrees_deg")]
+        except (TypeError, ValueError) as exc:
+            raise EstimatorError(f"{path}/meta.json holds a malformed value ({exc})") from None
+        if n != K + 1:
+            raise EstimatorError(f"{path}: meta.json says K = {K} boundary points ({K + 1} networks) but "
+                                 f"weights.npz holds {n} networks; the two files come from different trainings")
+        if not shapes_ok:
+            raise EstimatorError(f"{path}: weights.npz shapes do not match hidden = {H} in meta.json")
+        if not all(np.all(np.isfinite(a)) for a in (*ranges, *grids)) or ranges[0].shape != (3,) \
+                or ranges[1].shape != (3,) or np.any(ranges[1] <= ranges[0]) or ranges[2][1] <= ranges[2][0] \
+                or ranges[3][1] <= ranges[3][0] or min(len(g) for g in grids) < 1:
+            raise EstimatorError(f"{path}/meta.json: input or output ranges are malformed")
+        if not all(np.all(np.isfinite(a)) for a in (w.W1, w.b1, w.W2, w.b2, w.W3, w.b3)):
+            raise EstimatorError(f"{path}/weights.npz holds NaN or infinite weights")
+
+    @property
+    def kind(self) -> str:
+        return str(self.meta.get("kind", "rudder"))
+
+    def check_covers(self, kind: str, degree: float) -> None:
+        """Refuse a failure this estimator was not trained for (its kind, or a degree outside
+        the trained range), naming what it covers."""
+        lo, hi = self.degree_range
+        covered = f"{self.kind} jams of {lo:g} .. {hi:g} deg"
+        if kind != self.kind:
+            raise EstimatorError(f"no estimator covers a {kind} failure: this one covers {covered} only; "
+                                 f"plan a {self.kind} failure, or train an estimator on a {kind} database")
+        self._check_degree(np.asarray(degree, float), False)
+
+    def check_start(self, h: float, V: float) -> None:
+        """Refuse a start outside the altitudes and airspeeds this estimator has seen: its
+        envelope there would be an extrapolation nobody checked."""
+        h_lo, h_hi = float(min(self.meta["h"])), float(max(self.meta["h"]))
+        v_lo, v_hi = (float(v) for v in self.meta["V_range"])
+        if not h_lo <= h <= h_hi:
+            raise EstimatorError(f"the start altitude {h:.0f} m is outside the estimator's altitudes {h_lo:.0f} .. "
+                                 f"{h_hi:.0f} m; start within them, or train on a database that covers {h:.0f} m")
+        if not v_lo <= V <= v_hi:
+            raise EstimatorError(f"the start airspeed {V:.1f} m/s is outside every envelope of the database "
+                                 f"({v_lo:g} .. {v_hi:g} m/s); give [start] V_mps within it")
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
@@ -112,8 +174,8 @@ class Estimator:
             raise EstimatorError("failure degree is NaN or infinite; give the jam angle in degrees")
         lo, hi = self.degree_range
         if not allow_extrapolation and (np.min(degree) < lo - 1e-9 or np.max(degree) > hi + 1e-9):
-            raise EstimatorError(f"failure degree {degree} deg is outside the trained range {lo:g} .. {hi:g} deg; "
-                                 "pass allow_extrapolation=True to estimate anyway (untrusted)")
+            raise EstimatorError(f"failure degree {np.ravel(degree)[0]:g} deg is outside the trained range "
+                                 f"{lo:g} .. {hi:g} deg of the {self.meta.get('kind', 'rudder')} estimator")
 
     def boundary(self, h, gamma, degree, allow_extrapolation: bool = False):
         """Boundary points at arbitrary (h [m], gamma [rad], degree [deg]) (broadcast, m points):

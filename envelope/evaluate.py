@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.path import Path as MPath
 
 from envelope import store
+from models.exit_codes import ExitCode
 from envelope.estimator import Estimator, EstimatorError
 
 RASTER = 160    # raster cells per unit of normalised coordinates
@@ -153,18 +154,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--figure", type=Path, help="directory for the true-vs-estimated figure")
     args = ap.parse_args(argv)
     try:
+        given = [float(x) for x in args.degrees.split(",")] if args.degrees else None
+    except ValueError:
+        print(f"error: --degrees must be comma-separated numbers in degrees, got {args.degrees!r}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    try:
         est = Estimator.load(args.estimator)
+        problems = store.check(args.db)
+        if problems:
+            raise ValueError(f"{args.db} is not a sound MFE database: {'; '.join(problems)}")
         b = store.read_boundaries(args.db)
+        if b.V.shape[-1] != est.K:
+            raise ValueError(f"the estimator has K = {est.K} boundary points per slice, {args.db} has "
+                             f"{b.V.shape[-1]}: evaluate an estimator on a database of its own kind")
     except (EstimatorError, OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
-    degrees = ([float(x) for x in args.degrees.split(",")] if args.degrees
-               else [float(d) for d in est.meta.get("held_out_degrees_deg", [])])
+        return ExitCode.BAD_INPUT
+    degrees = given or [float(d) for d in est.meta.get("held_out_degrees_deg", [])]
     missing = [d for d in degrees if not np.isclose(b.failure_degree_deg, d).any()]
     if not degrees or missing:
         print(f"error: degrees {missing or degrees} are not in {args.db}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
+    same = est.meta.get("db_sha256") == b.sha256
+    if not same:
+        print(f"warning: {args.db} is not the database this estimator was trained on (content sha256 "
+              f"{b.sha256[:12]}…, trained on {str(est.meta.get('db_sha256'))[:12]}…): its held-out degrees may "
+              "not be held out here", file=sys.stderr)
     res = evaluate(est, b, degrees)
+    res["same_database_as_training"] = same
     if args.figure:
         res["figure"] = str(_figure(est, b, degrees, args.figure))
     if args.json:

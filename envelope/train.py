@@ -21,6 +21,7 @@ import numpy as np
 
 from envelope import store
 from envelope.estimator import Estimator, Weights
+from models.exit_codes import ExitCode
 
 DEFAULT_HOLD_OUT = (2.5, 7.5, 12.5, 17.5, 22.5)
 LOO_EPOCHS = 0.3      # leave-one-out calibration models get this fraction of the epoch budget
@@ -188,19 +189,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--false-safe-bound", type=float, default=0.005)
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    problems = store.check(args.db)
-    if problems:
-        print(f"error: {args.db}: {problems[0]}", file=sys.stderr)
-        return 2
-    hold = [float(x) for x in args.hold_out.split(",")] if args.hold_out else []
-    est = train(store.read_boundaries(args.db), hold, args.hidden, args.seed, args.max_epochs,
-                false_safe_bound=args.false_safe_bound, progress=not args.no_progress)
+    from models.outputs import OutputError, check_output_file
+
+    try:
+        hold = [float(x) for x in args.hold_out.split(",")] if args.hold_out else []
+    except ValueError:
+        ap.error(f"--hold-out must be comma-separated degrees, got {args.hold_out!r}")
+    if args.hidden < 1 or args.max_epochs < 1 or not 0 <= args.false_safe_bound < 1:
+        ap.error("--hidden and --max-epochs must be >= 1, --false-safe-bound in [0, 1)")
+    try:
+        problems = store.check(args.db)
+        if problems:
+            raise ValueError(f"{args.db}: {problems[0]}")
+        check_output_file(args.out / "weights.npz")          # writable, before the training
+    except (ValueError, OutputError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    try:
+        est = train(store.read_boundaries(args.db), hold, args.hidden, args.seed, args.max_epochs,
+                    false_safe_bound=args.false_safe_bound, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print("\ninterrupted: nothing was written", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     est.save(args.out)
     m = est.meta
     print(f"trained {m['K'] + 1} networks on degrees {m['train_degrees_deg']} (held out {m['held_out_degrees_deg']}) "
           f"in {m['training_time_s']:.1f} s, {m['epochs']} epochs, val loss {m['val_loss']:.2e}, "
           f"conservative margin {m['conservative_margin']:.3f} -> {args.out}")
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

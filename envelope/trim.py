@@ -22,10 +22,12 @@ import shutil
 import sys
 import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from models.exit_codes import ExitCode
 from models.failures import Failure, FailureError
 from models.gtm.aero import IDX
 from models.gtm.model import GTM, N_U
@@ -689,30 +691,82 @@ def _print_human(d: dict) -> None:
     print("  eigenvalues   " + ", ".join(f"{re:.4f}{im:+.4f}j" for re, im in d["eigenvalues"]))
 
 
-def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
+CSV_COLUMNS = ("h_m", "V_mps", "gamma_deg", "psidot_degps", "failure")
+
+
+def _read_csv(src: str):
+    """The rows of a trim CSV as text (nothing converted yet), or one clear error."""
     import pandas as pd
 
-    df = pd.read_csv(src)
-    need = ["h_m", "V_mps", "gamma_deg", "psidot_degps", "failure"]
-    missing = [c for c in need if c not in df.columns]
+    try:
+        df = pd.read_csv(src, dtype=str, keep_default_na=False, encoding="utf-8")
+    except FileNotFoundError:
+        raise TrimInputError(f"{src} not found") from None
+    except IsADirectoryError:
+        raise TrimInputError(f"{src} is a directory; give a CSV file") from None
+    except pd.errors.EmptyDataError:
+        raise TrimInputError(f"{src} is empty; it needs a header row {','.join(CSV_COLUMNS)} and one row per "
+                             "trim") from None
+    except (UnicodeDecodeError, pd.errors.ParserError) as exc:
+        raise TrimInputError(f"{src} is not a readable UTF-8 CSV file ({type(exc).__name__})") from None
+    df.columns = [str(c).strip() for c in df.columns]
+    missing = [c for c in CSV_COLUMNS if c not in df.columns]
     if missing:
-        raise TrimInputError(f"{src} lacks columns {missing}; it needs {need}")
+        raise TrimInputError(f"{src} lacks columns {missing}; it needs {list(CSV_COLUMNS)}")
+    return df
+
+
+def _parse_row(row) -> tuple[tuple[float, float, float, float], Failure]:
+    """One CSV row to SI values and its failure; TrimInputError or FailureError names the cell."""
+    vals = []
+    for c in CSV_COLUMNS[:4]:
+        try:
+            vals.append(float(row[c]))
+        except (TypeError, ValueError):
+            raise TrimInputError(f"{c} = {row[c]!r} is not a number") from None
+    h, V, g, p = vals[0], vals[1], vals[2] * DEG, vals[3] * DEG
+    check_manoeuvres(h, V, g, p)
+    return (h, V, g, p), Failure.parse(str(row["failure"]).strip())
+
+
+def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
+    """Trim every good row of ``src``; a bad row is kept in the output as ``rejected`` with its
+    reason, named on stderr with its line number, and the exit code is 1."""
+    import pandas as pd
+
+    df = _read_csv(src)
     rows: list[dict | None] = [None] * len(df)
+    good: dict[str, list[tuple[int, tuple]]] = {}
+    failures: dict[str, Failure] = {}
+    bad = []
+    for i, row in enumerate(df.to_dict("records")):
+        try:
+            vals, f = _parse_row(row)
+        except (TrimInputError, FailureError) as exc:
+            line = i + 2                                   # the header is line 1
+            bad.append(f"line {line}: {exc}")
+            rows[i] = {**{c: row[c] for c in CSV_COLUMNS}, "status": "rejected", "error": str(exc)}
+            continue
+        failures[f.label] = f
+        good.setdefault(f.label, []).append((i, vals))
     trimmers: dict = {}
-    for label, part in df.groupby("failure", sort=False):
-        f = Failure.parse(str(label))
+    for label, items in good.items():
+        f = failures[label]
         s = Structure.of(f)
         base = trimmers.get(s.key)
         tr = base.with_failure(f) if base is not None else Trimmer(tables, f)
         trimmers.setdefault(s.key, tr)
-        b = tr.trim_points(part.h_m.to_numpy(float), part.V_mps.to_numpy(float),
-                           part.gamma_deg.to_numpy(float) * DEG, part.psidot_degps.to_numpy(float) * DEG)
-        for i, d in zip(part.index, _cli_rows(b)):
-            rows[i] = d
+        h, V, g, p = (np.array(x) for x in zip(*(v for _, v in items)))
+        b = tr.trim_points(h, V, g, p)
+        for (i, _), d in zip(items, _cli_rows(b)):
+            rows[i] = {**d, "error": ""}
     table = pd.DataFrame([{k: (json.dumps(v) if isinstance(v, list) else v) for k, v in d.items()} for d in rows])
     table.to_csv(out, index=False)
-    print(f"trimmed {len(table)} rows ({int((table.status != 'not converged').sum())} converged) -> {out}")
-    return 0
+    n_conv = int((~table.status.isin(["not converged", "rejected"])).sum()) if len(table) else 0
+    print(f"trimmed {len(rows) - len(bad)} rows ({n_conv} converged), rejected {len(bad)} -> {out}")
+    for msg in bad:
+        print(f"error: {src} {msg}", file=sys.stderr)
+    return ExitCode.BAD_INPUT if bad else ExitCode.OK
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -731,10 +785,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", metavar="OUT", help="CSV written by --csv")
     ap.add_argument("--db", help="NASA aero database (default: $GTM_AERO_DB, else data/)")
     args = ap.parse_args(argv)
+    from models.outputs import OutputError, check_output_file
+
     try:
         if args.csv:
             if not args.out:
                 ap.error("--csv needs --out")
+            _read_csv(args.csv)                     # the input and the output checked before any work
+            check_output_file(Path(args.out))
             return _trim_csv(AeroTables.load(args.db), args.csv, args.out)
         if args.h_m is None or args.v_mps is None:
             ap.error("give --h-m and --v-mps (or --csv IN --out OUT)")
@@ -742,14 +800,17 @@ def main(argv: list[str] | None = None) -> int:
         check_manoeuvres(args.h_m, args.v_mps, args.gamma_deg * DEG, args.psidot_degps * DEG)
         tr = Trimmer(AeroTables.load(args.db), failure)
         d = tr.trim(args.h_m, args.v_mps, args.gamma_deg * DEG, args.psidot_degps * DEG).to_json_dict()
-    except (TrimInputError, FailureError, AeroDatabaseError, OSError) as exc:
+    except (TrimInputError, FailureError, AeroDatabaseError, OutputError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     if args.json:
         print(json.dumps(d))
     else:
         _print_human(d)
-    return 0 if d["status"] != "not converged" else 1
+    return ExitCode.OK if d["status"] != "not converged" else ExitCode.NO_SAFE_TRAJECTORY
 
 
 if __name__ == "__main__":

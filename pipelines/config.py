@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from models import values as V
 from models.failures import Failure, FailureError
 from models.units import DEG
 
@@ -40,17 +41,25 @@ class ConfigError(ValueError):
     """A configuration that cannot be built: says which key and why."""
 
 
+MAX_AXIS = 100_000          # points on one axis: a larger grid is a typo, not a database
+
+
 def _axis(spec, name: str) -> tuple[float, ...]:
+    sec, key = name.split(".")
     if isinstance(spec, dict):
         if set(spec) != {"start", "stop", "step"}:
             raise ConfigError(f"{name}: give a list or {{start, stop, step}}, got keys {sorted(spec)}")
-        start, stop, step = (float(spec[k]) for k in ("start", "stop", "step"))
+        start, stop, step = (V.number(sec, f"{key}.{k}", spec[k], ConfigError) for k in ("start", "stop", "step"))
         if not step > 0 or stop < start:
             raise ConfigError(f"{name}: need step > 0 and stop >= start, got {spec}")
         n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        if n > MAX_AXIS:
+            raise ConfigError(f"{name}: {n} points on one axis (more than {MAX_AXIS}); check start, stop and step")
         values = start + step * np.arange(n)
     elif isinstance(spec, list) and spec:
-        values = np.array(spec, dtype=float)
+        if len(spec) > MAX_AXIS:
+            raise ConfigError(f"{name}: more than {MAX_AXIS} values")
+        values = np.array([V.number(sec, f"{key}[{i}]", v, ConfigError) for i, v in enumerate(spec)], dtype=float)
     else:
         raise ConfigError(f"{name}: give a non-empty list or {{start, stop, step}}")
     if not np.all(np.isfinite(values)):
@@ -77,23 +86,23 @@ class DatabaseConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "DatabaseConfig":
-        for sec, val in d.items():
+        E = ConfigError
+        for sec in d:
             if sec not in SECTIONS:
-                raise ConfigError(f"unknown section [{sec}]; sections are {sorted(SECTIONS)}")
-            extra = set(val) - SECTIONS[sec]
-            if extra:
-                raise ConfigError(f"unknown key(s) {sorted(extra)} in [{sec}]; allowed: {sorted(SECTIONS[sec])}")
-        f, g = d.get("failure", {}), d.get("grid", {})
-        for key in ("h_m", "gamma_deg", "psidot_degps", "V_mps"):
-            if key not in g:
-                raise ConfigError(f"[grid] needs {key}")
-        b, s = d.get("boundary", {}), d.get("solver", {})
-        cfg = cls(kind=str(f.get("kind", "rudder")),
-                  degrees_deg=_axis(f.get("degrees_deg", []), "failure.degrees_deg") if f.get("degrees_deg") else (),
-                  unimpaired=bool(f.get("unimpaired", True)),
+                raise E(f"unknown section [{sec}]; sections are {sorted(SECTIONS)}")
+        f = V.table("failure", d.get("failure", {}), SECTIONS["failure"], E)
+        g = V.table("grid", d.get("grid", {}), SECTIONS["grid"], E, required=("h_m", "gamma_deg", "psidot_degps",
+                                                                               "V_mps"))
+        b = V.table("boundary", d.get("boundary", {}), SECTIONS["boundary"], E)
+        s = V.table("solver", d.get("solver", {}), SECTIONS["solver"], E)
+        cfg = cls(kind=V.text("failure", "kind", f.get("kind", "rudder"), E),
+                  degrees_deg=_axis(f["degrees_deg"], "failure.degrees_deg") if f.get("degrees_deg") else (),
+                  unimpaired=V.boolean("failure", "unimpaired", f.get("unimpaired", True), E),
                   h_m=_axis(g["h_m"], "grid.h_m"), gamma_deg=_axis(g["gamma_deg"], "grid.gamma_deg"),
                   psidot_degps=_axis(g["psidot_degps"], "grid.psidot_degps"), V_mps=_axis(g["V_mps"], "grid.V_mps"),
-                  K=int(b.get("K", 64)), refine_steps=int(b.get("refine_steps", 6)), jit=bool(s.get("jit", True)))
+                  K=V.integer("boundary", "K", b.get("K", 64), E, 8, 4096),
+                  refine_steps=V.integer("boundary", "refine_steps", b.get("refine_steps", 6), E, 0, 20),
+                  jit=V.boolean("solver", "jit", s.get("jit", True), E))
         cfg.validate()
         return cfg
 
@@ -101,9 +110,15 @@ class DatabaseConfig:
     def load(cls, path: str | Path) -> "DatabaseConfig":
         path = Path(path)
         try:
-            d = tomllib.loads(path.read_text())
+            d = tomllib.loads(path.read_bytes().decode("utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"config file {path} not found") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config {path} is a directory; give a .toml file") from None
+        except OSError as exc:
+            raise ConfigError(f"cannot read config {path}: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path} is not UTF-8 text; a config is a TOML file") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path} is not valid TOML: {exc}") from None
         try:

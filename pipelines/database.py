@@ -32,6 +32,8 @@ import numpy as np
 
 from envelope import store
 from envelope.sweep import SlabTask, run_slab
+from models.exit_codes import ExitCode
+from models.outputs import signals_held
 from pipelines.config import ConfigError, DatabaseConfig
 
 RATE_PER_CORE = 3000.0     # trims per second per core, grid + boundary refinement (measured, README)
@@ -141,8 +143,9 @@ def build(cfg: DatabaseConfig, out: Path, resume: bool = False, scheduler: str |
             r = run_slab(todo_tasks[i])
             _save_part(parts, i, r)
         results.append(r)
-    summary = store.write(out, cfg, results)
-    shutil.rmtree(parts, ignore_errors=True)
+    with signals_held():      # the final file: written whole and renamed, then the parts go
+        summary = store.write(out, cfg, results)
+        shutil.rmtree(parts, ignore_errors=True)
     summary["seconds"] = time.perf_counter() - t0
     return summary
 
@@ -156,22 +159,46 @@ def _run_local(all_tasks, todo, parts, bar, workers: int, stop: threading.Event)
                 raise _Terminated()
         return
     import multiprocessing as mp
+    from concurrent.futures.process import BrokenProcessPool
 
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
     try:
         futures = {ex.submit(run_slab, all_tasks[i]): i for i in todo}
+        procs = list((ex._processes or {}).values())      # the pool's workers, to stop them on interruption
         for fut in as_completed(futures):
             i = futures[fut]
             _save_part(parts, i, fut.result())
             bar.update(all_tasks[i].n_trims)
             if stop.is_set():
                 raise _Terminated()
+    except BrokenProcessPool:
+        if stop.is_set():
+            raise _Terminated() from None
+        raise
     except BaseException:
+        procs = list((getattr(ex, "_processes", None) or {}).values()) or locals().get("procs", [])
         ex.shutdown(wait=False, cancel_futures=True)
-        for p in list(getattr(ex, "_processes", {}).values()):
+        for p in procs:
             p.terminate()
+        for p in procs:
+            p.join(timeout=5)
         raise
     ex.shutdown()
+
+
+def _worker_init() -> None:
+    """In each pool worker: Ctrl-C is the parent's to handle (it stops the pool), and the worker
+    dies with its parent even when the parent is killed (-9), leaving no orphan."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):           # not Linux: interruption still works, kill -9 may orphan
+        pass
+    if os.getppid() == 1:                        # the parent died before prctl took effect
+        os._exit(1)
 
 
 def _run_dask(address: str, all_tasks, todo, parts, bar, stop: threading.Event) -> None:
@@ -236,24 +263,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", metavar="FILE", help="print the physics sanity figures of a database (JSON)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    if args.report:
-        print(json.dumps(report(Path(args.report)), indent=1))
-        return 0
-    if args.check:
-        problems = store.check(Path(args.check))
+    if args.workers is not None and args.workers < 1:
+        ap.error("--workers must be >= 1")
+    if args.report is not None or args.check is not None:
+        path = Path(args.report if args.report is not None else args.check)
+        try:
+            problems = store.check(path)
+        except Exception as exc:               # a damaged chunk surfaces here as h5py/zlib errors
+            problems = [f"{path} cannot be read: {type(exc).__name__}: {exc}"]
         if problems:
             for p in problems:
                 print(f"error: {p}", file=sys.stderr)
-            return 1
-        print(f"ok: {args.check} is complete and consistent")
-        return 0
+            return ExitCode.BAD_INPUT
+        if args.report is not None:
+            print(json.dumps(report(path), indent=1))
+        else:
+            print(f"ok: {path} is complete and consistent")
+        return ExitCode.OK
     if not args.config:
         ap.error("--config is required (or --check FILE)")
     try:
         cfg = DatabaseConfig.load(args.config)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     n_cores = args.workers or os.cpu_count() or 1
     if args.dry_run:
         for f in cfg.failures:
@@ -264,16 +297,20 @@ def main(argv: list[str] | None = None) -> int:
     if not args.out:
         ap.error("--out is required")
     from models.gtm.aerodb import AeroDatabaseError, locate
+    from models.outputs import OutputError, check_output_file
 
     try:
+        out = check_output_file(Path(args.out))         # before any work
         locate()
-        s = build(cfg, Path(args.out), args.resume, args.scheduler, args.workers, not args.no_progress)
-    except (ConfigError, AeroDatabaseError) as exc:
+        s = build(cfg, out, args.resume, args.scheduler, args.workers, not args.no_progress)
+    except (ConfigError, AeroDatabaseError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     except KeyboardInterrupt as exc:
-        print(f"\n{exc}", file=sys.stderr)
-        return 130
+        msg = str(exc) if str(exc).startswith("interrupted") else "interrupted before any slab was saved; rerun " \
+            "with --resume"
+        print(f"\n{msg}", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     print(f"refine_trims={s['refine_trims']} slabs={s['slabs']} size_mb={s['size_mb']:.1f}")
     print(f"trims={s['trims']} in_mfe={s['in_mfe']} seconds={s['seconds']:.1f} file={args.out}")
     return 0

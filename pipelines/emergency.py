@@ -9,23 +9,26 @@ manoeuvre, dense verification, flight in the nonlinear 6-DoF GTM with the failur
 LQR tracking controller (``planner.simulate``), and the verdict *of that simulation*.
 
 Writes ``OUT/``: trajectory.h5 (planned, re-trimmed and flown histories, with units),
-trajectory.csv, summary.json, the figures and report.html. OUT is written under a temporary
-name and renamed when complete: a failed run leaves nothing that looks finished.
-Exit 0: flyable; 3: planned but the simulation's verdict is not "flyable"; 2: no safe
-trajectory; 1: a bad scenario, a missing database or estimator.
+trajectory.csv, summary.json, the figures and report.html, in the frame of
+:mod:`planner.frame` (x north, y east). OUT must be new, empty or an earlier output of ours
+(checked before any work; nothing else is ever deleted); it is written under a temporary name
+and swapped in when complete: a failed or interrupted run leaves the old output as it was.
+Exit codes (:mod:`models.exit_codes`): 0 flyable; 1 bad input (scenario, estimator, output
+directory, NASA's database); 2 no safe trajectory; 3 planned but the simulation's verdict is
+not "flyable"; 130 interrupted.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from models.exit_codes import ExitCode
+from planner.frame import DESCRIPTION as FRAME
 
 
 def _stage(name: str, t0: float, stages: dict) -> None:
@@ -41,17 +44,24 @@ def write_h5(path: Path, hist, flight) -> None:
              "p": "rad s-1", "q": "rad s-1", "r": "rad s-1", "phi_dot": "rad s-1", "theta_dot": "rad s-1",
              "psi_dot": "rad s-1", "throttle": "1", "elevator": "rad", "aileron": "rad", "rudder": "rad",
              "status": "1", "in_mfe": "1"}
+    from planner.frame import DESCRIPTION
+
     with h5py.File(path, "w") as f:
+        f.attrs["frame"] = DESCRIPTION
         g = f.create_group("planned")
         g.attrs["description"] = "planned manoeuvres at the nodes, re-trimmed for the impaired aircraft"
+        g.attrs["frame"] = DESCRIPTION
         for k, u in units.items():
             ds = g.create_dataset(k, data=np.asarray(getattr(hist, k), float if k not in ("status", "in_mfe") else int))
             ds.attrs["units"] = u
         fl = f.create_group("flown")
-        fl.attrs["description"] = "6-DoF simulation of the plan (x north, y east)"
+        fl.attrs["description"] = "6-DoF simulation of the plan"
+        fl.attrs["frame"] = DESCRIPTION
         for k, u in (("t", "s"), ("x", "m"), ("y", "m"), ("h", "m"), ("V", "m s-1"), ("alpha", "rad"),
                      ("beta", "rad"), ("phi", "rad"), ("theta", "rad"), ("psi", "rad"), ("tracking_error", "m")):
             fl.create_dataset(k, data=getattr(flight, k)).attrs["units"] = u
+        for grp in (g, fl):
+            grp["x"].attrs["axis"], grp["y"].attrs["axis"] = "north", "east"
         c = fl.create_dataset("controls", data=flight.controls)
         c.attrs.update(units="rad, rad, rad, 1", columns="elevator aileron rudder throttle")
 
@@ -80,42 +90,74 @@ def flown_figure(hist, flight, out: Path) -> Path:
     return path
 
 
+def write_outputs(tmp: Path, sc, res, s: dict, flight) -> None:
+    import pandas as pd
+
+    from planner import figures
+    from pipelines.report import write_report
+
+    pd.DataFrame(res.histories.table()).to_csv(tmp / "trajectory.csv", index=False)
+    write_h5(tmp / "trajectory.h5", res.histories, flight)
+    P = {"planned": np.column_stack([res.histories.x, res.histories.y, res.histories.h]),
+         "flown": np.column_stack([flight.x, flight.y, flight.h])}
+    figures.trajectory_3d(sc.terrain, P, sc.runway, tmp)
+    figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, tmp)
+    figures.time_histories(res.histories, tmp)
+    figures.trim_points(res.envelope, res.histories, tmp)
+    if res.segments:
+        figures.segment_times(res.segments, tmp)
+    flown_figure(res.histories, flight, tmp)
+    write_report(tmp / "report.html", sc, s, res.histories, flight, res.envelope)
+    (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=float))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.emergency", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", required=True)
-    ap.add_argument("--out", type=Path, help="output directory (default out/<scenario name>)")
+    ap.add_argument("--out", type=Path, help="output directory (default out/<scenario name>); a new or empty "
+                    "directory, or an earlier output of this program")
     ap.add_argument("--one-piece", action="store_true", help="the reference optimum instead of the real-time plan")
     ap.add_argument("--estimator", help="estimator directory (default: the shipped one)")
     ap.add_argument("--plain-envelope", action="store_true", help="plan in the estimated envelope without the "
                     "conservative margin")
     args = ap.parse_args(argv)
+    from models.outputs import sigterm_as_interrupt
+
+    try:
+        with sigterm_as_interrupt():
+            return _run(args)
+    except KeyboardInterrupt:
+        print("\ninterrupted: nothing was written (an earlier output, if any, is unchanged)", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+
+
+def _run(args) -> int:
     from envelope.estimator import Estimator, EstimatorError
     from envelope.trim import Trimmer
     from models.gtm.aerodb import AeroDatabaseError
     from models.gtm.tables import AeroTables
-    from planner import figures
-    from planner.plan import run
+    from models.outputs import OutputError, check_output_dir, publish_dir
+    from planner.plan import check_scenario, run
     from planner.retrim import retrim
     from planner.scenario import Scenario, ScenarioError
     from planner.simulate import assess, simulate
-    from pipelines.report import write_report
 
     stages: dict = {}
     print(f"mfeplan emergency: {args.scenario}", flush=True)
     try:
         t = time.perf_counter()
         sc = Scenario.load(args.scenario)
+        out = check_output_dir(args.out or Path("out") / sc.name)
         est = Estimator.load(args.estimator)
-        est._check_degree(np.asarray(sc.failure_degree_deg), False)
+        check_scenario(sc, est)
         if not args.plain_envelope:
             est = est.conservative()
         tables = AeroTables.load()
         trimmer = Trimmer(tables, sc.failure_label, jit=False)
         _stage("load", t, stages)
-    except (ScenarioError, EstimatorError, AeroDatabaseError) as exc:
+    except (ScenarioError, EstimatorError, AeroDatabaseError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
-    out = args.out or Path("out") / sc.name
+        return ExitCode.BAD_INPUT
     mode = "one-piece" if args.one_piece else "piecewise"
     t = time.perf_counter()
     res = run(sc, mode, est, trimmer)
@@ -125,8 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             stages[k] = s["stage_s"][k]
             print(f"  {k:<12}{stages[k]:8.3f} s", flush=True)
     if not s["feasible"]:
-        print(f"no safe trajectory: {s.get('reason')}", file=sys.stderr)
-        return 2
+        print(s["reason"], file=sys.stderr)
+        return ExitCode.NO_SAFE_TRAJECTORY
     # time to a flyable first segment: envelope + first segment (with the guide) + its re-trim
     if res.segments:
         seg0 = res.segments[0].solution
@@ -141,38 +183,21 @@ def main(argv: list[str] | None = None) -> int:
     s.update(assess(flight, sc.terrain, sc.clearance))
     s["stage_s"] = stages
     s["envelope_mode"] = "plain" if args.plain_envelope else f"conservative (margin {est.margin:.4f})"
+    s["frame"] = FRAME
     t = time.perf_counter()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        import pandas as pd
-
-        pd.DataFrame(res.histories.table()).to_csv(tmp / "trajectory.csv", index=False)
-        write_h5(tmp / "trajectory.h5", res.histories, flight)
-        P = {"planned": np.column_stack([res.histories.x, res.histories.y, res.histories.h]),
-             "flown": np.column_stack([flight.x, flight.y, flight.h])}
-        figures.trajectory_3d(sc.terrain, P, sc.runway, tmp)
-        figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, tmp)
-        figures.time_histories(res.histories, tmp)
-        figures.trim_points(res.envelope, res.histories, tmp)
-        if res.segments:
-            figures.segment_times(res.segments, tmp)
-        flown_figure(res.histories, flight, tmp)
-        write_report(tmp / "report.html", sc, s, res.histories, flight, res.envelope)
-        stages["write"] = time.perf_counter() - t
-        (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=float))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        publish_dir(out, lambda tmp: write_outputs(tmp, sc, res, s, flight))
+    except OutputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    stages["write"] = time.perf_counter() - t
     print(f"  {'write':<12}{stages['write']:8.3f} s")
     print(f"time to first segment {s['time_to_first_segment_s']:.3f} s; {mode}: {s['segments']} segment(s), cost "
           f"{s['cost']:.2f}, traverse {s['traverse_time_s']:.0f} s; flown: min clearance "
           f"{s['sim_min_clearance_m']:.0f} m, max tracking error {s['sim_max_tracking_error_m']:.0f} m, max alpha "
           f"{s['sim_max_alpha_deg']:.1f} deg, max phi {s['sim_max_phi_deg']:.1f} deg")
     print(f"verdict: {s['verdict']} -> {out}")
-    return 0 if s["verdict"] == "flyable" else 3
+    return ExitCode.OK if s["verdict"] == "flyable" else ExitCode.NOT_FLYABLE
 
 
 if __name__ == "__main__":

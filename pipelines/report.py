@@ -14,21 +14,23 @@ def write_report(path: Path, sc, summary: dict, hist, flight, envelope) -> Path:
     from plotly.subplots import make_subplots
 
     from planner.figures import terrain_grid
+    from planner.frame import EAST_LABEL, NORTH_LABEL
 
     P = np.column_stack([hist.x, hist.y, hist.h])
     F = np.column_stack([flight.x, flight.y, flight.h])
     X, Y, Z = terrain_grid(sc.terrain, [P, F], n=90)
     f3 = go.Figure([
-        go.Surface(x=X / 1e3, y=Y / 1e3, z=Z, colorscale="Earth", opacity=0.75, showscale=False, name="terrain"),
-        go.Scatter3d(x=P[:, 0] / 1e3, y=P[:, 1] / 1e3, z=P[:, 2], mode="lines", line=dict(width=5, color="red"),
+        # plotly's scene is right-handed with z up: east on its x axis, north on its y axis
+        go.Surface(x=Y / 1e3, y=X / 1e3, z=Z, colorscale="Earth", opacity=0.75, showscale=False, name="terrain"),
+        go.Scatter3d(x=P[:, 1] / 1e3, y=P[:, 0] / 1e3, z=P[:, 2], mode="lines", line=dict(width=5, color="red"),
                      name="planned"),
-        go.Scatter3d(x=F[::10, 0] / 1e3, y=F[::10, 1] / 1e3, z=F[::10, 2], mode="lines",
+        go.Scatter3d(x=F[::10, 1] / 1e3, y=F[::10, 0] / 1e3, z=F[::10, 2], mode="lines",
                      line=dict(width=3, color="blue"), name="flown (6-DoF)"),
-        go.Scatter3d(x=[sc.runway.x / 1e3], y=[sc.runway.y / 1e3], z=[sc.runway.h], mode="markers",
+        go.Scatter3d(x=[sc.runway.y / 1e3], y=[sc.runway.x / 1e3], z=[sc.runway.h], mode="markers",
                      marker=dict(size=6, color="black", symbol="square"), name="runway"),
     ])
-    f3.update_layout(title="terrain and paths (x north, y east) [km, m]", height=650,
-                     scene=dict(xaxis_title="x [km]", yaxis_title="y [km]", zaxis_title="h [m]"))
+    f3.update_layout(title="terrain and paths (north-east frame: east right, north up) [km, m]", height=650,
+                     scene=dict(xaxis_title=EAST_LABEL, yaxis_title=NORTH_LABEL, zaxis_title="h [m]"))
     rows = [("h", "h [m]", 1.0), ("V", "V [m/s]", 1.0), ("alpha", "α [deg]", 180 / np.pi),
             ("phi", "φ [deg]", 180 / np.pi), ("beta", "β [deg]", 180 / np.pi), ("theta", "θ [deg]", 180 / np.pi)]
     ft = make_subplots(rows=len(rows), cols=1, shared_xaxes=True, subplot_titles=[r[1] for r in rows])

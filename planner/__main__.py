@@ -1,20 +1,21 @@
 """``python -m planner --scenario S --mode one-piece|piecewise --out DIR``
 
-Writes DIR/summary.json, DIR/trajectory.csv and the figures. Exit 0 for a feasible plan,
-2 for "no safe trajectory" (the reason in the summary and on stderr), 1 for an error.
-The directory is written under a temporary name and renamed when complete.
+Writes DIR/summary.json, DIR/trajectory.csv and the figures. Exit codes
+(:mod:`models.exit_codes`): 0 a feasible plan, 1 bad input, 2 "no safe trajectory" (the reason
+in the summary and on stderr), 130 interrupted. DIR must be new, empty or an earlier output
+(checked first; nothing else is deleted); it is written under a temporary name and swapped in
+when complete.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from models.exit_codes import ExitCode
 
 
 def write_outputs(res, sc, out: Path) -> None:
@@ -22,7 +23,6 @@ def write_outputs(res, sc, out: Path) -> None:
 
     from planner import figures
 
-    out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(res.summary, indent=1, default=float))
     if res.histories is None:
         return
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--mode", choices=("one-piece", "piecewise"), default=None,
                     help="default: the scenario's [planner] mode")
-    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--out", required=True, type=Path, help="a new or empty directory, or an earlier output")
     ap.add_argument("--estimator", default=None, help="estimator directory (default: the shipped one)")
     ap.add_argument("--no-trim-check", action="store_true", help="skip the dense trim check")
     args = ap.parse_args(argv)
@@ -50,35 +50,38 @@ def main(argv: list[str] | None = None) -> int:
     from envelope.trim import Trimmer
     from models.gtm.aerodb import AeroDatabaseError
     from models.gtm.tables import AeroTables
-    from planner.plan import run
+    from models.outputs import OutputError, check_output_dir, publish_dir, sigterm_as_interrupt
+    from planner.plan import check_scenario, run
     from planner.scenario import Scenario, ScenarioError
 
-    try:
+    def plan_and_write():
         sc = Scenario.load(args.scenario)
+        check_output_dir(args.out)
         est = Estimator.load(args.estimator)
+        check_scenario(sc, est)
         trimmer = Trimmer(AeroTables.load(), sc.failure_label, jit=False)
         res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
-    except (ScenarioError, EstimatorError, AeroDatabaseError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{args.out.name}.", dir=args.out.parent))
+        publish_dir(args.out, lambda tmp: write_outputs(res, sc, tmp))
+        return res
+
     try:
-        write_outputs(res, sc, tmp)
-        if args.out.exists():
-            shutil.rmtree(args.out)
-        os.replace(tmp, args.out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with sigterm_as_interrupt():
+            res = plan_and_write()
+    except (ScenarioError, EstimatorError, AeroDatabaseError, OutputError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    except KeyboardInterrupt:
+        print("\ninterrupted: nothing was written", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     s = res.summary
     if not s["feasible"]:
-        print(f"no safe trajectory: {s.get('reason')}", file=sys.stderr)
-        return 2
+        print(s["reason"], file=sys.stderr)
+        return ExitCode.NO_SAFE_TRAJECTORY
     print(f"{s['mode']}: planned in {s['planning_time_s']:.2f} s, {s['segments']} segment(s), {s['nodes']} nodes, "
           f"traverse {s['traverse_time_s']:.0f} s, cost {s['cost']:.2f}, min clearance {s['min_clearance_m']:.0f} m, "
           f"envelope violations {s['envelope_violations']}, re-trim failures {s['retrim_failures']} "
           f"({s['retrim_ms_per_manoeuvre']:.2f} ms each) -> {args.out}")
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.frame import EAST_LABEL, NORTH_LABEL
+
 
 def _plt():
     import matplotlib
@@ -16,10 +18,13 @@ def _plt():
 
 
 def terrain_grid(terrain, paths: list[np.ndarray], n: int = 160, margin: float = 4000.0):
+    """North X, east Y and elevation Z grids around the paths (columns north, east), within
+    the terrain's extent."""
     allp = np.vstack([p[:, :2] for p in paths])
-    x0, y0 = allp.min(axis=0) - margin
-    x1, y1 = allp.max(axis=0) + margin
-    X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
+    (x0, y0), (x1, y1) = allp.min(axis=0) - margin, allp.max(axis=0) + margin
+    ex = terrain.extent
+    x0, x1, y0, y1 = max(x0, ex[0]), min(x1, ex[1]), max(y0, ex[2]), min(y1, ex[3])
+    X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n), indexing="ij")
     return X, Y, terrain.elevation(X, Y)
 
 
@@ -29,11 +34,11 @@ def trajectory_3d(terrain, paths: dict[str, np.ndarray], runway, out: Path) -> P
     X, Y, Z = terrain_grid(terrain, list(paths.values()))
     fig = plt.figure(figsize=(9, 7))
     ax = fig.add_subplot(projection="3d")
-    ax.plot_surface(X / 1e3, Y / 1e3, Z, cmap="terrain", alpha=0.6, linewidth=0, rstride=4, cstride=4)
+    ax.plot_surface(Y / 1e3, X / 1e3, Z, cmap="terrain", alpha=0.6, linewidth=0, rstride=4, cstride=4)
     for (name, P), c in zip(paths.items(), ("C3", "C0", "C1")):
-        ax.plot(P[:, 0] / 1e3, P[:, 1] / 1e3, P[:, 2], color=c, lw=2, label=name)
-    ax.scatter([runway.x / 1e3], [runway.y / 1e3], [runway.h], color="k", marker="s", s=40, label="runway")
-    ax.set(xlabel="x [km]", ylabel="y [km]", zlabel="h [m]")
+        ax.plot(P[:, 1] / 1e3, P[:, 0] / 1e3, P[:, 2], color=c, lw=2, label=name)
+    ax.scatter([runway.y / 1e3], [runway.x / 1e3], [runway.h], color="k", marker="s", s=40, label="runway")
+    ax.set(xlabel=EAST_LABEL, ylabel=NORTH_LABEL, zlabel="h [m]")
     ax.legend()
     path = out / "trajectory_3d.png"
     fig.savefig(path, dpi=120, bbox_inches="tight")
@@ -46,14 +51,14 @@ def contour_map(terrain, paths: dict[str, np.ndarray], runway, clearance, out: P
     plt = _plt()
     X, Y, Z = terrain_grid(terrain, list(paths.values()))
     fig, ax = plt.subplots(figsize=(8, 7))
-    cs = ax.contourf(X / 1e3, Y / 1e3, Z, levels=20, cmap="terrain")
+    cs = ax.contourf(Y / 1e3, X / 1e3, Z, levels=20, cmap="terrain")      # north up, east right
     fig.colorbar(cs, ax=ax, label="elevation [m]")
     for (name, P), c in zip(paths.items(), ("C3", "C0", "C1")):
-        ax.plot(P[:, 0] / 1e3, P[:, 1] / 1e3, color=c, lw=2, label=name)
-    ax.add_patch(plt.Circle((runway.x / 1e3, runway.y / 1e3), clearance.approach_radius / 1e3, fill=False, ls="--",
+        ax.plot(P[:, 1] / 1e3, P[:, 0] / 1e3, color=c, lw=2, label=name)
+    ax.add_patch(plt.Circle((runway.y / 1e3, runway.x / 1e3), clearance.approach_radius / 1e3, fill=False, ls="--",
                             color="k", label="approach zone"))
-    ax.plot(runway.x / 1e3, runway.y / 1e3, "ks", label="runway")
-    ax.set(xlabel="x [km]", ylabel="y [km]", aspect="equal")
+    ax.plot(runway.y / 1e3, runway.x / 1e3, "ks", label="runway")
+    ax.set(xlabel=EAST_LABEL, ylabel=NORTH_LABEL, aspect="equal")
     ax.legend(loc="best", fontsize=8)
     path = out / "contour_map.png"
     fig.savefig(path, dpi=120, bbox_inches="tight")

@@ -1,6 +1,6 @@
 """The trajectory optimal control problem (paper eqs. 27-35, 47), transcribed by LGR collocation.
 
-States x = (x, y, h, psi) [m, m, m, rad]; controls u = (V, gamma, psidot) [m/s, rad, rad/s]:
+States x = (x, y, h, psi) [m, m, m, rad] in the north-east frame of :mod:`planner.frame`; controls u = (V, gamma, psidot) [m/s, rad, rad/s]:
 
     x_dot = V cos(gamma) cos(psi),  y_dot = V cos(gamma) sin(psi),  h_dot = V sin(gamma),
     psi_dot = psidot                                                   (eqs. 27-30)
@@ -42,7 +42,8 @@ IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.
 
 @dataclass(frozen=True)
 class State:
-    """Horizontal position x, y [m], altitude h [m], heading psi [rad] (0 = +x, > 0 toward +y)."""
+    """Position x north, y east [m], altitude h [m], heading psi [rad] clockwise from north
+    (the frame of :mod:`planner.frame`)."""
 
     x: float
     y: float

@@ -15,6 +15,7 @@ from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise, concatenate
 from planner.retrim import Histories, retrim
 from planner.scenario import Scenario
+from planner.terrain import OutsideTerrain
 from planner.verify import verify
 
 PAPER_TABLE2 = {"one_piece_planning_s": 844.0, "segment_planning_s": 1.2, "retrim_s_per_manoeuvre": 0.35,
@@ -31,7 +32,15 @@ class PlanResult:
     problem: Problem | None = None
 
 
+def check_scenario(sc: Scenario, estimator: Estimator) -> None:
+    """Refuse (EstimatorError) a scenario the estimator cannot answer: another failure kind, a
+    degree outside its training, a start outside its altitude or speed range."""
+    estimator.check_covers(sc.failure_kind, sc.failure_degree_deg)
+    estimator.check_start(sc.start.h, sc.V0)
+
+
 def problem_for(sc: Scenario, estimator: Estimator) -> tuple[Problem, object, float]:
+    check_scenario(sc, estimator)
     t = time.perf_counter()
     if sc.options.flight_margin:           # tracking headroom on top of the estimator's own margin
         estimator = estimator.conservative(estimator.margin + sc.options.flight_margin)
@@ -41,7 +50,9 @@ def problem_for(sc: Scenario, estimator: Estimator) -> tuple[Problem, object, fl
 
 
 def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_check: bool = True) -> PlanResult:
-    """Plan ``sc``; raises nothing for an infeasible request: ``summary['feasible']`` says."""
+    """Plan ``sc``; raises nothing for an infeasible request: ``summary['feasible']`` says, and
+    ``summary['reason']`` (which always begins "no safe trajectory:") says why. A scenario the
+    estimator does not cover raises :class:`envelope.estimator.EstimatorError`."""
     stage: dict[str, float] = {}
     t_all = time.perf_counter()
     problem, env, stage["envelope"] = problem_for(sc, estimator)
@@ -88,9 +99,16 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
     hist = retrim(trimmer, tn, X, U)
     stage["retrim"] = hist.retrim_s
     t = time.perf_counter()
-    check = verify(problem, env, sols, trimmer if trim_check else None)
+    try:
+        check = verify(problem, env, sols, trimmer if trim_check else None)
+    except OutsideTerrain as exc:
+        summary.update(reason=f"no safe trajectory: the plan leaves the terrain data: {exc}",
+                       planning_time_s=stage["plan"], stage_s=stage)
+        return PlanResult(summary, hist, sols, segments, env, problem)
     stage["verify"] = time.perf_counter() - t
-    summary.update(feasible=check["clearance_violations"] == 0 and check["envelope_violations"] == 0,
+    trim_bad = check.get("trim_envelope_violations") or 0
+    summary.update(feasible=check["clearance_violations"] == 0 and check["envelope_violations"] == 0
+                   and trim_bad == 0, trim_check=trim_check,
                    traverse_time_s=float(tn[-1] - tn[0]),
                    min_clearance_m=check["min_clearance_m"], envelope_violations=check["envelope_violations"],
                    trim_envelope_violations=check.get("trim_envelope_violations"),
@@ -99,6 +117,8 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
                    envelope_estimate_ms=1e3 * stage["envelope"], stage_s=stage,
                    total_s=time.perf_counter() - t_all, paper_table2=PAPER_TABLE2)
     if not summary["feasible"]:
-        summary["reason"] = (f"no safe trajectory: the dense check found {check['clearance_violations']} points below "
-                             f"the clearance and {check['envelope_violations']} outside the estimated envelope")
+        summary["reason"] = (f"no safe trajectory: the dense check of {check['dense_points']} points found "
+                             f"{check['clearance_violations']} below the clearance, {check['envelope_violations']} "
+                             f"outside the estimated envelope and {trim_bad} that the impaired aircraft cannot "
+                             "trim (outside the true envelope)")
     return PlanResult(summary, hist, sols, segments, env, problem)

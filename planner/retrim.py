@@ -60,7 +60,8 @@ class Histories:
 
     def table(self) -> dict[str, np.ndarray]:
         """Columns for CSV/HDF5: SI, angles in degrees with ``_deg`` in the name."""
-        d = {"t_s": self.t, "x_m": self.x, "y_m": self.y, "h_m": self.h, "psi_deg": np.rad2deg(self.psi),
+        d = {"t_s": self.t, "x_north_m": self.x, "y_east_m": self.y, "h_m": self.h,
+             "heading_deg": np.rad2deg(self.psi),
              "V_mps": self.V, "gamma_deg": np.rad2deg(self.gamma), "psidot_degps": np.rad2deg(self.psidot)}
         for k in ("alpha", "beta", "phi", "theta", "elevator", "aileron", "rudder"):
             d[f"{k}_deg"] = np.rad2deg(getattr(self, k))

@@ -1,10 +1,14 @@
 """Planning scenarios as TOML files (``scenarios/*.toml``), validated into frozen values.
 
-Sections: ``[failure]`` kind, degree_deg; ``[start]`` x_m, y_m, h_m, heading_deg, V_mps;
+Positions are in the frame of :mod:`planner.frame`: x north, y east [m], heading clockwise from
+north. Sections: ``[failure]`` kind, degree_deg; ``[start]`` x_m, y_m, h_m, heading_deg, V_mps;
 ``[runway]`` x_m, y_m, h_m, optional heading_deg; ``[terrain]`` kind = "gaussians" (peaks:
-x_m, y_m, height_m, sx_m, sy_m; base_m) or "dem" (path: .npz/.tif or sample:NAME),
-clearance_m, approach_radius_m; ``[planner]`` mode, continuation, degree, segment_drop_m,
-segment_nodes, frozen_envelope.
+x_m, y_m, height_m, sx_m, sy_m; base_m) or "dem" (path: .npz/.tif or sample:NAME; outside =
+"refuse" (default) or "sea-level"), clearance_m, approach_radius_m; ``[planner]`` mode,
+continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_margin.
+
+Every key is validated once, here: its type (a number is never a boolean or a string, a count
+never a float), its range, and unknown keys in any section are errors naming the key.
 """
 from __future__ import annotations
 
@@ -13,10 +17,17 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from models import values as V
 from planner.ocp import Runway, State
-from planner.terrain import APPROACH_RADIUS_M, CLEARANCE_M, Clearance, GaussianTerrain, GridTerrain, Peak
+from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
+                             GridTerrain, Peak)
 
 DEG = math.pi / 180
+SECTIONS = ("name", "failure", "start", "runway", "terrain", "planner")
+PEAK_KEYS = ("x_m", "y_m", "height_m", "sx_m", "sy_m")
+ALTITUDE_RANGE_M = (-500.0, 11_000.0)   # the model's atmosphere (SPEC §8: troposphere, clamped above 11 km)
+POSITION_LIMIT_M = 2_000_000.0          # the flat-earth local frame is meaningless farther out
+V_MAX_MPS = 350.0                       # beyond any airliner's speed; the envelope check follows at planning
 
 
 class ScenarioError(ValueError):
@@ -55,79 +66,92 @@ class Scenario:
     def load(cls, path: str | Path) -> "Scenario":
         path = Path(path)
         try:
-            d = tomllib.loads(path.read_text())
+            raw = path.read_bytes()
         except FileNotFoundError:
             raise ScenarioError(f"scenario file {path} not found") from None
+        except IsADirectoryError:
+            raise ScenarioError(f"scenario {path} is a directory; give a .toml file") from None
+        except OSError as exc:
+            raise ScenarioError(f"cannot read scenario {path}: {exc.strerror}") from None
+        try:
+            d = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            raise ScenarioError(f"{path} is not UTF-8 text; a scenario is a TOML file") from None
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"{path} is not valid TOML: {exc}") from None
         try:
             return cls.from_dict(d, path.stem)
         except ScenarioError as exc:
             raise ScenarioError(f"{path}: {exc}") from None
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ScenarioError(f"{path}: bad or missing value ({exc})") from None
 
     @classmethod
     def from_dict(cls, d: dict, default_name: str = "scenario") -> "Scenario":
-        allowed = {"name", "failure", "start", "runway", "terrain", "planner"}
-        extra = set(d) - allowed
-        if extra:
-            raise ScenarioError(f"unknown section(s) {sorted(extra)}; allowed: {sorted(allowed)}")
-        for sec in ("failure", "start", "runway", "terrain"):
-            if sec not in d:
-                raise ScenarioError(f"missing section [{sec}]")
-        f, s, r, t = d["failure"], d["start"], d["runway"], d["terrain"]
-
-        def num(sec, key, v):
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                raise ScenarioError(f"[{sec}] {key} must be a number, got {v!r}") from None
-            if not math.isfinite(x):
-                raise ScenarioError(f"[{sec}] {key} must be finite, got {v!r}")
-            return x
-
-        start = State(num("start", "x_m", s["x_m"]), num("start", "y_m", s["y_m"]), num("start", "h_m", s["h_m"]),
-                      num("start", "heading_deg", s.get("heading_deg", 0.0)) * DEG)
-        V0 = num("start", "V_mps", s.get("V_mps", 60.0))
-        if V0 <= 0:
-            raise ScenarioError("[start] V_mps must be > 0")
+        E = ScenarioError
+        V.table("", d, SECTIONS, E, required=("failure", "start", "runway", "terrain"))
+        f = V.table("failure", d["failure"], ("kind", "degree_deg"), E, required=("degree_deg",))
+        s = V.table("start", d["start"], ("x_m", "y_m", "h_m", "heading_deg", "V_mps"), E,
+                    required=("x_m", "y_m", "h_m"))
+        r = V.table("runway", d["runway"], ("x_m", "y_m", "h_m", "heading_deg"), E, required=("x_m", "y_m", "h_m"))
+        t = V.table("terrain", d["terrain"], ("kind", "peaks", "base_m", "path", "outside", "clearance_m",
+                                              "approach_radius_m"), E, required=("kind",))
+        p = V.table("planner", d.get("planner", {}), PlannerOptions.__dataclass_fields__, E)
+        pos = {"lo": -POSITION_LIMIT_M, "hi": POSITION_LIMIT_M}
+        start = State(V.number("start", "x_m", s["x_m"], E, **pos), V.number("start", "y_m", s["y_m"], E, **pos),
+                      V.number("start", "h_m", s["h_m"], E, *ALTITUDE_RANGE_M),
+                      V.number("start", "heading_deg", s.get("heading_deg", 0.0), E, -360, 360) * DEG)
+        V0 = V.number("start", "V_mps", s.get("V_mps", 60.0), E, 0.0, V_MAX_MPS, lo_open=True)
         hd = r.get("heading_deg")
-        runway = Runway(num("runway", "x_m", r["x_m"]), num("runway", "y_m", r["y_m"]), num("runway", "h_m", r["h_m"]),
-                        None if hd is None else num("runway", "heading_deg", hd) * DEG)
-        clearance = Clearance(num("terrain", "clearance_m", t.get("clearance_m", CLEARANCE_M)), (runway.x, runway.y),
-                              num("terrain", "approach_radius_m", t.get("approach_radius_m", APPROACH_RADIUS_M)))
-        kind = t.get("kind")
+        runway = Runway(V.number("runway", "x_m", r["x_m"], E, **pos), V.number("runway", "y_m", r["y_m"], E, **pos),
+                        V.number("runway", "h_m", r["h_m"], E, *ALTITUDE_RANGE_M),
+                        None if hd is None else V.number("runway", "heading_deg", hd, E, -360, 360) * DEG)
+        clearance = Clearance(V.number("terrain", "clearance_m", t.get("clearance_m", CLEARANCE_M), E, 0.0, 5000.0),
+                              (runway.x, runway.y),
+                              V.number("terrain", "approach_radius_m", t.get("approach_radius_m", APPROACH_RADIUS_M),
+                                       E, 0.0, 200_000.0, lo_open=True))
+        kind = V.choice("terrain", "kind", t["kind"], ("gaussians", "dem"), E)
+        only = {"gaussians": ("peaks", "base_m"), "dem": ("path", "outside")}
+        wrong = sorted(k for k in only["dem" if kind == "gaussians" else "gaussians"] if k in t)
+        if wrong:
+            raise E(f"[terrain] key(s) {wrong} do not apply to kind = {kind!r}")
         if kind == "gaussians":
-            peaks = tuple(Peak(num("terrain", "x_m", p["x_m"]), num("terrain", "y_m", p["y_m"]),
-                               num("terrain", "height_m", p["height_m"]), num("terrain", "sx_m", p["sx_m"]),
-                               num("terrain", "sy_m", p["sy_m"])) for p in t.get("peaks", []))
-            if any(p.sx <= 0 or p.sy <= 0 for p in peaks):
-                raise ScenarioError("[terrain] peak widths sx_m, sy_m must be > 0")
-            terrain = GaussianTerrain(peaks, num("terrain", "base_m", t.get("base_m", 0.0)))
-        elif kind == "dem":
-            try:
-                terrain = GridTerrain.load(t["path"])
-            except (OSError, ValueError) as exc:
-                raise ScenarioError(f"[terrain] cannot load DEM {t.get('path')!r}: {exc}") from None
+            peaks_in = t.get("peaks", [])
+            if not isinstance(peaks_in, list):
+                raise E(f"[terrain] peaks must be a list of tables, got {peaks_in!r}")
+            peaks = []
+            for i, q in enumerate(peaks_in):
+                sec = f"terrain.peaks[{i}]"
+                q = V.table(sec, q, PEAK_KEYS, E, required=PEAK_KEYS)
+                peaks.append(Peak(V.number(sec, "x_m", q["x_m"], E, **pos), V.number(sec, "y_m", q["y_m"], E, **pos),
+                                  V.number(sec, "height_m", q["height_m"], E, 0.0, ALTITUDE_RANGE_M[1]),
+                                  V.number(sec, "sx_m", q["sx_m"], E, 0.0, lo_open=True),
+                                  V.number(sec, "sy_m", q["sy_m"], E, 0.0, lo_open=True)))
+            terrain = GaussianTerrain(tuple(peaks), V.number("terrain", "base_m", t.get("base_m", 0.0), E,
+                                                             *ALTITUDE_RANGE_M))
         else:
-            raise ScenarioError(f"[terrain] kind must be 'gaussians' or 'dem', got {kind!r}")
-        p = d.get("planner", {})
-        opts = PlannerOptions(str(p.get("mode", "piecewise")), tuple(int(n) for n in p.get("continuation",
-                              (20, 100, 200, 300, 400))), int(p.get("degree", 4)),
-                              float(p.get("segment_drop_m", 200.0)), int(p.get("segment_nodes", 5)),
-                              bool(p.get("frozen_envelope", False)),
-                              num("planner", "flight_margin", p.get("flight_margin", PlannerOptions.flight_margin)))
-        extra = set(p) - set(PlannerOptions.__dataclass_fields__)
-        if extra:
-            raise ScenarioError(f"[planner] unknown key(s) {sorted(extra)}; allowed: "
-                                f"{sorted(PlannerOptions.__dataclass_fields__)}")
-        if not 0.0 <= opts.flight_margin < 0.2:
-            raise ScenarioError(f"[planner] flight_margin must be in [0, 0.2), got {opts.flight_margin:g}")
-        if opts.mode not in ("piecewise", "one-piece"):
-            raise ScenarioError(f"[planner] mode must be 'piecewise' or 'one-piece', got {opts.mode!r}")
-        sc = cls(str(d.get("name", default_name)), str(f.get("kind", "rudder")),
-                 num("failure", "degree_deg", f["degree_deg"]), start, V0, runway, terrain, clearance, opts)
+            path = V.text("terrain", "path", t.get("path"), E)
+            outside = V.choice("terrain", "outside", t.get("outside", "refuse"), OUTSIDE_POLICIES, E)
+            try:
+                terrain = GridTerrain.load(path).with_outside(outside)
+            except (OSError, ValueError) as exc:
+                raise E(f"[terrain] cannot load DEM {path!r}: {exc}") from None
+        cont = p.get("continuation", PlannerOptions.continuation)
+        if not isinstance(cont, (list, tuple)) or not cont:
+            raise E(f"[planner] continuation must be a non-empty list of node counts, got {cont!r}")
+        cont = tuple(V.integer("planner", f"continuation[{i}]", n, E, 2, 2000) for i, n in enumerate(cont))
+        if any(b <= a for a, b in zip(cont, cont[1:])):
+            raise E(f"[planner] continuation must increase, got {list(cont)}")
+        dflt = PlannerOptions()
+        opts = PlannerOptions(
+            V.choice("planner", "mode", p.get("mode", dflt.mode), ("piecewise", "one-piece"), E), cont,
+            V.integer("planner", "degree", p.get("degree", dflt.degree), E, 1, 10),
+            V.number("planner", "segment_drop_m", p.get("segment_drop_m", dflt.segment_drop_m), E, 10.0, 5000.0),
+            V.integer("planner", "segment_nodes", p.get("segment_nodes", dflt.segment_nodes), E, 2, 50),
+            V.boolean("planner", "frozen_envelope", p.get("frozen_envelope", dflt.frozen_envelope), E),
+            V.number("planner", "flight_margin", p.get("flight_margin", dflt.flight_margin), E, 0.0, 0.2,
+                     hi_open=True))
+        name = V.text("", "name", d.get("name", default_name), E)
+        sc = cls(name, V.text("failure", "kind", f.get("kind", "rudder"), E),
+                 V.number("failure", "degree_deg", f["degree_deg"], E), start, V0, runway, terrain, clearance, opts)
         sc.validate()
         return sc
 
@@ -138,6 +162,14 @@ class Scenario:
             Failure.jam(self.failure_kind, self.failure_degree_deg)
         except FailureError as exc:
             raise ScenarioError(f"[failure] {exc}") from None
+        if isinstance(self.terrain, GridTerrain) and self.terrain.outside == "refuse":
+            for what, pt in (("start", self.start), ("runway", self.runway)):
+                if not self.terrain.covers(pt.x, pt.y):
+                    x0, x1, y0, y1 = self.terrain.extent
+                    raise ScenarioError(f"[{what}] (x_m = {pt.x:.0f}, y_m = {pt.y:.0f}) lies outside the DEM "
+                                        f"(x_m north {x0:.0f} .. {x1:.0f}, y_m east {y0:.0f} .. {y1:.0f}), where "
+                                        "the terrain is unknown; move it inside, or set [terrain] outside = "
+                                        "\"sea-level\"")
         rw_ground = float(self.terrain.elevation(self.runway.x, self.runway.y))
         if self.runway.h < rw_ground - 1.0:
             raise ScenarioError(f"[runway] the threshold (h = {self.runway.h:.0f} m) lies inside the terrain "

@@ -10,6 +10,8 @@ clearance constraints symbolically (CasADi, for the NLP), each written ``c(x, y,
 * :class:`GridTerrain` -- gridded elevation (a DEM with its geo-reference, from ``.npz`` or
   GeoTIFF) through a CasADi B-spline interpolant.
 
+Every position is in the one local frame of :mod:`planner.frame`: x north, y east [m].
+
 Clearance (default 2000 ft = 609.6 m) tapers inside the approach zone, a disc of radius
 R_a (default 10 km) around the runway: the required height above terrain is
 h_cl * min(1, d / R_a) (a smooth minimum), d the horizontal distance to the threshold, so
@@ -17,6 +19,8 @@ that the aircraft can descend to the runway along a path no steeper than h_cl / 
 """
 from __future__ import annotations
 
+import pickle
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -24,6 +28,7 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
+OUTSIDE_POLICIES = ("refuse", "sea-level")
 CLEARANCE_M = 609.6
 APPROACH_RADIUS_M = 10_000.0
 R_EARTH = 6_371_000.0
@@ -55,6 +60,10 @@ class Clearance:
         return self.distance(x, y) >= self.approach_radius
 
 
+class OutsideTerrain(ValueError):
+    """A point beyond the terrain data's extent, where the terrain is unknown."""
+
+
 class Terrain(Protocol):
     def elevation(self, x, y) -> np.ndarray:
         """Terrain elevation [m] at horizontal positions [m] (numpy, vectorised)."""
@@ -64,7 +73,7 @@ class Terrain(Protocol):
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) [m] of the data."""
+        """(north_min, north_max, east_min, east_max) [m] of the data."""
 
 
 @dataclass(frozen=True)
@@ -107,39 +116,60 @@ class GaussianTerrain:
 
 @dataclass(frozen=True, eq=False)
 class GridTerrain:
-    """A DEM: elevation[iy, ix] on axes x (east) and y (north) [m], local to an origin."""
+    """A DEM in the planner's local north-east frame (:mod:`planner.frame`): elevation
+    ``z[i, j]`` [m] at north ``x[i]`` and east ``y[j]`` [m] from an origin.
 
-    x: np.ndarray
-    y: np.ndarray
-    z: np.ndarray
+    Outside its extent a DEM knows nothing: :meth:`elevation` refuses points beyond it
+    (:class:`OutsideTerrain`) unless ``outside = "sea-level"`` is asked for explicitly, when the
+    terrain there is taken as 0 m."""
+
+    x: np.ndarray          # north [m], increasing
+    y: np.ndarray          # east [m], increasing
+    z: np.ndarray          # elevation [m], shape (len(x), len(y))
     name: str = "dem"
+    outside: str = "refuse"
 
     def __post_init__(self):
-        if self.z.shape != (len(self.y), len(self.x)):
-            raise ValueError(f"DEM shape {self.z.shape} does not match axes ({len(self.y)}, {len(self.x)})")
+        if self.z.ndim != 2 or self.z.shape != (len(self.x), len(self.y)):
+            raise ValueError(f"DEM elevation shape {self.z.shape} does not match the axes: (north {len(self.x)}, "
+                             f"east {len(self.y)}) expected")
+        if len(self.x) < 4 or len(self.y) < 4:
+            raise ValueError(f"DEM needs at least 4 x 4 points for its cubic spline, got {self.z.shape}")
         if not (np.all(np.diff(self.x) > 0) and np.all(np.diff(self.y) > 0)):
-            raise ValueError("DEM axes must be strictly increasing")
+            raise ValueError("DEM axes must be strictly increasing (north and east)")
         if not np.all(np.isfinite(self.z)):
             raise ValueError("DEM holds NaN or infinite elevations; fill the voids first")
+        if self.outside not in OUTSIDE_POLICIES:
+            raise ValueError(f"outside must be one of {OUTSIDE_POLICIES}, got {self.outside!r}")
+        # CasADi's grid order is (x, y) with x running fastest: column-major z[i, j]
         object.__setattr__(self, "_spline", ca.interpolant(self.name, "bspline", [self.x, self.y],
-                                                          self.z.T.ravel(order="F")))
+                                                          self.z.ravel(order="F")))
         from scipy.interpolate import RectBivariateSpline
-        object.__setattr__(self, "_np", RectBivariateSpline(self.y, self.x, self.z, kx=3, ky=3))
+        object.__setattr__(self, "_np", RectBivariateSpline(self.x, self.y, self.z, kx=3, ky=3))
 
     @classmethod
     def from_lonlat(cls, lon: np.ndarray, lat: np.ndarray, z: np.ndarray, name: str = "dem",
                     sea_level_floor: bool = True) -> "GridTerrain":
-        """Geographic grid (degrees; rows along lat) to local metres about its centre
-        (equirectangular), water (< 0) floored at sea level where asked."""
+        """Geographic grid (degrees; ``z[i_lat, j_lon]``) to local metres about its centre, x north
+        and y east (equirectangular: adequate over a few hundred km at mid latitudes), water
+        (< 0) floored at sea level where asked."""
         lon, lat, z = np.asarray(lon, float), np.asarray(lat, float), np.asarray(z, float)
+        if z.ndim != 2 or z.shape != (len(lat), len(lon)):
+            raise ValueError(f"DEM elevation shape {z.shape} does not match (latitude {len(lat)}, "
+                             f"longitude {len(lon)})")
         if lat[0] > lat[-1]:
             lat, z = lat[::-1], z[::-1]
+        if lon[0] > lon[-1]:
+            lon, z = lon[::-1], z[:, ::-1]
         lat0, lon0 = lat.mean(), lon.mean()
-        x = np.deg2rad(lon - lon0) * R_EARTH * np.cos(np.deg2rad(lat0))
-        y = np.deg2rad(lat - lat0) * R_EARTH
+        north = np.deg2rad(lat - lat0) * R_EARTH
+        east = np.deg2rad(lon - lon0) * R_EARTH * np.cos(np.deg2rad(lat0))
         if sea_level_floor:
             z = np.maximum(z, 0.0)
-        return cls(x, y, z, name)
+        return cls(north, east, z, name)
+
+    def with_outside(self, outside: str) -> "GridTerrain":
+        return GridTerrain(self.x, self.y, self.z, self.name, outside)
 
     @classmethod
     def load(cls, path: str | Path) -> "GridTerrain":
@@ -156,21 +186,28 @@ class GridTerrain:
                 import rasterio
             except ImportError:
                 raise ValueError(f"{path}: reading GeoTIFF needs rasterio (pip install rasterio), "
-                                 "or convert the DEM to .npz with x, y, z arrays") from None
+                                 "or convert the DEM to .npz with north_m, east_m, elevation_m arrays") from None
             with rasterio.open(path) as src:
                 z = src.read(1).astype(float)
                 t = src.transform
                 lon = t.c + t.a * (np.arange(src.width) + 0.5)
                 lat = t.f + t.e * (np.arange(src.height) + 0.5)
             return cls.from_lonlat(lon, lat, z, Path(path).stem)
-        with np.load(path) as data:
-            return cls._from_npz(data, path)
+        try:
+            with np.load(path) as data:
+                return cls._from_npz(data, path)
+        except (EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
+            raise ValueError(f"{path} is not a readable .npz file ({type(exc).__name__}: {exc})") from None
 
     @classmethod
     def _from_npz(cls, d, name):
         keys = set(d.files)
+        if {"north_m", "east_m", "elevation_m"} <= keys:
+            return cls(np.asarray(d["north_m"], float), np.asarray(d["east_m"], float),
+                       np.asarray(d["elevation_m"], float), "dem")
         if {"x", "y", "z"} <= keys:
-            return cls(np.asarray(d["x"], float), np.asarray(d["y"], float), np.asarray(d["z"], float), "dem")
+            raise ValueError(f"{name}: arrays x, y, z do not say which axis is north; name them north_m, east_m "
+                             "and elevation_m[i_north, j_east] (metres, the planner's north-east frame)")
         if {"topo", "longitude", "latitude"} <= keys:
             return cls.from_lonlat(d["longitude"], d["latitude"], d["topo"], "dem")
         if {"elevation", "xmin", "xmax", "ymin", "ymax"} <= keys:
@@ -178,18 +215,38 @@ class GridTerrain:
             lon = np.linspace(float(d["xmin"]), float(d["xmax"]), z.shape[1])
             lat = np.linspace(float(d["ymin"]), float(d["ymax"]), z.shape[0])
             return cls.from_lonlat(lon, lat, z, "dem")
-        raise ValueError(f"{name}: unknown DEM layout {sorted(keys)}; give x, y, z arrays in metres")
+        raise ValueError(f"{name}: unknown DEM layout {sorted(keys)}; give north_m, east_m and "
+                         "elevation_m[i_north, j_east] arrays in metres")
+
+    def covers(self, x, y) -> np.ndarray:
+        """Whether the points (north x, east y) [m] lie inside the DEM's extent."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        return (x >= self.x[0]) & (x <= self.x[-1]) & (y >= self.y[0]) & (y <= self.y[-1])
 
     def elevation(self, x, y):
         x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        inside = self.covers(x, y)
+        if self.outside == "refuse" and not np.all(inside):
+            k = int((~inside).sum())
+            i = int(np.flatnonzero(~inside.ravel())[0])
+            raise OutsideTerrain(f"{k} point(s) lie outside the DEM {self.name!r} (north {self.x[0]:.0f} .. "
+                                 f"{self.x[-1]:.0f} m, east {self.y[0]:.0f} .. {self.y[-1]:.0f} m), e.g. north "
+                                 f"{x.ravel()[i]:.0f} m, east {y.ravel()[i]:.0f} m; keep the start, runway and "
+                                 "path inside it, or set [terrain] outside = \"sea-level\"")
         xc = np.clip(x, self.x[0], self.x[-1])
         yc = np.clip(y, self.y[0], self.y[-1])
-        return self._np.ev(yc.ravel(), xc.ravel()).reshape(x.shape)
+        z = self._np.ev(xc.ravel(), yc.ravel()).reshape(x.shape)
+        return np.where(inside, z, 0.0)
 
     def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
+        # the NLP sees the DEM clamped at its edge (smooth inside); points that leave the DEM are
+        # caught by the dense verification (refused) or, with outside = "sea-level", constrained
+        # against sea level as well
         xc = ca.fmin(ca.fmax(x, float(self.x[0])), float(self.x[-1]))
         yc = ca.fmin(ca.fmax(y, float(self.y[0])), float(self.y[-1]))
-        return [h - self._spline(ca.vertcat(xc, yc)) - clearance.required_expr(x, y)]
+        req = clearance.required_expr(x, y)
+        rows = [h - self._spline(ca.vertcat(xc, yc)) - req]
+        return rows + ([h - req] if self.outside == "sea-level" else [])
 
     @property
     def extent(self):

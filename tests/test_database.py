@@ -141,7 +141,7 @@ def test_bad_config(tmp_path, capsys, text, match):
     p.write_text(text)
     with pytest.raises(ConfigError, match=match):
         DatabaseConfig.load(p)
-    assert database.main(["--config", str(p), "--dry-run"]) == 2
+    assert database.main(["--config", str(p), "--dry-run"]) == 1
     assert match.split()[0] in capsys.readouterr().err
 
 
@@ -179,7 +179,7 @@ def test_interrupted_build_resumes_identically(longer, tmp_path, sig):
         assert p.returncode == 130 and "--resume" in err
     assert saved < 28, "the build finished before it could be interrupted"
     q = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress")   # no --resume
-    assert q.wait(timeout=120) == 2 and "--resume" in q.stderr.read()
+    assert q.wait(timeout=120) == 1 and "--resume" in q.stderr.read()
     r = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress", "--resume")
     assert r.wait(timeout=300) == 0, r.stderr.read()
     assert _content(out) == _content(reference)

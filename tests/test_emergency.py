@@ -46,7 +46,11 @@ def test_files_and_summary(job):
     assert "verdict:" in p.stdout and "time to first segment" in p.stdout
     with h5py.File(out / "trajectory.h5") as f:
         assert f["planned/alpha"].attrs["units"] == "rad" and f["flown/h"].attrs["units"] == "m"
+        assert "x north" in f.attrs["frame"] and "clockwise from north" in f.attrs["frame"]
+        assert f["flown/x"].attrs["axis"] == "north" and f["planned/y"].attrs["axis"] == "east"
         assert len(f["flown/t"]) > len(f["planned/t"])
+    assert s["frame"].startswith("local north-east-down")
+    assert (out / ".mfeplan-output").is_file()
 
 
 def test_verdict_comes_from_the_simulation(job, tables):

@@ -92,7 +92,7 @@ def test_gaussian_terrain_and_constraints():
 def test_real_dem(name):
     ter = GridTerrain.load(f"sample:{name}")
     ix, iy = len(ter.x) // 3, len(ter.y) // 2
-    assert ter.elevation(ter.x[ix], ter.y[iy]) == pytest.approx(ter.z[iy, ix], abs=1e-6)
+    assert ter.elevation(ter.x[ix], ter.y[iy]) == pytest.approx(ter.z[ix, iy], abs=1e-6)
     xs, ys, hs = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("h")
     cl = Clearance(0.0, (0.0, 0.0), 1.0)
     f = ca.Function("c", [xs, ys, hs], [ter.clearance_exprs(xs, ys, hs, cl)[0]])
@@ -177,7 +177,7 @@ def test_cli_contract(tables, tmp_path):
               "retrim_ms_per_manoeuvre"):
         assert k in s, k
     df = pd.read_csv(out / "trajectory.csv")
-    for c in ("t_s", "x_m", "y_m", "h_m", "psi_deg", "V_mps", "gamma_deg", "psidot_degps", "alpha_deg", "beta_deg",
+    for c in ("t_s", "x_north_m", "y_east_m", "h_m", "heading_deg", "V_mps", "gamma_deg", "psidot_degps", "alpha_deg", "beta_deg",
               "phi_deg", "theta_deg", "throttle", "elevator_deg", "aileron_deg", "rudder_deg"):
         assert c in df.columns, c
     assert (out / "contour_map.png").is_file() and (out / "segment_times.png").is_file()
