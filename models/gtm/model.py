@@ -39,19 +39,29 @@ class GTM:
     def mass_properties(self) -> MassProperties:
         return MassProperties.t2(self.damage_case)
 
-    def _forces(self, x, u):
-        """Total force and moment about the CG, body axes [N, N m] (SPEC §3, §6.8, §7, §9)."""
+    def _forces(self, x, u, coeff_scale=None, control_scale=None, x_air=None):
+        """Total force and moment about the CG, body axes [N, N m] (SPEC §3, §6.8, §7, §9).
+
+        Optional model error (``planner.disturbances.Dispersion``): ``coeff_scale`` (6) multiplies
+        every coefficient's build-up per axis, ``control_scale`` the control surfaces' increments.
+        ``x_air``: the state the aerodynamics see (air-relative velocity and rates, with gusts);
+        gravity and thrust use ``x``."""
         mp = self.mass_properties
-        vb, w, h, phi, theta = x[0:3], x[3:6], x[8], x[9], x[10]
+        xa = x if x_air is None else x_air
+        vb, w, h, phi, theta = xa[0:3], xa[3:6], x[8], x[9], x[10]
         V, alpha, beta = eom.wind_angles(vb)
         air = atmosphere(h)
         qbar = 0.5 * air.rho * V**2
         parts = aero.coefficients(self.tables, alpha, beta, V, w, u[0:18], self.damage_case,
                                   self.stall_asymmetry)
         C = parts.total
+        if coeff_scale is not None or control_scale is not None:
+            k = ca.DM(np.ones(6) if coeff_scale is None else np.asarray(coeff_scale, float))
+            c = 1.0 if control_scale is None else float(control_scale)
+            C = k * (parts.basic + c * parts.surfaces + parts.rates)
         F_a = qbar * S * C[0:3]
         M_a = qbar * S * ca.vertcat(B * C[3], CBAR * C[4], B * C[5]) + ca.cross(ca.DM(R_REF_ARS - mp.r_cg), F_a)
-        F_t, M_t = engines.forces_moments((u[18], u[19]), qbar, air.delta, S, mp.r_cg, w)
+        F_t, M_t = engines.forces_moments((u[18], u[19]), qbar, air.delta, S, mp.r_cg, x[3:6])
         F = F_a + F_t + eom.gravity_body(mp.mass, G0, phi, theta)
         return F, M_a + M_t, C, parts, qbar
 

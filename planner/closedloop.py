@@ -1,0 +1,278 @@
+"""The flown aircraft: the nonlinear 6-DoF GTM with its failure, its tracking controller, wind,
+turbulence and model error, stepped piece by piece so that a plan can be flown while the next
+piece is planned (SPEC §9, §12; controller described in :mod:`planner.simulate`).
+
+State (SI), in the north-east frame of :mod:`planner.frame`:
+
+* 0:12  the 6-DoF state of SPEC §9, with the velocity *relative to the mean wind* (a steady
+  wind is a moving frame: the equations keep their form, plus -C_bn dW/dt for a wind that
+  changes with altitude); latitude/longitude are not used;
+* 12:14 north, east position over the ground [m];
+* 14:18 grouped actuators (elevator, aileron, rudder, throttle) as flown;
+* 18:18+nj the jammed segments' actuators, which run at their servo rate to the jam angle
+  at the failure and stay there;
+* then 8 Dryden filter states (u; v, v'; w, w'; p; q; r: MIL-F-8785C §3.7.3.2).
+
+A :class:`Schedule` is the reference the controller tracks: re-trimmed manoeuvres at nodes
+(trim states, controls, LQR gains, the planned path), linear between nodes. :meth:`ClosedLoop.fly`
+advances the state over a time window, with RK4 steps of ``dt`` in compiled chunks
+(``Function.mapaccum``) and white noise drawn from the caller's seeded generator.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from envelope.trim import COMMANDS, Structure, Trimmer, controls_vector
+from models import eom
+from models.gtm.geometry import B as SPAN
+from models.gtm.model import GTM
+from planner.disturbances import Dispersion, Turbulence, Wind, dryden_parameters
+
+DEG = np.pi / 180
+SERVO_BW = 2 * np.pi * 5.0                       # [rad/s] (SPEC §12)
+SERVO_RATE = 300 * DEG                           # [rad/s]
+POSITION_LIMITS = {"elevator": (-30 * DEG, 20 * DEG), "aileron": (-20 * DEG, 20 * DEG),
+                   "rudder": (-30 * DEG, 30 * DEG), "throttle": (0.0, 1.0)}
+THROTTLE_TAU = 0.5                               # [s] (our assumption: SPEC §7 gives no spool dynamics)
+Q_SCALE = np.array([1.0, 2 * DEG, 2 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG])   # LQR state scales
+R_SCALE = {"elevator": 5 * DEG, "aileron": 5 * DEG, "rudder": 5 * DEG, "throttle": 0.1}
+K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, rad/rad, (m/s)/m
+PHI_REF_MAX = 26 * DEG                           # bank reference clamp, inside the 30 deg limit
+ALPHA_PROTECT, K_ALPHA = 9.0 * DEG, 6.0          # alpha protection: lowest onset, gain on the excess [rad/rad]
+ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
+GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
+N_TURB = 8
+CHUNK = 50                                       # RK4 steps per compiled call
+
+
+@dataclass(frozen=True, eq=False)
+class Schedule:
+    """Reference nodes: times t (m,), gains K (m, n_in, 8), trim states x8 (m, 8), grouped
+    controls g (m, 4), path (m, 5) = north, east, h, unwrapped heading, ground speed."""
+
+    t: np.ndarray
+    K: np.ndarray
+    x8: np.ndarray
+    g: np.ndarray
+    path: np.ndarray
+
+    @classmethod
+    def from_histories(cls, trimmer: Trimmer, hist, t_offset: float = 0.0) -> "Schedule":
+        from planner.simulate import lqr_schedule
+
+        t = np.asarray(hist.t, float) + t_offset
+        keep = np.r_[True, np.diff(t) > 1e-9]
+        K = lqr_schedule(trimmer, hist)[keep]
+        x8 = np.column_stack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])[keep]
+        g = np.column_stack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])[keep]
+        path = np.column_stack([hist.x, hist.y, hist.h, np.unwrap(hist.psi), hist.V * np.cos(hist.gamma)])[keep]
+        return cls(t[keep], K, x8, g, path)
+
+    def rows(self) -> np.ndarray:
+        """(m, n_ref) reference rows: K row-major, x8, g, path."""
+        return np.hstack([self.K.reshape(len(self.t), -1), self.x8, self.g, self.path])
+
+    def position(self, t) -> np.ndarray:
+        """Planned (north, east, h) at times t (held beyond the ends)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        return np.column_stack([np.interp(t, self.t, self.path[:, j]) for j in range(3)])
+
+
+@dataclass
+class FlownState:
+    """The flown aircraft at time ``t``: the closed-loop state vector (see module docstring)."""
+
+    t: float
+    X: np.ndarray
+
+
+class ClosedLoop:
+    """One flown aircraft: ``failure`` (the true one), ``wind``, ``turbulence``, ``dispersion``."""
+
+    def __init__(self, tables, failure, wind: Wind = Wind(), turbulence: Turbulence = Turbulence(),
+                 dispersion: Dispersion = Dispersion(), dt: float = 0.02):
+        from models.failures import Failure
+
+        f = Failure.parse(failure) if isinstance(failure, str) else failure
+        self.failure, self.wind, self.turbulence, self.dispersion, self.dt = f, wind, turbulence, dispersion, dt
+        self.structure = s = Structure.of(f)
+        self.model = GTM(tables, f.damage_case)
+        self.inputs = [COMMANDS.index(c) for c in s.inputs]
+        self.n_in = len(self.inputs)
+        self.nj = len(f.jams)
+        self.n_x = 18 + self.nj + N_TURB
+        self.n_ref = self.n_in * 8 + 8 + 4 + 5
+        self._step, self._chunk = self._build()
+
+    # -- the closed loop, symbolically
+    def _build(self):
+        f, dt, n_in, nj = self.failure, self.dt, self.n_in, self.nj
+        X = ca.SX.sym("X", self.n_x)
+        T = ca.SX.sym("t")
+        P = ca.SX.sym("P", 2 + 2 * self.n_ref + 6)
+        eta = ca.SX.sym("eta", 4)                       # unit white noise (u, v, w, p), held over a step
+        ta, tb = P[0], P[1]
+        refA, refB = P[2: 2 + self.n_ref], P[2 + self.n_ref: 2 + 2 * self.n_ref]
+        su, sv, sw, Lu, Lv, Lw = (P[2 + 2 * self.n_ref + i] for i in range(6))
+        lam = ca.fmin(ca.fmax((T - ta) / ca.fmax(tb - ta, 1e-9), 0.0), 1.0)
+        ref = refA + lam * (refB - refA)
+        Kt = ca.reshape(ref[: n_in * 8], 8, n_in).T
+        xr = ref[n_in * 8: n_in * 8 + 8]
+        gr = ref[n_in * 8 + 8: n_in * 8 + 12]
+        pr = ref[n_in * 8 + 12:]
+        va, w = X[0:3], X[3:6]                          # air-relative body velocity, body rates
+        h, phi, theta, psi = X[8], X[9], X[10], X[11]
+        xn, ye, act = X[12], X[13], X[14:18]
+        jact = X[18:18 + nj]
+        tz = X[18 + nj:]
+        V, alpha, beta = eom.wind_angles(va)
+        C_bn = eom.dcm_body_from_ned(phi, theta, psi)
+        v_air_ned = ca.mtimes(C_bn.T, va)
+        Wn, We = self.wind.expr(h)
+        # --- Dryden gusts (body axes), unit-intensity noise: u: K/(1+tau s), K = s sqrt(2L/V);
+        # v, w: K (1 + sqrt3 tau s)/(1 + tau s)^2, K = s sqrt(L/V); p, q, r: MIL-F-8785C forms
+        Vg = ca.fmax(V, 10.0)
+        tu, tv, tw = Lu / Vg, Lv / Vg, Lw / Vg
+        ug = tz[0]
+        vg = sv * ca.sqrt(tv) * (tz[1] + math.sqrt(3) * tv * tz[2])
+        wg = sw * ca.sqrt(tw) * (tz[3] + math.sqrt(3) * tw * tz[4])
+        tp, tq, tr = 4 * SPAN / (math.pi * Vg), 4 * SPAN / (math.pi * Vg), 3 * SPAN / (math.pi * Vg)
+        kp = math.sqrt(math.pi) * sw * ca.sqrt(0.8 / Vg) * (math.pi / (4 * SPAN)) ** (1 / 6) / ca.fmax(Lw, 1.0) ** (1 / 3)
+        pg = tz[5]
+        qg = (wg - tz[6]) / (Vg * tq)
+        rg = -(vg - tz[7]) / (Vg * tr)
+        tz_dot = ca.vertcat(
+            (-tz[0] + su * ca.sqrt(2 * tu) * eta[0]) / tu,
+            tz[2], (eta[1] - 2 * tv * tz[2] - tz[1]) / tv**2,
+            tz[4], (eta[2] - 2 * tw * tz[4] - tz[3]) / tw**2,
+            (-tz[5] + kp * eta[3]) / tp,
+            (wg - tz[6]) / tq,
+            (vg - tz[7]) / tr)
+        # --- outer loops (positions over the ground; heading of the air-relative velocity, as planned)
+        err_n, err_e = pr[0] - xn, pr[1] - ye
+        c_, s_ = ca.cos(pr[3]), ca.sin(pr[3])
+        along, cross = c_ * err_n + s_ * err_e, -s_ * err_n + c_ * err_e
+        d_gamma = ca.fmin(ca.fmax(K_H * (pr[2] - h), -3 * DEG), 3 * DEG)
+        psi_cmd = pr[3] + ca.fmin(ca.fmax(K_Y * cross, -20 * DEG), 20 * DEG)
+        track = ca.atan2(v_air_ned[1], v_air_ned[0])
+        d_psi = ca.atan2(ca.sin(psi_cmd - track), ca.cos(psi_cmd - track))
+        d_phi = ca.fmin(ca.fmax(K_PSI * d_psi, -10 * DEG), 10 * DEG)
+        d_V = ca.fmin(ca.fmax(K_X * along, -5.0), 5.0)
+        x8 = ca.vertcat(V, alpha, beta, w[0], w[1], w[2], phi, theta)
+        r_ = xr + ca.vertcat(d_V, 0, 0, 0, 0, 0, d_phi, d_gamma)
+        r_[6] = ca.fmin(ca.fmax(r_[6], -PHI_REF_MAX), PHI_REF_MAX)
+        over = ca.fmax(alpha - ca.fmax(ALPHA_PROTECT, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
+        r_[1] = r_[1] - K_ALPHA * over
+        r_[7] = r_[7] - K_ALPHA * over
+        du = -ca.mtimes(Kt, x8 - r_)
+        cmd = [gr[i] for i in range(4)]
+        for j, i in enumerate(self.inputs):
+            cmd[i] = gr[i] + du[j]
+        act_dot = []
+        for i, name in enumerate(GROUP_NAMES):
+            lo, hi = POSITION_LIMITS[name]
+            c = ca.fmin(ca.fmax(cmd[i], lo), hi)
+            if name == "throttle":
+                act_dot.append((c - act[i]) / THROTTLE_TAU)
+            elif i in self.inputs:
+                act_dot.append(ca.fmin(ca.fmax(SERVO_BW * (c - act[i]), -SERVO_RATE), SERVO_RATE))
+            else:
+                act_dot.append(ca.SX(0))                  # the lost group's command goes nowhere
+        jam = [v for _, v in f.jams]
+        jact_dot = [ca.fmin(ca.fmax(SERVO_BW * (jam[k] - jact[k]), -SERVO_RATE), SERVO_RATE) for k in range(nj)]
+        u20 = controls_vector(act, jact if nj else ca.DM(), f)
+        # --- the aircraft: aerodynamics see the air-relative velocity less the gusts
+        x12 = X[0:12]
+        xa = ca.vertcat(va - ca.vertcat(ug, vg, wg), w - ca.vertcat(pg, qg, rg), X[6:12])
+        disp = self.dispersion
+        F, M, *_ = self.model._forces(x12, u20, None if disp.nominal else disp.coefficient_scale(),
+                                      None if disp.nominal else 1.0 + disp.control, xa)
+        mp = self.model.mass_properties
+        xd = eom.rigid_body(x12, F, M, mp.mass, mp.J)
+        h_dot = xd[8]
+        if self.wind.shear_mps_per_km:                   # -C_bn dW/dt, dW/dt = dW/dh h_dot
+            a = math.radians(self.wind.from_deg)
+            dW = -self.wind.shear_mps_per_km / 1000.0 * h_dot * ca.vertcat(math.cos(a), math.sin(a), 0)
+            xd = ca.vertcat(xd[0:3] - ca.mtimes(C_bn, dW), xd[3:])
+        Xd = ca.vertcat(xd, v_air_ned[0] + Wn, v_air_ned[1] + We, ca.vertcat(*act_dot),
+                        *(jact_dot or []), tz_dot)
+        fct = ca.Function("closed_loop", [X, T, P, eta], [Xd])
+        k1 = fct(X, T, P, eta)
+        k2 = fct(X + dt / 2 * k1, T + dt / 2, P, eta)
+        k3 = fct(X + dt / 2 * k2, T + dt / 2, P, eta)
+        k4 = fct(X + dt * k3, T + dt, P, eta)
+        step = ca.Function("rk4", [X, T, P, eta], [X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), T + dt])
+        chunk = step.mapaccum("chunk", CHUNK, [0, 1], [0, 1])
+        return step, chunk
+
+    # -- initial states
+    def trimmed_state(self, t: float, north: float, east: float, h: float, track: float, x8, g,
+                      jam_now: np.ndarray | None = None) -> FlownState:
+        """The closed-loop state of a trim (x8 = V, alpha, beta, p, q, r, phi, theta; grouped
+        controls g) flying along ``track`` (the heading of its air-relative velocity)."""
+        V0, a0, b0, p, q, r, ph, th = (float(v) for v in x8)
+        X = np.zeros(self.n_x)
+        X[0:3] = V0 * np.cos(a0) * np.cos(b0), V0 * np.sin(b0), V0 * np.sin(a0) * np.cos(b0)
+        X[3:6] = p, q, r
+        v0 = np.array(ca.mtimes(eom.dcm_body_from_ned(ph, th, 0.0).T, X[0:3])).ravel()
+        X[8], X[9], X[10], X[11] = h, ph, th, track - np.arctan2(v0[1], v0[0])
+        X[12], X[13] = north, east
+        X[14:18] = g
+        if self.nj:
+            X[18:18 + self.nj] = [v for _, v in self.failure.jams] if jam_now is None else jam_now
+        return FlownState(t, X)
+
+    def jam_segments_at(self, g) -> np.ndarray:
+        """Values of the jammed segments under grouped controls g (before the jam)."""
+        from envelope.trim import GROUPS
+
+        out = []
+        for seg, _ in self.failure.jams:
+            val = 0.0
+            for k, (_, segs) in enumerate(GROUPS.items()):
+                for s, sign in segs:
+                    if s == seg:
+                        val = sign * float(g[k])
+            out.append(val)
+        return np.array(out)
+
+    # -- flying
+    def fly(self, state: FlownState, schedule: Schedule, t_end: float, rng: np.random.Generator) -> np.ndarray:
+        """Advance ``state`` (in place) to ``t_end`` under ``schedule``; returns the samples
+        (k, 1 + n_x): time and state after every step."""
+        dt, out = self.dt, []
+        rows = schedule.rows()
+        ts = schedule.t
+        level = self.turbulence.level
+        while state.t < t_end - 1e-9:
+            i = int(np.clip(np.searchsorted(ts, state.t, side="right") - 1, 0, len(ts) - 1))
+            j = min(i + 1, len(ts) - 1)
+            t_next = ts[j] if j > i and ts[j] > state.t + 1e-9 else t_end
+            seg_end = min(t_end, max(t_next, state.t + dt))
+            P = np.r_[ts[i], ts[j], rows[i], rows[j], dryden_parameters(state.X[8], level)]
+            n = max(int(round((seg_end - state.t) / dt)), 1)
+            X, t = state.X, state.t
+            while n > 0:
+                m = CHUNK if n >= CHUNK else 1
+                noise = rng.standard_normal((4, m)) / np.sqrt(dt) if level != "none" else np.zeros((4, m))
+                if m == CHUNK:
+                    Xs, Ts = self._chunk(X, t, P, noise)
+                    Xs, Ts = np.array(Xs), np.array(Ts).ravel()
+                else:
+                    Xn, Tn = self._step(X, t, P, noise)
+                    Xs, Ts = np.array(Xn), np.array(Tn).ravel()
+                out.append(np.vstack([Ts[None, :], Xs]).T)
+                X, t = Xs[:, -1], float(Ts[-1])
+                n -= m
+                if not np.all(np.isfinite(X)) or X[8] < -1000.0:
+                    state.X, state.t = X, t
+                    return np.vstack(out)
+            state.X, state.t = X, t
+        return np.vstack(out) if out else np.zeros((0, 1 + self.n_x))
+
+    def airspeed(self, X) -> np.ndarray:
+        return np.linalg.norm(np.atleast_2d(X)[:, 0:3], axis=1)
