@@ -1,21 +1,27 @@
-"""The main job: from a failure to a flyable, verified emergency plan (``make plan``).
+"""The main job: from the moment of the failure to the runway, flown (``make plan``).
 
     python -m pipelines.emergency --scenario scenarios/paper.toml --out out/paper [--one-piece]
 
-Stages (each timed and printed): envelope estimate (the shipped estimator, conservative
-mode by default: the planner keeps to the envelope shrunk by the margin calibrated for
-failure degrees never trained on), plan (piecewise real-time by default), re-trim of every
-manoeuvre, dense verification, flight in the nonlinear 6-DoF GTM with the failure under an
-LQR tracking controller (``planner.simulate``), and the verdict *of that simulation*.
+One co-simulation on one clock (:mod:`planner.inflight`): the aircraft is trimmed unimpaired at
+the scenario's start; at t = 0 the surface jams; the hold manoeuvre (chosen from the estimated
+envelope in milliseconds) is flown while the first plan is computed, and the planning time is
+charged to the clock; each later segment is planned from the flown state predicted to its
+switch while the current one is flown; the nonlinear 6-DoF GTM with the true failure flies
+it all under the tracking controller, in the scenario's wind and Dryden turbulence, with its
+aerodynamic dispersion, while the planner knows only its estimate of the failure degree. The
+**verdict is the flight's**: one of "flown safely", "no safe trajectory" (with the reason),
+"unsafe" (with the reason). ``--one-piece`` plans the reference optimum in one piece and flies
+it the same way. Every commanded segment is also checked densely (terrain, estimated envelope,
+re-trim): ``commanded_*`` in the summary.
 
-Writes ``OUT/``: trajectory.h5 (planned, re-trimmed and flown histories, with units),
+Writes ``OUT/``: trajectory.h5 (commanded, re-trimmed and flown histories, with units),
 trajectory.csv, summary.json, the figures and report.html, in the frame of
 :mod:`planner.frame` (x north, y east). OUT must be new, empty or an earlier output of ours
 (checked before any work; nothing else is ever deleted); it is written under a temporary name
 and swapped in when complete: a failed or interrupted run leaves the old output as it was.
-Exit codes (:mod:`models.exit_codes`): 0 flyable; 1 bad input (scenario, estimator, output
-directory, NASA's database); 2 no safe trajectory; 3 planned but the simulation's verdict is
-not "flyable"; 130 interrupted.
+Exit codes (:mod:`models.exit_codes`): 0 flown safely; 1 bad input (scenario, estimator, output
+directory, NASA's database); 2 no safe trajectory; 3 unsafe (planned, but the flight failed a
+criterion); 130 interrupted.
 """
 from __future__ import annotations
 
@@ -96,18 +102,16 @@ def write_outputs(tmp: Path, sc, res, s: dict, flight) -> None:
     from planner import figures
     from pipelines.report import write_report
 
-    pd.DataFrame(res.histories.table()).to_csv(tmp / "trajectory.csv", index=False)
-    write_h5(tmp / "trajectory.h5", res.histories, flight)
-    P = {"planned": np.column_stack([res.histories.x, res.histories.y, res.histories.h]),
+    pd.DataFrame(res.planned.table()).to_csv(tmp / "trajectory.csv", index=False)
+    write_h5(tmp / "trajectory.h5", res.planned, flight)
+    P = {"planned": np.column_stack([res.planned.x, res.planned.y, res.planned.h]),
          "flown": np.column_stack([flight.x, flight.y, flight.h])}
     figures.trajectory_3d(sc.terrain, P, sc.runway, tmp)
     figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, tmp)
-    figures.time_histories(res.histories, tmp)
-    figures.trim_points(res.envelope, res.histories, tmp)
-    if res.segments:
-        figures.segment_times(res.segments, tmp)
-    flown_figure(res.histories, flight, tmp)
-    write_report(tmp / "report.html", sc, s, res.histories, flight, res.envelope)
+    figures.time_histories(res.planned, tmp)
+    figures.trim_points(res.envelope, res.planned, tmp)
+    flown_figure(res.planned, flight, tmp)
+    write_report(tmp / "report.html", sc, s, res.planned, flight, res.envelope)
     (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=float))
 
 
@@ -134,13 +138,14 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     from envelope.estimator import Estimator, EstimatorError
     from envelope.trim import Trimmer
+    from models.failures import Failure
     from models.gtm.aerodb import AeroDatabaseError
     from models.gtm.tables import AeroTables
     from models.outputs import OutputError, check_output_dir, publish_dir
-    from planner.plan import check_scenario, run
-    from planner.retrim import retrim
+    from planner.inflight import check_commanded, fly_from_failure
+    from planner.piecewise import running_cost
+    from planner.plan import check_scenario
     from planner.scenario import Scenario, ScenarioError
-    from planner.simulate import assess, simulate
 
     stages: dict = {}
     print(f"mfeplan emergency: {args.scenario}", flush=True)
@@ -153,51 +158,51 @@ def _run(args) -> int:
         if not args.plain_envelope:
             est = est.conservative()
         tables = AeroTables.load()
-        trimmer = Trimmer(tables, sc.failure_label, jit=False)
+        trimmer = Trimmer(tables, Failure.jam(sc.failure_kind, sc.planned_degree_deg), jit=False)
         _stage("load", t, stages)
     except (ScenarioError, EstimatorError, AeroDatabaseError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
-    mode = "one-piece" if args.one_piece else "piecewise"
+    mode = "one-piece" if args.one_piece or sc.options.mode == "one-piece" else "piecewise"
     t = time.perf_counter()
-    res = run(sc, mode, est, trimmer)
+    print(f"  flying from the failure ({mode}, planning in flight) ...", flush=True)
+    res = fly_from_failure(sc, est, tables, mode, trimmer)
+    stages["flight"] = time.perf_counter() - t
+    print(f"  {'flight':<12}{stages['flight']:8.3f} s", flush=True)
     s = res.summary
-    for k in ("envelope", "plan", "retrim", "verify"):
-        if k in s.get("stage_s", {}):
-            stages[k] = s["stage_s"][k]
-            print(f"  {k:<12}{stages[k]:8.3f} s", flush=True)
-    if not s["feasible"]:
-        print(s["reason"], file=sys.stderr)
+    if res.flight is None:
+        print(res.reason, file=sys.stderr)
         return ExitCode.NO_SAFE_TRAJECTORY
-    # time to a flyable first segment: envelope + first segment (with the guide) + its re-trim
-    if res.segments:
-        seg0 = res.segments[0].solution
-        U0 = np.vstack([seg0.U, seg0.U[-1:]])
-        first_retrim = retrim(trimmer, seg0.t, seg0.X, U0).retrim_s
-        s["time_to_first_segment_s"] = s["stage_s"]["envelope"] + res.segments[0].plan_s + first_retrim
-    else:
-        s["time_to_first_segment_s"] = s["stage_s"]["envelope"] + s["planning_time_s"] + s["stage_s"]["retrim"]
     t = time.perf_counter()
-    flight = simulate(tables, sc.failure_label, res.histories)
-    _stage("simulate", t, stages)
-    s.update(assess(flight, sc.terrain, sc.clearance))
+    s.update(check_commanded(res, res.problem, trimmer))
+    stages["verify"] = time.perf_counter() - t
+    s.update(cost=float(sum(running_cost(res.problem, sol) for sol in res.solutions)),
+             traverse_time_s=float(res.flight.t[-1] - res.flight.t[0]),
+             min_clearance_m=s.get("commanded_min_clearance_m"))
     s["stage_s"] = stages
     s["envelope_mode"] = "plain" if args.plain_envelope else f"conservative (margin {est.margin:.4f})"
     s["frame"] = FRAME
+    s["scenario"] = sc.name
     t = time.perf_counter()
     try:
-        publish_dir(out, lambda tmp: write_outputs(tmp, sc, res, s, flight))
+        publish_dir(out, lambda tmp: write_outputs(tmp, sc, res, s, res.flight))
     except OutputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     stages["write"] = time.perf_counter() - t
     print(f"  {'write':<12}{stages['write']:8.3f} s")
-    print(f"time to first segment {s['time_to_first_segment_s']:.3f} s; {mode}: {s['segments']} segment(s), cost "
-          f"{s['cost']:.2f}, traverse {s['traverse_time_s']:.0f} s; flown: min clearance "
-          f"{s['sim_min_clearance_m']:.0f} m, max tracking error {s['sim_max_tracking_error_m']:.0f} m, max alpha "
-          f"{s['sim_max_alpha_deg']:.1f} deg, max phi {s['sim_max_phi_deg']:.1f} deg")
-    print(f"verdict: {s['verdict']} -> {out}")
-    return ExitCode.OK if s["verdict"] == "flyable" else ExitCode.NOT_FLYABLE
+    print(f"first command {s.get('time_to_first_command_ms', float('nan')):.0f} ms, first segment "
+          f"{s.get('time_to_first_segment_s', float('nan')):.2f} s (altitude lost "
+          f"{s.get('altitude_lost_before_plan_m', float('nan')):.0f} m); {s['segments']} segment(s), "
+          f"{s['replans']} replan(s); flown: min clearance {s['sim_min_clearance_m'] or float('nan'):.0f} m, max "
+          f"tracking error {s['sim_max_tracking_error_m']:.0f} m, max alpha {s['sim_max_alpha_deg']:.1f} deg, max "
+          f"phi {s['sim_max_phi_deg']:.1f} deg, touchdown {s['sim_touchdown_error_m']['along']:+.0f} m along, "
+          f"{s['sim_touchdown_error_m']['lateral']:+.0f} m across")
+    print(f"verdict: {res.verdict_class} ({res.reason}) -> {out}")
+    if res.verdict_class == "no safe trajectory":
+        print(res.reason, file=sys.stderr)
+        return ExitCode.NO_SAFE_TRAJECTORY
+    return ExitCode.OK if res.verdict_class == "flown safely" else ExitCode.NOT_FLYABLE
 
 
 if __name__ == "__main__":

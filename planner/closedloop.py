@@ -240,6 +240,19 @@ class ClosedLoop:
             out.append(val)
         return np.array(out)
 
+    def surfaces(self, X: np.ndarray) -> np.ndarray:
+        """Grouped surfaces as flown (k, 4) from states X (n_x, k): a jammed group shows its
+        jammed segments' actuators (their group command goes nowhere)."""
+        from envelope.trim import GROUPS
+
+        g = np.array(X[14:18], float).T.copy()
+        for j, (seg, _) in enumerate(self.failure.jams):
+            for k, (_, segs) in enumerate(GROUPS.items()):
+                for s_, sign in segs:
+                    if s_ == seg and k not in self.inputs:
+                        g[:, k] = sign * np.asarray(X[18 + j])
+        return g
+
     # -- flying
     def fly(self, state: FlownState, schedule: Schedule, t_end: float, rng: np.random.Generator) -> np.ndarray:
         """Advance ``state`` (in place) to ``t_end`` under ``schedule``; returns the samples
@@ -248,10 +261,11 @@ class ClosedLoop:
         rows = schedule.rows()
         ts = schedule.t
         level = self.turbulence.level
-        while state.t < t_end - 1e-9:
-            i = int(np.clip(np.searchsorted(ts, state.t, side="right") - 1, 0, len(ts) - 1))
+        eps = 1e-6 * dt                          # the clock accumulates rounding: a node within eps is reached
+        while state.t < t_end - eps:
+            i = int(np.clip(np.searchsorted(ts, state.t + eps, side="right") - 1, 0, len(ts) - 1))
             j = min(i + 1, len(ts) - 1)
-            t_next = ts[j] if j > i and ts[j] > state.t + 1e-9 else t_end
+            t_next = ts[j] if j > i else t_end
             seg_end = min(t_end, max(t_next, state.t + dt))
             P = np.r_[ts[i], ts[j], rows[i], rows[j], dryden_parameters(state.X[8], level)]
             n = max(int(round((seg_end - state.t) / dt)), 1)

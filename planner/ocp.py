@@ -87,6 +87,7 @@ class Problem:
     envelope: EnvelopeConstraint
     weights: Weights = field(default_factory=Weights)
     h_max: float = 12_000.0
+    wind: object = None          # planner.disturbances.Wind, known to the planner (None: still air)
 
 
 @dataclass(frozen=True)
@@ -134,12 +135,19 @@ class Solution:
         return pts, self.states_at(pts), U
 
 
-def dynamics(X, U):
-    """Eqs. 27-30 (CasADi or numpy rows): columns x, y, h, psi; V, gamma, psidot."""
+def dynamics(X, U, wind=None):
+    """Eqs. 27-30 (CasADi or numpy rows): columns x, y, h, psi; V, gamma, psidot. With a
+    :class:`planner.disturbances.Wind` the position rates are over the ground (the MFE and
+    psi stay air-relative): x_dot += W_north(h), y_dot += W_east(h)."""
     V, g, r = U[0], U[1], U[2]
-    cos = ca.cos if isinstance(V, (ca.SX, ca.MX)) else np.cos
-    sin = ca.sin if isinstance(V, (ca.SX, ca.MX)) else np.sin
-    return [V * cos(g) * cos(X[3]), V * cos(g) * sin(X[3]), V * sin(g), r]
+    symbolic = isinstance(V, (ca.SX, ca.MX))
+    cos = ca.cos if symbolic else np.cos
+    sin = ca.sin if symbolic else np.sin
+    xd, yd = V * cos(g) * cos(X[3]), V * cos(g) * sin(X[3])
+    if wind is not None and not wind.calm:
+        wn, we = wind.expr(X[2]) if symbolic else wind.ned(X[2]).T
+        xd, yd = xd + wn, yd + we
+    return [xd, yd, V * sin(g), r]
 
 
 class OCP:
@@ -163,7 +171,8 @@ class OCP:
         tf = Ts * SCALE_T
         dt = (tf - p[6]) / 2
         D = ca.DM(mesh.D)
-        f = ca.vertcat(*[ca.horzcat(*dynamics([X[i, k] for i in range(4)], [U[j, k] for j in range(3)]))
+        f = ca.vertcat(*[ca.horzcat(*dynamics([X[i, k] for i in range(4)], [U[j, k] for j in range(3)],
+                                              problem.wind))
                          for k in range(n)])                                   # n x 4
         defect = (D @ X.T - dt * f) @ ca.DM(np.diag(1 / SCALE_X))              # n x 4
         g = [ca.vec(defect.T)]

@@ -113,15 +113,20 @@ class Piecewise:
         t_end = ts[below[0]] if below.size else guide.tf
         return min(t_end, t_now + self.max_s, guide.tf)
 
-    def stream(self, start: State, runway: Runway, V0: float = 60.0, guide: Solution | None = None
-               ) -> Iterator[Segment]:
+    def stream(self, start: State, runway: Runway, V0: float = 60.0, guide: Solution | None = None,
+               u0: np.ndarray | None = None) -> Iterator[Segment]:
         """Segments in flight order. The guide has its own clock ``tg``: each segment aims at
         the guide's point one altitude step below the one it last aimed at, so that flying a
-        segment faster or slower than the guide never desynchronises the two."""
+        segment faster or slower than the guide never desynchronises the two.
+
+        In flight, the consumer sends the state the aircraft is predicted to have at the switch
+        (``gen.send((x, y, h, psi))``, the manoeuvre it flies then as a 5th to 7th entry V, gamma,
+        psidot): the next segment starts there instead of at the planned end. ``u0`` is the
+        manoeuvre flown at the start (the hold): the first segment begins near it."""
         t_start = time.perf_counter()
         guide = guide or self.guide(start, runway, V0)
         state, t_now, tg, k = start.array(), 0.0, 0.0, 0
-        u_last = None            # the previous segment's last manoeuvre: the next starts near it
+        u_last = None if u0 is None else np.asarray(u0, float)   # the next segment starts near it
         replanned = False
         # the guide and the segment NLPs' construction count toward the first segment
         first_plan = time.perf_counter() - t_start + self.build_s
@@ -169,11 +174,16 @@ class Piecewise:
             replanned = False
             plan_s = time.perf_counter() - t0 + (first_plan if k == 0 else 0.0)
             seg = Segment(k, sol, plan_s, sol.tf - sol.t0, final, running_cost(self.problem, sol))
-            yield seg
+            flown = yield seg
             if final:
                 return
             state, t_now, tg, k = sol.X[-1].copy(), sol.tf, tg_end, k + 1
             u_last = sol.U[-1].copy()
+            if flown is not None:              # in flight: start from where the aircraft will be
+                flown = np.asarray(flown, float)
+                state = flown[:4].copy()
+                if len(flown) >= 7:
+                    u_last = flown[4:7].copy()
 
     def plan(self, start: State, runway: Runway, V0: float = 60.0) -> list[Segment]:
         return list(self.stream(start, runway, V0))

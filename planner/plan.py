@@ -36,17 +36,24 @@ def check_scenario(sc: Scenario, estimator: Estimator) -> None:
     """Refuse (EstimatorError) a scenario the estimator cannot answer: another failure kind, a
     degree outside its training, a start outside its altitude or speed range."""
     estimator.check_covers(sc.failure_kind, sc.failure_degree_deg)
+    estimator.check_covers(sc.failure_kind, sc.planned_degree_deg)
     estimator.check_start(sc.start.h, sc.V0)
 
 
-def problem_for(sc: Scenario, estimator: Estimator) -> tuple[Problem, object, float]:
+def envelope_for(sc: Scenario, estimator: Estimator):
+    """The planning envelope: the estimate for the degree the planner believes, shrunk by the
+    estimator's margin and the scenario's flight margin (the tracking headroom)."""
     check_scenario(sc, estimator)
-    t = time.perf_counter()
-    if sc.options.flight_margin:           # tracking headroom on top of the estimator's own margin
+    if sc.options.flight_margin:
         estimator = estimator.conservative(estimator.margin + sc.options.flight_margin)
-    env = estimator.envelope(sc.failure_degree_deg)
+    return estimator.envelope(sc.planned_degree_deg)      # the planner knows the estimate, not the truth
+
+
+def problem_for(sc: Scenario, estimator: Estimator, env=None) -> tuple[Problem, object, float]:
+    t = time.perf_counter()
+    env = env if env is not None else envelope_for(sc, estimator)
     ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None)
-    return Problem(sc.terrain, sc.clearance, ec), env, time.perf_counter() - t
+    return Problem(sc.terrain, sc.clearance, ec, wind=sc.wind), env, time.perf_counter() - t
 
 
 def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_check: bool = True) -> PlanResult:

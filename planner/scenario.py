@@ -9,21 +9,31 @@ continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_mar
 
 Every key is validated once, here: its type (a number is never a boolean or a string, a count
 never a float), its range, and unknown keys in any section are errors naming the key.
+
+How it is flown (the in-flight co-simulation, :mod:`planner.inflight`): ``[start]`` gamma_deg,
+turn_rate_degps (the steady manoeuvre before the failure, default 0); ``[failure]``
+estimate_error_deg (the planner plans for degree + error); ``[wind]`` speed_mps, from_deg,
+shear_mps_per_km (known to the planner); ``[turbulence]`` level = none | light | moderate |
+severe (Dryden, unknown to the planner); ``[dispersion]`` longitudinal, lateral, control (model
+error of the flown aircraft, relative); ``[flight]`` planning_latency_s (default: the measured
+wall time), hold_s, replan_error_m, seed.
 """
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from models import values as V
+from planner.disturbances import LEVELS, Dispersion, Turbulence, Wind
 from planner.ocp import Runway, State
 from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
                              GridTerrain, Peak)
 
 DEG = math.pi / 180
-SECTIONS = ("name", "failure", "start", "runway", "terrain", "planner")
+SECTIONS = ("name", "failure", "start", "runway", "terrain", "planner", "wind", "turbulence", "dispersion",
+            "flight")
 PEAK_KEYS = ("x_m", "y_m", "height_m", "sx_m", "sy_m")
 ALTITUDE_RANGE_M = (-500.0, 11_000.0)   # the model's atmosphere (SPEC §8: troposphere, clamped above 11 km)
 POSITION_LIMIT_M = 2_000_000.0          # the flat-earth local frame is meaningless farther out
@@ -46,6 +56,16 @@ class PlannerOptions:
                                   # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
 
 
+@dataclass(frozen=True)
+class FlightOptions:
+    """How the plan is flown after the failure (``[flight]``)."""
+
+    planning_latency_s: float | None = None   # None: charge the measured wall time of every solve
+    hold_s: float = 5.0                      # the first plan starts this long after the failure
+    replan_error_m: float = 150.0            # a segment is re-planned early past this tracking error
+    seed: int = 0                            # turbulence noise
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     name: str
@@ -57,6 +77,17 @@ class Scenario:
     terrain: object
     clearance: Clearance
     options: PlannerOptions
+    gamma0: float = 0.0                      # [rad] the flight-path angle before the failure
+    turn_rate0: float = 0.0                  # [rad/s] the turn rate before the failure
+    estimate_error_deg: float = 0.0          # the planner plans for degree + this; the aircraft flies degree
+    wind: Wind = field(default_factory=Wind)
+    turbulence: Turbulence = field(default_factory=Turbulence)
+    dispersion: Dispersion = field(default_factory=Dispersion)
+    flight: FlightOptions = field(default_factory=FlightOptions)
+
+    @property
+    def planned_degree_deg(self) -> float:
+        return self.failure_degree_deg + self.estimate_error_deg
 
     @property
     def failure_label(self) -> str:
@@ -88,9 +119,14 @@ class Scenario:
     def from_dict(cls, d: dict, default_name: str = "scenario") -> "Scenario":
         E = ScenarioError
         V.table("", d, SECTIONS, E, required=("failure", "start", "runway", "terrain"))
-        f = V.table("failure", d["failure"], ("kind", "degree_deg"), E, required=("degree_deg",))
-        s = V.table("start", d["start"], ("x_m", "y_m", "h_m", "heading_deg", "V_mps"), E,
-                    required=("x_m", "y_m", "h_m"))
+        f = V.table("failure", d["failure"], ("kind", "degree_deg", "estimate_error_deg"), E,
+                    required=("degree_deg",))
+        s = V.table("start", d["start"], ("x_m", "y_m", "h_m", "heading_deg", "V_mps", "gamma_deg",
+                                          "turn_rate_degps"), E, required=("x_m", "y_m", "h_m"))
+        wd = V.table("wind", d.get("wind", {}), ("speed_mps", "from_deg", "shear_mps_per_km"), E)
+        tb = V.table("turbulence", d.get("turbulence", {}), ("level",), E)
+        dp = V.table("dispersion", d.get("dispersion", {}), ("longitudinal", "lateral", "control"), E)
+        fo = V.table("flight", d.get("flight", {}), FlightOptions.__dataclass_fields__, E)
         r = V.table("runway", d["runway"], ("x_m", "y_m", "h_m", "heading_deg"), E, required=("x_m", "y_m", "h_m"))
         t = V.table("terrain", d["terrain"], ("kind", "peaks", "base_m", "path", "outside", "clearance_m",
                                               "approach_radius_m"), E, required=("kind",))
@@ -150,8 +186,25 @@ class Scenario:
             V.number("planner", "flight_margin", p.get("flight_margin", dflt.flight_margin), E, 0.0, 0.2,
                      hi_open=True))
         name = V.text("", "name", d.get("name", default_name), E)
+        wind = Wind(V.number("wind", "speed_mps", wd.get("speed_mps", 0.0), E, 0.0, 50.0),
+                    V.number("wind", "from_deg", wd.get("from_deg", 0.0), E, -360.0, 360.0),
+                    V.number("wind", "shear_mps_per_km", wd.get("shear_mps_per_km", 0.0), E, -10.0, 10.0))
+        turb = Turbulence(V.choice("turbulence", "level", tb.get("level", "none"), LEVELS, E))
+        disp = Dispersion(*(V.number("dispersion", k, dp.get(k, 0.0), E, -0.5, 0.5)
+                            for k in ("longitudinal", "lateral", "control")))
+        lat = fo.get("planning_latency_s")
+        flight = FlightOptions(None if lat is None else V.number("flight", "planning_latency_s", lat, E, 0.0, 600.0),
+                               V.number("flight", "hold_s", fo.get("hold_s", 5.0), E, 0.5, 120.0),
+                               V.number("flight", "replan_error_m", fo.get("replan_error_m", 150.0), E, 10.0,
+                                        5000.0),
+                               V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1))
+        turb = Turbulence(turb.level, flight.seed)
         sc = cls(name, V.text("failure", "kind", f.get("kind", "rudder"), E),
-                 V.number("failure", "degree_deg", f["degree_deg"], E), start, V0, runway, terrain, clearance, opts)
+                 V.number("failure", "degree_deg", f["degree_deg"], E), start, V0, runway, terrain, clearance, opts,
+                 V.number("start", "gamma_deg", s.get("gamma_deg", 0.0), E, -10.0, 10.0) * DEG,
+                 V.number("start", "turn_rate_degps", s.get("turn_rate_degps", 0.0), E, -10.0, 10.0) * DEG,
+                 V.number("failure", "estimate_error_deg", f.get("estimate_error_deg", 0.0), E, -10.0, 10.0),
+                 wind, turb, disp, flight)
         sc.validate()
         return sc
 

@@ -78,7 +78,8 @@ def lqr_schedule(trimmer: Trimmer, hist) -> np.ndarray:
     return K
 
 
-def flight_from_samples(samples: np.ndarray, schedule: Schedule | None, runway_xyh=None) -> "Flight":
+def flight_from_samples(samples: np.ndarray, schedule: Schedule | None, runway_xyh=None,
+                        loop: ClosedLoop | None = None) -> "Flight":
     """A :class:`Flight` from closed-loop samples (k, 1 + n_x), cut at touchdown near the runway
     (the first sample at or below its elevation within 3 km of the threshold)."""
     ts, Xs = samples[:, 0], samples[:, 1:].T
@@ -94,7 +95,7 @@ def flight_from_samples(samples: np.ndarray, schedule: Schedule | None, runway_x
     with np.errstate(invalid="ignore"):
         return Flight(t=ts, x=Xs[12], y=Xs[13], h=Xs[8], V=Vs, alpha=np.arctan2(vb[2], vb[0]),
                       beta=np.arcsin(np.clip(vb[1] / Vs, -1, 1)), phi=Xs[9], theta=Xs[10], psi=Xs[11],
-                      controls=Xs[14:18].T, tracking_error=err, sim_s=0.0)
+                      controls=Xs[14:18].T if loop is None else loop.surfaces(Xs), tracking_error=err, sim_s=0.0)
 
 
 def simulate(tables, failure, hist, dt: float = 0.02, t_end: float | None = None) -> Flight:
@@ -114,7 +115,7 @@ def simulate(tables, failure, hist, dt: float = 0.02, t_end: float | None = None
     samples = loop.fly(state, sched, float(sched.t[-1]) if t_end is None else t_end, np.random.default_rng(0))
     sim_s = time.perf_counter() - t_run
     first = np.r_[0.0, loop.trimmed_state(0.0, hist.x[0], hist.y[0], hist.h[0], hist.psi[0], x8, g).X]
-    fl = flight_from_samples(np.vstack([first, samples]), sched, (hist.x[-1], hist.y[-1], hist.h[-1]))
+    fl = flight_from_samples(np.vstack([first, samples]), sched, (hist.x[-1], hist.y[-1], hist.h[-1]), loop)
     return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s})
 
 

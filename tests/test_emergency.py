@@ -7,6 +7,8 @@ import shutil
 import subprocess
 import sys
 
+from pathlib import Path
+
 import h5py
 import numpy as np
 import pytest
@@ -15,35 +17,39 @@ from tests.test_planner import MINI, _toml
 
 FIELDS = ("time_to_first_segment_s", "stage_s", "sim_min_clearance_m", "sim_max_tracking_error_m",
           "sim_max_alpha_deg", "sim_max_phi_deg", "sim_limit_exceedances", "verdict", "cost", "traverse_time_s",
-          "min_clearance_m", "segments")
+          "min_clearance_m", "segments", "failure_time_s", "planning_latency_s", "altitude_lost_before_plan_m",
+          "replans", "wind", "turbulence", "dispersion", "estimate_error_deg", "sim_touchdown_error_m",
+          "sim_min_control_reserve", "verdict_class", "time_to_first_command_ms")
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 
 
 @pytest.fixture(scope="module")
 def job(tables, tmp_path_factory):
+    """The main job on the paper's scenario, flown from the failure (about 20 s)."""
     d = tmp_path_factory.mktemp("job")
-    scen = d / "mini.toml"
-    scen.write_text(_toml(MINI))
     out = d / "out"
-    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(scen), "--out", str(out)],
+    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(PAPER), "--out", str(out)],
                        capture_output=True, text=True, timeout=900)
     return p, out
 
 
 def test_files_and_summary(job):
     p, out = job
-    assert p.returncode == 0, p.stdout[-2000:] + p.stderr       # planned, and flyable in 6-DoF
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr       # flown safely from the failure
     for name in ("trajectory.h5", "trajectory.csv", "summary.json", "report.html", "flown_vs_planned.png",
                  "contour_map.png", "trajectory_3d.png", "time_histories.png", "trim_points.png"):
         assert (out / name).is_file(), name
     s = json.loads((out / "summary.json").read_text())
     for k in FIELDS:
         assert k in s, k
-    assert s["time_to_first_segment_s"] < 5.0
-    assert s["verdict"] == "flyable" and s["sim_min_clearance_m"] >= 300.0
-    assert s["sim_max_tracking_error_m"] < 100.0 and s["sim_max_alpha_deg"] <= 10.5 and s["sim_max_phi_deg"] <= 30.0
-    for k in ("envelope", "plan", "retrim", "simulate"):
+    assert s["time_to_first_segment_s"] < 10.0 and s["time_to_first_command_ms"] < 1000.0
+    assert s["verdict"] == "flyable" and s["verdict_class"] == "flown safely" and s["sim_min_clearance_m"] >= 609.6
+    assert s["sim_max_tracking_error_m"] < 150.0 and s["sim_max_alpha_deg"] <= 10.5 and s["sim_max_phi_deg"] <= 30.0
+    assert abs(s["sim_touchdown_error_m"]["lateral"]) <= 50.0 and abs(s["sim_touchdown_error_m"]["along"]) <= 150.0
+    assert s["commanded_clearance_violations"] == 0 and s["commanded_envelope_violations"] == 0
+    for k in ("load", "flight", "verify"):
         assert k in s["stage_s"]
-    assert "verdict:" in p.stdout and "time to first segment" in p.stdout
+    assert "verdict: flown safely" in p.stdout and "first command" in p.stdout
     with h5py.File(out / "trajectory.h5") as f:
         assert f["planned/alpha"].attrs["units"] == "rad" and f["flown/h"].attrs["units"] == "m"
         assert "x north" in f.attrs["frame"] and "clockwise from north" in f.attrs["frame"]
@@ -61,7 +67,7 @@ def test_verdict_comes_from_the_simulation(job, tables):
 
     _, out = job
     s = json.loads((out / "summary.json").read_text())
-    sc = Scenario.from_dict(MINI)
+    sc = Scenario.load(PAPER)
     with h5py.File(out / "trajectory.h5") as f:
         fl = Flight(**{k: f[f"flown/{k}"][()] for k in ("t", "x", "y", "h", "V", "alpha", "beta", "phi", "theta",
                                                          "psi", "tracking_error")}, controls=f["flown/controls"][()],

@@ -1,0 +1,124 @@
+"""The hold: the first command after a failure, chosen in milliseconds without any NLP.
+
+While the first plan is being computed the aircraft must fly *something* the impaired
+aircraft can fly. The hold is one steady manoeuvre (V, gamma, psidot) of the estimated
+impaired envelope at the current altitude:
+
+* well inside the envelope: the manoeuvre and its neighbours (V +- ``DV``, psidot +-
+  ``DPSIDOT``) are all members, so that the transient of the failure does not carry the
+  aircraft out of it;
+* terrain-clear for ``horizon_s``: the steady helix it flies keeps the required clearance
+  (checked against the terrain at ``SAMPLES`` points);
+* close to the state at the failure (speed, flight-path angle), descending no more than it
+  must, and turning toward the runway where the envelope allows, at most ``PSIDOT_PREF``.
+
+Candidates are a grid over the envelope's box at the envelope's flight-path angles; the
+boundary at the start's altitude is evaluated once per angle and membership is a
+point-in-polygon test, so the choice takes a few milliseconds.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.ocp import Runway, State
+
+DEG = np.pi / 180
+DV = 2.0                    # [m/s]   neighbours that must be members too
+DPSIDOT = 0.5 * DEG         # [rad/s]
+PSIDOT_PREF = 1.0 * DEG     # [rad/s] turn toward the runway at most this fast while holding
+SAMPLES = 12                # terrain checks along the hold's helix
+
+
+class NoHold(RuntimeError):
+    """No steady manoeuvre of the estimated envelope is safe to hold here."""
+
+
+@dataclass(frozen=True)
+class Hold:
+    V: float
+    gamma: float
+    psidot: float
+    horizon_s: float
+    choose_ms: float
+
+    @property
+    def u(self) -> np.ndarray:
+        return np.array([self.V, self.gamma, self.psidot])
+
+    def state_at(self, start: State, t, wind=None) -> np.ndarray:
+        """(north, east, h, psi) along the steady helix from ``start`` after t seconds (plus
+        the wind's drift when one is given)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        psi = start.psi + self.psidot * t
+        Vh = self.V * np.cos(self.gamma)
+        if abs(self.psidot) > 1e-9:
+            n = start.x + Vh / self.psidot * (np.sin(psi) - np.sin(start.psi))
+            e = start.y - Vh / self.psidot * (np.cos(psi) - np.cos(start.psi))
+        else:
+            n = start.x + Vh * np.cos(start.psi) * t
+            e = start.y + Vh * np.sin(start.psi) * t
+        h = start.h + self.V * np.sin(self.gamma) * t
+        if wind is not None and not wind.calm:
+            w = wind.ned(start.h)
+            n, e = n + w[0] * t, e + w[1] * t
+        return np.column_stack([n, e, h, psi])
+
+
+def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: float, runway: Runway,
+                horizon_s: float = 60.0, wind=None) -> Hold:
+    """The hold manoeuvre at ``start`` (see the module docstring); raises :class:`NoHold`."""
+    t0 = time.perf_counter()
+    lim = envelope.limits()
+    ih = int(np.argmin(np.abs(envelope.h - start.h)))
+    Vmin, Vmax = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
+    pmin, pmax = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
+    if not np.isfinite([Vmin, Vmax, pmin, pmax]).all():
+        raise NoHold(f"the estimated envelope has no manoeuvre at {start.h:.0f} m")
+    Vs = np.arange(np.ceil(Vmin), np.floor(Vmax) + 0.5, 1.0)
+    ps = np.linspace(pmin, pmax, 41)
+    Vg, Pg = (a.ravel() for a in np.meshgrid(Vs, ps, indexing="ij"))
+    keep_V, keep_G, keep_P = [], [], []
+    for g in envelope.gamma[envelope.gamma <= 1e-9]:               # hold level or descending
+        # one boundary per flight-path angle, at the start's own altitude (the networks themselves)
+        bV, bP, exists = envelope.estimator.boundary(start.h, g, envelope.degree, allow_extrapolation=True)
+        if not exists[0]:
+            continue
+        ok = _inside_polygon(Vg, Pg, bV[0], bP[0])
+        for dv, dp in ((DV, 0), (-DV, 0), (0, DPSIDOT), (0, -DPSIDOT)):
+            ok &= _inside_polygon(Vg + dv, Pg + dp, bV[0], bP[0])
+        keep_V.append(Vg[ok])
+        keep_P.append(Pg[ok])
+        keep_G.append(np.full(int(ok.sum()), g))
+    V, G, P = (np.concatenate(x) if x else np.zeros(0) for x in (keep_V, keep_G, keep_P))
+    if not V.size:
+        raise NoHold(f"no manoeuvre lies well inside the estimated envelope at {start.h:.0f} m")
+    bearing = np.arctan2(runway.y - start.y, runway.x - start.x)
+    turn = np.arctan2(np.sin(bearing - start.psi), np.cos(bearing - start.psi))
+    pref = np.clip(turn / 60.0, -PSIDOT_PREF, PSIDOT_PREF)            # toward the runway, gently
+    score = ((V - V0) / 5.0) ** 2 + ((G - gamma0) / (1 * DEG)) ** 2 + ((P - pref) / (1 * DEG)) ** 2
+    ts = np.linspace(0.0, horizon_s, SAMPLES)
+    for i in np.argsort(score):
+        hold = Hold(float(V[i]), float(G[i]), float(P[i]), horizon_s, 0.0)
+        path = hold.state_at(start, ts, wind)
+        try:
+            ground = terrain.elevation(path[:, 0], path[:, 1])
+        except ValueError:                                   # leaves the DEM: not a safe hold
+            continue
+        if np.all(path[:, 2] - ground >= clearance.required(path[:, 0], path[:, 1])):
+            return Hold(hold.V, hold.gamma, hold.psidot, horizon_s, 1e3 * (time.perf_counter() - t0))
+    raise NoHold(f"every manoeuvre well inside the envelope at {start.h:.0f} m comes within the clearance "
+                 f"of the terrain in {horizon_s:.0f} s")
+
+
+def _inside_polygon(x, y, px, py) -> np.ndarray:
+    """Even-odd point-in-polygon of points (x, y) against one polygon (px, py)."""
+    x0, y0 = px[None, :], py[None, :]
+    x1, y1 = np.roll(px, -1)[None, :], np.roll(py, -1)[None, :]
+    X, Y = x[:, None], y[:, None]
+    crosses = (y0 > Y) != (y1 > Y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = x0 + (Y - y0) * (x1 - x0) / (y1 - y0)
+    return (crosses & (X < xc)).sum(axis=1) % 2 == 1

@@ -1,0 +1,332 @@
+"""Fly it as it will be flown: from the failure itself, planning in flight.
+
+One co-simulation on one clock, t = 0 at the failure:
+
+1. Before t = 0 the aircraft is trimmed, unimpaired, in the scenario's ``[start]`` manoeuvre.
+   At t = 0 the surface jams: it runs at its servo rate to the jam angle (the flown aircraft
+   has the true failure degree; the planner knows the estimate, degree + ``estimate_error_deg``).
+2. The first command is the *hold* (:mod:`planner.hold`), chosen in milliseconds: the
+   controller flies it while the first plan is computed.
+3. The first segment is planned from the hold's state predicted ``hold_s`` ahead. Its planning
+   time is charged to the clock (the measured wall time, or ``planning_latency_s``): if it is
+   not ready by then, the aircraft keeps holding and the first segment is planned again from
+   further along (a *replan*).
+4. Every later segment is planned while the current one is flown, from the flown state
+   predicted to the switch: the state flown ``L`` seconds before the switch (``L`` the planning
+   time budget), carried forward along the plan. A segment that is late starts late, from
+   where the aircraft then is; one whose tracking error passes ``replan_error_m`` is cut
+   short and re-planned from where the aircraft is.
+5. The approach ends at the threshold; the flight is flown to touchdown.
+
+In one-piece mode the whole plan is one segment, flown the same way. The verdict is the
+flight's (:func:`assess_flight`): clearance flown outside the approach zone, limits, touchdown
+within ``TOUCHDOWN_LATERAL_M`` of the centreline and ``TOUCHDOWN_ALONG_M`` of the threshold.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from envelope.trim import CONVERGED, Trimmer
+from planner.closedloop import ClosedLoop, Schedule
+from planner.hold import Hold, NoHold, choose_hold
+from planner.ocp import State
+from planner.onepiece import NoSafeTrajectory, OnePiece
+from planner.piecewise import Piecewise
+from planner.retrim import retrim
+from planner.simulate import POSITION_LIMITS, Flight, flight_from_samples
+
+TOUCHDOWN_LATERAL_M = 50.0
+TOUCHDOWN_ALONG_M = 150.0
+HOLD_NODE_S = 5.0            # node spacing of a hold's reference
+TAIL_S = 120.0               # each segment's last manoeuvre is continued this long, should the next be late
+MAX_FIRST_TRIES = 4          # the first plan is retried from further along the hold this often
+APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
+
+
+@dataclass
+class FlownSegment:
+    index: int
+    start_s: float            # sim clock at which it began to be flown
+    planning_s: float         # charged planning time
+    late_s: float             # how much later than planned it could begin
+    prediction_error_m: float  # predicted against flown position at its start
+
+
+@dataclass
+class InFlightResult:
+    verdict_class: str                     # "flown safely" | "no safe trajectory" | "unsafe"
+    reason: str
+    summary: dict
+    flight: Flight | None = None
+    planned: object = None                  # Histories of everything commanded, on the sim clock
+    segments: list = field(default_factory=list)
+    solutions: list = field(default_factory=list)
+    envelope: object = None                 # the planning envelope (the estimate for the planned degree)
+    problem: object = None                  # the planner's Problem (terrain, clearance, envelope, wind)
+
+
+def _helix_histories(trimmer: Trimmer, hold: Hold, start: State, t0: float, duration: float, wind):
+    n = max(int(np.ceil(duration / HOLD_NODE_S)), 1) + 1
+    t = np.linspace(0.0, duration, n)
+    X = hold.state_at(start, t, wind)
+    U = np.tile(hold.u, (n, 1))
+    return retrim(trimmer, t + t0, X, U)
+
+
+def _extend(trimmer, hist, wind):
+    """The histories plus a tail that continues their last manoeuvre (a steady helix)."""
+    last = State(hist.x[-1], hist.y[-1], hist.h[-1], hist.psi[-1])
+    tail = Hold(float(hist.V[-1]), float(hist.gamma[-1]), float(hist.psidot[-1]), TAIL_S, 0.0)
+    return _join([hist, _helix_histories(trimmer, tail, last, float(hist.t[-1]), TAIL_S, wind)])
+
+
+def _join(parts):
+    """Concatenate Histories (later parts win where they overlap in time)."""
+    from planner.retrim import Histories
+
+    keep = []
+    for i, h in enumerate(parts):
+        t_next = parts[i + 1].t[0] if i + 1 < len(parts) else np.inf
+        keep.append(np.asarray(h.t) < t_next - 1e-9 if i + 1 < len(parts) else np.ones(len(h.t), bool))
+    fields = [f for f in Histories.__dataclass_fields__ if f != "retrim_s"]
+    out = {f: np.concatenate([np.asarray(getattr(h, f))[k] for h, k in zip(parts, keep)]) for f in fields}
+    return Histories(**out, retrim_s=sum(h.retrim_s for h in parts))
+
+
+def _flown_track(X) -> float:
+    from models.eom import dcm_body_from_ned
+
+    C = np.array(dcm_body_from_ned(X[9], X[10], X[11]))
+    v = C.T @ X[0:3]
+    return float(np.arctan2(v[1], v[0]))
+
+
+def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float) -> dict:
+    """The verdict of the flight from the failure: the 6-DoF limits and clearance
+    (:func:`planner.simulate.assess`) and the touchdown."""
+    from planner.simulate import assess
+
+    a = assess(flight, terrain, clearance)
+    heading = runway.heading if runway.heading is not None else final_track
+    dn, de = flight.x[-1] - runway.x, flight.y[-1] - runway.y
+    along = dn * np.cos(heading) + de * np.sin(heading)
+    lateral = -dn * np.sin(heading) + de * np.cos(heading)
+    reached = bool(np.isfinite(flight.h[-1]) and flight.h[-1] <= runway.h + 1.0)
+    a.update(sim_touchdown_error_m={"along": float(along), "lateral": float(lateral)}, sim_touchdown=reached,
+             sim_touchdown_speed_mps=float(flight.V[-1]))
+    if a["verdict"] == "flyable":
+        if not reached:
+            a["verdict"] = "the flight did not reach the runway"
+        elif abs(lateral) > TOUCHDOWN_LATERAL_M or abs(along) > TOUCHDOWN_ALONG_M:
+            a["verdict"] = (f"touchdown {along:+.0f} m along and {lateral:+.0f} m across the threshold (limits "
+                            f"{TOUCHDOWN_ALONG_M:.0f} m, {TOUCHDOWN_LATERAL_M:.0f} m)")
+    reserve = {}
+    for j, name in enumerate(("elevator", "aileron", "rudder", "throttle")):
+        lo, hi = POSITION_LIMITS[name]
+        c = flight.controls[:, j]
+        reserve[name] = float(np.nanmin(np.minimum(c - lo, hi - c)) / (hi - lo)) if len(c) else None
+    a["sim_min_control_reserve"] = reserve
+    return a
+
+
+def fly_from_failure(sc, estimator, tables, mode: str = "piecewise", trimmer: Trimmer | None = None,
+                     progress=None, debug: bool = False) -> InFlightResult:
+    """Co-simulate ``sc`` from its failure (see the module docstring)."""
+    ctx: dict = {}
+    res = _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx)
+    res.problem = ctx.get("problem")
+    return res
+
+
+def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlightResult:
+    from models.failures import Failure
+    from planner.plan import envelope_for, problem_for
+
+    fo = sc.flight
+    rng = np.random.default_rng(fo.seed)
+    true_failure = Failure.jam(sc.failure_kind, sc.failure_degree_deg)
+    plan_failure = Failure.jam(sc.failure_kind, sc.planned_degree_deg)
+    trimmer = trimmer or Trimmer(tables, plan_failure, jit=False)
+    loop = ClosedLoop(tables, true_failure, sc.wind, sc.turbulence, sc.dispersion)
+    summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,
+               "estimate_error_deg": sc.estimate_error_deg, "wind": sc.wind.as_dict(),
+               "turbulence": sc.turbulence.as_dict(), "dispersion": sc.dispersion.as_dict(), "mode": mode,
+               "planning_latency_mode": "measured" if fo.planning_latency_s is None else
+               f"fixed {fo.planning_latency_s:g} s"}
+
+    def charge(wall_s: float) -> float:
+        return wall_s if fo.planning_latency_s is None else fo.planning_latency_s
+
+    # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
+    pre = Trimmer(tables, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
+    if pre.status != CONVERGED:
+        return InFlightResult("no safe trajectory", f"no safe trajectory: the unimpaired aircraft cannot trim the "
+                              f"start manoeuvre (h {sc.start.h:.0f} m, V {sc.V0:.1f} m/s)", summary)
+    g_pre = np.array([pre.elevator, pre.aileron, pre.rudder, pre.throttle])
+    x8_pre = [pre.V, pre.alpha, pre.beta, pre.p, pre.q, pre.r, pre.phi, pre.theta]
+    state = loop.trimmed_state(0.0, sc.start.x, sc.start.y, sc.start.h, sc.start.psi, x8_pre, g_pre,
+                               jam_now=loop.jam_segments_at(g_pre))
+    samples = [np.r_[0.0, state.X][None, :]]
+
+    # 2. the hold, the first command
+    t_wall = time.perf_counter()
+    env = envelope_for(sc, estimator)
+    env_s = time.perf_counter() - t_wall
+    try:
+        hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway,
+                           horizon_s=max(60.0, 4 * fo.hold_s), wind=sc.wind)
+    except NoHold as exc:
+        return InFlightResult("no safe trajectory", f"no safe trajectory: {exc}", summary, envelope=env)
+    first_command_s = time.perf_counter() - t_wall          # measured always: it is milliseconds
+    t_wall = time.perf_counter()
+    problem, env, _ = problem_for(sc, estimator, env)
+    ctx["problem"] = problem
+    constraint_s = time.perf_counter() - t_wall
+    summary.update(time_to_first_command_ms=1e3 * first_command_s, envelope_estimate_ms=1e3 * env_s,
+                   hold={"V_mps": hold.V, "gamma_deg": float(np.rad2deg(hold.gamma)),
+                         "psidot_degps": float(np.rad2deg(hold.psidot))})
+    hold_hist = _helix_histories(trimmer, hold, sc.start, 0.0, MAX_FIRST_TRIES * 4 * fo.hold_s + TAIL_S, sc.wind)
+    planned_parts = [hold_hist]
+    sched = Schedule.from_histories(trimmer, hold_hist)
+
+    # 3. the first plan, from the hold predicted hold_s ahead; its time is flown
+    replans, t_switch, segs, sols = 0, fo.hold_s, [], []
+    gen, seg = None, None
+    for attempt in range(MAX_FIRST_TRIES):
+        pred = hold.state_at(sc.start, [t_switch], sc.wind)[0]
+        t_wall = time.perf_counter()
+        try:
+            if mode == "one-piece":
+                op = OnePiece(problem, sc.options.degree, flown=True)
+                sol, _ = op.solve(State(*pred), sc.runway, hold.V, sc.options.continuation)
+                seg = sol
+            else:
+                pw = Piecewise(problem, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
+                gen = pw.stream(State(*pred), sc.runway, hold.V, u0=hold.u)
+                seg = next(gen)
+        except (NoSafeTrajectory, RuntimeError) as exc:
+            return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                           "no safe trajectory", f"no safe trajectory: {exc}".replace(
+                               "no safe trajectory: no safe trajectory:", "no safe trajectory:"), rng, env)
+        latency = first_command_s + charge(constraint_s + time.perf_counter() - t_wall)
+        constraint_s = 0.0
+        if latency <= t_switch:
+            break
+        replans += 1                                  # too late: keep holding, plan from further along
+        t_switch = latency + fo.hold_s
+    else:
+        return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                       "no safe trajectory", "no safe trajectory: the first plan was never ready before the "
+                       f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)", rng, env)
+    summary.update(planning_latency_s=latency, time_to_first_segment_s=latency)
+    samples.append(loop.fly(state, sched, t_switch, rng))
+    summary["altitude_lost_before_plan_m"] = float(sc.start.h - state.X[8])
+
+    # 4. fly segment after segment, planning each from the flown state predicted to its switch
+    budget = latency if fo.planning_latency_s is None else fo.planning_latency_s
+    k = 0
+    while True:
+        sol = seg if mode == "one-piece" else seg.solution
+        sols.append(sol)
+        offset = t_switch - sol.t0
+        t_nodes = np.r_[sol.t_nodes, sol.t[-1]]
+        U = np.vstack([sol.U, sol.U[-1:]])
+        hist = retrim(trimmer, t_nodes + offset, sol.X, U)
+        final = mode == "one-piece" or seg.final
+        full = _extend(trimmer, hist, sc.wind)
+        sched = Schedule.from_histories(trimmer, full)
+        start_pos = np.array([state.X[12], state.X[13], state.X[8]])
+        segs.append(FlownSegment(k, t_switch, budget if k else latency, 0.0,
+                                 float(np.linalg.norm(start_pos - np.array([sol.X[0, 0], sol.X[0, 1], sol.X[0, 2]])))))
+        planned_parts.append(full)
+        t_end = float(hist.t[-1])
+        if progress is not None:
+            progress(k, t_switch, t_end)
+        if debug:
+            print(f"seg {k} start {t_switch:.1f} end {t_end:.1f} pred_err {segs[-1].prediction_error_m:.0f} "
+                  f"budget {budget:.2f}", flush=True)
+        if final:
+            samples.append(loop.fly(state, sched, t_end + APPROACH_OVERRUN_S, rng))
+            break
+        # fly until the next plan must start; re-plan early if the tracking error grows
+        t_plan = max(t_end - budget, state.t)
+        early = False
+        while state.t < t_plan - 1e-9:
+            chunk = loop.fly(state, sched, min(state.t + 10.0, t_plan), rng)
+            samples.append(chunk)
+            if not np.all(np.isfinite(state.X)):
+                break
+            err = float(np.linalg.norm(np.array([state.X[12], state.X[13], state.X[8]]) - sched.position(state.t)[0]))
+            if err > fo.replan_error_m and t_end - state.t > 2 * budget + 10.0:
+                early, replans = True, replans + 1
+                t_plan = state.t
+                break
+        if not np.all(np.isfinite(state.X)):
+            break
+        t_target = t_plan + budget if early else t_end
+        # predicted flown state at the switch: the flown state carried along the plan
+        now_pos = np.array([state.X[12], state.X[13], state.X[8]])
+        dp = sched.position(t_target)[0] - sched.position(state.t)[0]
+        psi_now = _flown_track(state.X)
+        i_end = int(np.clip(np.searchsorted(full.t, t_target), 0, len(full.t) - 1))
+        dpsi = float(np.interp(t_target, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
+        pred = np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], psi_now + dpsi,
+                     full.V[i_end], full.gamma[i_end], full.psidot[i_end]]
+        t_wall = time.perf_counter()
+        try:
+            seg = gen.send(pred)
+        except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
+            return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                           "no safe trajectory", f"no safe trajectory: in flight, segment {k + 1}: {exc}", rng, env)
+        used = charge(time.perf_counter() - t_wall)
+        late = max(0.0, (state.t + used) - t_target)
+        samples.append(loop.fly(state, sched, t_target + late, rng))
+        t_switch = t_target + late
+        k += 1
+        segs[-1].late_s = late
+        if fo.planning_latency_s is None:
+            budget = max(budget, 1.5 * used + 0.2)
+    return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans, None, None, rng, env)
+
+
+def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans, klass, reason, rng,
+            envelope=None):
+    """Fly on (a refusal keeps the current command for a minute: what happens to the aircraft
+    then is part of the record), assess, and assemble the result."""
+    if klass is not None:
+        samples.append(loop.fly(state, sched, state.t + 60.0, rng))
+    S = np.vstack([s for s in samples if len(s)])
+    planned = _join(planned_parts) if len(planned_parts) > 1 else planned_parts[0]
+    rw = sc.runway
+    flight = flight_from_samples(S, Schedule(planned.t, np.zeros((len(planned.t), 1, 8)), np.zeros((len(planned.t), 8)),
+                                             np.zeros((len(planned.t), 4)),
+                                             np.column_stack([planned.x, planned.y, planned.h, np.unwrap(planned.psi),
+                                                              planned.V])), (rw.x, rw.y, rw.h), loop)
+    final_track = float(np.arctan2(np.diff(flight.y[-20:]).sum(), np.diff(flight.x[-20:]).sum())) \
+        if len(flight.x) > 20 else 0.0
+    a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track)
+    summary.update(a, replans=replans, segments=len(segs),
+                   segment_planning_s=[s.planning_s for s in segs], segment_late_s=[s.late_s for s in segs],
+                   segment_prediction_error_m=[s.prediction_error_m for s in segs])
+    if klass is None:
+        klass = "flown safely" if a["verdict"] == "flyable" else "unsafe"
+        reason = a["verdict"]
+    summary.update(verdict_class=klass, reason=reason)
+    return InFlightResult(klass, reason, summary, flight, planned, segs, sols, envelope)
+
+
+def check_commanded(res: InFlightResult, problem, trimmer) -> dict:
+    """The dense checks of every segment as it was commanded in flight (terrain, estimated
+    envelope, re-trim), on top of the flight's verdict."""
+    from planner.verify import verify
+
+    if not res.solutions:
+        return {}
+    try:
+        c = verify(problem, res.envelope, res.solutions, trimmer)
+    except ValueError as exc:                        # a commanded path left the terrain data
+        return {"commanded_check_error": str(exc)}
+    return {f"commanded_{k}": v for k, v in c.items()}

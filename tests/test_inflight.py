@@ -1,0 +1,135 @@
+"""Flown as it will be flown (issue 11): the failure transient, the hold, planning latency on
+the clock, wind as a moving air mass, Dryden turbulence with its specified intensities."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from planner.disturbances import FT, KT, Turbulence, Wind, dryden_parameters
+
+ROOT = Path(__file__).resolve().parents[1]
+DEG = np.pi / 180
+
+
+def test_flight_starts_at_the_failure_with_the_jam_transient(job_out):
+    """t = 0 is the unimpaired trim (rudder near 0); the rudder then runs at its servo rate to
+    the jam, reaching 10 deg within a fraction of a second. A flight that started on the plan
+    (the old idealised check) would show 10 deg already at t = 0."""
+    with h5py.File(job_out / "trajectory.h5") as f:
+        t = f["flown/t"][()]
+        rudder = f["flown/controls"][()][:, 2]
+    assert t[0] == pytest.approx(0.0)
+    assert abs(rudder[0]) < 0.5 * DEG
+    i = np.searchsorted(t, 0.5)
+    assert rudder[i] == pytest.approx(10 * DEG, abs=0.1 * DEG)
+    assert np.all(np.diff(rudder[: i + 1]) >= -1e-9)            # monotone run to the jam
+
+
+def test_summary_states_the_air_and_the_clock(job_out):
+    s = json.loads((job_out / "summary.json").read_text())
+    assert s["failure_time_s"] == 0.0 and s["time_to_first_command_ms"] < 1000.0
+    assert s["planning_latency_s"] > 0.0 and s["segment_planning_s"][0] == pytest.approx(s["planning_latency_s"])
+    assert s["wind"] == {"speed_mps": 0.0, "from_deg": 0.0, "shear_mps_per_km": 0.0}
+    assert s["turbulence"]["level"] == "none" and s["estimate_error_deg"] == 0.0
+    assert set(s["sim_min_control_reserve"]) == {"elevator", "aileron", "rudder", "throttle"}
+
+
+@pytest.fixture(scope="module")
+def hold_flight(tables):
+    """A 10 deg rudder jam holding a steady manoeuvre for 120 s, in calm air and in a wind."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    hold = Hold(60.0, -2 * DEG, 0.5 * DEG, 120.0, 0.0)
+    start = State(0.0, 0.0, 3000.0, 0.0)
+
+    def fly(wind, turbulence=Turbulence()):
+        hist = _helix_histories(tr, hold, start, 0.0, 240.0, wind)
+        sched = Schedule.from_histories(tr, hist)
+        loop = ClosedLoop(tables, "rudder-jam:10", wind, turbulence)
+        x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+        g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+        st = loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g)
+        out = loop.fly(st, sched, 120.0 if turbulence.level == "none" else 240.0, np.random.default_rng(1))
+        return out, sched
+
+    return fly
+
+
+def test_wind_carries_the_aircraft_with_the_air(hold_flight):
+    """A steady uniform wind is a moving frame: with the reference drifting with the air as
+    the planner's ground-relative kinematics say, the airspeed history is the calm one and the
+    ground track is shifted by W t."""
+    calm, _ = hold_flight(Wind())
+    windy, _ = hold_flight(Wind(10.0, 270.0))                    # from the west: the air moves east
+    Vc, Vw = np.linalg.norm(calm[:, 1:4], axis=1), np.linalg.norm(windy[:, 1:4], axis=1)
+    assert np.max(np.abs(Vc - Vw)) < 0.3
+    shift = windy[-1, 13:15] - calm[-1, 13:15]                    # north, east after 120 s
+    assert shift == pytest.approx([0.0, 10.0 * 120.0], abs=5.0)
+    assert np.hypot(*(calm[-1, 13:15] - calm[0, 13:15])) > 1000.0   # control: it did fly
+
+
+def test_dryden_parameters_follow_mil_f_8785c():
+    su, sv, sw, Lu, Lv, Lw = dryden_parameters(500 * FT, "moderate")       # low altitude forms
+    assert sw == pytest.approx(0.1 * 30 * KT)
+    k = 0.177 + 0.000823 * 500
+    assert su == pytest.approx(sw / k**0.4) and sv == su
+    assert Lw == pytest.approx(500 * FT) and Lu == pytest.approx(500 * FT / k**1.2)
+    hi = dryden_parameters(15000 * FT, "severe")                           # medium/high altitude
+    assert hi[3:] == pytest.approx((1750 * FT,) * 3) and hi[0] == pytest.approx(22.1 * FT)
+    mid = dryden_parameters(1500 * FT, "light")                            # linear between
+    lo, up = dryden_parameters(1000 * FT, "light"), dryden_parameters(2000 * FT, "light")
+    assert mid[2] == pytest.approx((lo[2] + up[2]) / 2)
+    assert dryden_parameters(3000.0, "none")[:3] == (0.0, 0.0, 0.0)
+    assert dryden_parameters(3000.0, "light")[0] < dryden_parameters(3000.0, "moderate")[0] \
+        < dryden_parameters(3000.0, "severe")[0]
+
+
+def test_turbulence_has_its_specified_intensity(hold_flight):
+    """The longitudinal gust filter state over 240 s of moderate turbulence at 3000 m has the
+    specified standard deviation (within the sampling error of ~27 correlation times)."""
+    out, _ = hold_flight(Wind(), Turbulence("moderate", 1))
+    from planner.closedloop import N_TURB
+
+    ug = out[:, -N_TURB]
+    su = dryden_parameters(3000.0, "moderate")[0]
+    assert np.std(ug) == pytest.approx(su, rel=0.35)
+    calm, _ = hold_flight(Wind())
+    assert np.all(calm[:, -N_TURB] == 0.0)                                 # control: no turbulence, no gust
+
+
+def test_planning_latency_is_flown(tables):
+    """A planner slower than the hold's horizon makes the aircraft hold longer: the first
+    segment begins later and from further along, counted as a replan."""
+    from envelope.estimator import Estimator
+    from planner.inflight import fly_from_failure
+    import tomllib
+
+    from planner.scenario import Scenario
+
+    d = tomllib.loads((ROOT / "scenarios" / "paper.toml").read_text())
+    d["flight"] = {"planning_latency_s": 12.0, "hold_s": 5.0}
+    res = fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), tables)
+    assert res.summary["replans"] >= 1
+    assert res.segments[0].start_s == pytest.approx(res.summary["planning_latency_s"] + 5.0, abs=1e-6)
+    assert res.summary["planning_latency_s"] > 12.0
+
+
+@pytest.fixture(scope="module")
+def job_out(tables, tmp_path_factory):
+    import subprocess
+    import sys
+
+    out = tmp_path_factory.mktemp("inflight") / "out"
+    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(ROOT / "scenarios" / "paper.toml"),
+                        "--out", str(out)], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert p.returncode in (0, 3), p.stderr[-2000:]
+    return out
