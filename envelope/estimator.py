@@ -131,7 +131,7 @@ class Estimator:
         """Refuse a failure this estimator was not trained for (its kind, or a degree outside
         the trained range), naming what it covers."""
         lo, hi = self.degree_range
-        covered = f"{self.kind} jams of {lo:g} .. {hi:g} deg"
+        covered = f"{self.kind} jams of {-hi if self.mirrors else lo:g} .. {hi:g} deg"
         if kind != self.kind:
             raise EstimatorError(f"no estimator covers a {kind} failure: this one covers {covered} only; "
                                  f"plan a {self.kind} failure, or train an estimator on a {kind} database")
@@ -169,18 +169,39 @@ class Estimator:
         x = np.column_stack([np.ravel(h), np.ravel(gamma), np.ravel(degree)]).astype(float)
         return 2 * (x - lo) / (hi - lo) - 1
 
+    @property
+    def mirrors(self) -> bool:
+        """Whether a negative degree is answered by left-right symmetry (see :meth:`boundary`):
+        for the rudder, whose jam at -d is the mirror image of +d, on an estimator trained from 0."""
+        return self.kind == "rudder" and self.degree_range[0] == 0.0
+
     def _check_degree(self, degree: float, allow_extrapolation: bool) -> None:
         if not np.all(np.isfinite(degree)):
             raise EstimatorError("failure degree is NaN or infinite; give the jam angle in degrees")
         lo, hi = self.degree_range
+        degree = np.abs(degree) if self.mirrors else degree
         if not allow_extrapolation and (np.min(degree) < lo - 1e-9 or np.max(degree) > hi + 1e-9):
             raise EstimatorError(f"failure degree {np.ravel(degree)[0]:g} deg is outside the trained range "
-                                 f"{lo:g} .. {hi:g} deg of the {self.meta.get('kind', 'rudder')} estimator")
+                                 f"{'-' + format(hi, 'g') + ' .. ' if self.mirrors else ''}{lo:g} .. {hi:g} deg of "
+                                 f"the {self.kind} estimator")
 
     def boundary(self, h, gamma, degree, allow_extrapolation: bool = False):
         """Boundary points at arbitrary (h [m], gamma [rad], degree [deg]) (broadcast, m points):
-        V (m, K) [m/s], psidot (m, K) [rad/s], exists (m,) bool."""
+        V (m, K) [m/s], psidot (m, K) [rad/s], exists (m,) bool.
+
+        Negative rudder jams by the aircraft's left-right symmetry: the envelope of -d is that
+        of +d with psidot negated (and beta, phi and the lateral controls of its trims); the
+        points are reversed so that the polygon keeps its orientation. The GTM is symmetric up
+        to small terms (SPEC §4: the CG slightly left, Ixy; §5: forced-oscillation tables not
+        zero at zero rate): ``tests/test_symmetry.py`` measures them against real trims of -d."""
         h, gamma, degree = np.broadcast_arrays(*(np.asarray(a, float) for a in (h, gamma, degree)))
+        if self.mirrors and np.any(degree < 0):
+            neg = degree < 0
+            V, P, ok = self.boundary(h, gamma, np.abs(degree), allow_extrapolation)
+            P = np.where(neg[:, None] if P.ndim == 2 else neg, -P, P)
+            V = np.where(neg.ravel()[:, None], V[:, ::-1], V)
+            P = np.where(neg.ravel()[:, None], P[:, ::-1], P)
+            return V, P, ok
         for name, a in (("h", h), ("gamma", gamma)):
             if not np.all(np.isfinite(a)):
                 raise EstimatorError(f"{name} contains NaN or infinity")
