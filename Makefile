@@ -4,7 +4,7 @@ VENV    ?= .venv
 BIN     := $(VENV)/bin
 DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca1f5d38d7c24c0fce678d1589/gtm_design/config/T2_polynomial_aerodatabase.mat
 
-.PHONY: setup test bench database estimator figures plan clean
+.PHONY: setup test bench database estimator figures plan montecarlo clean
 
 setup: $(VENV)/.installed
 	@if [ -z "$$GTM_AERO_DB" ]; then $(BIN)/python -m models.gtm.fetch --url $(DB_URL) --out data/T2_polynomial_aerodatabase.mat; \
@@ -36,6 +36,9 @@ estimator: data/mfe.h5
 
 plan: setup
 	$(BIN)/python -m pipelines.emergency --scenario scenarios/paper.toml --out out/paper
+
+montecarlo: setup
+	$(BIN)/python -m pipelines.montecarlo --config configs/montecarlo.toml --out out/montecarlo
 
 figures: data/mfe.h5
 	$(BIN)/python -m pipelines.figures envelope --db data/mfe.h5 --out out/figures

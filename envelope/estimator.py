@@ -196,12 +196,9 @@ class Estimator:
         zero at zero rate): ``tests/test_symmetry.py`` measures them against real trims of -d."""
         h, gamma, degree = np.broadcast_arrays(*(np.asarray(a, float) for a in (h, gamma, degree)))
         if self.mirrors and np.any(degree < 0):
-            neg = degree < 0
+            neg = (degree < 0).ravel()[:, None]
             V, P, ok = self.boundary(h, gamma, np.abs(degree), allow_extrapolation)
-            P = np.where(neg[:, None] if P.ndim == 2 else neg, -P, P)
-            V = np.where(neg.ravel()[:, None], V[:, ::-1], V)
-            P = np.where(neg.ravel()[:, None], P[:, ::-1], P)
-            return V, P, ok
+            return np.where(neg, V[:, ::-1], V), np.where(neg, -P[:, ::-1], P), ok
         for name, a in (("h", h), ("gamma", gamma)):
             if not np.all(np.isfinite(a)):
                 raise EstimatorError(f"{name} contains NaN or infinity")

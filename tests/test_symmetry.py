@@ -89,3 +89,11 @@ def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(tables):
     assert np.max(np.abs(b.X[:, 1] + a.X[:, 1])) < 20.0 and np.max(np.abs(b.X[:, 0] - a.X[:, 0])) < 20.0
     assert np.max(np.abs(b.U[:, 2] + a.U[:, 2])) < 0.1 * DEG
     assert np.max(np.abs(a.X[:, 1])) > 500.0                  # control: the plan does leave the axis
+
+
+def test_mirrored_boundary_at_one_point():
+    est = Estimator.load()
+    V, P, ok = est.boundary(3000.0, 0.0, -10.0)
+    V2, P2, ok2 = est.boundary(3000.0, 0.0, 10.0)
+    assert V.shape == V2.shape == (1, est.K) and ok[0] == ok2[0]
+    assert np.allclose(V, V2[:, ::-1]) and np.allclose(P, -P2[:, ::-1])

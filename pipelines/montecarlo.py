@@ -1,0 +1,481 @@
+"""How often is it safe? A seeded Monte Carlo campaign of emergencies flown from the failure.
+
+    python -m pipelines.montecarlo --config configs/montecarlo.toml --out out/montecarlo   # make montecarlo
+    python -m pipelines.montecarlo --config C --out D --cases 4 --seed 7 --workers 2
+    python -m pipelines.montecarlo --config C --out D --scheduler tcp://host:8786           # Dask cluster
+
+Each case is drawn from the config's distributions with its own seed (the campaign seed and
+the case index): a Max-Set-of-Gaussians world built to be plainly feasible (no peak within
+``min_peak_distance_to_runway_m`` of the runway, the start at least
+``min_height_above_ground_m`` above the ground beneath it), the start state, the runway and its
+heading, the jam degree and its sign, the wind, the turbulence level, the aerodynamic
+dispersion and the error of the failure estimate. It is flown by
+:func:`planner.inflight.fly_from_failure` in a process of its own, bounded by ``timeout_s``.
+Every case ends in one of three classes -- *flown safely*, *no safe trajectory* (the reason),
+*unsafe* (the reason) -- or is counted as a program error or a timeout, which are bugs.
+
+Writes ``OUT/cases/case-NNNNN.json`` as each case finishes (an interrupted campaign resumed
+with the same command redoes none of them), then ``OUT/cases.csv`` (one row per case: inputs,
+class, reason, timings, flown clearance, tracking error, limits, touchdown errors),
+``OUT/summary.json`` (``cases``, ``flown_safely``, ``no_safe_trajectory``, ``unsafe``,
+``errors``, ``timeouts``, ``success_rate`` = flown safely over all cases, its Wilson 95 %
+interval ``success_rate_ci``) and figures. Exit codes as every command (``models.exit_codes``).
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models import values as V
+from models.exit_codes import ExitCode
+from planner.disturbances import LEVELS
+
+CLASSES = ("flown safely", "no safe trajectory", "unsafe")
+
+
+class CampaignError(ValueError):
+    """A campaign configuration that cannot be run: says which key and why."""
+
+
+@dataclass(frozen=True)
+class Range:
+    lo: float
+    hi: float
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.lo, self.hi)) if self.hi > self.lo else self.lo
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """The distributions of a campaign (``configs/montecarlo.toml``), validated."""
+
+    cases: int = 200
+    seed: int = 0
+    timeout_s: float = 900.0
+    peaks: tuple[int, int] = (3, 8)
+    peak_height_m: Range = Range(1000.0, 5000.0)
+    peak_width_m: Range = Range(1500.0, 4000.0)
+    min_peak_distance_to_runway_m: float = 9000.0
+    start_distance_m: Range = Range(15000.0, 30000.0)
+    start_h_m: Range = Range(3000.0, 6000.0)
+    min_height_above_ground_m: float = 1500.0
+    start_V_mps: Range = Range(50.0, 70.0)
+    runway_heading_given: float = 0.5          # probability that the runway's heading is imposed
+    kind: str = "rudder"
+    degree_deg: Range = Range(0.0, 25.0)
+    both_signs: bool = True
+    wind_speed_mps: Range = Range(0.0, 10.0)
+    turbulence: tuple[str, ...] = ("moderate",)
+    dispersion: float = 0.10                   # each of longitudinal, lateral, control within +-
+    estimate_error_deg: float = 1.0            # uniform within +-
+
+    @classmethod
+    def load(cls, path: Path) -> "Campaign":
+        try:
+            d = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
+        except FileNotFoundError:
+            raise CampaignError(f"config file {path} not found") from None
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise CampaignError(f"{path} is not a valid TOML file: {exc}") from None
+        try:
+            return cls.from_dict(d)
+        except CampaignError as exc:
+            raise CampaignError(f"{path}: {exc}") from None
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Campaign":
+        E = CampaignError
+        V.table("", d, ("campaign", "world", "start", "failure", "air"), E)
+        c = V.table("campaign", d.get("campaign", {}), ("cases", "seed", "timeout_s"), E)
+        w = V.table("world", d.get("world", {}), ("peaks", "peak_height_m", "peak_width_m",
+                                                  "min_peak_distance_to_runway_m", "runway_heading_given"), E)
+        s = V.table("start", d.get("start", {}), ("distance_m", "h_m", "min_height_above_ground_m", "V_mps"), E)
+        f = V.table("failure", d.get("failure", {}), ("kind", "degree_deg", "both_signs", "estimate_error_deg"), E)
+        a = V.table("air", d.get("air", {}), ("wind_speed_mps", "turbulence", "dispersion"), E)
+        dflt = cls()
+
+        def rng_(sec, key, v, default: Range, lo, hi) -> Range:
+            if v is None:
+                return default
+            if not isinstance(v, list) or len(v) != 2:
+                raise E(f"[{sec}] {key} must be [min, max], got {v!r}")
+            a_, b_ = (V.number(sec, f"{key}[{i}]", x, E, lo, hi) for i, x in enumerate(v))
+            if b_ < a_:
+                raise E(f"[{sec}] {key}: max {b_:g} is below min {a_:g}")
+            return Range(a_, b_)
+
+        peaks = w.get("peaks", list(dflt.peaks))
+        if not isinstance(peaks, list) or len(peaks) != 2:
+            raise E(f"[world] peaks must be [min, max] counts, got {peaks!r}")
+        pk = tuple(V.integer("world", f"peaks[{i}]", x, E, 0, 30) for i, x in enumerate(peaks))
+        if pk[1] < pk[0]:
+            raise E("[world] peaks: max below min")
+        turb = a.get("turbulence", list(dflt.turbulence))
+        if not isinstance(turb, list) or not turb:
+            raise E(f"[air] turbulence must be a list of levels, got {turb!r}")
+        turb = tuple(V.choice("air", f"turbulence[{i}]", x, LEVELS, E) for i, x in enumerate(turb))
+        return cls(
+            cases=V.integer("campaign", "cases", c.get("cases", dflt.cases), E, 1, 1_000_000),
+            seed=V.integer("campaign", "seed", c.get("seed", dflt.seed), E, 0, 2**32 - 1),
+            timeout_s=V.number("campaign", "timeout_s", c.get("timeout_s", dflt.timeout_s), E, 10.0, 86400.0),
+            peaks=pk,
+            peak_height_m=rng_("world", "peak_height_m", w.get("peak_height_m"), dflt.peak_height_m, 0, 9000),
+            peak_width_m=rng_("world", "peak_width_m", w.get("peak_width_m"), dflt.peak_width_m, 100, 50000),
+            min_peak_distance_to_runway_m=V.number("world", "min_peak_distance_to_runway_m",
+                                                   w.get("min_peak_distance_to_runway_m",
+                                                         dflt.min_peak_distance_to_runway_m), E, 0, 100000),
+            runway_heading_given=V.number("world", "runway_heading_given",
+                                          w.get("runway_heading_given", dflt.runway_heading_given), E, 0, 1),
+            start_distance_m=rng_("start", "distance_m", s.get("distance_m"), dflt.start_distance_m, 1000, 200000),
+            start_h_m=rng_("start", "h_m", s.get("h_m"), dflt.start_h_m, 0, 11000),
+            min_height_above_ground_m=V.number("start", "min_height_above_ground_m",
+                                               s.get("min_height_above_ground_m", dflt.min_height_above_ground_m),
+                                               E, 0, 10000),
+            start_V_mps=rng_("start", "V_mps", s.get("V_mps"), dflt.start_V_mps, 1, 350),
+            kind=V.text("failure", "kind", f.get("kind", dflt.kind), E),
+            degree_deg=rng_("failure", "degree_deg", f.get("degree_deg"), dflt.degree_deg, 0, 30),
+            both_signs=V.boolean("failure", "both_signs", f.get("both_signs", dflt.both_signs), E),
+            estimate_error_deg=V.number("failure", "estimate_error_deg",
+                                        f.get("estimate_error_deg", dflt.estimate_error_deg), E, 0, 10),
+            wind_speed_mps=rng_("air", "wind_speed_mps", a.get("wind_speed_mps"), dflt.wind_speed_mps, 0, 50),
+            turbulence=turb,
+            dispersion=V.number("air", "dispersion", a.get("dispersion", dflt.dispersion), E, 0, 0.5))
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=str).encode()).hexdigest()
+
+    # -- one case
+    def scenario(self, index: int) -> dict:
+        """The scenario dict of case ``index`` (deterministic in the seed and the index)."""
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, index]))
+        runway = {"x_m": 0.0, "y_m": 0.0, "h_m": 0.0}
+        if rng.uniform() < self.runway_heading_given:
+            runway["heading_deg"] = float(rng.uniform(0.0, 360.0))
+        peaks = []
+        for _ in range(int(rng.integers(self.peaks[0], self.peaks[1] + 1))):
+            for _try in range(50):
+                r = rng.uniform(self.min_peak_distance_to_runway_m, self.start_distance_m.hi + 5000.0)
+                a = rng.uniform(0, 2 * math.pi)
+                w = self.peak_width_m.draw(rng)
+                if r - 2.0 * w >= self.min_peak_distance_to_runway_m * 0.5:   # its flank stays clear too
+                    peaks.append({"x_m": r * math.cos(a), "y_m": r * math.sin(a),
+                                  "height_m": self.peak_height_m.draw(rng), "sx_m": w,
+                                  "sy_m": w * float(rng.uniform(0.7, 1.3))})
+                    break
+        for _try in range(50):              # a start high enough above the ground beneath it
+            dist, bearing = self.start_distance_m.draw(rng), rng.uniform(0, 2 * math.pi)
+            sx, sy = dist * math.cos(bearing), dist * math.sin(bearing)
+            ground = max([0.0] + [p["height_m"] * math.exp(-((sx - p["x_m"]) / p["sx_m"]) ** 2
+                                                           - ((sy - p["y_m"]) / p["sy_m"]) ** 2) for p in peaks])
+            if ground + self.min_height_above_ground_m <= self.start_h_m.hi:
+                break
+        h = min(max(self.start_h_m.draw(rng), ground + self.min_height_above_ground_m), self.start_h_m.hi)
+        sign = float(rng.choice([-1.0, 1.0])) if self.both_signs else 1.0
+        degree = sign * self.degree_deg.draw(rng)
+        err = float(rng.uniform(-self.estimate_error_deg, self.estimate_error_deg))
+        lim = 25.0
+        err = float(np.clip(degree + err, -lim, lim) - degree)
+        disp = {k: float(rng.uniform(-self.dispersion, self.dispersion)) for k in ("longitudinal", "lateral",
+                                                                                    "control")}
+        return {
+            "name": f"case-{index:05d}",
+            "failure": {"kind": self.kind, "degree_deg": round(degree, 3), "estimate_error_deg": round(err, 3)},
+            "start": {"x_m": sx, "y_m": sy, "h_m": h, "heading_deg": float(rng.uniform(0, 360)),
+                      "V_mps": self.start_V_mps.draw(rng)},
+            "runway": runway,
+            "terrain": {"kind": "gaussians", "peaks": peaks},
+            "wind": {"speed_mps": self.wind_speed_mps.draw(rng), "from_deg": float(rng.uniform(0, 360))},
+            "turbulence": {"level": str(rng.choice(self.turbulence))},
+            "dispersion": disp,
+            "flight": {"seed": int(rng.integers(0, 2**31))},
+        }
+
+
+def run_case(scenario: dict) -> dict:
+    """Fly one case; returns its row (never raises: a program error is a row too)."""
+    t0 = time.perf_counter()
+    row = {"case": scenario["name"], "degree_deg": scenario["failure"]["degree_deg"],
+           "estimate_error_deg": scenario["failure"]["estimate_error_deg"],
+           "wind_speed_mps": scenario["wind"]["speed_mps"], "wind_from_deg": scenario["wind"]["from_deg"],
+           "turbulence": scenario["turbulence"]["level"], **{f"dispersion_{k}": v for k, v in
+                                                             scenario["dispersion"].items()},
+           "start_x_m": scenario["start"]["x_m"], "start_y_m": scenario["start"]["y_m"],
+           "start_h_m": scenario["start"]["h_m"], "start_V_mps": scenario["start"]["V_mps"],
+           "runway_heading_deg": scenario["runway"].get("heading_deg"), "peaks": len(scenario["terrain"]["peaks"])}
+    try:
+        from envelope.estimator import Estimator, EstimatorError
+        from models.gtm.tables import AeroTables
+        from planner.inflight import fly_from_failure
+        from planner.scenario import Scenario, ScenarioError
+
+        try:
+            sc = Scenario.from_dict(scenario)
+            est = Estimator.load()
+            from planner.plan import check_scenario
+
+            check_scenario(sc, est)
+        except (ScenarioError, EstimatorError) as exc:
+            row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}")
+            return {**row, "wall_s": time.perf_counter() - t0}
+        res = fly_from_failure(sc, est.conservative(), AeroTables.load())
+        s = res.summary
+        worst = None
+        if res.flight is not None and res.verdict_class == "unsafe":
+            i = int(np.nanargmax(res.flight.tracking_error))
+            worst = (float(res.flight.x[i]), float(res.flight.y[i]))
+        td = s.get("sim_touchdown_error_m") or {}
+        row.update(verdict_class=res.verdict_class, reason=res.reason,
+                   time_to_first_command_ms=s.get("time_to_first_command_ms"),
+                   planning_latency_s=s.get("planning_latency_s"), replans=s.get("replans"),
+                   segments=s.get("segments"), sim_min_clearance_m=s.get("sim_min_clearance_m"),
+                   sim_max_tracking_error_m=s.get("sim_max_tracking_error_m"),
+                   sim_max_alpha_deg=s.get("sim_max_alpha_deg"), sim_max_phi_deg=s.get("sim_max_phi_deg"),
+                   sim_limit_exceedances="; ".join(s.get("sim_limit_exceedances", [])),
+                   touchdown_along_m=td.get("along"), touchdown_lateral_m=td.get("lateral"),
+                   touchdown_speed_mps=s.get("sim_touchdown_speed_mps"),
+                   worst_x_m=None if worst is None else worst[0], worst_y_m=None if worst is None else worst[1])
+    except Exception as exc:                      # a program error: recorded, never hidden
+        import traceback
+
+        row.update(verdict_class="error", reason=f"{type(exc).__name__}: {exc}",
+                   traceback=traceback.format_exc(limit=8))
+    return {**row, "wall_s": time.perf_counter() - t0}
+
+
+def _case_in_process(scenario: dict, path: str) -> None:
+    row = run_case(scenario)
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_text(json.dumps(row, default=float))
+    os.replace(tmp, path)
+
+
+def _run_local(camp: Campaign, todo: list[int], cases_dir: Path, workers: int, bar) -> None:
+    """Each case in a process of its own (spawned), at most ``workers`` at a time, killed at
+    its timeout (a hang inside a solver cannot be interrupted any other way)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    running: dict[int, tuple] = {}
+    queue = list(todo)
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                i = queue.pop(0)
+                p = ctx.Process(target=_case_in_process, args=(camp.scenario(i), str(_case_path(cases_dir, i))),
+                                daemon=True)
+                p.start()
+                running[i] = (p, time.monotonic())
+            time.sleep(0.2)
+            for i, (p, t0) in list(running.items()):
+                if not p.is_alive():
+                    p.join()
+                    if not _case_path(cases_dir, i).is_file():
+                        _write_row(cases_dir, i, {"case": f"case-{i:05d}", "verdict_class": "error",
+                                                  "reason": f"the case process died (exit {p.exitcode})"})
+                    del running[i]
+                    bar.update(1)
+                elif time.monotonic() - t0 > camp.timeout_s:
+                    p.kill()
+                    p.join()
+                    _write_row(cases_dir, i, {"case": f"case-{i:05d}", "verdict_class": "timeout",
+                                              "reason": f"no answer within {camp.timeout_s:g} s"})
+                    del running[i]
+                    bar.update(1)
+    finally:
+        for p, _ in running.values():
+            p.kill()
+
+
+def _run_dask(address: str, camp: Campaign, todo: list[int], cases_dir: Path, bar) -> None:
+    from distributed import Client, as_completed
+    from distributed import TimeoutError as DaskTimeout
+
+    with Client(address) as client:
+        futures = {client.submit(run_case, camp.scenario(i), pure=False, key=f"mc-{camp.seed}-{i}-{os.getpid()}"): i
+                   for i in todo}
+        t0 = time.monotonic()
+        try:
+            for fut in as_completed(list(futures), timeout=camp.timeout_s * max(1, len(todo))):
+                _write_row(cases_dir, futures[fut], fut.result())
+                bar.update(1)
+        except DaskTimeout:
+            for fut, i in futures.items():
+                if not _case_path(cases_dir, i).is_file():
+                    fut.cancel()
+                    _write_row(cases_dir, i, {"case": f"case-{i:05d}", "verdict_class": "timeout",
+                                              "reason": f"no answer after {time.monotonic() - t0:.0f} s"})
+
+
+def _case_path(d: Path, i: int) -> Path:
+    return d / f"case-{i:05d}.json"
+
+
+def _write_row(d: Path, i: int, row: dict) -> None:
+    tmp = _case_path(d, i).with_suffix(".tmp")
+    tmp.write_text(json.dumps(row, default=float))
+    os.replace(tmp, _case_path(d, i))
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:
+    count = {c: sum(r.get("verdict_class") == c for r in rows) for c in (*CLASSES, "error", "timeout")}
+    k, n = count["flown safely"], len(rows)
+    reasons: dict[str, int] = {}
+    for r in rows:
+        if r.get("verdict_class") != "flown safely":
+            key = f"{r.get('verdict_class')}: {str(r.get('reason'))[:90]}"
+            reasons[key] = reasons.get(key, 0) + 1
+    return {"cases": n, "planned_cases": n_cases, "flown_safely": k, "no_safe_trajectory": count["no safe trajectory"],
+            "unsafe": count["unsafe"], "errors": count["error"], "timeouts": count["timeout"],
+            "success_rate": k / n if n else 0.0, "success_rate_ci": list(wilson(k, n)),
+            "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])), "seed": camp.seed,
+            "config": json.loads(json.dumps(asdict(camp), default=str)),
+            "criteria": "flown safely: clearance >= the scenario's (609.6 m) outside the approach zone, alpha <= "
+                        "10.5 deg, |phi| <= 30 deg, surfaces within travel, touchdown within 50 m of the centreline "
+                        "and 150 m of the threshold"}
+
+
+def figures(df, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"flown safely": "C2", "no safe trajectory": "C1", "unsafe": "C3", "error": "k", "timeout": "C7"}
+    paths = []
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, col, bins, label in ((axes[0], "degree_deg", np.arange(-25, 26, 5), "jam [deg]"),
+                                 (axes[1], "wind_speed_mps", np.arange(0, 12, 2), "wind [m/s]")):
+        bottom = np.zeros(len(bins) - 1)
+        for c, color in colors.items():
+            h, _ = np.histogram(df.loc[df.verdict_class == c, col].astype(float), bins)
+            ax.bar(bins[:-1], h, width=np.diff(bins), bottom=bottom, align="edge", color=color, label=c,
+                   edgecolor="white")
+            bottom += h
+        ax.set(xlabel=label, ylabel="cases")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("verdicts by jam angle and by wind")
+    p = out / "verdicts.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(p)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for c, color in colors.items():
+        sel = df[df.verdict_class == c]
+        ax.scatter(sel.start_y_m / 1e3, sel.start_x_m / 1e3, s=14, color=color, label=f"start, {c}")
+    if "worst_x_m" in df:
+        bad = df[df.worst_x_m.notna()]
+        ax.scatter(bad.worst_y_m / 1e3, bad.worst_x_m / 1e3, marker="x", color="C3", label="unsafe: worst tracking")
+    ax.plot(0, 0, "ks", label="runway")
+    ax.set(xlabel="east of the runway [km]", ylabel="north of the runway [km]", aspect="equal",
+           title="where the cases started, and where unsafe ones went wrong")
+    ax.legend(fontsize=7)
+    p = out / "map.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(p)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    for ax, col, label in ((axes[0], "sim_min_clearance_m", "flown minimum clearance [m]"),
+                           (axes[1], "sim_max_tracking_error_m", "maximum tracking error [m]")):
+        if col in df:
+            v = df[col].dropna().astype(float)
+            ax.hist(v, bins=30, color="C0")
+        ax.set(xlabel=label, ylabel="cases")
+    axes[0].axvline(609.6, color="C3", ls="--")
+    p = out / "distributions.png"
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipelines.montecarlo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", required=True, type=Path)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--cases", type=int, help="run the first N cases of the campaign")
+    ap.add_argument("--seed", type=int, help="reseed the campaign")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes (default: one per core)")
+    ap.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler to run the cases on")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    from models.outputs import MARKER, OutputError, check_output_dir
+
+    if args.cases is not None and args.cases < 1:
+        ap.error("--cases must be >= 1")
+    if args.workers < 1:
+        ap.error("--workers must be >= 1")
+    try:
+        camp = Campaign.load(args.config)
+        if args.seed is not None:
+            camp = Campaign(**{**camp.__dict__, "seed": V.integer("", "--seed", args.seed, CampaignError, 0,
+                                                                   2**32 - 1)})
+        out = check_output_dir(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        stamp = out / "campaign.json"
+        if stamp.is_file() and json.loads(stamp.read_text()).get("digest") != camp.digest():
+            raise CampaignError(f"{out} holds a campaign of another configuration or seed; choose a new --out")
+        (out / MARKER).write_text("written by mfeplan; a later run may replace this directory\n")
+        stamp.write_text(json.dumps({"digest": camp.digest(), "config": json.loads(json.dumps(asdict(camp),
+                                                                                               default=str))}))
+    except (CampaignError, OutputError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    from tqdm import tqdm
+
+    n = min(args.cases or camp.cases, camp.cases) if args.cases else camp.cases
+    cases_dir = out / "cases"
+    cases_dir.mkdir(exist_ok=True)
+    todo = [i for i in range(n) if not _case_path(cases_dir, i).is_file()]
+    bar = tqdm(total=n, initial=n - len(todo), unit="case", disable=args.no_progress, file=sys.stderr)
+    try:
+        if todo:
+            if args.scheduler:
+                _run_dask(args.scheduler, camp, todo, cases_dir, bar)
+            else:
+                _run_local(camp, todo, cases_dir, args.workers, bar)
+    except KeyboardInterrupt:
+        bar.close()
+        done = sum(_case_path(cases_dir, i).is_file() for i in range(n))
+        print(f"\ninterrupted: {done} of {n} cases are saved in {cases_dir}; run the same command to finish",
+              file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    bar.close()
+    import pandas as pd
+
+    rows = [json.loads(_case_path(cases_dir, i).read_text()) for i in range(n)]
+    df = pd.DataFrame([{k: v for k, v in r.items() if k != "traceback"} for r in rows])
+    df.to_csv(out / "cases.csv", index=False)
+    summary = summarise(rows, camp, n)
+    summary["figures"] = [p.name for p in figures(df, out)]
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    lo, hi = summary["success_rate_ci"]
+    print(f"cases={summary['cases']} flown_safely={summary['flown_safely']} no_safe_trajectory="
+          f"{summary['no_safe_trajectory']} unsafe={summary['unsafe']} errors={summary['errors']} "
+          f"timeouts={summary['timeouts']} success_rate={summary['success_rate']:.3f} ci=[{lo:.3f}, {hi:.3f}] -> {out}")
+    return ExitCode.OK
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

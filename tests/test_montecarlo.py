@@ -1,0 +1,128 @@
+"""The Monte Carlo command (issue 11, item 8): a 4-case campaign, its resume, its summary, and
+the same cases on a Dask LocalCluster. The default 200-case campaign is a benchmark."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipelines import montecarlo as mc
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = """
+[campaign]
+cases = 4
+seed = 1
+timeout_s = 400
+[world]
+peaks = [1, 2]
+peak_height_m = [500, 1500]
+min_peak_distance_to_runway_m = 6000
+[start]
+distance_m = [9000, 11000]
+h_m = [2000, 2500]
+min_height_above_ground_m = 1000
+V_mps = [50, 60]
+[failure]
+degree_deg = [0, 15]
+[air]
+wind_speed_mps = [0, 5]
+turbulence = ["light"]
+"""
+KEYS = ("cases", "flown_safely", "no_safe_trajectory", "unsafe", "errors", "timeouts", "success_rate",
+        "success_rate_ci")
+
+
+@pytest.fixture(scope="module")
+def campaign(tables, tmp_path_factory):
+    d = tmp_path_factory.mktemp("mc")
+    cfg = d / "small.toml"
+    cfg.write_text(SMALL)
+    out = d / "out"
+    p = subprocess.run([sys.executable, "-m", "pipelines.montecarlo", "--config", str(cfg), "--out", str(out),
+                        "--workers", "2", "--no-progress"], capture_output=True, text=True, timeout=1200, cwd=ROOT)
+    return cfg, out, p
+
+
+def test_campaign_classifies_every_case(campaign):
+    _, out, p = campaign
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    for k in KEYS:
+        assert k in s, k
+    assert s["cases"] == 4 and s["errors"] == 0 and s["timeouts"] == 0
+    assert s["flown_safely"] + s["no_safe_trajectory"] + s["unsafe"] == 4
+    assert s["success_rate"] == pytest.approx(s["flown_safely"] / 4)
+    lo, hi = s["success_rate_ci"]
+    assert 0.0 <= lo <= s["success_rate"] <= hi <= 1.0
+    import pandas as pd
+
+    df = pd.read_csv(out / "cases.csv")
+    assert len(df) == 4 and set(df.verdict_class) <= set(mc.CLASSES)
+    assert df.reason.notna().all()
+    for f in ("verdicts.png", "map.png", "distributions.png"):
+        assert (out / f).is_file()
+
+
+def test_campaign_resumes_without_redoing_cases(campaign):
+    cfg, out, _ = campaign
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "cases").glob("case-*.json")}
+    p = subprocess.run([sys.executable, "-m", "pipelines.montecarlo", "--config", str(cfg), "--out", str(out),
+                        "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "cases").glob("case-*.json")}
+    assert after == before and len(after) == 4
+    q = subprocess.run([sys.executable, "-m", "pipelines.montecarlo", "--config", str(cfg), "--out", str(out),
+                        "--seed", "99", "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert q.returncode == 1 and "another configuration or seed" in q.stderr
+
+
+def test_cases_are_deterministic_and_feasible_by_construction():
+    camp = mc.Campaign.from_dict({"campaign": {"cases": 50, "seed": 3}})
+    assert camp.scenario(7) == camp.scenario(7) and camp.scenario(7) != camp.scenario(8)
+    degrees = []
+    for i in range(50):
+        d = camp.scenario(i)
+        for p in d["terrain"]["peaks"]:
+            assert math.hypot(p["x_m"], p["y_m"]) >= camp.min_peak_distance_to_runway_m
+        s = d["start"]
+        ground = max([0.0] + [p["height_m"] * math.exp(-((s["x_m"] - p["x_m"]) / p["sx_m"]) ** 2
+                                                       - ((s["y_m"] - p["y_m"]) / p["sy_m"]) ** 2)
+                              for p in d["terrain"]["peaks"]])
+        assert s["h_m"] - ground >= camp.min_height_above_ground_m - 1e-6 or s["h_m"] == camp.start_h_m.hi
+        degrees.append(d["failure"]["degree_deg"])
+    assert min(degrees) < 0 < max(degrees)                       # both signs
+
+
+def test_wilson_interval():
+    lo, hi = mc.wilson(99, 100)
+    assert lo == pytest.approx(0.9455, abs=1e-3) and hi == pytest.approx(0.9982, abs=1e-3)
+    assert mc.wilson(0, 4)[0] == 0.0 and mc.wilson(4, 4)[1] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("text,match", [("[campaign]\ncases = 0\n", r"\[campaign\] cases"),
+                                        ("[air]\nturbulence = [\"gale\"]\n", r"turbulence\[0\]"),
+                                        ("[start]\nh_m = [5000, 100]\n", "below min"),
+                                        ("[world]\npeakz = 3\n", "unknown key")])
+def test_bad_campaign_configs(tmp_path, text, match):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    with pytest.raises(mc.CampaignError, match=match):
+        mc.Campaign.load(cfg)
+    assert mc.main(["--config", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 1
+
+
+def test_campaign_on_a_dask_cluster(tables, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        assert mc.main(["--config", str(cfg), "--out", str(tmp_path / "out"), "--cases", "1", "--no-progress",
+                        "--scheduler", cluster.scheduler_address]) == 0
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["cases"] == 1 and s["errors"] == 0
