@@ -320,8 +320,11 @@ def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols,
 
 def check_commanded(res: InFlightResult, problem, trimmer) -> dict:
     """The dense checks of every segment as it was commanded in flight (terrain, estimated
-    envelope, re-trim), on top of the flight's verdict."""
+    envelope, re-trim) and of the transitions between its manoeuvres
+    (:mod:`planner.transitions`), on top of the flight's verdict."""
     from planner.verify import verify
+
+    from planner.transitions import check_transitions
 
     if not res.solutions:
         return {}
@@ -329,4 +332,5 @@ def check_commanded(res: InFlightResult, problem, trimmer) -> dict:
         c = verify(problem, res.envelope, res.solutions, trimmer)
     except ValueError as exc:                        # a commanded path left the terrain data
         return {"commanded_check_error": str(exc)}
+    c.update(check_transitions(trimmer, res.planned).as_dict())
     return {f"commanded_{k}": v for k, v in c.items()}

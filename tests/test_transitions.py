@@ -1,0 +1,43 @@
+"""The transition check (issue 11, item 4): a bank swap between neighbouring manoeuvres is
+caught; a gentle sequence passes; the roll authority comes from the linearisation."""
+from __future__ import annotations
+
+import numpy as np
+
+from planner.retrim import retrim
+from planner.transitions import check_transitions, roll_authority
+
+DEG = np.pi / 180
+
+
+def _hist(trimmer, t, psidot_degps, V=60.0, h=3000.0):
+    n = len(t)
+    X = np.column_stack([np.zeros(n), np.zeros(n), np.full(n, h), np.zeros(n)])
+    U = np.column_stack([np.full(n, V), np.full(n, -2 * DEG), np.asarray(psidot_degps) * DEG])
+    return retrim(trimmer, np.asarray(t, float), X, U)
+
+
+def test_bank_swap_is_caught(trimmer):
+    tr = trimmer("rudder-jam:10")
+    swap = _hist(tr, [0, 20, 25, 45], [3.0, 3.0, -3.0, -3.0])          # +phi to -phi in 5 s
+    assert abs(swap.phi[1] - swap.phi[2]) > 20 * DEG
+    c = check_transitions(tr, swap)
+    assert c.swaps == 1 and c.violations >= 1 and c.first_violation_s == 20.0
+    gentle = _hist(tr, [0, 30, 60, 90, 120], [3.0, 1.5, 0.0, -1.5, -3.0])   # control: the same reversal over 2 min
+    g = check_transitions(tr, gentle)
+    assert g.swaps == 0 and g.violations == 0 and g.worst_ratio < 1.0
+
+
+def test_roll_authority_shrinks_with_the_aileron_left(trimmer):
+    """The jammed rudder is held by aileron: the roll rate left toward the side the aileron is
+    already deflected to is smaller, and a trim with almost no travel left has almost none."""
+    tr = trimmer("rudder-jam:10")
+    h = _hist(tr, [0, 10, 20], [0.0, 0.0, 0.0])
+    right, left = roll_authority(tr, h)
+    assert np.all(right > 0) and np.all(left > 0) and not np.allclose(right, left)
+    saturated = _hist(tr, [0, 10], [0.0, 0.0])
+    from dataclasses import replace
+
+    sat = replace(saturated, aileron=np.full(2, -19.5 * DEG))
+    r2, l2 = roll_authority(tr, sat)
+    assert min(r2.min(), l2.min()) < 1e-9                           # within the reserve on one side: none left
