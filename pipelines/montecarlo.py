@@ -344,7 +344,9 @@ def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:
     reasons: dict[str, int] = {}
     for r in rows:
         if r.get("verdict_class") != "flown safely":
-            key = f"{r.get('verdict_class')}: {str(r.get('reason'))[:90]}"
+            reason = str(r.get("reason"))
+            key = reason if reason.startswith(str(r.get("verdict_class"))) else f"{r.get('verdict_class')}: {reason}"
+            key = key[:120]
             reasons[key] = reasons.get(key, 0) + 1
     return {"cases": n, "planned_cases": n_cases, "flown_safely": k, "no_safe_trajectory": count["no safe trajectory"],
             "unsafe": count["unsafe"], "errors": count["error"], "timeouts": count["timeout"],

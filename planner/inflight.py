@@ -96,6 +96,14 @@ def _join(parts):
     return Histories(**out, retrim_s=sum(h.retrim_s for h in parts))
 
 
+def _bare(exc) -> str:
+    """An exception's message without the "no safe trajectory:" prefixes it may carry."""
+    msg = str(exc) or type(exc).__name__
+    while msg.startswith("no safe trajectory: "):
+        msg = msg[len("no safe trajectory: "):]
+    return msg
+
+
 def _flown_track(X) -> float:
     from models.eom import dcm_body_from_ned
 
@@ -209,8 +217,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
                 seg = next(gen)
         except (NoSafeTrajectory, RuntimeError) as exc:
             return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
-                           "no safe trajectory", f"no safe trajectory: {exc}".replace(
-                               "no safe trajectory: no safe trajectory:", "no safe trajectory:"), rng, env)
+                           "no safe trajectory", f"no safe trajectory: {_bare(exc)}", rng, env)
         latency = first_command_s + charge(constraint_s + time.perf_counter() - t_wall)
         constraint_s = 0.0
         if latency <= t_switch:
@@ -280,7 +287,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
             seg = gen.send(pred)
         except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
             return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
-                           "no safe trajectory", f"no safe trajectory: in flight, segment {k + 1}: {exc}", rng, env)
+                           "no safe trajectory", f"no safe trajectory: in flight, segment {k + 1}: {_bare(exc)}", rng, env)
         used = charge(time.perf_counter() - t_wall)
         late = max(0.0, (state.t + used) - t_target)
         samples.append(loop.fly(state, sched, t_target + late, rng))

@@ -62,3 +62,17 @@ def smoke_db(tables, tmp_path_factory):
     cfg = Path(__file__).resolve().parents[1] / "configs" / "smoke.toml"
     assert database.main(["--config", str(cfg), "--out", str(out), "--no-progress", "--workers", "1"]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def paper_job(tables, tmp_path_factory):
+    """The main job on scenarios/paper.toml, flown from the failure once per session (~20 s):
+    (completed process, output directory)."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path_factory.mktemp("paper_job") / "out"
+    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(root / "scenarios" / "paper.toml"),
+                        "--out", str(out)], capture_output=True, text=True, timeout=900, cwd=root)
+    return p, out

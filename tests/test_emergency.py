@@ -24,13 +24,9 @@ PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 
 
 @pytest.fixture(scope="module")
-def job(tables, tmp_path_factory):
-    """The main job on the paper's scenario, flown from the failure (about 20 s)."""
-    d = tmp_path_factory.mktemp("job")
-    out = d / "out"
-    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(PAPER), "--out", str(out)],
-                       capture_output=True, text=True, timeout=900)
-    return p, out
+def job(paper_job):
+    """The main job on the paper's scenario, flown from the failure (conftest)."""
+    return paper_job
 
 
 def test_files_and_summary(job):

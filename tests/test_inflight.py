@@ -124,12 +124,7 @@ def test_planning_latency_is_flown(tables):
 
 
 @pytest.fixture(scope="module")
-def job_out(tables, tmp_path_factory):
-    import subprocess
-    import sys
-
-    out = tmp_path_factory.mktemp("inflight") / "out"
-    p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(ROOT / "scenarios" / "paper.toml"),
-                        "--out", str(out)], capture_output=True, text=True, timeout=900, cwd=ROOT)
+def job_out(paper_job):
+    p, out = paper_job
     assert p.returncode in (0, 3), p.stderr[-2000:]
     return out
