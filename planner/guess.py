@@ -5,7 +5,9 @@
    would clear: a cell is blocked when terrain + required clearance exceeds
    h_runway + d_runway tan(gamma_d) (the descent cone) or the start altitude. Where that
    leaves no corridor (a start low on a slope, mid-flight), cells under the descent cone from
-   the start, h_0 - d_start tan(gamma_d), are free too.
+   the start, h_0 - d_start tan(gamma_d), are free too; and where even that leaves none (an
+   aircraft mid-flight already inside its clearance band), the route is found over the terrain
+   alone: the guess need not be feasible, the NLP imposes the clearance.
 2. Altitude: a start within 4.5 deg of the runway along the route flies the route straight down;
    otherwise the route is flown at gamma_d from the altitude h_a = h_rw + L_route tan(gamma_d),
    and the excess altitude h_0 - h_a is lost first in one circular loop tangent to the initial
@@ -100,7 +102,14 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     try:
         r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     except NoRoute:
-        r = route(terrain, clearance, start, runway, gamma_d=gamma_d, from_start=True)
+        try:
+            r = route(terrain, clearance, start, runway, gamma_d=gamma_d, from_start=True)
+        except NoRoute:
+            # mid-flight, an aircraft already inside the clearance band (tracking error) is boxed in
+            # by its own required clearance: a guess need not be feasible, so route it over the
+            # terrain alone (the NLP still imposes the clearance, and says if it cannot be met)
+            bare = Clearance(0.0, clearance.runway_xy, clearance.approach_radius)
+            r = route(terrain, bare, start, runway, gamma_d=gamma_d, from_start=True)
     seg = np.diff(r, axis=0)
     L_route = np.hypot(seg[:, 0], seg[:, 1]).sum()
     if start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):

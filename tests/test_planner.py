@@ -291,3 +291,19 @@ def test_segment_end_altitude_window(h_now, h_target):
     lo, hi = Piecewise._final_h(SimpleNamespace(drop=200.0), h_now, h_target)
     assert lo < hi <= h_now
     assert hi <= h_target + 20.0 and lo <= h_target - 100.0
+
+
+def test_guess_for_an_aircraft_inside_its_clearance_band():
+    """Mid-flight, an aircraft 200 m above a hill with 600 m of clearance required is boxed in by
+    its own clearance: the route search refuses it, and the guess routes over the terrain alone
+    (the NLP still imposes the clearance)."""
+    from planner.guess import NoRoute, initial_guess, route
+    from planner.ocp import Runway, State
+
+    ter = GaussianTerrain((Peak(0.0, 0.0, 2000.0, 4000.0, 4000.0),))
+    cl = Clearance(600.0, (20000.0, 0.0), 6000.0)
+    start, rw = State(0.0, 0.0, 2200.0, 0.0), Runway(20000.0, 0.0, 0.0)
+    with pytest.raises(NoRoute):
+        route(ter, cl, start, rw, from_start=True)
+    t, X, U, tf = initial_guess(ter, cl, start, rw, 50.0)
+    assert X[0, :3] == pytest.approx([0.0, 0.0, 2200.0]) and X[-1, :3] == pytest.approx([20000.0, 0.0, 0.0], abs=1.0)
