@@ -30,7 +30,7 @@ from envelope.trim import COMMANDS, Structure, Trimmer, controls_vector
 from models import eom
 from models.gtm.geometry import B as SPAN
 from models.gtm.model import GTM
-from planner.disturbances import Dispersion, Turbulence, Wind, dryden_parameters
+from planner.disturbances import Dispersion, Turbulence, Wind
 
 DEG = np.pi / 180
 SERVO_BW = 2 * np.pi * 5.0                       # [rad/s] (SPEC §12)
@@ -267,7 +267,7 @@ class ClosedLoop:
             j = min(i + 1, len(ts) - 1)
             t_next = ts[j] if j > i else t_end
             seg_end = min(t_end, max(t_next, state.t + dt))
-            P = np.r_[ts[i], ts[j], rows[i], rows[j], dryden_parameters(state.X[8], level)]
+            P = np.r_[ts[i], ts[j], rows[i], rows[j], self.turbulence.parameters(state.X[8])]
             n = max(int(round((seg_end - state.t) / dt)), 1)
             X, t = state.X, state.t
             while n > 0:

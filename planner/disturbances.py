@@ -10,6 +10,7 @@
   gives the scale lengths and intensities: below 1000 ft the low-altitude forms with
   W20 = 15, 30, 45 kt (light, moderate, severe); above 2000 ft L = 1750 ft and sigma read from
   the specification's probability-of-exceedance curves at 1e-2, 1e-3, 1e-5; linear between.
+  For the 5.5 % scale GTM they are Froude-scaled by default (:class:`Turbulence`).
 * :class:`Dispersion` -- the aircraft flown differs from the model planned with: scale
   factors on the longitudinal (C_X, C_Z, C_m) and lateral-directional (C_Y, C_l, C_n)
   coefficient build-ups and on the control surfaces' increments (our model-error model: the
@@ -65,17 +66,39 @@ class Wind:
         return {"speed_mps": self.speed_mps, "from_deg": self.from_deg, "shear_mps_per_km": self.shear_mps_per_km}
 
 
+SCALINGS = ("dynamic", "none")
+
+
 @dataclass(frozen=True)
 class Turbulence:
+    """Dryden turbulence of a severity ``level``. The GTM T2 is a 5.5 % dynamically scaled model
+    of a transport (SPEC, header): with ``scaling = "dynamic"`` (default) it meets the turbulence
+    an airliner meets, scaled by Froude similarity (intensities times sqrt(n), scale lengths
+    times n, n = 0.055), so that gust angles of attack and sideslip are the full-scale ones;
+    ``"none"`` applies the specification's full-scale intensities to the model itself (about
+    four times the gust angles)."""
+
     level: str = "none"
     seed: int = 0
+    scaling: str = "dynamic"
 
     def __post_init__(self):
         if self.level not in LEVELS:
             raise ValueError(f"turbulence level must be one of {LEVELS}, got {self.level!r}")
+        if self.scaling not in SCALINGS:
+            raise ValueError(f"turbulence scaling must be one of {SCALINGS}, got {self.scaling!r}")
+
+    def parameters(self, h: float) -> tuple[float, ...]:
+        """(sigma_u, sigma_v, sigma_w, L_u, L_v, L_w) flown at altitude h [m/s, m]."""
+        p = dryden_parameters(h, self.level)
+        if self.scaling == "none":
+            return p
+        from models.gtm.geometry import DYNAMIC_SCALE as n
+
+        return tuple(v * math.sqrt(n) for v in p[:3]) + tuple(v * n for v in p[3:])
 
     def as_dict(self) -> dict:
-        return {"level": self.level, "seed": self.seed, "model": "Dryden, MIL-F-8785C"}
+        return {"level": self.level, "seed": self.seed, "scaling": self.scaling, "model": "Dryden, MIL-F-8785C"}
 
 
 def dryden_parameters(h: float, level: str) -> tuple[float, float, float, float, float, float]:

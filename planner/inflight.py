@@ -190,7 +190,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         return InFlightResult("no safe trajectory", f"no safe trajectory: {exc}", summary, envelope=env)
     first_command_s = time.perf_counter() - t_wall          # measured always: it is milliseconds
     t_wall = time.perf_counter()
-    problem, env, _ = problem_for(sc, estimator, env)
+    problem, env, _ = problem_for(sc, estimator, env, trimmer)
     ctx["problem"] = problem
     constraint_s = time.perf_counter() - t_wall
     summary.update(time_to_first_command_ms=1e3 * first_command_s, envelope_estimate_ms=1e3 * env_s,

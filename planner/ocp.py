@@ -88,6 +88,7 @@ class Problem:
     weights: Weights = field(default_factory=Weights)
     h_max: float = 12_000.0
     wind: object = None          # planner.disturbances.Wind, known to the planner (None: still air)
+    speed_floor: object = None   # planner.speed_floor.SpeedFloor: a stall margin on the airspeed bound
 
 
 @dataclass(frozen=True)
@@ -242,6 +243,8 @@ class OCP:
             xlo[2, n], xhi[2, n] = final_h
         ulo = np.tile(np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]])[:, None], (1, n))
         uhi = np.tile(np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]])[:, None], (1, n))
+        if prob.speed_floor is not None:      # the stall margin at the starting altitude (the floor falls lower down)
+            ulo[0, :] = np.minimum(np.maximum(ulo[0, :], prob.speed_floor.at(s[2])), uhi[0, :])
         if u0 is not None:
             span = np.array(UDOT_MAX) * max(u0_dt, 0.0) + 1e-9
             ulo[:, 0] = np.maximum(ulo[:, 0], np.minimum(u0 - span, uhi[:, 0]))

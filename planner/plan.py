@@ -15,6 +15,7 @@ from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise, concatenate
 from planner.retrim import Histories, retrim
 from planner.scenario import Scenario
+from planner.speed_floor import SpeedFloor
 from planner.terrain import OutsideTerrain
 from planner.verify import verify
 
@@ -49,11 +50,17 @@ def envelope_for(sc: Scenario, estimator: Estimator):
     return estimator.envelope(sc.planned_degree_deg)      # the planner knows the estimate, not the truth
 
 
-def problem_for(sc: Scenario, estimator: Estimator, env=None) -> tuple[Problem, object, float]:
+def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None
+                ) -> tuple[Problem, object, float]:
+    """The planner's problem; with the planning ``trimmer``, the stall margin of
+    ``[planner] trim_alpha_margin_deg`` on the airspeed (planner.speed_floor)."""
     t = time.perf_counter()
     env = env if env is not None else envelope_for(sc, estimator)
     ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None)
-    return Problem(sc.terrain, sc.clearance, ec, wind=sc.wind), env, time.perf_counter() - t
+    floor = None
+    if trimmer is not None and sc.options.trim_alpha_margin_deg > 0:
+        floor = SpeedFloor.compute(trimmer, env.h, ec.V_bounds, np.deg2rad(sc.options.trim_alpha_margin_deg))
+    return Problem(sc.terrain, sc.clearance, ec, wind=sc.wind, speed_floor=floor), env, time.perf_counter() - t
 
 
 def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_check: bool = True) -> PlanResult:
@@ -62,7 +69,7 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
     estimator does not cover raises :class:`envelope.estimator.EstimatorError`."""
     stage: dict[str, float] = {}
     t_all = time.perf_counter()
-    problem, env, stage["envelope"] = problem_for(sc, estimator)
+    problem, env, stage["envelope"] = problem_for(sc, estimator, trimmer=trimmer)
     summary = {"scenario": sc.name, "mode": mode, "failure": sc.failure_label, "feasible": False}
     t = time.perf_counter()
     ground = float(sc.terrain.elevation(sc.start.x, sc.start.y))

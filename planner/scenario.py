@@ -14,7 +14,8 @@ How it is flown (the in-flight co-simulation, :mod:`planner.inflight`): ``[start
 turn_rate_degps (the steady manoeuvre before the failure, default 0); ``[failure]``
 estimate_error_deg (the planner plans for degree + error); ``[wind]`` speed_mps, from_deg,
 shear_mps_per_km (known to the planner); ``[turbulence]`` level = none | light | moderate |
-severe (Dryden, unknown to the planner); ``[dispersion]`` longitudinal, lateral, control (model
+severe (Dryden, unknown to the planner), scaling = dynamic | none (Froude-scaled to the 5.5 %
+model, or full-scale intensities on the model); ``[dispersion]`` longitudinal, lateral, control (model
 error of the flown aircraft, relative); ``[flight]`` planning_latency_s (default: the measured
 wall time), hold_s, replan_error_m, seed.
 """
@@ -26,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from models import values as V
-from planner.disturbances import LEVELS, Dispersion, Turbulence, Wind
+from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
 from planner.ocp import Runway, State
 from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
                              GridTerrain, Peak)
@@ -52,6 +53,7 @@ class PlannerOptions:
     segment_drop_m: float = 200.0
     segment_nodes: int = 5
     frozen_envelope: bool = False
+    trim_alpha_margin_deg: float = 2.0   # plan no slower than trim alpha = 10.5 deg (the verdict's limit) - this
     flight_margin: float = 0.03   # inward offset of the planning envelope (normalised by the database's
                                   # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
 
@@ -124,7 +126,7 @@ class Scenario:
         s = V.table("start", d["start"], ("x_m", "y_m", "h_m", "heading_deg", "V_mps", "gamma_deg",
                                           "turn_rate_degps"), E, required=("x_m", "y_m", "h_m"))
         wd = V.table("wind", d.get("wind", {}), ("speed_mps", "from_deg", "shear_mps_per_km"), E)
-        tb = V.table("turbulence", d.get("turbulence", {}), ("level",), E)
+        tb = V.table("turbulence", d.get("turbulence", {}), ("level", "scaling"), E)
         dp = V.table("dispersion", d.get("dispersion", {}), ("longitudinal", "lateral", "control"), E)
         fo = V.table("flight", d.get("flight", {}), FlightOptions.__dataclass_fields__, E)
         r = V.table("runway", d["runway"], ("x_m", "y_m", "h_m", "heading_deg"), E, required=("x_m", "y_m", "h_m"))
@@ -183,13 +185,16 @@ class Scenario:
             V.number("planner", "segment_drop_m", p.get("segment_drop_m", dflt.segment_drop_m), E, 10.0, 5000.0),
             V.integer("planner", "segment_nodes", p.get("segment_nodes", dflt.segment_nodes), E, 2, 50),
             V.boolean("planner", "frozen_envelope", p.get("frozen_envelope", dflt.frozen_envelope), E),
+            V.number("planner", "trim_alpha_margin_deg", p.get("trim_alpha_margin_deg", dflt.trim_alpha_margin_deg),
+                     E, 0.0, 8.0),
             V.number("planner", "flight_margin", p.get("flight_margin", dflt.flight_margin), E, 0.0, 0.2,
                      hi_open=True))
         name = V.text("", "name", d.get("name", default_name), E)
         wind = Wind(V.number("wind", "speed_mps", wd.get("speed_mps", 0.0), E, 0.0, 50.0),
                     V.number("wind", "from_deg", wd.get("from_deg", 0.0), E, -360.0, 360.0),
                     V.number("wind", "shear_mps_per_km", wd.get("shear_mps_per_km", 0.0), E, -10.0, 10.0))
-        turb = Turbulence(V.choice("turbulence", "level", tb.get("level", "none"), LEVELS, E))
+        turb = Turbulence(V.choice("turbulence", "level", tb.get("level", "none"), LEVELS, E),
+                          scaling=V.choice("turbulence", "scaling", tb.get("scaling", "dynamic"), SCALINGS, E))
         disp = Dispersion(*(V.number("dispersion", k, dp.get(k, 0.0), E, -0.5, 0.5)
                             for k in ("longitudinal", "lateral", "control")))
         lat = fo.get("planning_latency_s")
@@ -198,7 +203,7 @@ class Scenario:
                                V.number("flight", "replan_error_m", fo.get("replan_error_m", 150.0), E, 10.0,
                                         5000.0),
                                V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1))
-        turb = Turbulence(turb.level, flight.seed)
+        turb = Turbulence(turb.level, flight.seed, turb.scaling)
         sc = cls(name, V.text("failure", "kind", f.get("kind", "rudder"), E),
                  V.number("failure", "degree_deg", f["degree_deg"], E), start, V0, runway, terrain, clearance, opts,
                  V.number("start", "gamma_deg", s.get("gamma_deg", 0.0), E, -10.0, 10.0) * DEG,

@@ -96,7 +96,7 @@ def test_dryden_parameters_follow_mil_f_8785c():
 def test_turbulence_has_its_specified_intensity(hold_flight):
     """The longitudinal gust filter state over 240 s of moderate turbulence at 3000 m has the
     specified standard deviation (within the sampling error of ~27 correlation times)."""
-    out, _ = hold_flight(Wind(), Turbulence("moderate", 1))
+    out, _ = hold_flight(Wind(), Turbulence("moderate", 1, "none"))
     from planner.closedloop import N_TURB
 
     ug = out[:, -N_TURB]
@@ -104,6 +104,14 @@ def test_turbulence_has_its_specified_intensity(hold_flight):
     assert np.std(ug) == pytest.approx(su, rel=0.35)
     calm, _ = hold_flight(Wind())
     assert np.all(calm[:, -N_TURB] == 0.0)                                 # control: no turbulence, no gust
+
+
+def test_dynamic_scaling_of_the_turbulence():
+    """Froude similarity for the 5.5 % model: intensities times sqrt(0.055), lengths times 0.055."""
+    full = Turbulence("moderate", scaling="none").parameters(3000.0)
+    scaled = Turbulence("moderate").parameters(3000.0)
+    assert scaled[0] == pytest.approx(full[0] * 0.055**0.5) and scaled[3] == pytest.approx(full[3] * 0.055)
+    assert full == dryden_parameters(3000.0, "moderate")
 
 
 def test_planning_latency_is_flown(tables):

@@ -4,6 +4,7 @@ import numpy as np
 from models.units import FT
 
 S_FT2 = 5.9018                    # reference wing area [ft^2]
+DYNAMIC_SCALE = 0.055             # the T2 is a 5.5 % dynamically scaled twin jet (SPEC, header)
 CBAR_FT = 0.9153                  # mean aerodynamic chord [ft]
 B_FT = 6.8488                     # span [ft]
 X_LE_MAC_FT = 4.5462              # leading edge of the MAC aft of the ARS origin [ft]
