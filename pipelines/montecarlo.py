@@ -402,7 +402,9 @@ def figures(df, out: Path) -> list[Path]:
                            (axes[1], "sim_max_tracking_error_m", "maximum tracking error [m]")):
         if col in df:
             v = df[col].dropna().astype(float)
-            ax.hist(v, bins=30, color="C0")
+            v = v[np.isfinite(v)]                 # a diverged flight has no finite figure to plot
+            if len(v):
+                ax.hist(v, bins=30, color="C0")
         ax.set(xlabel=label, ylabel="cases")
     axes[0].axvline(609.6, color="C3", ls="--")
     p = out / "distributions.png"

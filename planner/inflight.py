@@ -311,7 +311,8 @@ def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols,
     flight = flight_from_samples(S, Schedule(planned.t, np.zeros((len(planned.t), 1, 8)), np.zeros((len(planned.t), 8)),
                                              np.zeros((len(planned.t), 4)),
                                              np.column_stack([planned.x, planned.y, planned.h, np.unwrap(planned.psi),
-                                                              planned.V])), (rw.x, rw.y, rw.h), loop)
+                                                              planned.V])), (rw.x, rw.y, rw.h), loop,
+                             sc.terrain)
     final_track = float(np.arctan2(np.diff(flight.y[-20:]).sum(), np.diff(flight.x[-20:]).sum())) \
         if len(flight.x) > 20 else 0.0
     a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track)

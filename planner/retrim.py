@@ -96,3 +96,15 @@ def retrim(trimmer: Trimmer, t: np.ndarray, X: np.ndarray, U: np.ndarray) -> His
                      p=p, q=q, r=rr, phi_dot=zero, theta_dot=zero.copy(), psi_dot=r.copy(), throttle=thr,
                      elevator=el, aileron=ai, rudder=ru, status=status, in_mfe=member,
                      retrim_s=time.perf_counter() - t0)
+
+
+def linearise(trimmer: Trimmer, hist: Histories) -> tuple[np.ndarray, np.ndarray]:
+    """The 8-state linearisation (SPEC §10, central differences) at every re-trimmed node:
+    A (m, 8, 8) over [V, alpha, beta, p, q, r, phi, theta], B (m, 8, 4) over the grouped
+    controls (elevator, aileron, rudder, throttle)."""
+    x8 = np.vstack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])
+    g = np.vstack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])
+    pj = np.vstack([hist.h] + [np.full(len(hist.t), v) for v in trimmer._jam])
+    A, B = trimmer.problem.eval("linearise", x8, g, pj)
+    n = len(hist.t)
+    return A.reshape(8, n, 8).transpose(1, 0, 2), B.reshape(8, n, 4).transpose(1, 0, 2)

@@ -53,15 +53,13 @@ class Flight:
 
 def lqr_schedule(trimmer: Trimmer, hist) -> np.ndarray:
     """LQR gains (m, n_in, 8) at every node; where a Riccati solve fails the neighbour's is kept."""
+    from planner.retrim import linearise
+
     s = trimmer.structure
     inputs = [COMMANDS.index(c) for c in s.inputs]
-    x8 = np.vstack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])
-    g = np.vstack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])
-    pj = np.vstack([hist.h] + [np.full(len(hist.t), v) for v in trimmer._jam])
-    A, B = trimmer.problem.eval("linearise", x8, g, pj)
+    A, B = linearise(trimmer, hist)
+    B = B[:, :, inputs]
     n = len(hist.t)
-    A = A.reshape(8, n, 8).transpose(1, 0, 2)
-    B = B.reshape(8, n, 4).transpose(1, 0, 2)[:, :, inputs]
     Q = np.diag(1 / Q_SCALE**2)
     R = np.diag([1 / R_SCALE[c] ** 2 for c in s.inputs])
     K = np.zeros((n, len(inputs), 8))
@@ -80,15 +78,29 @@ def lqr_schedule(trimmer: Trimmer, hist) -> np.ndarray:
 
 
 def flight_from_samples(samples: np.ndarray, schedule: Schedule | None, runway_xyh=None,
-                        loop: ClosedLoop | None = None) -> "Flight":
+                        loop: ClosedLoop | None = None, terrain=None) -> "Flight":
     """A :class:`Flight` from closed-loop samples (k, 1 + n_x), cut at touchdown near the runway
-    (the first sample at or below its elevation within 3 km of the threshold)."""
+    (the first sample at or below its elevation within 3 km of the threshold) or, given the
+    ``terrain``, where the aircraft first meets the ground anywhere else (1 m below it): the
+    flight ends there, whatever the model would integrate afterwards."""
     ts, Xs = samples[:, 0], samples[:, 1:].T
+    ends = []
     if runway_xyh is not None:
         near = np.hypot(Xs[12] - runway_xyh[0], Xs[13] - runway_xyh[1]) < 3000.0
-        down = np.flatnonzero(near & (Xs[8] <= runway_xyh[2]))
-        if down.size:
-            Xs, ts = Xs[:, : down[0] + 1], ts[: down[0] + 1]
+        ends.append(np.flatnonzero(near & (Xs[8] <= runway_xyh[2])))
+    if terrain is not None:
+        with np.errstate(invalid="ignore", over="ignore"):
+            fin = np.isfinite(Xs[12]) & np.isfinite(Xs[13]) & np.isfinite(Xs[8])
+            ground = np.full(len(ts), -np.inf)
+            try:
+                ground[fin] = terrain.elevation(Xs[12][fin], Xs[13][fin])
+            except ValueError:                         # beyond a DEM: no ground known there
+                pass
+            ends.append(np.flatnonzero(fin & (Xs[8] < ground - 1.0)))
+    ends = [e[0] for e in ends if e.size]
+    if ends:
+        k = min(ends)
+        Xs, ts = Xs[:, : k + 1], ts[: k + 1]
     vb = Xs[0:3]
     Vs = np.linalg.norm(vb, axis=0)
     pos = np.column_stack([Xs[12], Xs[13], Xs[8]])

@@ -47,14 +47,9 @@ class TransitionCheck:
 def roll_authority(trimmer, hist) -> tuple[np.ndarray, np.ndarray]:
     """Sustainable roll rates (right, left) [rad/s] at every node of ``hist``."""
     from envelope.trim import COMMANDS
+    from planner.retrim import linearise
 
-    x8 = np.vstack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])
-    g = np.vstack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])
-    pj = np.vstack([hist.h] + [np.full(len(hist.t), v) for v in trimmer._jam])
-    A, B = trimmer.problem.eval("linearise", x8, g, pj)
-    n = len(hist.t)
-    A = A.reshape(8, n, 8).transpose(1, 0, 2)
-    B = B.reshape(8, n, 4).transpose(1, 0, 2)
+    A, B = linearise(trimmer, hist)
     ia = COMMANDS.index("aileron")
     Lp, Lda = A[:, 3, 3], B[:, 3, ia]
     lo, hi = POSITION_LIMITS["aileron"]

@@ -136,3 +136,23 @@ def job_out(paper_job):
     p, out = paper_job
     assert p.returncode in (0, 3), p.stderr[-2000:]
     return out
+
+
+def test_flight_ends_where_it_meets_the_ground():
+    """A flight that descends into the terrain 10 km short of the runway ends there (and is
+    judged as hitting the terrain), instead of integrating on below the ground."""
+    from planner.simulate import assess, flight_from_samples
+    from planner.terrain import Clearance, GaussianTerrain
+
+    k = 200
+    S = np.zeros((k, 1 + 26))
+    S[:, 0] = np.arange(k) * 1.0
+    S[:, 1] = 50.0                                  # u
+    S[:, 1 + 12] = 50.0 * S[:, 0] - 20000.0        # north, 20 km short of the runway at 0
+    S[:, 1 + 8] = 300.0 - 2.0 * S[:, 0]            # h, through the 100 m plain at t = 100 s
+    ter = GaussianTerrain((), base=100.0)
+    fl = flight_from_samples(S, None, (0.0, 0.0, 0.0), None, ter)
+    assert fl.t[-1] == pytest.approx(101.0) and fl.h[-1] < 100.0 - 1.0
+    assert "terrain" in assess(fl, ter, Clearance(0.0, (0.0, 0.0), 1000.0))["verdict"]
+    whole = flight_from_samples(S, None, (0.0, 0.0, 0.0), None, None)          # control: no terrain given
+    assert whole.t[-1] == pytest.approx(k - 1.0)
