@@ -53,7 +53,7 @@ class PlannerOptions:
     segment_drop_m: float = 200.0
     segment_nodes: int = 5
     frozen_envelope: bool = False
-    trim_alpha_margin_deg: float = 2.0   # plan no slower than trim alpha = 10.5 deg (the verdict's limit) - this
+    trim_alpha_margin_deg: float = 0.0   # > 0: plan no slower than trim alpha = 10.5 deg (the limit) - this
     flight_margin: float = 0.03   # inward offset of the planning envelope (normalised by the database's
                                   # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
 
