@@ -21,6 +21,16 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 MARKER = ".mfeplan-output"
+# what an output of ours held before the marker existed: such a directory is recognised too
+LEGACY_FILES = ("summary.json", "trajectory.csv", "trajectory.h5", "report.html")
+
+
+def _ours(d: Path) -> bool:
+    if (d / MARKER).is_file():
+        return True
+    names = [p.name for p in d.iterdir()]
+    return "summary.json" in names and all(n in LEGACY_FILES or (n.endswith(".png") and (d / n).is_file())
+                                           for n in names)
 
 
 class OutputError(ValueError):
@@ -54,7 +64,7 @@ def check_output_dir(out: Path) -> Path:
     cwd = Path.cwd().resolve()
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out} is an existing file; give a directory")
-    if out.is_dir() and any(out.iterdir()) and not (out / MARKER).is_file():
+    if out.is_dir() and any(out.iterdir()) and not _ours(out):
         raise OutputError(f"--out {out} is a non-empty directory that is not an output of mfeplan (no {MARKER} "
                           "inside); nothing there is deleted: choose a new or empty directory")
     if out.resolve() in (cwd, *cwd.parents):

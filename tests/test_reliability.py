@@ -313,6 +313,17 @@ def test_output_dir_of_the_user_is_never_emptied(tmp_path):
     assert notes.read_text() == "my notes" and sorted(p.name for p in notes.parent.iterdir()) == ["notes.txt"]
 
 
+def test_an_output_written_before_the_marker_is_recognised(tmp_path):
+    old = tmp_path / "paper"
+    old.mkdir()
+    for n in ("summary.json", "trajectory.csv", "report.html", "contour_map.png"):
+        (old / n).write_text("x")
+    assert check_output_dir(old) == old
+    (old / "notes.txt").write_text("mine")                       # control: anything else makes it the user's
+    with pytest.raises(OutputError, match="not an output of mfeplan"):
+        check_output_dir(old)
+
+
 def test_output_dir_replaces_only_its_own_output(tmp_path):
     out = tmp_path / "run"
     publish_dir(out, lambda d: (d / "a.txt").write_text("1"))
