@@ -234,7 +234,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
 
     # 4. fly segment after segment, planning each from the flown state predicted to its switch
     budget = latency if fo.planning_latency_s is None else fo.planning_latency_s
-    k = 0
+    k, used = 0, latency                               # ``used``: the charged planning time of the segment
     while True:
         sol = seg if mode == "one-piece" else seg.solution
         sols.append(sol)
@@ -246,7 +246,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         full = _extend(trimmer, hist, sc.wind)
         sched = Schedule.from_histories(trimmer, full)
         start_pos = np.array([state.X[12], state.X[13], state.X[8]])
-        segs.append(FlownSegment(k, t_switch, budget if k else latency, 0.0,
+        segs.append(FlownSegment(k, t_switch, used, 0.0,
                                  float(np.linalg.norm(start_pos - np.array([sol.X[0, 0], sol.X[0, 1], sol.X[0, 2]])))))
         planned_parts.append(full)
         t_end = float(hist.t[-1])
