@@ -398,13 +398,14 @@ def figures(df, out: Path) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for ax, col, label in ((axes[0], "sim_min_clearance_m", "flown minimum clearance [m]"),
-                           (axes[1], "sim_max_tracking_error_m", "maximum tracking error [m]")):
+    for ax, col, label, lo, hi in ((axes[0], "sim_min_clearance_m", "flown minimum clearance [m]", -1e3, 1e4),
+                                   (axes[1], "sim_max_tracking_error_m", "maximum tracking error [m]", 0.0, 1e4)):
         if col in df:
-            v = df[col].dropna().astype(float)
-            v = v[np.isfinite(v)]                 # a diverged flight has no finite figure to plot
+            v = df[col].dropna().astype(float).to_numpy()
+            # a diverged flight's figures are not finite or absurd: shown at the edge of the axis
+            v = np.clip(v[np.isfinite(v)], lo, hi)
             if len(v):
-                ax.hist(v, bins=30, color="C0")
+                ax.hist(v, bins=np.linspace(min(v.min(), hi - 1.0), max(v.max(), v.min() + 1.0), 31), color="C0")
         ax.set(xlabel=label, ylabel="cases")
     axes[0].axvline(609.6, color="C3", ls="--")
     p = out / "distributions.png"

@@ -126,3 +126,16 @@ def test_campaign_on_a_dask_cluster(tables, tmp_path):
                         "--scheduler", cluster.scheduler_address]) == 0
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["cases"] == 1 and s["errors"] == 0
+
+
+@pytest.mark.parametrize("vals", [[1e20], [float("inf")], [5.0, 5.0], [-9e54, 600.0, 700.0]])
+def test_figures_survive_a_diverged_flight(tmp_path, vals):
+    """A diverged case's figures (infinite or absurd) must not break the campaign's report."""
+    import numpy as np
+    import pandas as pd
+
+    n = len(vals)
+    df = pd.DataFrame({"verdict_class": ["unsafe"] * n, "degree_deg": [1.0] * n, "wind_speed_mps": [1.0] * n,
+                       "start_x_m": [0.0] * n, "start_y_m": [0.0] * n, "sim_min_clearance_m": vals,
+                       "sim_max_tracking_error_m": vals, "worst_x_m": [np.nan] * n, "worst_y_m": [np.nan] * n})
+    assert all(p.is_file() for p in mc.figures(df, tmp_path))
