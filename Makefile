@@ -31,8 +31,10 @@ data/mfe.h5: configs/database.toml
 	$(BIN)/python -m pipelines.database --config configs/database.toml --out $@ --resume
 
 estimator: data/mfe.h5
-	$(BIN)/python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/default
+	$(BIN)/python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/plain
+	$(BIN)/python -m envelope.train --db data/mfe.h5 --envelope reserved --out envelope/estimator_data/reserved
 	$(BIN)/python -m envelope.evaluate --db data/mfe.h5 --figure out/figures
+	$(BIN)/python -m envelope.evaluate --db data/mfe.h5 --estimator envelope/estimator_data/reserved
 
 plan: setup
 	$(BIN)/python -m pipelines.emergency --scenario scenarios/paper.toml --out out/paper

@@ -7,7 +7,7 @@ they train and evaluate together. Inputs and outputs are normalised to [-1, 1] f
 database's ranges. Inference needs numpy only; :meth:`Estimator.casadi` builds the same
 function as a CasADi expression for the planner.
 
-    est = Estimator.load()                    # the shipped default (rudder jam)
+    est = Estimator.load()                    # the shipped default (rudder jam, 15 % control reserve)
     env = est.envelope(12.5)                  # every (h, gamma) slice, milliseconds
     env.contains(h, V, gamma, psidot)         # vectorised membership
 """
@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_DIR = "default"              # package data: envelope/estimator_data/default/
+DEFAULT_DIR = "reserved"             # package data: envelope/estimator_data/reserved/, the envelope with
+                                     # the default control reserve (models.limits); plain/ is the plain MFE
 EMPTY_AREA = 0.01                    # a slice whose predicted normalised area is below this is empty
 META_KEYS = ("K", "hidden", "input_lo", "input_hi", "V_range", "psidot_range", "h", "gamma", "train_degrees_deg",
              "kind")
@@ -35,6 +36,26 @@ class EstimatorError(ValueError):
 
 def default_path() -> Path:
     return Path(str(resources.files("envelope") / "estimator_data" / DEFAULT_DIR))
+
+
+def shipped_path(control_reserve: float) -> Path:
+    """The shipped estimator that learned the envelope with ``control_reserve`` (0: the plain
+    MFE, ``plain``; 0.15: the reserved one, ``reserved``, the default); refused with the list otherwise."""
+    root = default_path().parent
+    found = {}
+    for d in sorted(p for p in root.iterdir() if (p / "meta.json").is_file()):
+        try:
+            found[d] = float(json.loads((d / "meta.json").read_text(encoding="utf-8")).get("control_reserve", 0.0))
+        except (OSError, ValueError, TypeError, AttributeError):
+            continue
+    for d, r in found.items():
+        if abs(r - control_reserve) < 1e-9:
+            return d
+    have = ", ".join(f"{r:g} ({d.name})" for d, r in found.items()) or "none"
+    raise EstimatorError(f"no shipped estimator learned the envelope with a control reserve of {control_reserve:g}; "
+                         f"shipped: {have}. Set [planner] control_reserve to one of them, or train one with "
+                         "`python -m envelope.train --envelope reserved` on a database built with that reserve "
+                         "and pass it with --estimator")
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +147,18 @@ class Estimator:
     @property
     def kind(self) -> str:
         return str(self.meta.get("kind", "rudder"))
+
+    @property
+    def control_reserve(self) -> float:
+        """The control reserve of the envelope it learned (0: the plain MFE; :mod:`envelope.reserve`)."""
+        return float(self.meta.get("control_reserve", 0.0))
+
+    def check_reserve(self, control_reserve: float) -> None:
+        """Refuse to stand in for an envelope with another control reserve than the one learned."""
+        if abs(self.control_reserve - control_reserve) > 1e-9:
+            raise EstimatorError(f"the estimator learned the envelope with a control reserve of "
+                                 f"{self.control_reserve:g}, the scenario asks {control_reserve:g} "
+                                 "([planner] control_reserve); give the estimator trained for it, or change the key")
 
     def check_covers(self, kind: str, degree: float) -> None:
         """Refuse a failure this estimator was not trained for (its kind, or a degree outside

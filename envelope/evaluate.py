@@ -1,6 +1,6 @@
 """How well an estimator predicts envelopes of failure degrees it was not trained on.
 
-    python -m envelope.evaluate --db data/mfe.h5 --estimator envelope/estimator_data/default --json
+    python -m envelope.evaluate --db data/mfe.h5 --estimator envelope/estimator_data/plain --json
 
 Per held-out degree and over all of them: median and minimum polygon IoU of estimated against
 true slices, mean and max boundary-point error normalised by the slice's extent, and the
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         problems = store.check(args.db)
         if problems:
             raise ValueError(f"{args.db} is not a sound MFE database: {'; '.join(problems)}")
-        b = store.read_boundaries(args.db)
+        b = store.read_boundaries(args.db, est.meta.get("envelope", "plain"))
         if b.V.shape[-1] != est.K:
             raise ValueError(f"the estimator has K = {est.K} boundary points per slice, {args.db} has "
                              f"{b.V.shape[-1]}: evaluate an estimator on a database of its own kind")

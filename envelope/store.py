@@ -25,20 +25,26 @@ import numpy as np
 from envelope import boundary
 from envelope.trim import STATUS_NAMES, VIOLATION_NAMES
 
-FORMAT = "mfeplan-mfe/1"
+FORMAT = "mfeplan-mfe/2"        # /2: control reserve (travel_left_*, in_reserved_mfe, reserved_boundary_*)
 STATE_VARS = (("V_trim", 0, "m s-1"), ("alpha", 1, "rad"), ("beta", 2, "rad"), ("p", 3, "rad s-1"),
               ("q", 4, "rad s-1"), ("r", 5, "rad s-1"), ("phi", 6, "rad"), ("theta", 7, "rad"))
 CONTROL_VARS = (("elevator", 0, "rad"), ("aileron", 1, "rad"), ("rudder", 2, "rad"), ("throttle", 3, "1"))
 FLAGS01 = {"stable": "all Re(lambda) < 0.01 1/s (marginal roots count as stable)",
            "marginal": "some |Re(lambda)| < 0.01 1/s",
            "controllable": "full-rank controllability matrix, lost surfaces removed from the inputs (PBH)",
-           "in_mfe": "converged, within the SPEC §10 limits, and stable or controllable (paper §II.B)"}
+           "in_mfe": "converged, within the SPEC §10 limits, and stable or controllable (paper §II.B)",
+           "in_reserved_mfe": "in_mfe, and every working control keeps the control_reserve fraction of its "
+                              "flown travel (models.limits, envelope.reserve)"}
+TRAVEL_VARS = tuple(f"travel_left_{c}" for c in ("elevator", "aileron", "rudder", "throttle"))
+BOUNDARY_PREFIXES = {"plain": "boundary", "reserved": "reserved_boundary"}
 DIMS5 = ("failure", "h", "gamma", "psidot", "V")
 REQUIRED = ("failure", "h", "gamma", "psidot", "V", "mode", "k", "failure_label", "failure_degree_deg",
             "alpha", "beta", "phi", "theta", "p", "q", "r", "throttle", "elevator", "aileron", "rudder",
             "residual", "status", "violations", "stable", "marginal", "controllable", "controllability_rank",
             "in_mfe", "eigenvalue_real", "eigenvalue_imag", "boundary_V", "boundary_psidot", "boundary_flags",
-            "boundary_islands", "boundary_area")
+            "boundary_islands", "boundary_area", "in_reserved_mfe", *TRAVEL_VARS, "reserved_boundary_V",
+            "reserved_boundary_psidot", "reserved_boundary_flags", "reserved_boundary_islands",
+            "reserved_boundary_area")
 
 
 def _git_revision() -> str:
@@ -131,6 +137,10 @@ def write(out: Path, cfg, results: list[dict]) -> dict:
             var(name, x8[..., j], DIMS5, units, name)
         for name, j, units in CONTROL_VARS:
             var(name, g[..., j], DIMS5, units, f"{name} (grouped command; jam value where lost)")
+        tl = stack("travel_left")
+        for j, name in enumerate(TRAVEL_VARS):
+            var(name, tl[..., j], DIMS5, "1", f"{name[12:]} travel left to the nearer flown stop, as a fraction "
+                "of its full travel (SPEC §12; NaN: lost group or not converged)")
         var("residual", stack("residual"), DIMS5, "s-1", "max |scaled trim residual|")
         var("status", stack("status").astype(np.int8), DIMS5, "1", "trim status",
             flag_values=np.array(list(STATUS_NAMES), np.int8),
@@ -149,18 +159,21 @@ def write(out: Path, cfg, results: list[dict]) -> dict:
             "Re of the eigenvalues of the 8-state linearisation (central differences)")
         var("eigenvalue_imag", eig.imag.astype(np.float32), DIMS5 + ("mode",), "s-1", "Im of the eigenvalues")
         bd = ("failure", "h", "gamma", "k")
-        var("boundary_V", stack("boundary_V"), bd, "m s-1", "MFE slice boundary, true airspeed")
-        var("boundary_psidot", stack("boundary_psidot"), bd, "rad s-1", "MFE slice boundary, turn rate")
-        var("boundary_flags", stack("boundary_flags").astype(np.int8), bd[:3], "1", "boundary flags",
-            flag_masks=np.array(list(boundary.FLAG_NAMES), np.int8),
-            flag_meanings=" ".join(v.replace(" ", "_") for v in boundary.FLAG_NAMES.values()))
-        var("boundary_islands", stack("boundary_islands").astype(np.int16), bd[:3], "1", "separate MFE regions")
-        var("boundary_area", stack("boundary_area"), bd[:3], "m s-1 rad s-1", "area of the boundary region")
+        for pre, what in (("boundary", "MFE"), ("reserved_boundary", "reserved MFE")):
+            var(f"{pre}_V", stack(f"{pre}_V"), bd, "m s-1", f"{what} slice boundary, true airspeed")
+            var(f"{pre}_psidot", stack(f"{pre}_psidot"), bd, "rad s-1", f"{what} slice boundary, turn rate")
+            var(f"{pre}_flags", stack(f"{pre}_flags").astype(np.int8), bd[:3], "1", f"{what} boundary flags",
+                flag_masks=np.array(list(boundary.FLAG_NAMES), np.int8),
+                flag_meanings=" ".join(v.replace(" ", "_") for v in boundary.FLAG_NAMES.values()))
+            var(f"{pre}_islands", stack(f"{pre}_islands").astype(np.int16), bd[:3], "1", f"separate {what} regions")
+            var(f"{pre}_area", stack(f"{pre}_area"), bd[:3], "m s-1 rad s-1", f"area of the {what} boundary region")
         in_mfe = int(stack("in_mfe").sum())
         f.attrs.update(format=FORMAT, title="GTM T2 manoeuvring flight envelope (mfeplan)",
                        config=cfg.to_json(), mfeplan_version=_version(), git_revision=_git_revision(),
                        aero_db_sha256=aerodb.SHA256, created_utc=datetime.now(timezone.utc).isoformat(),
                        trims=int(cfg.n_trims), in_mfe_count=in_mfe,
+                       in_reserved_mfe_count=int(stack("in_reserved_mfe").sum()),
+                       control_reserve=float(cfg.control_reserve),
                        refine_trims=int(sum(int(r["refine_trims"]) for r in results)),
                        Conventions="CF-1.8")
         f.attrs["content_sha256"] = content_digest(f)
@@ -213,14 +226,20 @@ def check(path: Path) -> list[str]:
         conv = status != 1
         if np.isnan(f["alpha"][()][conv]).any():
             problems.append("converged trims with NaN states")
-        flags = f["boundary_flags"][()]
-        bv = f["boundary_V"][()]
-        empty = (flags & boundary.EMPTY) != 0
-        if np.isnan(bv[~empty]).any() or not np.isnan(bv[empty]).all():
-            problems.append("boundaries disagree with their empty flags")
-        member_any = (f["in_mfe"][()] == 1).any(axis=(3, 4))
-        if not np.array_equal(member_any, ~empty):
-            problems.append("slices with MFE points lack a boundary (or the reverse)")
+        reserve = float(f.attrs.get("control_reserve", np.nan))
+        left = np.stack([f[n][()] for n in TRAVEL_VARS], axis=-1)
+        keeps = np.all(np.where(np.isnan(left), True, left >= reserve - 1e-12), axis=-1)
+        if not np.array_equal((f["in_mfe"][()] == 1) & keeps, f["in_reserved_mfe"][()] == 1):
+            problems.append("in_reserved_mfe disagrees with in_mfe, travel_left_* and control_reserve")
+        for pre, member in (("boundary", "in_mfe"), ("reserved_boundary", "in_reserved_mfe")):
+            flags = f[f"{pre}_flags"][()]
+            bv = f[f"{pre}_V"][()]
+            empty = (flags & boundary.EMPTY) != 0
+            if np.isnan(bv[~empty]).any() or not np.isnan(bv[empty]).all():
+                problems.append(f"{pre} disagrees with its empty flags")
+            member_any = (f[member][()] == 1).any(axis=(3, 4))
+            if not np.array_equal(member_any, ~empty):
+                problems.append(f"slices with {member} points lack a {pre} (or the reverse)")
         digest = f.attrs.get("content_sha256")
         if digest != content_digest(f):
             problems.append("content digest mismatch: the file was altered or damaged")
@@ -242,17 +261,28 @@ class Boundaries:
     flags: np.ndarray
     area: np.ndarray
     sha256: str
+    envelope: str = "plain"          # "plain" MFE, or "reserved" (control_reserve kept)
+    control_reserve: float = 0.0
 
     def index(self, label: str) -> int:
         return self.failure_label.index(label)
 
 
-def read_boundaries(path: Path) -> Boundaries:
-    """The boundaries and axes of a database (checked to be complete)."""
+def read_boundaries(path: Path, envelope: str = "plain") -> Boundaries:
+    """The boundaries and axes of a database (checked to be complete): of the plain MFE, or of
+    the ``"reserved"`` one."""
+    if envelope not in BOUNDARY_PREFIXES:
+        raise ValueError(f"envelope must be one of {sorted(BOUNDARY_PREFIXES)}, got {envelope!r}")
+    pre = BOUNDARY_PREFIXES[envelope]
     with h5py.File(path, "r") as f:
         if int(f.attrs.get("complete", 0)) != 1:
             raise ValueError(f"{path} is not a complete MFE database; run python -m pipelines.database --check")
+        if f.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path} has format {f.attrs.get('format')!r}, this program reads {FORMAT!r}; "
+                             "rebuild it with make database")
         labels = tuple(x.decode() if isinstance(x, bytes) else str(x) for x in f["failure_label"][()])
+        reserve = float(f.attrs["control_reserve"]) if envelope == "reserved" else 0.0
         return Boundaries(labels, f["failure_degree_deg"][()], f["h"][()], f["gamma"][()], f["V"][()],
-                          f["psidot"][()], f["boundary_V"][()], f["boundary_psidot"][()],
-                          f["boundary_flags"][()], f["boundary_area"][()], str(f.attrs["content_sha256"]))
+                          f["psidot"][()], f[f"{pre}_V"][()], f[f"{pre}_psidot"][()],
+                          f[f"{pre}_flags"][()], f[f"{pre}_area"][()], str(f.attrs["content_sha256"]),
+                          envelope, reserve)

@@ -9,6 +9,9 @@ a process pool, or on a Dask cluster) and resume after an interruption slab by s
 
 MFE membership (paper §II.B): the trim converged, lies within the limits of SPEC §10, and is
 stable, or unstable with a full-rank controllability matrix (lost surfaces removed).
+The *reserved* MFE (issue 11 item 5) asks besides that every working control keeps
+``control_reserve`` of its flown travel (:mod:`envelope.reserve`); its slices get their own
+boundaries, refined by their own bisection trims.
 """
 from __future__ import annotations
 
@@ -18,9 +21,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from envelope import boundary
+from envelope import boundary, reserve
 from envelope.trim import CONVERGED, VIOLATION_NAMES, Trimmer
 from models.failures import Failure
+from models.limits import CONTROL_RESERVE
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,7 @@ class SlabTask:
     refine_steps: int = 6
     jit: bool = True
     threads: int = 2
+    control_reserve: float = CONTROL_RESERVE
 
     @property
     def key(self) -> str:
@@ -72,13 +77,15 @@ def trimmer(label: str, jit: bool = True, threads: int = 2) -> Trimmer:
 
 
 def run_slab(task: SlabTask) -> dict[str, np.ndarray]:
-    """Trim one slab and extract its boundaries. Arrays are shaped (gamma, psidot, V[, ...]);
-    boundary arrays (gamma, K)."""
+    """Trim one slab and extract its boundaries, plain and reserved. Arrays are shaped
+    (gamma, psidot, V[, ...]); boundary arrays (gamma, K)."""
     tr = trimmer(task.failure, task.jit, task.threads)
+    free = tr.structure.free_groups
     gam, psi, V = (np.asarray(a, float) for a in (task.gamma, task.psidot, task.V))
     b = tr.trim_grid(np.array([task.h]), V, gam, psi)
     shape = (len(gam), len(psi), len(V))
     member = in_mfe(b.status, b.stable, b.controllable).reshape(shape)
+    member_r = member & reserve.keeps_reserve(b.g, free, task.control_reserve).reshape(shape)
     Z = b.z.reshape(shape + (6,))
     out = {
         "x8": b.x8.reshape(shape + (8,)), "g": b.g.reshape(shape + (4,)),
@@ -90,20 +97,24 @@ def run_slab(task: SlabTask) -> dict[str, np.ndarray]:
         "controllable": b.controllable.reshape(shape),
         "controllability_rank": b.controllability_rank.reshape(shape).astype(np.int8),
         "iterations": b.iterations.reshape(shape).astype(np.int16), "in_mfe": member,
+        "travel_left": reserve.travel_left(b.g, free).reshape(shape + (4,)), "in_reserved_mfe": member_r,
     }
-    bV, bP = np.full((len(gam), task.K), np.nan), np.full((len(gam), task.K), np.nan)
-    flags, islands, area = (np.zeros(len(gam), np.int8), np.zeros(len(gam), np.int16), np.zeros(len(gam)))
     refine_trims = 0
-    for ig, g in enumerate(gam):
-        def refine(pts, seeds, ig=ig, g=g):
-            nonlocal refine_trims
-            refine_trims += len(pts)
-            r = tr.trim_points(np.full(len(pts), task.h), pts[:, 0], np.full(len(pts), g), pts[:, 1],
-                               guess=Z[ig].reshape(-1, 6)[seeds].T)
-            return in_mfe(r.status, r.stable, r.controllable)
+    for prefix, grid_member, reserved in (("boundary", member, False), ("reserved_boundary", member_r, True)):
+        bV, bP = np.full((len(gam), task.K), np.nan), np.full((len(gam), task.K), np.nan)
+        flags, islands, area = (np.zeros(len(gam), np.int8), np.zeros(len(gam), np.int16), np.zeros(len(gam)))
+        for ig, g in enumerate(gam):
+            def refine(pts, seeds, ig=ig, g=g, reserved=reserved):
+                nonlocal refine_trims
+                refine_trims += len(pts)
+                r = tr.trim_points(np.full(len(pts), task.h), pts[:, 0], np.full(len(pts), g), pts[:, 1],
+                                   guess=Z[ig].reshape(-1, 6)[seeds].T)
+                ok = in_mfe(r.status, r.stable, r.controllable)
+                return ok & reserve.keeps_reserve(r.g, free, task.control_reserve) if reserved else ok
 
-        sb = boundary.extract(V, psi, member[ig], task.K, refine, task.refine_steps)
-        bV[ig], bP[ig], flags[ig], islands[ig], area[ig] = sb.V, sb.psidot, sb.flags, sb.n_islands, sb.area
-    out.update(boundary_V=bV, boundary_psidot=bP, boundary_flags=flags, boundary_islands=islands,
-               boundary_area=area, refine_trims=np.array(refine_trims))
+            sb = boundary.extract(V, psi, grid_member[ig], task.K, refine, task.refine_steps)
+            bV[ig], bP[ig], flags[ig], islands[ig], area[ig] = sb.V, sb.psidot, sb.flags, sb.n_islands, sb.area
+        out.update({f"{prefix}_V": bV, f"{prefix}_psidot": bP, f"{prefix}_flags": flags,
+                    f"{prefix}_islands": islands, f"{prefix}_area": area})
+    out["refine_trims"] = np.array(refine_trims)
     return out

@@ -1,7 +1,7 @@
 """Train the neural envelope estimator on an MFE database (paper §II.B, Fig. 1).
 
     python -m envelope.train --db data/mfe.h5 --out data/estimator/
-    python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/default   # make estimator
+    python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/plain   # make estimator
 
 K + 1 tanh MLPs (3 -> H -> H -> 2) packed along a leading network axis and trained together
 with torch on the CPU (full batch, Adam with a cosine learning-rate decay, fixed seed, early
@@ -124,6 +124,7 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
     meta = {"K": K, "hidden": hidden, "kind": "rudder", "input_lo": lo.tolist(), "input_hi": hi.tolist(),
             "V_range": vr, "psidot_range": pr, "h": b.h.tolist(), "gamma": b.gamma.tolist(),
             "train_degrees_deg": train_deg, "held_out_degrees_deg": held, "db_sha256": b.sha256,
+            "envelope": b.envelope, "control_reserve": b.control_reserve,
             "seed": seed, "epochs": int(epoch + 1), "best_epoch": int(best_epoch), "val_loss": float(best),
             "train_loss": train_loss,
             "config": {"hidden": hidden, "lr": lr, "patience": patience, "max_epochs": max_epochs,
@@ -187,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-epochs", type=int, default=10000)
     ap.add_argument("--false-safe-bound", type=float, default=0.005)
+    ap.add_argument("--envelope", choices=sorted(store.BOUNDARY_PREFIXES), default="plain",
+                    help="learn the plain MFE or the reserved one (control reserve kept; default %(default)s)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     from models.outputs import OutputError, check_output_file
@@ -206,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     try:
-        est = train(store.read_boundaries(args.db), hold, args.hidden, args.seed, args.max_epochs,
+        est = train(store.read_boundaries(args.db, args.envelope), hold, args.hidden, args.seed, args.max_epochs,
                     false_safe_bound=args.false_safe_bound, progress=not args.no_progress)
     except KeyboardInterrupt:
         print("\ninterrupted: nothing was written", file=sys.stderr)

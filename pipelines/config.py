@@ -14,6 +14,8 @@
     [boundary]
     K = 64                               # boundary points per slice
     refine_steps = 6                     # bisection halvings along crossing edges
+    control_reserve = 0.15               # reserved MFE: fraction of flown travel each working
+                                         # control keeps (models.limits; 0 = reserved = plain)
 
     [solver]
     jit = true                           # compile the trim Functions to C
@@ -30,11 +32,12 @@ import numpy as np
 
 from models import values as V
 from models.failures import Failure, FailureError
+from models.limits import CONTROL_RESERVE
 from models.units import DEG
 
 SECTIONS = {"failure": {"kind", "degrees_deg", "unimpaired"},
             "grid": {"h_m", "gamma_deg", "psidot_degps", "V_mps"},
-            "boundary": {"K", "refine_steps"}, "solver": {"jit"}}
+            "boundary": {"K", "refine_steps", "control_reserve"}, "solver": {"jit"}}
 
 
 class ConfigError(ValueError):
@@ -83,6 +86,7 @@ class DatabaseConfig:
     K: int = 64
     refine_steps: int = 6
     jit: bool = True
+    control_reserve: float = CONTROL_RESERVE
 
     @classmethod
     def from_dict(cls, d: dict) -> "DatabaseConfig":
@@ -102,7 +106,9 @@ class DatabaseConfig:
                   psidot_degps=_axis(g["psidot_degps"], "grid.psidot_degps"), V_mps=_axis(g["V_mps"], "grid.V_mps"),
                   K=V.integer("boundary", "K", b.get("K", 64), E, 8, 4096),
                   refine_steps=V.integer("boundary", "refine_steps", b.get("refine_steps", 6), E, 0, 20),
-                  jit=V.boolean("solver", "jit", s.get("jit", True), E))
+                  jit=V.boolean("solver", "jit", s.get("jit", True), E),
+                  control_reserve=V.number("boundary", "control_reserve", b.get("control_reserve", CONTROL_RESERVE),
+                                           E, 0.0, 0.45))
         cfg.validate()
         return cfg
 

@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="output directory (default out/<scenario name>); a new or empty "
                     "directory, or an earlier output of this program")
     ap.add_argument("--one-piece", action="store_true", help="the reference optimum instead of the real-time plan")
-    ap.add_argument("--estimator", help="estimator directory (default: the shipped one)")
+    ap.add_argument("--estimator", help="estimator directory (default: the shipped one for the scenario's [planner] control_reserve)")
     ap.add_argument("--plain-envelope", action="store_true", help="plan in the estimated envelope without the "
                     "conservative margin")
     args = ap.parse_args(argv)
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args) -> int:
-    from envelope.estimator import Estimator, EstimatorError
+    from envelope.estimator import EstimatorError
     from envelope.trim import Trimmer
     from models.failures import Failure
     from models.gtm.aerodb import AeroDatabaseError
@@ -144,7 +144,7 @@ def _run(args) -> int:
     from models.outputs import OutputError, check_output_dir, publish_dir
     from planner.inflight import check_commanded, fly_from_failure
     from planner.piecewise import running_cost
-    from planner.plan import check_scenario
+    from planner.plan import load_estimator
     from planner.scenario import Scenario, ScenarioError
 
     stages: dict = {}
@@ -153,8 +153,7 @@ def _run(args) -> int:
         t = time.perf_counter()
         sc = Scenario.load(args.scenario)
         out = check_output_dir(args.out or Path("out") / sc.name)
-        est = Estimator.load(args.estimator)
-        check_scenario(sc, est)
+        est = load_estimator(sc, args.estimator)
         if not args.plain_envelope:
             est = est.conservative()
         tables = AeroTables.load()

@@ -214,17 +214,16 @@ def run_case(scenario: dict) -> dict:
            "start_h_m": scenario["start"]["h_m"], "start_V_mps": scenario["start"]["V_mps"],
            "runway_heading_deg": scenario["runway"].get("heading_deg"), "peaks": len(scenario["terrain"]["peaks"])}
     try:
-        from envelope.estimator import Estimator, EstimatorError
+        from envelope.estimator import EstimatorError
         from models.gtm.tables import AeroTables
         from planner.inflight import fly_from_failure
         from planner.scenario import Scenario, ScenarioError
 
         try:
             sc = Scenario.from_dict(scenario)
-            est = Estimator.load()
-            from planner.plan import check_scenario
+            from planner.plan import load_estimator
 
-            check_scenario(sc, est)
+            est = load_estimator(sc)
         except (ScenarioError, EstimatorError) as exc:
             row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}")
             return {**row, "wall_s": time.perf_counter() - t0}

@@ -46,19 +46,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--estimator", default=None, help="estimator directory (default: the shipped one)")
     ap.add_argument("--no-trim-check", action="store_true", help="skip the dense trim check")
     args = ap.parse_args(argv)
-    from envelope.estimator import Estimator, EstimatorError
+    from envelope.estimator import EstimatorError
     from envelope.trim import Trimmer
     from models.gtm.aerodb import AeroDatabaseError
     from models.gtm.tables import AeroTables
     from models.outputs import OutputError, check_output_dir, publish_dir, sigterm_as_interrupt
-    from planner.plan import check_scenario, run
+    from planner.plan import load_estimator, run
     from planner.scenario import Scenario, ScenarioError
 
     def plan_and_write():
         sc = Scenario.load(args.scenario)
         check_output_dir(args.out)
-        est = Estimator.load(args.estimator)
-        check_scenario(sc, est)
+        est = load_estimator(sc, args.estimator)
         trimmer = Trimmer(AeroTables.load(), sc.failure_label, jit=False)
         res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
         publish_dir(args.out, lambda tmp: write_outputs(res, sc, tmp))

@@ -11,7 +11,15 @@ State (SI), in the north-east frame of :mod:`planner.frame`:
 * 14:18 grouped actuators (elevator, aileron, rudder, throttle) as flown;
 * 18:18+nj the jammed segments' actuators, which run at their servo rate to the jam angle
   at the failure and stay there;
-* then 8 Dryden filter states (u; v, v'; w, w'; p; q; r: MIL-F-8785C §3.7.3.2).
+* then 8 Dryden filter states (u; v, v'; w, w'; p; q; r: MIL-F-8785C §3.7.3.2);
+* then 3 integrators of the outer loops' errors (altitude, cross-track, along-track [m s]).
+
+The outer loops are proportional-integral: wind, aerodynamic dispersion and a wrong failure
+estimate all leave a steady error under proportional gains alone, because the trim the
+controller schedules is the planner's, not the flown aircraft's. The integrators are
+saturation-aware (conditional integration): an integrator stops while its correction is at
+its clip, or while a working surface is commanded to its position limit (the speed integrator
+also at a throttle stop), so that it never winds up against a stop it cannot push further.
 
 A :class:`Schedule` is the reference the controller tracks: re-trimmed manoeuvres at nodes
 (trim states, controls, LQR gains, the planned path), linear between nodes. :meth:`ClosedLoop.fly`
@@ -30,17 +38,22 @@ from envelope.trim import COMMANDS, Structure, Trimmer, controls_vector
 from models import eom
 from models.gtm.geometry import B as SPAN
 from models.gtm.model import GTM
+from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
 from planner.disturbances import Dispersion, Turbulence, Wind
 
 DEG = np.pi / 180
 SERVO_BW = 2 * np.pi * 5.0                       # [rad/s] (SPEC §12)
 SERVO_RATE = 300 * DEG                           # [rad/s]
-POSITION_LIMITS = {"elevator": (-30 * DEG, 20 * DEG), "aileron": (-20 * DEG, 20 * DEG),
-                   "rudder": (-30 * DEG, 30 * DEG), "throttle": (0.0, 1.0)}
 THROTTLE_TAU = 0.5                               # [s] (our assumption: SPEC §7 gives no spool dynamics)
 Q_SCALE = np.array([1.0, 2 * DEG, 2 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG])   # LQR state scales
 R_SCALE = {"elevator": 5 * DEG, "aileron": 5 * DEG, "rudder": 5 * DEG, "throttle": 0.1}
 K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, rad/rad, (m/s)/m
+# Integral gains: integral time four times each proportional loop's time constant (altitude and
+# cross-track: 1/(K V) = 5 s at 50 m/s, so 20 s; along-track 1/K_X = 20 s, so 80 s), the usual
+# PI placement that adds no overshoot to speak of. Clips: the integral part's share of each correction.
+K_IH, K_IY, K_IX = K_H / 20.0, K_Y / 20.0, K_X / 80.0          # rad/(m s), rad/(m s), 1/s^2
+CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
+N_INT = 3
 PHI_REF_MAX = 26 * DEG                           # bank reference clamp, inside the 30 deg limit
 ALPHA_PROTECT, K_ALPHA = 9.0 * DEG, 6.0          # alpha protection: lowest onset, gain on the excess [rad/rad]
 ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
@@ -104,9 +117,10 @@ class ClosedLoop:
         self.inputs = [COMMANDS.index(c) for c in s.inputs]
         self.n_in = len(self.inputs)
         self.nj = len(f.jams)
-        self.n_x = 18 + self.nj + N_TURB
+        self.n_x = 18 + self.nj + N_TURB + N_INT
+        self.i_int = 18 + self.nj + N_TURB             # first integrator state
         self.n_ref = self.n_in * 8 + 8 + 4 + 5
-        self._step, self._chunk = self._build()
+        self.xdot, self._step, self._chunk = self._build()
 
     # -- the closed loop, symbolically
     def _build(self):
@@ -128,7 +142,8 @@ class ClosedLoop:
         h, phi, theta, psi = X[8], X[9], X[10], X[11]
         xn, ye, act = X[12], X[13], X[14:18]
         jact = X[18:18 + nj]
-        tz = X[18 + nj:]
+        tz = X[18 + nj:18 + nj + N_TURB]
+        xi = X[self.i_int:self.i_int + N_INT]
         V, alpha, beta = eom.wind_angles(va)
         C_bn = eom.dcm_body_from_ned(phi, theta, psi)
         v_air_ned = ca.mtimes(C_bn.T, va)
@@ -156,12 +171,14 @@ class ClosedLoop:
         err_n, err_e = pr[0] - xn, pr[1] - ye
         c_, s_ = ca.cos(pr[3]), ca.sin(pr[3])
         along, cross = c_ * err_n + s_ * err_e, -s_ * err_n + c_ * err_e
-        d_gamma = ca.fmin(ca.fmax(K_H * (pr[2] - h), -3 * DEG), 3 * DEG)
-        psi_cmd = pr[3] + ca.fmin(ca.fmax(K_Y * cross, -20 * DEG), 20 * DEG)
+        err_h = pr[2] - h
+        raw = [K_H * err_h + K_IH * xi[0], K_Y * cross + K_IY * xi[1], K_X * along + K_IX * xi[2]]
+        clip = [CLIP_H, CLIP_Y, CLIP_X]
+        d_gamma, d_head, d_V = (ca.fmin(ca.fmax(r, -c), c) for r, c in zip(raw, clip))
+        psi_cmd = pr[3] + d_head
         track = ca.atan2(v_air_ned[1], v_air_ned[0])
         d_psi = ca.atan2(ca.sin(psi_cmd - track), ca.cos(psi_cmd - track))
         d_phi = ca.fmin(ca.fmax(K_PSI * d_psi, -10 * DEG), 10 * DEG)
-        d_V = ca.fmin(ca.fmax(K_X * along, -5.0), 5.0)
         x8 = ca.vertcat(V, alpha, beta, w[0], w[1], w[2], phi, theta)
         r_ = xr + ca.vertcat(d_V, 0, 0, 0, 0, 0, d_phi, d_gamma)
         r_[6] = ca.fmin(ca.fmax(r_[6], -PHI_REF_MAX), PHI_REF_MAX)
@@ -173,9 +190,14 @@ class ClosedLoop:
         for j, i in enumerate(self.inputs):
             cmd[i] = gr[i] + du[j]
         act_dot = []
+        sat_surface, sat_throttle = ca.SX(0), ca.SX(0)
         for i, name in enumerate(GROUP_NAMES):
             lo, hi = POSITION_LIMITS[name]
             c = ca.fmin(ca.fmax(cmd[i], lo), hi)
+            if name == "throttle":
+                sat_throttle = ca.fabs(cmd[i] - c) > 0
+            elif i in self.inputs:
+                sat_surface = ca.fmax(sat_surface, ca.fabs(cmd[i] - c) > 0)
             if name == "throttle":
                 act_dot.append((c - act[i]) / THROTTLE_TAU)
             elif i in self.inputs:
@@ -198,8 +220,13 @@ class ClosedLoop:
             a = math.radians(self.wind.from_deg)
             dW = -self.wind.shear_mps_per_km / 1000.0 * h_dot * ca.vertcat(math.cos(a), math.sin(a), 0)
             xd = ca.vertcat(xd[0:3] - ca.mtimes(C_bn, dW), xd[3:])
+        # conditional integration: frozen at a clip or while a working surface is at its stop; the
+        # speed integrator also while the throttle is (idle descents sit at throttle 0)
+        frozen = [sat_surface, sat_surface, ca.fmax(sat_surface, sat_throttle)]
+        xi_dot = ca.vertcat(*(e * (1 - fz) * (ca.fabs(r) < c)
+                              for e, r, c, fz in zip((err_h, cross, along), raw, clip, frozen)))
         Xd = ca.vertcat(xd, v_air_ned[0] + Wn, v_air_ned[1] + We, ca.vertcat(*act_dot),
-                        *(jact_dot or []), tz_dot)
+                        *(jact_dot or []), tz_dot, xi_dot)
         fct = ca.Function("closed_loop", [X, T, P, eta], [Xd])
         k1 = fct(X, T, P, eta)
         k2 = fct(X + dt / 2 * k1, T + dt / 2, P, eta)
@@ -207,7 +234,7 @@ class ClosedLoop:
         k4 = fct(X + dt * k3, T + dt, P, eta)
         step = ca.Function("rk4", [X, T, P, eta], [X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), T + dt])
         chunk = step.mapaccum("chunk", CHUNK, [0, 1], [0, 1])
-        return step, chunk
+        return fct, step, chunk
 
     # -- initial states
     def trimmed_state(self, t: float, north: float, east: float, h: float, track: float, x8, g,
@@ -254,11 +281,15 @@ class ClosedLoop:
         return g
 
     # -- flying
+    def parameters(self, schedule: Schedule, i: int, j: int, h: float) -> np.ndarray:
+        """The compiled loop's parameter vector between schedule nodes i and j at altitude h."""
+        rows = schedule.rows()
+        return np.r_[schedule.t[i], schedule.t[j], rows[i], rows[j], self.turbulence.parameters(h)]
+
     def fly(self, state: FlownState, schedule: Schedule, t_end: float, rng: np.random.Generator) -> np.ndarray:
         """Advance ``state`` (in place) to ``t_end`` under ``schedule``; returns the samples
         (k, 1 + n_x): time and state after every step."""
         dt, out = self.dt, []
-        rows = schedule.rows()
         ts = schedule.t
         level = self.turbulence.level
         eps = 1e-6 * dt                          # the clock accumulates rounding: a node within eps is reached
@@ -267,7 +298,7 @@ class ClosedLoop:
             j = min(i + 1, len(ts) - 1)
             t_next = ts[j] if j > i else t_end
             seg_end = min(t_end, max(t_next, state.t + dt))
-            P = np.r_[ts[i], ts[j], rows[i], rows[j], self.turbulence.parameters(state.X[8])]
+            P = self.parameters(schedule, i, j, state.X[8])
             n = max(int(round((seg_end - state.t) / dt)), 1)
             X, t = state.X, state.t
             while n > 0:

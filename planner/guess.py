@@ -97,8 +97,11 @@ def _simplify(pts: np.ndarray, blocked, xs, ys) -> np.ndarray:
 
 
 def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, turn_sign: float = 1.0,
-                  gamma_d: float = GAMMA_D, n: int = 2000):
-    """A path sampled at n points: times t, states (n, 4), controls (n, 3), final time."""
+                  gamma_d: float = GAMMA_D, n: int = 2000, loop_radius: float | None = None):
+    """A path sampled at n points: times t, states (n, 4), controls (n, 3), final time.
+
+    ``loop_radius`` [m] makes the height loss a *spiral*: as many loops of at most that radius as
+    it takes (the fallback for an aircraft that can only turn one way, tightly), instead of one."""
     try:
         r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     except NoRoute:
@@ -121,9 +124,10 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
         L_loop = (start.h - h_a) / np.tan(gamma_d)
     pts = []
     if L_loop > 0:
-        rho = L_loop / (2 * np.pi)
+        loops = 1 if loop_radius is None else max(1, int(np.ceil(L_loop / (2 * np.pi * loop_radius))))
+        rho = L_loop / (2 * np.pi * loops)
         c = np.array([start.x, start.y]) + turn_sign * rho * np.array([-np.sin(start.psi), np.cos(start.psi)])
-        a = np.linspace(0, 2 * np.pi, 400)
+        a = np.linspace(0, 2 * np.pi * loops, 400 * loops)
         ang0 = start.psi - turn_sign * np.pi / 2
         loop = c + rho * np.column_stack([np.cos(ang0 + turn_sign * a), np.sin(ang0 + turn_sign * a)])
         pts.append(loop)

@@ -32,7 +32,7 @@ import numpy as np
 from envelope.trim import CONVERGED, Trimmer
 from planner.closedloop import ClosedLoop, Schedule
 from planner.hold import Hold, NoHold, choose_hold
-from planner.ocp import State
+from planner.ocp import WALL_S, State
 from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise
 from planner.retrim import retrim
@@ -43,6 +43,8 @@ TOUCHDOWN_ALONG_M = 150.0
 HOLD_NODE_S = 5.0            # node spacing of a hold's reference
 TAIL_S = 120.0               # each segment's last manoeuvre is continued this long, should the next be late
 MAX_FIRST_TRIES = 4          # the first plan is retried from further along the hold this often
+H_REFERENCE = (-400.0, 10_900.0)   # [m] reference altitudes kept inside the atmosphere's -500 .. 11000 m
+MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
 
 
@@ -72,6 +74,10 @@ def _helix_histories(trimmer: Trimmer, hold: Hold, start: State, t0: float, dura
     n = max(int(np.ceil(duration / HOLD_NODE_S)), 1) + 1
     t = np.linspace(0.0, duration, n)
     X = hold.state_at(start, t, wind)
+    # a descending tail past the end of the plan (after touchdown, or below ground) would leave the
+    # atmosphere model's range (SPEC §8): its reference altitude is held within it; the flight itself
+    # ends where it meets the ground (planner.simulate.flight_from_samples)
+    X[:, 2] = np.clip(X[:, 2], H_REFERENCE[0], H_REFERENCE[1])
     U = np.tile(hold.u, (n, 1))
     return retrim(trimmer, t + t0, X, U)
 
@@ -187,12 +193,17 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway,
                            horizon_s=max(60.0, 4 * fo.hold_s), wind=sc.wind)
     except NoHold as exc:
-        return InFlightResult("no safe trajectory", f"no safe trajectory: {exc}", summary, envelope=env)
+        r = sc.options.control_reserve
+        why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
+               "[planner] control_reserve; 0 plans in the plain MFE)") if r > 0 else ""
+        return InFlightResult("no safe trajectory", f"no safe trajectory: {exc}{why}", summary, envelope=env)
     first_command_s = time.perf_counter() - t_wall          # measured always: it is milliseconds
     t_wall = time.perf_counter()
     problem, env, _ = problem_for(sc, estimator, env, trimmer)
     ctx["problem"] = problem
     constraint_s = time.perf_counter() - t_wall
+    if problem.rate_limits is not None:
+        summary["transition_limits"] = problem.rate_limits.as_dict()
     summary.update(time_to_first_command_ms=1e3 * first_command_s, envelope_estimate_ms=1e3 * env_s,
                    hold={"V_mps": hold.V, "gamma_deg": float(np.rad2deg(hold.gamma)),
                          "psidot_degps": float(np.rad2deg(hold.psidot))})
@@ -208,7 +219,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         t_wall = time.perf_counter()
         try:
             if mode == "one-piece":
-                op = OnePiece(problem, sc.options.degree, flown=True)
+                op = OnePiece(problem, sc.options.degree, flown=True, max_wall_s=WALL_S["one-piece"])
                 sol, _ = op.solve(State(*pred), sc.runway, hold.V, sc.options.continuation)
                 seg = sol
             else:
@@ -234,7 +245,8 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
 
     # 4. fly segment after segment, planning each from the flown state predicted to its switch
     budget = latency if fo.planning_latency_s is None else fo.planning_latency_s
-    k, used = 0, latency                               # ``used``: the charged planning time of the segment
+    k, used, recoveries = 0, latency, 0                # ``used``: the charged planning time of the segment
+    summary["recoveries"] = 0
     while True:
         sol = seg if mode == "one-piece" else seg.solution
         sols.append(sol)
@@ -286,8 +298,36 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         try:
             seg = gen.send(pred)
         except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
-            return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
-                           "no safe trajectory", f"no safe trajectory: in flight, segment {k + 1}: {_bare(exc)}", rng, env)
+            # recovery: fly a fresh hold from where the aircraft is and plan anew from it
+            failed = f"in flight, segment {k + 1}: {_bare(exc)}"
+            seg = None
+            while seg is None and recoveries < MAX_RECOVERIES:
+                recoveries, replans = recoveries + 1, replans + 1
+                summary["recoveries"] = recoveries
+                now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
+                try:
+                    hold2 = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
+                                        sc.runway, horizon_s=max(60.0, 4 * fo.hold_s), wind=sc.wind)
+                except NoHold as exc2:
+                    failed += f"; no hold to recover in: {exc2}"
+                    break
+                hh = _helix_histories(trimmer, hold2, now, state.t, 4 * fo.hold_s + TAIL_S, sc.wind)
+                sched = Schedule.from_histories(trimmer, hh)
+                planned_parts.append(hh)
+                t_target = state.t + fo.hold_s
+                pred = np.r_[hold2.state_at(now, [fo.hold_s], sc.wind)[0], hold2.u]
+                t_wall = time.perf_counter()
+                try:
+                    pw = Piecewise(problem, sc.options.segment_drop_m, sc.options.segment_nodes,
+                                   degree=sc.options.degree)
+                    gen = pw.stream(State(*pred[:4]), sc.runway, hold2.V, u0=hold2.u)
+                    seg = next(gen)
+                except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
+                    failed += f"; recovery {recoveries}: {_bare(exc2)}"
+                    samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall), rng))
+            if seg is None:
+                return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                               "no safe trajectory", f"no safe trajectory: {failed}", rng, env)
         used = charge(time.perf_counter() - t_wall)
         late = max(0.0, (state.t + used) - t_target)
         samples.append(loop.fly(state, sched, t_target + late, rng))

@@ -30,11 +30,21 @@ DEG = np.pi / 180
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
 SCALE_T = 1e3
-UDOT_MAX = (0.5, 0.5 * np.pi / 180, 0.5 * np.pi / 180)   # manoeuvre transitions: m/s^2, rad/s, rad/s^2
+# manoeuvre transitions: m/s^2, rad/s, rad/s^2 -- the planner's ceiling; the roll and pitch authority
+# the impaired aircraft has left may lower the last two (planner.transitions.rate_limits)
+UDOT_MAX = (0.5, 0.5 * np.pi / 180, 0.5 * np.pi / 180)
 CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
 SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are flown: plus the tracking error
                              # of the 6-DoF aircraft (a few metres to tens); 30 m on the one-piece meshes
                              # leads IPOPT astray at 200+ nodes on the paper's terrain
+# Wall-clock budget of one IPOPT solve, by role [s] (IPOPT's max_wall_time): no planning call
+# runs unbounded. Typical solves on the developers' 2-core machine are 0.05-0.3 s for a segment,
+# 0.2-1 s for the approach, 0.3-2 s for a guide mesh and 1-5 s for a one-piece mesh; each budget
+# is several times that, so that only a lost solve (a hang in the restoration phase) meets it.
+# A solve that meets it keeps its last iterate if that is feasible (FEASIBLE_TOL), else fails.
+WALL_S = {"segment": 3.0, "approach": 6.0, "guide": 10.0, "one-piece": 120.0}
+FEASIBLE_TOL = 1e-4           # largest violation of a scaled constraint or bound of a usable iterate
+DEADLINE_STATUS = "Maximum_WallTime_Exceeded"
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
          "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
          "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}
@@ -89,6 +99,8 @@ class Problem:
     h_max: float = 12_000.0
     wind: object = None          # planner.disturbances.Wind, known to the planner (None: still air)
     speed_floor: object = None   # planner.speed_floor.SpeedFloor: a stall margin on the airspeed bound
+    udot_max: tuple = UDOT_MAX   # transition rate limits (V, gamma, psidot) [m/s^2, rad/s, rad/s^2]
+    rate_limits: object = None   # planner.transitions.RateLimits they came from (None: the ceiling as given)
 
 
 @dataclass(frozen=True)
@@ -151,13 +163,24 @@ def dynamics(X, U, wind=None):
     return [xd, yd, V * sin(g), r]
 
 
+def violation(w, g, lbx, ubx, lbg, ubg) -> float:
+    """Largest violation of a bound or constraint by the (scaled) iterate ``w`` with constraint
+    values ``g``; infinite for a non-finite iterate."""
+    w, g = np.asarray(w, float), np.asarray(g, float)
+    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(g))):
+        return np.inf
+    return float(max(np.max(np.maximum(lbg - g, 0.0), initial=0.0), np.max(np.maximum(g - ubg, 0.0), initial=0.0),
+                     np.max(np.maximum(lbx - w, 0.0), initial=0.0), np.max(np.maximum(w - ubx, 0.0), initial=0.0)))
+
+
 class OCP:
     """One NLP: ``mesh`` nodes, built once; :meth:`solve` takes start, runway and guess."""
 
     def __init__(self, problem: Problem, mesh: Mesh, terminal_cost: bool = False, rate_limits: bool | None = None,
-                 flown: bool | None = None):
+                 flown: bool | None = None, max_wall_s: float | None = None):
         """``flown`` (default: ``terminal_cost``, i.e. a real-time segment) adds the manoeuvre
-        transition limits and the larger clearance buffer of plans that are flown as they come."""
+        transition limits and the larger clearance buffer of plans that are flown as they come.
+        ``max_wall_s``: the solve's wall-clock budget (default: :data:`WALL_S` of its role)."""
         flown = terminal_cost if flown is None else flown
         rate_limits = flown if rate_limits is None else rate_limits
         self.problem, self.mesh, self.terminal_cost = problem, mesh, terminal_cost
@@ -198,7 +221,7 @@ class OCP:
         # the real-time segments, which are flown; on the fine one-piece meshes they make IPOPT
         # crawl (an option there).
         dtau = np.diff(mesh.tau)
-        for j, rate in enumerate(UDOT_MAX if rate_limits else ()):
+        for j, rate in enumerate(problem.udot_max if rate_limits else ()):
             for k in range(n - 1):
                 span = rate * dt * dtau[k]
                 path.append((span - (U[j, k + 1] - U[j, k])) / SCALE_U[j])
@@ -221,15 +244,19 @@ class OCP:
             dist2 = ((X[0, n] - p[0]) ** 2 + (X[1, n] - p[1]) ** 2 + 10 * (X[2, n] - p[2]) ** 2) / 1e6
             J = J + p[4] * dist2 + p[5] * (1 - ca.cos(X[3, n] - p[3]))
         self._J = J
+        if max_wall_s is None:
+            max_wall_s = WALL_S["segment" if terminal_cost else "guide" if flown else "one-piece"]
+        self.max_wall_s = float(max_wall_s)
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
-                                                 "g": ca.vertcat(*g), "p": p}, IPOPT)
+                                                 "g": ca.vertcat(*g), "p": p},
+                                {**IPOPT, "ipopt.max_wall_time": self.max_wall_s})
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
 
     def bounds(self, start: State | np.ndarray, runway: Runway | None, t0: float = 0.0, tf_range=(1.0, 1e5),
                final_h: float | None = None, final_free: bool = False, u0: np.ndarray | None = None,
                u0_dt: float = 0.0):
         """Variable bounds: start fixed; final position/elevation at the runway unless free;
-        the first control within UDOT_MAX * u0_dt of ``u0`` (continuity with the previous segment)."""
+        the first control within udot_max * u0_dt of ``u0`` (continuity with the previous segment)."""
         n = self.n
         prob = self.problem
         env = prob.envelope
@@ -246,7 +273,7 @@ class OCP:
         if prob.speed_floor is not None:      # the stall margin at the starting altitude (the floor falls lower down)
             ulo[0, :] = np.minimum(np.maximum(ulo[0, :], prob.speed_floor.at(s[2])), uhi[0, :])
         if u0 is not None:
-            span = np.array(UDOT_MAX) * max(u0_dt, 0.0) + 1e-9
+            span = np.array(prob.udot_max) * max(u0_dt, 0.0) + 1e-9
             ulo[:, 0] = np.maximum(ulo[:, 0], np.minimum(u0 - span, uhi[:, 0]))
             uhi[:, 0] = np.minimum(uhi[:, 0], np.maximum(u0 + span, ulo[:, 0]))
         lbx = np.concatenate([(xlo / SCALE_X[:, None]).ravel(order="F"), (ulo / SCALE_U[:, None]).ravel(order="F"),
@@ -277,9 +304,15 @@ class OCP:
         solve_s = time.perf_counter() - t
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()
+        success, status = bool(st["success"]), str(st["return_status"])
+        if status == DEADLINE_STATUS:       # the budget is spent: its last iterate, if feasible, is the answer
+            viol = violation(w, np.array(r["g"]).ravel(), lbx, ubx, lbg, ubg)
+            success = viol <= FEASIBLE_TOL
+            status = (f"deadline of {self.max_wall_s:g} s: " + ("feasible iterate kept" if success else
+                                                                 f"no feasible iterate (violation {viol:.1e})"))
         n = self.n
         X = (w[: 4 * (n + 1)].reshape(n + 1, 4) * SCALE_X)
         U = (w[4 * (n + 1): 4 * (n + 1) + 3 * n].reshape(n, 3) * SCALE_U)
         tf = float(w[-1] * SCALE_T)
-        return Solution(self.mesh, t0, tf, X, U, float(r["f"]), bool(st["success"]), str(st["return_status"]),
+        return Solution(self.mesh, t0, tf, X, U, float(r["f"]), success, status,
                         int(st.get("iter_count", -1)), solve_s)

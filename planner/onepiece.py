@@ -42,23 +42,37 @@ def clearance_margin(problem: Problem, X: np.ndarray) -> np.ndarray:
 class OnePiece:
     """Mesh-continuation solver for one problem; OCPs cached per mesh."""
 
-    def __init__(self, problem: Problem, degree: int = 4, flown: bool = False):
-        self.problem, self.degree, self.flown = problem, degree, flown
+    def __init__(self, problem: Problem, degree: int = 4, flown: bool = False, max_wall_s: float | None = None):
+        """``max_wall_s``: each mesh solve's budget (default :data:`planner.ocp.WALL_S` of the role:
+        ``guide`` when ``flown``, else ``one-piece``)."""
+        self.problem, self.degree, self.flown, self.max_wall_s = problem, degree, flown, max_wall_s
         self._ocps: dict = {}
 
     def ocp(self, mesh: Mesh) -> tuple[OCP, float]:
         if mesh not in self._ocps:
             t = time.perf_counter()
-            self._ocps[mesh] = (OCP(self.problem, mesh, flown=self.flown), time.perf_counter() - t)
+            self._ocps[mesh] = (OCP(self.problem, mesh, flown=self.flown, max_wall_s=self.max_wall_s),
+                                time.perf_counter() - t)
             return self._ocps[mesh]
         return self._ocps[mesh][0], 0.0
 
     def mesh(self, nodes: int) -> Mesh:
         return Mesh.uniform(max(1, nodes // self.degree), self.degree)
 
-    def first_guess(self, start: State, runway: Runway, V0: float):
-        turn = np.sign(self.problem.envelope.center(start.h, -0.05)[1]) or 1.0
-        return initial_guess(self.problem.terrain, self.problem.clearance, start, runway, V0, turn_sign=turn)
+    def turn(self, h: float) -> tuple[float, float]:
+        """(sign, turn rate [rad/s]) of the envelope's centre at ``h`` on a shallow descent: the way
+        and how tightly the impaired aircraft turns best."""
+        psidot = float(self.problem.envelope.center(h, -0.05)[1])
+        return (np.sign(psidot) or 1.0), abs(psidot)
+
+    def first_guess(self, start: State, runway: Runway, V0: float, turn_sign: float | None = None,
+                    spiral: bool = False):
+        """One descent loop turning the envelope's way (or ``turn_sign``); ``spiral``: loops at the
+        radius V0 / psidot of the envelope's centre (planner.guess)."""
+        sign, rate = self.turn(start.h)
+        radius = V0 / max(rate, np.deg2rad(1.0)) if spiral else None
+        return initial_guess(self.problem.terrain, self.problem.clearance, start, runway, V0,
+                             turn_sign=sign if turn_sign is None else turn_sign, loop_radius=radius)
 
     def _guess_on(self, mesh: Mesh, src) -> tuple[np.ndarray, np.ndarray, float]:
         if isinstance(src, Solution):

@@ -22,7 +22,7 @@ from typing import Iterator
 import numpy as np
 
 from planner.collocation import Mesh
-from planner.ocp import OCP, Problem, Runway, Solution, State
+from planner.ocp import OCP, WALL_S, Problem, Runway, Solution, State
 from planner.onepiece import NoSafeTrajectory, OnePiece
 
 W_POSITION = 50.0      # terminal weight on squared distance to the guide [1/km^2] (altitude counted 10x)
@@ -77,7 +77,8 @@ class Piecewise:
 
         def build(k: int) -> OCP:
             if k not in self._final_ocps:
-                self._final_ocps[k] = OCP(self.problem, Mesh.uniform(k, self.mesh.degrees[0]), terminal_cost=True)
+                self._final_ocps[k] = OCP(self.problem, Mesh.uniform(k, self.mesh.degrees[0]), terminal_cost=True,
+                                          max_wall_s=WALL_S["approach"])
             return self._final_ocps[k]
 
         return (lambda: build(m)), (lambda: build(int(np.ceil(1.5 * m))))
@@ -86,14 +87,36 @@ class Piecewise:
         """Between its nodes too, the segment clears the terrain and stays in the estimated envelope."""
         return not self.onepiece.bad_intervals(sol).size
 
-    def guide(self, start: State, runway: Runway, V0: float) -> Solution:
+    def guide_guesses(self, start: State, runway: Runway, V0: float):
+        """The guide's guesses, in order, as (name, nodes, make): one loop turning the envelope's
+        way; a spiral at the envelope's turn radius (an aircraft that turns one way only, tightly,
+        loses its height where it is); one loop the other way."""
         op = self.onepiece
-        sol, _ = op.solve_mesh(op.mesh(self.guide_nodes), start, runway, op.first_guess(start, runway, V0))
+        sign, rate = op.turn(start.h)
+        loops = max(1.0, (start.h - runway.h) / np.tan(np.deg2rad(3.5))
+                    / (2 * np.pi * V0 / max(rate, np.deg2rad(1.0))))
+        spiral_nodes = int(np.clip(8 * np.ceil(loops) + self.guide_nodes, 2 * self.guide_nodes, 160))
+        return (("one loop turning the envelope's way", self.guide_nodes, lambda: op.first_guess(start, runway, V0)),
+                ("a spiral at the envelope's turn radius", spiral_nodes,
+                 lambda: op.first_guess(start, runway, V0, spiral=True)),
+                ("one loop the other way", self.guide_nodes, lambda: op.first_guess(start, runway, V0, -sign)))
+
+    def guide(self, start: State, runway: Runway, V0: float) -> Solution:
+        """The whole-path guide: each guess of :meth:`guide_guesses` in turn (the first one also
+        on twice the nodes), every solve within its deadline; refused only when all fail."""
+        op = self.onepiece
+        tried = []
+        sol = None
+        for name, nodes, make in self.guide_guesses(start, runway, V0):
+            sol, _ = op.solve_mesh(op.mesh(nodes), start, runway, make())
+            if not sol.success and not tried:
+                sol, _ = op.solve_mesh(op.mesh(2 * nodes), start, runway, sol)
+            if sol.success:
+                break
+            tried.append(f"{name} ({sol.status})")
         if not sol.success:
-            sol2, _ = op.solve_mesh(op.mesh(2 * self.guide_nodes), start, runway, sol)
-            if not sol2.success:
-                raise NoSafeTrajectory(f"no safe trajectory: the whole-path guide failed ({sol2.status})")
-            sol = sol2
+            raise NoSafeTrajectory("no safe trajectory: no descent to the runway within the estimated envelope and "
+                                   "the terrain clearance was found from " + "; ".join(tried))
         # a coarse guide cuts kilometres into hills between its nodes, and segments that follow
         # it get cornered on the slope: split its cutting intervals as the one-piece solve does
         # (the segments themselves are checked against the envelope between their nodes)

@@ -10,13 +10,14 @@ import numpy as np
 from envelope.estimator import Estimator
 from envelope.trim import Trimmer
 from planner.envelope_constraint import EnvelopeConstraint
-from planner.ocp import Problem
+from planner.ocp import UDOT_MAX, Problem
 from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise, concatenate
 from planner.retrim import Histories, retrim
 from planner.scenario import Scenario
 from planner.speed_floor import SpeedFloor
 from planner.terrain import OutsideTerrain
+from planner.transitions import rate_limits
 from planner.verify import verify
 
 PAPER_TABLE2 = {"one_piece_planning_s": 844.0, "segment_planning_s": 1.2, "retrim_s_per_manoeuvre": 0.35,
@@ -33,9 +34,21 @@ class PlanResult:
     problem: Problem | None = None
 
 
+def load_estimator(sc: Scenario, path=None) -> Estimator:
+    """The estimator of ``path``, or the shipped one that learned the scenario's
+    ``[planner] control_reserve`` envelope; checked against the scenario (:func:`check_scenario`)."""
+    from envelope.estimator import shipped_path
+
+    est = Estimator.load(path if path is not None else shipped_path(sc.options.control_reserve))
+    check_scenario(sc, est)
+    return est
+
+
 def check_scenario(sc: Scenario, estimator: Estimator) -> None:
     """Refuse (EstimatorError) a scenario the estimator cannot answer: another failure kind, a
-    degree outside its training, a start outside its altitude or speed range."""
+    degree outside its training, a start outside its altitude or speed range, an envelope of
+    another control reserve than the scenario's."""
+    estimator.check_reserve(sc.options.control_reserve)
     estimator.check_covers(sc.failure_kind, sc.failure_degree_deg)
     estimator.check_covers(sc.failure_kind, sc.planned_degree_deg)
     estimator.check_start(sc.start.h, sc.V0)
@@ -53,14 +66,18 @@ def envelope_for(sc: Scenario, estimator: Estimator):
 def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None
                 ) -> tuple[Problem, object, float]:
     """The planner's problem; with the planning ``trimmer``, the stall margin of
-    ``[planner] trim_alpha_margin_deg`` on the airspeed (planner.speed_floor)."""
+    ``[planner] trim_alpha_margin_deg`` on the airspeed (planner.speed_floor) and the transition
+    limits of the authority left (planner.transitions.rate_limits)."""
     t = time.perf_counter()
     env = env if env is not None else envelope_for(sc, estimator)
     ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None)
-    floor = None
+    floor, rates = None, None
     if trimmer is not None and sc.options.trim_alpha_margin_deg > 0:
         floor = SpeedFloor.compute(trimmer, env.h, ec.V_bounds, np.deg2rad(sc.options.trim_alpha_margin_deg))
-    return Problem(sc.terrain, sc.clearance, ec, wind=sc.wind, speed_floor=floor), env, time.perf_counter() - t
+    if trimmer is not None:                  # transitions no faster than the authority left allows
+        rates = rate_limits(trimmer, env, sc.start.h, UDOT_MAX)
+    return (Problem(sc.terrain, sc.clearance, ec, wind=sc.wind, speed_floor=floor,
+                    udot_max=rates.used if rates else UDOT_MAX, rate_limits=rates), env, time.perf_counter() - t)
 
 
 def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_check: bool = True) -> PlanResult:

@@ -5,7 +5,9 @@ north. Sections: ``[failure]`` kind, degree_deg; ``[start]`` x_m, y_m, h_m, head
 ``[runway]`` x_m, y_m, h_m, optional heading_deg; ``[terrain]`` kind = "gaussians" (peaks:
 x_m, y_m, height_m, sx_m, sy_m; base_m) or "dem" (path: .npz/.tif or sample:NAME; outside =
 "refuse" (default) or "sea-level"), clearance_m, approach_radius_m; ``[planner]`` mode,
-continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_margin.
+continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_margin, control_reserve
+(the envelope whose trims keep that fraction of every working control's travel: 0.15 by default,
+0 for the plain MFE; a shipped estimator must have learned it).
 
 Every key is validated once, here: its type (a number is never a boolean or a string, a count
 never a float), its range, and unknown keys in any section are errors naming the key.
@@ -27,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from models import values as V
+from models.limits import CONTROL_RESERVE
 from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
 from planner.ocp import Runway, State
 from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
@@ -56,6 +59,8 @@ class PlannerOptions:
     trim_alpha_margin_deg: float = 0.0   # > 0: plan no slower than trim alpha = 10.5 deg (the limit) - this
     flight_margin: float = 0.03   # inward offset of the planning envelope (normalised by the database's
                                   # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
+    control_reserve: float = CONTROL_RESERVE   # plan in the envelope whose trims keep this fraction of every
+                                               # working control's travel (models.limits); 0 = the plain MFE
 
 
 @dataclass(frozen=True)
@@ -188,7 +193,9 @@ class Scenario:
             V.number("planner", "trim_alpha_margin_deg", p.get("trim_alpha_margin_deg", dflt.trim_alpha_margin_deg),
                      E, 0.0, 8.0),
             V.number("planner", "flight_margin", p.get("flight_margin", dflt.flight_margin), E, 0.0, 0.2,
-                     hi_open=True))
+                     hi_open=True),
+            control_reserve=V.number("planner", "control_reserve", p.get("control_reserve", dflt.control_reserve),
+                                     E, 0.0, 0.45))
         name = V.text("", "name", d.get("name", default_name), E)
         wind = Wind(V.number("wind", "speed_mps", wd.get("speed_mps", 0.0), E, 0.0, 50.0),
                     V.number("wind", "from_deg", wd.get("from_deg", 0.0), E, -360.0, 360.0),

@@ -13,6 +13,22 @@ aileron effectiveness L_da = dp_dot/d(aileron), the aileron travel left toward t
 duration needs more than ``SHARE`` of that (the rest is the tracking controller's) is a
 violation; so is a bank *swap* (a reversal of the bank's sign by more than ``SWAP_DEG`` in less
 than ``SWAP_S``), the heading reversal the aircraft cannot fly with a jammed rudder.
+
+The travel counted is all that is left to the stop: the control reserve is the planning
+envelope's (``[planner] control_reserve``, :mod:`models.limits`), kept once, there.
+
+:func:`rate_limits` turns the same authority into the planner's transition limits (issue 11
+item 4): the turn-rate acceleration a transition may ask is SHARE x p_max / |dphi/dpsidot|
+(the bank a turn rate needs, from neighbouring trims), and the flight-path rate SHARE x
+gamma_dot_max of a steady pull-up: alpha_dot = Z_a alpha + q = 0 with q = gamma_dot needs
+d_alpha = gamma_dot / |Z_a|, held by d_elevator = |M_a / M_de| d_alpha, so that the elevator
+travel left allows gamma_dot_max = travel |M_de / M_a| |Z_a| (Z_a = A[alpha, alpha],
+M_a = A[q, alpha], M_de = B[q, elevator]); both over the weakest decile of the planning
+envelope's manoeuvres at the start altitude. Also reported, not imposed: the turn-rate
+acceleration below which no bank reversal could be a swap (SWAP_DEG / SWAP_S of bank rate over
+the steepest decile of dphi/dpsidot). Imposed on ``paper.toml`` (0.29 deg/s^2 against the 0.5
+ceiling) it made the guide fail and re-solve mid-flight for up to 20 s and the flight depart:
+the swap rule is a check, the roll authority the limit.
 """
 from __future__ import annotations
 
@@ -24,7 +40,7 @@ from planner.closedloop import POSITION_LIMITS
 
 DEG = np.pi / 180
 SHARE = 0.5                 # of the sustainable roll rate a planned transition may use
-RESERVE = 0.15              # of the aileron travel kept back (issue 11's default reserve)
+DECILE = 10                 # the percentile of the envelope's manoeuvres whose authority sets the limits
 SWAP_DEG = 20.0             # a bank reversal larger than this ...
 SWAP_S = 10.0               # ... in less than this is a swap
 RATIO_CAP = 1000.0          # a needed roll where none is left reads as this ratio
@@ -44,21 +60,85 @@ class TransitionCheck:
                 "first_transition_violation_s": self.first_violation_s}
 
 
+def _authority(A, B, surface: np.ndarray, name: str, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sustainable rates (+, -) about ``axis`` (3 roll, 4 pitch of [V, alpha, beta, p, q, r, ...])
+    from the ``name`` surface's travel left, its effectiveness and the rate damping."""
+    from envelope.trim import COMMANDS
+
+    damping, eff = A[:, axis, axis], B[:, axis, COMMANDS.index(name)]
+    lo, hi = POSITION_LIMITS[name]
+    up, down = np.maximum(hi - surface, 0.0), np.maximum(surface - lo, 0.0)
+    # a positive rate needs the surface toward the sign of its effectiveness
+    scale = np.abs(eff) / np.maximum(np.abs(damping), 1e-6)
+    return np.where(eff > 0, up, down) * scale, np.where(eff > 0, down, up) * scale
+
+
 def roll_authority(trimmer, hist) -> tuple[np.ndarray, np.ndarray]:
     """Sustainable roll rates (right, left) [rad/s] at every node of ``hist``."""
-    from envelope.trim import COMMANDS
     from planner.retrim import linearise
 
     A, B = linearise(trimmer, hist)
-    ia = COMMANDS.index("aileron")
-    Lp, Lda = A[:, 3, 3], B[:, 3, ia]
-    lo, hi = POSITION_LIMITS["aileron"]
-    keep = RESERVE * (hi - lo)
-    up, down = np.maximum(hi - hist.aileron - keep, 0.0), np.maximum(hist.aileron - lo - keep, 0.0)
-    # a positive roll rate needs aileron toward the sign of L_da
-    right = np.where(Lda > 0, up, down) * np.abs(Lda) / np.maximum(np.abs(Lp), 1e-6)
-    left = np.where(Lda > 0, down, up) * np.abs(Lda) / np.maximum(np.abs(Lp), 1e-6)
-    return right, left
+    return _authority(A, B, np.asarray(hist.aileron), "aileron", 3)
+
+
+@dataclass(frozen=True)
+class RateLimits:
+    """The transition limits the remaining authority allows, and those the planner uses."""
+
+    gamma_rate: float             # [rad/s] derived from the elevator authority (a steady pull-up)
+    psidot_rate: float            # [rad/s^2] derived from the roll authority
+    swap_rate: float              # [rad/s^2] the fastest turn-rate change that surely makes no bank swap (reported)
+    used: tuple                   # (V, gamma, psidot) rates given to the OCP: min(derived, ceiling)
+    manoeuvres: int               # how many of the envelope's manoeuvres they were derived from
+
+    def as_dict(self) -> dict:
+        return {"derived_gamma_rate_degps": float(np.rad2deg(self.gamma_rate)),
+                "derived_psidot_rate_degps2": float(np.rad2deg(self.psidot_rate)),
+                "no_swap_psidot_rate_degps2": float(np.rad2deg(self.swap_rate)),
+                "used_V_rate_mps2": float(self.used[0]), "used_gamma_rate_degps": float(np.rad2deg(self.used[1])),
+                "used_psidot_rate_degps2": float(np.rad2deg(self.used[2])), "manoeuvres": self.manoeuvres}
+
+
+def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 * DEG) -> RateLimits:
+    """Transition limits at altitude ``h`` from re-trims of a grid of the planning
+    ``envelope``'s manoeuvres (V x psidot at ``gamma``), each with its neighbours +-0.5 deg/s
+    in turn rate for dphi/dpsidot (module docstring). Where no manoeuvre trims, ``ceiling``."""
+    from planner.retrim import linearise, retrim
+
+    lim = envelope.limits()
+    ih = int(np.argmin(np.abs(envelope.h - h)))
+    v0, v1 = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
+    p0, p1 = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
+    if not np.isfinite([v0, v1, p0, p1]).all():
+        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
+    V, P = (a.ravel() for a in np.meshgrid(np.linspace(v0, v1, 7), np.linspace(p0, p1, 13)))
+    ok = envelope.contains(h, V, gamma, P)
+    V, P, n = V[ok], P[ok], int(ok.sum())
+    if not n:
+        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
+    d = 0.5 * DEG
+    X = np.zeros((3 * n, 4))
+    X[:, 2] = h
+    U = np.column_stack([np.tile(V, 3), np.full(3 * n, gamma), np.r_[P, P - d, P + d]])
+    hist = retrim(trimmer, np.arange(3 * n, dtype=float), X, U)
+    A, B = linearise(trimmer, hist)
+    conv = np.isfinite(hist.phi[:n]) & np.isfinite(hist.phi[n:2 * n]) & np.isfinite(hist.phi[2 * n:])
+    if not conv.any():
+        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
+    p_avail = np.minimum(*_authority(A[:n], B[:n], hist.aileron[:n], "aileron", 3))
+    lo, hi = POSITION_LIMITS["elevator"]
+    e = np.asarray(hist.elevator[:n])
+    travel = np.minimum(np.maximum(hi - e, 0.0), np.maximum(e - lo, 0.0))
+    from envelope.trim import COMMANDS
+
+    M_a, M_de, Z_a = A[:n, 4, 1], B[:n, 4, COMMANDS.index("elevator")], A[:n, 1, 1]
+    gdot_avail = travel * np.abs(M_de) / np.maximum(np.abs(M_a), 1e-6) * np.abs(Z_a)
+    dphi = np.abs(hist.phi[2 * n:] - hist.phi[n:2 * n]) / (2 * d)
+    psidot_rate = float(np.percentile((SHARE * p_avail / np.maximum(dphi, 1e-3))[conv], DECILE))
+    gamma_rate = float(np.percentile((SHARE * gdot_avail)[conv], DECILE))
+    swap_rate = float(SWAP_DEG * DEG / SWAP_S / max(np.percentile(dphi[conv], 100 - DECILE), 1e-3))
+    used = (ceiling[0], min(ceiling[1], gamma_rate), min(ceiling[2], psidot_rate))
+    return RateLimits(gamma_rate, psidot_rate, swap_rate, used, int(conv.sum()))
 
 
 def check_transitions(trimmer, hist) -> TransitionCheck:

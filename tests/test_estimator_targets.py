@@ -7,19 +7,21 @@ from pathlib import Path
 import pytest
 
 from envelope import store
-from envelope.estimator import Estimator
+from envelope.estimator import Estimator, shipped_path
 from envelope.evaluate import evaluate
 
 DB = Path(__file__).resolve().parents[1] / "data" / "mfe.h5"
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def shipped():
+@pytest.fixture(scope="module", params=[("plain", 0.0), ("reserved", 0.15)], ids=["plain", "reserved"])
+def shipped(request):
+    """Each shipped estimator with the boundaries of the envelope it learned."""
     if not DB.is_file():
         pytest.skip(f"{DB} is absent: run `make database`")
-    b = store.read_boundaries(DB)
-    est = Estimator.load()
+    envelope, reserve = request.param
+    b = store.read_boundaries(DB, envelope)
+    est = Estimator.load(shipped_path(reserve))
     if est.meta["db_sha256"] != b.sha256:
         pytest.skip("data/mfe.h5 is not the database the shipped estimator was trained on")
     return est, b

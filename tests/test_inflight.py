@@ -97,13 +97,13 @@ def test_turbulence_has_its_specified_intensity(hold_flight):
     """The longitudinal gust filter state over 240 s of moderate turbulence at 3000 m has the
     specified standard deviation (within the sampling error of ~27 correlation times)."""
     out, _ = hold_flight(Wind(), Turbulence("moderate", 1, "none"))
-    from planner.closedloop import N_TURB
+    from planner.closedloop import N_INT, N_TURB
 
-    ug = out[:, -N_TURB]
+    ug = out[:, -(N_TURB + N_INT)]                                         # the first Dryden state: u
     su = dryden_parameters(3000.0, "moderate")[0]
     assert np.std(ug) == pytest.approx(su, rel=0.35)
     calm, _ = hold_flight(Wind())
-    assert np.all(calm[:, -N_TURB] == 0.0)                                 # control: no turbulence, no gust
+    assert np.all(calm[:, -(N_TURB + N_INT)] == 0.0)                                 # control: no turbulence, no gust
 
 
 def test_dynamic_scaling_of_the_turbulence():

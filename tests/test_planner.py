@@ -244,29 +244,31 @@ def test_straight_in_approach_is_flown_straight():
     from planner.plan import problem_for
     from planner.scenario import Scenario
 
+    # 50 m/s: inside the reserved envelope of the 10 deg jam on a 4 deg descent (40 m/s is its slow edge)
     sc = Scenario.from_dict({**MINI, "start": {"x_m": 0.0, "y_m": 0.0, "h_m": 420.0, "heading_deg": 0.0,
-                                               "V_mps": 40.0},
+                                               "V_mps": 50.0},
                              "runway": {"x_m": 6000.0, "y_m": 0.0, "h_m": 0.0},
                              "terrain": {"kind": "gaussians", "clearance_m": 300.0, "approach_radius_m": 10000.0,
                                          "peaks": []}})
     problem, _, _ = problem_for(sc, Estimator.load().conservative())
-    segs = Piecewise(problem).plan(sc.start, sc.runway, 40.0)
+    segs = Piecewise(problem).plan(sc.start, sc.runway, 50.0)
     assert segs[-1].final and all(s.solution.success for s in segs)
     t, X, U = concatenate(segs)
     assert np.abs(np.rad2deg(X[:, 3])).max() < 10.0                      # heading stays on the runway's
     assert np.all(np.diff(X[:, 0]) > 0)                                  # always closer to the threshold
     path = np.hypot(np.diff(X[:, 0]), np.diff(X[:, 1])).sum()
     assert path < 1.02 * 6000.0
-    assert np.abs(np.diff(U[:, 0])).max() < 2.0                          # no last-second speed change
+    assert np.abs(np.diff(U[-4:, 0])).max() < 2.0                        # no last-second speed change
+    assert np.all(np.abs(np.diff(U[:, 0])) <= problem.udot_max[0] * np.diff(t)[:len(U) - 1] + 1e-6)   # nor a fast one
 
 
 def test_envelope_constraint_admits_nothing_past_the_networks_boundary(monkeypatch):
     """The NLP's smooth envelope (polar B-splines) lies inside the networks' own boundary, on
     the database's slices and midway between them; without the bulge correction it does not."""
     import planner.envelope_constraint as ecm
-    from envelope.estimator import Estimator
+    from envelope.estimator import Estimator, shipped_path
 
-    env = Estimator.load().conservative().envelope(20.0)
+    env = Estimator.load(shipped_path(0.0)).conservative().envelope(20.0)   # the plain MFE: a 20 deg jam has one
     H, G = np.meshgrid(np.r_[env.h, 0.5 * (env.h[1:] + env.h[:-1])],
                        np.r_[env.gamma, 0.5 * (env.gamma[1:] + env.gamma[:-1])], indexing="ij")
     bV, bP, ok = env.estimator.boundary(H.ravel(), G.ravel(), np.full(H.size, 20.0), allow_extrapolation=True)

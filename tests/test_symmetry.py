@@ -63,7 +63,7 @@ def test_negative_jams_are_covered():
         est.check_covers("rudder", -26.0)
 
 
-def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(tables):
+def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(tables, monkeypatch):
     """The one-piece plan of a -10 deg jam over the world mirrored about the north axis is the
     mirror image (y and psidot negated) of the +10 deg plan."""
     from envelope.trim import Trimmer
@@ -77,18 +77,36 @@ def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(tables):
                 "start": {**MINI["start"], "y_m": -MINI["start"]["y_m"], "heading_deg": -MINI["start"]["heading_deg"]},
                 "runway": {**MINI["runway"], "y_m": -MINI["runway"]["y_m"]},
                 "terrain": {**base["terrain"], "peaks": [{**p, "y_m": -p["y_m"]} for p in base["terrain"]["peaks"]]}}
+    from envelope.estimator import shipped_path
+
     est = Estimator.load()
-    plans = []
-    for d in (base, mirrored):
-        sc = Scenario.from_dict(d)
-        res = run(sc, "one-piece", est, Trimmer(tables, sc.failure_label, jit=False), trim_check=False)
-        assert res.summary["feasible"], res.summary.get("reason")
-        plans.append(res.solutions[0])
-    a, b = plans
+    # the transition limits come from re-trims of the real model, whose small asymmetries (SPEC
+    # §4-§5) make the -10 deg limits differ slightly from the +10 deg ones: both plans get the
+    # +10 deg limits here, so that what is compared is the estimator and the planner
+    import planner.plan as plan
+
+    real = plan.rate_limits
+    fixed = real(Trimmer(tables, "rudder-jam:10", jit=False), plan.envelope_for(Scenario.from_dict(base), est),
+                 MINI["start"]["h_m"], plan.UDOT_MAX)
+    monkeypatch.setattr(plan, "rate_limits", lambda *a, **k: fixed)
+    def plans(estimator, reserve):
+        out = []
+        for d in (base, mirrored):
+            sc = Scenario.from_dict({**d, "planner": {**d["planner"], "control_reserve": reserve}})
+            res = run(sc, "one-piece", estimator, Trimmer(tables, sc.failure_label, jit=False), trim_check=False)
+            assert res.summary["feasible"], res.summary.get("reason")
+            out.append(res.solutions[0])
+        return out
+
+    # the plain envelope: the mirrored plan to solver precision
+    a, b = plans(Estimator.load(shipped_path(0.0)), 0.0)
     assert a.X.shape == b.X.shape and b.tf == pytest.approx(a.tf, rel=1e-3)
     assert np.max(np.abs(b.X[:, 1] + a.X[:, 1])) < 20.0 and np.max(np.abs(b.X[:, 0] - a.X[:, 0])) < 20.0
     assert np.max(np.abs(b.U[:, 2] + a.U[:, 2])) < 0.1 * DEG
     assert np.max(np.abs(a.X[:, 1])) > 500.0                  # control: the plan does leave the axis
+    # the reserved envelope: its optimum is flat (paths 175 m apart at costs 4e-5 apart): the same cost
+    a, b = plans(est, 0.15)
+    assert b.cost == pytest.approx(a.cost, rel=1e-4) and b.tf == pytest.approx(a.tf, rel=1e-3)
 
 
 def test_mirrored_boundary_at_one_point():

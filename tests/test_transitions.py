@@ -38,6 +38,26 @@ def test_roll_authority_shrinks_with_the_aileron_left(trimmer):
     saturated = _hist(tr, [0, 10], [0.0, 0.0])
     from dataclasses import replace
 
-    sat = replace(saturated, aileron=np.full(2, -19.5 * DEG))
+    sat = replace(saturated, aileron=np.full(2, -20 * DEG))
     r2, l2 = roll_authority(tr, sat)
-    assert min(r2.min(), l2.min()) < 1e-9                           # within the reserve on one side: none left
+    assert min(r2.min(), l2.min()) < 1e-9                           # at the stop on one side: none left
+
+
+def test_rate_limits_come_from_the_authority_left(trimmer):
+    """The turn-rate acceleration the roll authority allows falls as the jam grows (more
+    aileron spent holding it); the OCP gets the smaller of it and the planner's ceiling."""
+    from envelope.estimator import Estimator, shipped_path
+    from planner.ocp import UDOT_MAX
+    from planner.transitions import rate_limits
+
+    plain = Estimator.load(shipped_path(0.0))
+    r10 = rate_limits(trimmer("rudder-jam:10"), plain.envelope(10.0), 3000.0, UDOT_MAX)
+    r20 = rate_limits(trimmer("rudder-jam:20"), plain.envelope(20.0), 3000.0, UDOT_MAX)
+    assert r10.manoeuvres > 10 and r20.manoeuvres > 10
+    assert 0 < r20.psidot_rate < 0.5 * r10.psidot_rate
+    assert r10.used[:2] == UDOT_MAX[:2] and r10.gamma_rate > UDOT_MAX[1]     # pitch authority to spare
+    assert r10.used[2] == min(UDOT_MAX[2], r10.psidot_rate)
+    assert 0 < r10.swap_rate < r10.psidot_rate                   # reported: the rate that surely makes no swap
+    loose = rate_limits(trimmer("rudder-jam:20"), plain.envelope(20.0), 3000.0, (1.0, 10.0, 10.0))
+    assert loose.used[1] == r20.gamma_rate                                    # control: a loose ceiling
+    assert loose.used[2] == r20.psidot_rate

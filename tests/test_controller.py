@@ -1,0 +1,74 @@
+"""The tracking controller's integral action (issue 11 item 5): with aerodynamic dispersion the
+flown aircraft is not the one whose trims the controller schedules, and proportional outer
+loops alone hold it off the planned path by a steady error; the integrators remove it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+DEG = np.pi / 180
+
+
+def _fly_straight_hold(tables, monkeypatch, integral: bool):
+    import planner.closedloop as cl
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Dispersion, Turbulence, Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    if not integral:                     # the gains are compiled in at construction
+        for k in ("K_IH", "K_IY", "K_IX"):
+            monkeypatch.setattr(cl, k, 0.0)
+    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 300.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 400.0,
+                            Wind())
+    sched = Schedule.from_histories(tr, hist)
+    loop = ClosedLoop(tables, "rudder-jam:10", Wind(), Turbulence(), Dispersion(0.1, -0.1, -0.1))
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g), sched, 300.0, np.random.default_rng(1))
+    late = out[:, 0] > 200.0
+    P = sched.position(out[late, 0])
+    return np.column_stack([out[late, 13] - P[:, 0], out[late, 14] - P[:, 1], out[late, 9] - P[:, 2]])
+
+
+def test_integral_action_removes_the_steady_tracking_error(tables, monkeypatch):
+    err = _fly_straight_hold(tables, monkeypatch, integral=True)
+    assert np.abs(err).max() < 1.5                                # metres, north, east and altitude
+
+
+def test_negative_control_proportional_loops_leave_a_steady_error(tables, monkeypatch):
+    err = _fly_straight_hold(tables, monkeypatch, integral=False)
+    assert np.abs(err[:, 1]).min() > 5.0                          # east offset of ~9.5 m, held
+    assert np.abs(err[:, 2]).min() > 1.0                          # and ~1.9 m of altitude
+
+
+def test_integrators_freeze_at_their_clip(tables):
+    """Conditional integration: a cross-track error whose correction is within its clip is
+    integrated; one far beyond it (600 m: 0.004 rad/m x 600 m > 20 deg) is not, so the
+    integrator cannot wind up during a large transient. Altitude likewise."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
+    sched = Schedule.from_histories(tr, hist)
+    loop = ClosedLoop(tables, "rudder-jam:10")
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    P = loop.parameters(sched, 0, 1, 3000.0)
+
+    def xi_dot(east_m, up_m):
+        X = loop.trimmed_state(0.0, 0.0, east_m, 3000.0 + up_m, 0.0, x8, g).X
+        return np.array(loop.xdot(X, 0.0, P, np.zeros(4))).ravel()[loop.i_int:loop.i_int + 3]
+
+    small = xi_dot(-20.0, -10.0)                    # 20 m left of the path, 10 m below it
+    assert small[1] == pytest.approx(20.0, abs=0.5) and small[0] == pytest.approx(10.0, abs=0.5)
+    far = xi_dot(-600.0, -600.0)                    # beyond both clips
+    assert far[1] == 0.0 and far[0] == 0.0

@@ -1,0 +1,87 @@
+"""Every solve has a deadline, and a deadline gives an answer (issue 11 item 7; issue 12 item 3):
+IPOPT's max_wall_time on every NLP; a solve that meets it keeps its last iterate only if that
+is feasible; a guide that fails tries its fallback guesses; a flight whose planning keeps
+failing holds a steady manoeuvre and says why, never an exception or a hang."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def paper(tables):
+    from planner.plan import load_estimator, problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.load(ROOT / "scenarios" / "paper.toml")
+    problem, _, _ = problem_for(sc, load_estimator(sc).conservative())
+    return sc, problem
+
+
+def test_a_solve_past_its_deadline_is_not_a_success(paper):
+    from planner.onepiece import OnePiece
+
+    sc, problem = paper
+    late = OnePiece(problem, 4, flown=True, max_wall_s=1e-6)
+    sol, _ = late.solve_mesh(late.mesh(20), sc.start, sc.runway, late.first_guess(sc.start, sc.runway, sc.V0))
+    assert not sol.success and sol.status.startswith("deadline of 1e-06 s: no feasible iterate")
+    on_time = OnePiece(problem, 4, flown=True)                     # control: the default budget solves it
+    sol, _ = on_time.solve_mesh(on_time.mesh(20), sc.start, sc.runway,
+                                on_time.first_guess(sc.start, sc.runway, sc.V0))
+    assert sol.success and sol.status == "Solve_Succeeded"
+
+
+def test_violation_tells_a_feasible_iterate_from_an_infeasible_one():
+    from planner.ocp import FEASIBLE_TOL, violation
+
+    lbx, ubx, lbg, ubg = np.zeros(3), np.ones(3), np.array([0.0, -np.inf]), np.array([0.0, 1.0])
+    assert violation([0.5, 0.5, 1.0], [1e-6, -5.0], lbx, ubx, lbg, ubg) <= FEASIBLE_TOL
+    assert violation([0.5, 0.5, 1.0], [0.01, -5.0], lbx, ubx, lbg, ubg) == pytest.approx(0.01)
+    assert violation([0.5, 1.2, 1.0], [0.0, 0.0], lbx, ubx, lbg, ubg) == pytest.approx(0.2)
+    assert violation([np.nan, 0.5, 0.5], [0.0, 0.0], lbx, ubx, lbg, ubg) == np.inf
+
+
+def test_guide_falls_back_to_its_other_guesses_and_names_them(paper, monkeypatch):
+    import planner.ocp as ocp
+    from planner.onepiece import NoSafeTrajectory
+    from planner.piecewise import Piecewise
+
+    sc, problem = paper
+    pw = Piecewise(problem)
+    names = [n for n, _, _ in pw.guide_guesses(sc.start, sc.runway, sc.V0)]
+    assert names == ["one loop turning the envelope's way", "a spiral at the envelope's turn radius",
+                     "one loop the other way"]
+    t, X, U, tf = pw.guide_guesses(sc.start, sc.runway, sc.V0)[1][2]()
+    turned = np.unwrap(X[:, 3])[-1] - X[0, 3]
+    sign = pw.onepiece.turn(sc.start.h)[0]
+    assert sign * turned > 2 * 2 * np.pi                          # the spiral: several loops, the envelope's way
+    monkeypatch.setitem(ocp.WALL_S, "guide", 1e-6)
+    pw = Piecewise(problem)
+    with pytest.raises(NoSafeTrajectory) as exc:
+        pw.guide(sc.start, sc.runway, sc.V0)
+    msg = str(exc.value)
+    assert all(n in msg for n in names) and "deadline of 1e-06 s" in msg
+
+
+def test_a_flight_whose_every_solve_times_out_holds_and_says_why(tables, paper, monkeypatch):
+    """All budgets at a microsecond: the co-simulation answers 'no safe trajectory' with the
+    deadlines as its reason, and the aircraft has flown its hold meanwhile (no exception)."""
+    import dataclasses
+
+    import planner.ocp as ocp
+    from planner.inflight import fly_from_failure
+    from planner.plan import load_estimator
+
+    sc, _ = paper
+    sc = dataclasses.replace(sc, flight=dataclasses.replace(sc.flight, planning_latency_s=3.0))
+    for role in ocp.WALL_S:
+        monkeypatch.setitem(ocp.WALL_S, role, 1e-6)
+    res = fly_from_failure(sc, load_estimator(sc).conservative(), tables)
+    assert res.verdict_class == "no safe trajectory"
+    assert "deadline of 1e-06 s" in res.reason and "spiral" in res.reason
+    assert res.flight is not None and res.flight.t[-1] > 30.0     # it held a manoeuvre meanwhile
+    assert np.ptp(res.flight.phi) < np.deg2rad(40)                # under control
