@@ -15,6 +15,12 @@ impaired envelope at the current altitude:
 Candidates are a grid over the envelope's box at the envelope's flight-path angles; the
 boundary at the start's altitude is evaluated once per angle and membership is a
 point-in-polygon test, so the choice takes a few milliseconds.
+
+:func:`descent_hold` is the spiral down: when no plan to the runway is found from where the
+aircraft is (an aircraft that can only turn one way, with an envelope that narrows higher up,
+must lose its height where it is), a steady descending turn that loses ``drop_m`` in place,
+well inside the envelope at every altitude it passes and terrain-clear all the way, after which
+the planner tries again from lower down.
 """
 from __future__ import annotations
 
@@ -30,6 +36,8 @@ DV = 2.0                    # [m/s]   neighbours that must be members too
 DPSIDOT = 0.5 * DEG         # [rad/s]
 PSIDOT_PREF = 1.0 * DEG     # [rad/s] turn toward the runway at most this fast while holding
 SAMPLES = 12                # terrain checks along the hold's helix
+DESCENT_SAMPLES = 5         # altitudes at which a descent hold must be well inside the envelope
+DESCENT_TERRAIN_SAMPLES = 60
 
 
 class NoHold(RuntimeError):
@@ -67,50 +75,90 @@ class Hold:
         return np.column_stack([n, e, h, psi])
 
 
+def _grid(envelope, h: float, gammas) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate manoeuvres (V, gamma, psidot): 1 m/s x 41 turn rates over the envelope's box at
+    altitude h, at each flight-path angle of ``gammas``. Raises NoHold where it has none."""
+    lim = envelope.limits()
+    ih = int(np.argmin(np.abs(envelope.h - h)))
+    Vmin, Vmax = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
+    pmin, pmax = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
+    if not np.isfinite([Vmin, Vmax, pmin, pmax]).all():
+        raise NoHold(f"the estimated envelope has no manoeuvre at {h:.0f} m")
+    V, G, P = np.meshgrid(np.arange(np.ceil(Vmin), np.floor(Vmax) + 0.5, 1.0), gammas, np.linspace(pmin, pmax, 41),
+                          indexing="ij")
+    return V.ravel(), G.ravel(), P.ravel()
+
+
+def _well_inside(envelope, h: float, V, G, P) -> np.ndarray:
+    """Which manoeuvres are well inside the envelope at altitude h: they and their neighbours
+    (V +- DV, psidot +- DPSIDOT) inside the networks' own boundary at (h, gamma)."""
+    ok = np.zeros(len(V), bool)
+    for g in np.unique(G):
+        bV, bP, exists = envelope.estimator.boundary(h, g, envelope.degree, allow_extrapolation=True)
+        if not exists[0]:
+            continue
+        sel = G == g
+        inside = _inside_polygon(V[sel], P[sel], bV[0], bP[0])
+        for dv, dp in ((DV, 0), (-DV, 0), (0, DPSIDOT), (0, -DPSIDOT)):
+            inside &= _inside_polygon(V[sel] + dv, P[sel] + dp, bV[0], bP[0])
+        ok[sel] = inside
+    return ok
+
+
+def _clear(hold: "Hold", start: State, duration: float, samples: int, terrain, clearance, wind) -> bool:
+    """The hold's helix keeps the required clearance for ``duration`` (checked at ``samples`` points)."""
+    path = hold.state_at(start, np.linspace(0.0, duration, samples), wind)
+    try:
+        ground = terrain.elevation(path[:, 0], path[:, 1])
+    except ValueError:                                   # leaves the DEM: not a safe hold
+        return False
+    return bool(np.all(path[:, 2] - ground >= clearance.required(path[:, 0], path[:, 1])))
+
+
 def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: float, runway: Runway,
                 horizon_s: float = 60.0, wind=None) -> Hold:
     """The hold manoeuvre at ``start`` (see the module docstring); raises :class:`NoHold`."""
     t0 = time.perf_counter()
-    lim = envelope.limits()
-    ih = int(np.argmin(np.abs(envelope.h - start.h)))
-    Vmin, Vmax = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
-    pmin, pmax = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
-    if not np.isfinite([Vmin, Vmax, pmin, pmax]).all():
-        raise NoHold(f"the estimated envelope has no manoeuvre at {start.h:.0f} m")
-    Vs = np.arange(np.ceil(Vmin), np.floor(Vmax) + 0.5, 1.0)
-    ps = np.linspace(pmin, pmax, 41)
-    Vg, Pg = (a.ravel() for a in np.meshgrid(Vs, ps, indexing="ij"))
-    keep_V, keep_G, keep_P = [], [], []
-    for g in envelope.gamma[envelope.gamma <= 1e-9]:               # hold level or descending
-        # one boundary per flight-path angle, at the start's own altitude (the networks themselves)
-        bV, bP, exists = envelope.estimator.boundary(start.h, g, envelope.degree, allow_extrapolation=True)
-        if not exists[0]:
-            continue
-        ok = _inside_polygon(Vg, Pg, bV[0], bP[0])
-        for dv, dp in ((DV, 0), (-DV, 0), (0, DPSIDOT), (0, -DPSIDOT)):
-            ok &= _inside_polygon(Vg + dv, Pg + dp, bV[0], bP[0])
-        keep_V.append(Vg[ok])
-        keep_P.append(Pg[ok])
-        keep_G.append(np.full(int(ok.sum()), g))
-    V, G, P = (np.concatenate(x) if x else np.zeros(0) for x in (keep_V, keep_G, keep_P))
+    V, G, P = _grid(envelope, start.h, envelope.gamma[envelope.gamma <= 1e-9])     # level or descending
+    ok = _well_inside(envelope, start.h, V, G, P)
+    V, G, P = V[ok], G[ok], P[ok]
     if not V.size:
         raise NoHold(f"no manoeuvre lies well inside the estimated envelope at {start.h:.0f} m")
     bearing = np.arctan2(runway.y - start.y, runway.x - start.x)
     turn = np.arctan2(np.sin(bearing - start.psi), np.cos(bearing - start.psi))
     pref = np.clip(turn / 60.0, -PSIDOT_PREF, PSIDOT_PREF)            # toward the runway, gently
     score = ((V - V0) / 5.0) ** 2 + ((G - gamma0) / (1 * DEG)) ** 2 + ((P - pref) / (1 * DEG)) ** 2
-    ts = np.linspace(0.0, horizon_s, SAMPLES)
     for i in np.argsort(score):
         hold = Hold(float(V[i]), float(G[i]), float(P[i]), horizon_s, 0.0)
-        path = hold.state_at(start, ts, wind)
-        try:
-            ground = terrain.elevation(path[:, 0], path[:, 1])
-        except ValueError:                                   # leaves the DEM: not a safe hold
-            continue
-        if np.all(path[:, 2] - ground >= clearance.required(path[:, 0], path[:, 1])):
+        if _clear(hold, start, horizon_s, SAMPLES, terrain, clearance, wind):
             return Hold(hold.V, hold.gamma, hold.psidot, horizon_s, 1e3 * (time.perf_counter() - t0))
     raise NoHold(f"every manoeuvre well inside the envelope at {start.h:.0f} m comes within the clearance "
                  f"of the terrain in {horizon_s:.0f} s")
+
+
+def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, wind=None) -> Hold:
+    """A steady descending turn from ``start`` that loses ``drop_m`` (module docstring): the
+    steepest descent well inside the envelope at DESCENT_SAMPLES altitudes down the band, turning
+    about as the envelope's centre does (so that it stays near where it is), terrain-clear along
+    its whole helix. Its ``horizon_s`` is the time the descent takes. Raises NoHold."""
+    t0 = time.perf_counter()
+    V, G, P = _grid(envelope, start.h, envelope.gamma[envelope.gamma < -1e-9])
+    ok = np.ones(len(V), bool)
+    for h in np.linspace(start.h, start.h - drop_m, DESCENT_SAMPLES):
+        ok[ok] = _well_inside(envelope, h, V[ok], G[ok], P[ok])
+    V, G, P = V[ok], G[ok], P[ok]
+    if not V.size:
+        raise NoHold(f"no steady descent stays well inside the estimated envelope from {start.h:.0f} m down to "
+                     f"{start.h - drop_m:.0f} m")
+    centre = float(np.median(P))
+    score = G / (1 * DEG) + np.abs(P - centre) / (1 * DEG)          # steep first, then near the centre's turn
+    for i in np.argsort(score):
+        hold = Hold(float(V[i]), float(G[i]), float(P[i]), 0.0, 0.0)
+        duration = drop_m / (hold.V * np.sin(-hold.gamma))
+        if _clear(hold, start, duration, DESCENT_TERRAIN_SAMPLES, terrain, clearance, wind):
+            return Hold(hold.V, hold.gamma, hold.psidot, float(duration), 1e3 * (time.perf_counter() - t0))
+    raise NoHold(f"every steady descent well inside the envelope from {start.h:.0f} m comes within the clearance "
+                 f"of the terrain before it has lost {drop_m:.0f} m")
 
 
 def _inside_polygon(x, y, px, py) -> np.ndarray:

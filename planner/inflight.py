@@ -31,7 +31,7 @@ import numpy as np
 
 from envelope.trim import CONVERGED, Trimmer
 from planner.closedloop import ClosedLoop, Schedule
-from planner.hold import Hold, NoHold, choose_hold
+from planner.hold import Hold, NoHold, choose_hold, descent_hold
 from planner.ocp import WALL_S, State
 from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise
@@ -44,6 +44,8 @@ HOLD_NODE_S = 5.0            # node spacing of a hold's reference
 TAIL_S = 120.0               # each segment's last manoeuvre is continued this long, should the next be late
 MAX_FIRST_TRIES = 4          # the first plan is retried from further along the hold this often
 H_REFERENCE = (-400.0, 10_900.0)   # [m] reference altitudes kept inside the atmosphere's -500 .. 11000 m
+SPIRAL_DROP_M = 1000.0       # a spiral down loses this much before the planner tries again ...
+MAX_SPIRALS = 5              # ... at most this often
 MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
 
@@ -211,12 +213,17 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
     planned_parts = [hold_hist]
     sched = Schedule.from_histories(trimmer, hold_hist)
 
-    # 3. the first plan, from the hold predicted hold_s ahead; its time is flown
+    # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
+    # late is tried again from further along the hold; where none is found, the aircraft spirals
+    # down in place (descent_hold) and the planner tries again from lower down.
     replans, t_switch, segs, sols = 0, fo.hold_s, [], []
     gen, seg = None, None
-    for attempt in range(MAX_FIRST_TRIES):
-        pred = hold.state_at(sc.start, [t_switch], sc.wind)[0]
+    hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, then
+    t_ready, late_tries, spirals, failures = first_command_s, 0, 0, []
+    while True:
+        pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
         t_wall = time.perf_counter()
+        failed = None
         try:
             if mode == "one-piece":
                 op = OnePiece(problem, sc.options.degree, flown=True, max_wall_s=WALL_S["one-piece"])
@@ -227,25 +234,54 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
                 gen = pw.stream(State(*pred), sc.runway, hold.V, u0=hold.u)
                 seg = next(gen)
         except (NoSafeTrajectory, RuntimeError) as exc:
-            return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
-                           "no safe trajectory", f"no safe trajectory: {_bare(exc)}", rng, env)
-        latency = first_command_s + charge(constraint_s + time.perf_counter() - t_wall)
-        constraint_s = 0.0
-        if latency <= t_switch:
+            failed = exc
+        last_charge = charge(constraint_s + time.perf_counter() - t_wall)
+        t_ready, constraint_s = t_ready + last_charge, 0.0
+        if failed is None and t_ready <= t_switch:
             break
-        replans += 1                                  # too late: keep holding, plan from further along
-        t_switch = latency + fo.hold_s
-    else:
-        return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
-                       "no safe trajectory", "no safe trajectory: the first plan was never ready before the "
-                       f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)", rng, env)
-    summary.update(planning_latency_s=latency, time_to_first_segment_s=latency)
+        if failed is None:
+            late_tries, replans = late_tries + 1, replans + 1
+            if late_tries >= MAX_FIRST_TRIES:
+                return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                               "no safe trajectory", "no safe trajectory: the first plan was never ready before the "
+                               f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)", rng, env)
+            # too late: keep holding, and plan from as much further along as the last plan took
+            t_switch = t_ready + last_charge + fo.hold_s
+            continue
+        failures.append(f"{pred[2]:.0f}")
+
+        def refused(extra: str = "") -> InFlightResult:
+            tried = (f"no plan to the runway was found from {', '.join(failures)} m"
+                     + (" (spiralling down in between)" if spirals else "") + f"; the last: {_bare(failed)}")
+            return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                           "no safe trajectory", f"no safe trajectory: {tried}{extra}", rng, env)
+
+        if spirals >= MAX_SPIRALS or pred[2] - sc.runway.h < SPIRAL_DROP_M + sc.clearance.h_cl:
+            return refused()
+        # nothing found from there: fly on to it, then spiral down in place while the planner tries
+        # again from lower down
+        samples.append(loop.fly(state, sched, max(t_ready, t_switch, state.t), rng))
+        now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
+        try:
+            spiral = descent_hold(env, sc.terrain, sc.clearance, now, SPIRAL_DROP_M, sc.wind)
+        except NoHold as exc:
+            return refused(f"; and no spiral down: {exc}")
+        spirals, replans = spirals + 1, replans + 1
+        hh = _helix_histories(trimmer, spiral, now, state.t, spiral.horizon_s + MAX_FIRST_TRIES * 4 * fo.hold_s
+                              + TAIL_S, sc.wind)
+        sched = Schedule.from_histories(trimmer, hh)
+        planned_parts.append(hh)
+        hold, hold_origin, hold_t0 = spiral, now, state.t
+        t_switch, t_ready, late_tries = state.t + spiral.horizon_s, state.t, 0
+    latency = t_ready
+    summary["spirals"] = spirals
+    summary.update(planning_latency_s=last_charge, time_to_first_segment_s=latency)
     samples.append(loop.fly(state, sched, t_switch, rng))
     summary["altitude_lost_before_plan_m"] = float(sc.start.h - state.X[8])
 
     # 4. fly segment after segment, planning each from the flown state predicted to its switch
-    budget = latency if fo.planning_latency_s is None else fo.planning_latency_s
-    k, used, recoveries = 0, latency, 0                # ``used``: the charged planning time of the segment
+    budget = last_charge if fo.planning_latency_s is None else fo.planning_latency_s
+    k, used, recoveries = 0, last_charge, 0               # ``used``: the charged planning time of the segment
     summary["recoveries"] = 0
     while True:
         sol = seg if mode == "one-piece" else seg.solution

@@ -127,8 +127,11 @@ def test_planning_latency_is_flown(tables):
     d["flight"] = {"planning_latency_s": 12.0, "hold_s": 5.0}
     res = fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), tables)
     assert res.summary["replans"] >= 1
-    assert res.segments[0].start_s == pytest.approx(res.summary["planning_latency_s"] + 5.0, abs=1e-6)
-    assert res.summary["planning_latency_s"] > 12.0
+    # the first try is ready at 12 s, after its switch at 5 s; the second plans from 12 + 12 + 5 s
+    # ahead, is ready at 24 s, and its segment begins 5 s later
+    assert res.summary["planning_latency_s"] == pytest.approx(12.0)
+    assert res.summary["time_to_first_segment_s"] == pytest.approx(24.0, abs=0.1)
+    assert res.segments[0].start_s == pytest.approx(res.summary["time_to_first_segment_s"] + 5.0, abs=1e-6)
 
 
 @pytest.fixture(scope="module")
