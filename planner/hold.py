@@ -80,10 +80,10 @@ def _grid(envelope, h: float, gammas) -> tuple[np.ndarray, np.ndarray, np.ndarra
     altitude h, at each flight-path angle of ``gammas``. Raises NoHold where it has none."""
     lim = envelope.limits()
     ih = int(np.argmin(np.abs(envelope.h - h)))
+    if not np.isfinite(lim["V_min"][ih]).any():          # every slice at this altitude is empty
+        raise NoHold(f"the estimated envelope has no manoeuvre at {h:.0f} m")
     Vmin, Vmax = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
     pmin, pmax = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
-    if not np.isfinite([Vmin, Vmax, pmin, pmax]).all():
-        raise NoHold(f"the estimated envelope has no manoeuvre at {h:.0f} m")
     V, G, P = np.meshgrid(np.arange(np.ceil(Vmin), np.floor(Vmax) + 0.5, 1.0), gammas, np.linspace(pmin, pmax, 41),
                           indexing="ij")
     return V.ravel(), G.ravel(), P.ravel()

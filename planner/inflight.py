@@ -218,7 +218,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
     # down in place (descent_hold) and the planner tries again from lower down.
     replans, t_switch, segs, sols = 0, fo.hold_s, [], []
     gen, seg = None, None
-    hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, then
+    hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
     t_ready, late_tries, spirals, failures = first_command_s, 0, 0, []
     while True:
         pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]

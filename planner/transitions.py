@@ -107,10 +107,10 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
 
     lim = envelope.limits()
     ih = int(np.argmin(np.abs(envelope.h - h)))
+    if not np.isfinite(lim["V_min"][ih]).any():          # no manoeuvre at this altitude
+        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
     v0, v1 = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
     p0, p1 = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
-    if not np.isfinite([v0, v1, p0, p1]).all():
-        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
     V, P = (a.ravel() for a in np.meshgrid(np.linspace(v0, v1, 7), np.linspace(p0, p1, 13)))
     ok = envelope.contains(h, V, gamma, P)
     V, P, n = V[ok], P[ok], int(ok.sum())
