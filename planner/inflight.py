@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from planner.closedloop import ClosedLoop, Schedule
 from planner.hold import Hold, NoHold, choose_hold, descent_hold
@@ -36,7 +37,7 @@ from planner.ocp import WALL_S, State
 from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise
 from planner.retrim import retrim
-from planner.simulate import POSITION_LIMITS, Flight, flight_from_samples
+from planner.simulate import Flight, flight_from_samples
 
 TOUCHDOWN_LATERAL_M = 50.0
 TOUCHDOWN_ALONG_M = 150.0
@@ -139,12 +140,10 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
         elif abs(lateral) > TOUCHDOWN_LATERAL_M or abs(along) > TOUCHDOWN_ALONG_M:
             a["verdict"] = (f"touchdown {along:+.0f} m along and {lateral:+.0f} m across the threshold (limits "
                             f"{TOUCHDOWN_ALONG_M:.0f} m, {TOUCHDOWN_LATERAL_M:.0f} m)")
-    reserve = {}
-    for j, name in enumerate(("elevator", "aileron", "rudder", "throttle")):
-        lo, hi = POSITION_LIMITS[name]
-        c = flight.controls[:, j]
-        reserve[name] = float(np.nanmin(np.minimum(c - lo, hi - c)) / (hi - lo)) if len(c) else None
-    a["sim_min_control_reserve"] = reserve
+    # every surface as flown (the jammed one too): the same fraction as the database's travel_left_*
+    left = travel_left(flight.controls, CONTROLS) if len(flight.controls) else None
+    a["sim_min_control_reserve"] = {name: (float(np.nanmin(left[:, j])) if left is not None else None)
+                                    for j, name in enumerate(CONTROLS)}
     return a
 
 
