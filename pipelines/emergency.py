@@ -15,7 +15,9 @@ it the same way. Every commanded segment is also checked densely (terrain, estim
 re-trim): ``commanded_*`` in the summary.
 
 Writes ``OUT/``: trajectory.h5 (commanded, re-trimmed and flown histories, with units),
-trajectory.csv, summary.json, the figures and report.html, in the frame of
+trajectory.csv, trajectory.geojson and trajectory.kml (the planned and flown paths in latitude,
+longitude and altitude, about the scenario's origin: :mod:`planner.geo`), summary.json, the
+figures and report.html, in the frame of
 :mod:`planner.frame` (x north, y east). OUT must be new, empty or an earlier output of ours
 (checked before any work; nothing else is ever deleted); it is written under a temporary name
 and swapped in when complete: a failed or interrupted run leaves the old output as it was.
@@ -96,16 +98,31 @@ def flown_figure(hist, flight, out: Path) -> Path:
     return path
 
 
+GEO_SAMPLE_S = 1.0      # the flown path in trajectory.geojson / .kml: one point a second (and the last)
+
+
+def to_threshold(hist, runway) -> np.ndarray:
+    """(x, y, h) of everything commanded up to the runway threshold (the approach ends there; the
+    schedule continues its last manoeuvre beyond it, below the ground, should the flight run on)."""
+    P = np.column_stack([hist.x, hist.y, hist.h])
+    below = np.flatnonzero(P[:, 2] <= runway.h + 0.5)
+    return P[: below[0] + 1] if below.size else P
+
+
 def write_outputs(tmp: Path, sc, res, s: dict, flight) -> None:
     import pandas as pd
 
     from planner import figures
+    from planner.geo import scenario_sites, write_geographic
     from pipelines.report import write_report
 
     pd.DataFrame(res.planned.table()).to_csv(tmp / "trajectory.csv", index=False)
     write_h5(tmp / "trajectory.h5", res.planned, flight)
-    P = {"planned": np.column_stack([res.planned.x, res.planned.y, res.planned.h]),
-         "flown": np.column_stack([flight.x, flight.y, flight.h])}
+    P = {"planned": to_threshold(res.planned, sc.runway), "flown": np.column_stack([flight.x, flight.y, flight.h])}
+    every = max(int(round(GEO_SAMPLE_S / max(float(np.median(np.diff(flight.t))), 1e-3))), 1) if len(flight.t) > 1 else 1
+    flown_geo = np.vstack([P["flown"][::every], P["flown"][-1:]])
+    write_geographic(tmp, sc.origin, {"planned": tuple(P["planned"].T), "flown": tuple(flown_geo.T)},
+                     scenario_sites(sc, s), FRAME)
     figures.trajectory_3d(sc.terrain, P, sc.runway, tmp)
     figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, tmp)
     figures.time_histories(res.planned, tmp)
@@ -197,6 +214,12 @@ def _run(args) -> int:
           f"tracking error {s['sim_max_tracking_error_m']:.0f} m, max alpha {s['sim_max_alpha_deg']:.1f} deg, max "
           f"phi {s['sim_max_phi_deg']:.1f} deg, touchdown {s['sim_touchdown_error_m']['along']:+.0f} m along, "
           f"{s['sim_touchdown_error_m']['lateral']:+.0f} m across")
+    if len(sc.candidates) > 1 and "runways" in s:
+        print(f"runways ranked (flown: {s.get('runway')}):")
+        for r in s["runways"]:
+            print(f"  {r['rank']}. {r['name']:<24} {r['verdict']:<30} cost {r['cost']}, clearance margin "
+                  f"{r['min_clearance_margin_m']} m, envelope margin {r['min_envelope_margin']}, "
+                  f"{r['planning_s']} s" + (f" ({r['reason']})" if r["reason"] else ""))
     print(f"verdict: {res.verdict_class} ({res.reason}) -> {out}")
     if res.verdict_class == "no safe trajectory":
         print(res.reason, file=sys.stderr)

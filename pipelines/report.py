@@ -56,6 +56,15 @@ def write_report(path: Path, sc, summary: dict, hist, flight, envelope) -> Path:
             "sim_max_phi_deg", "sim_limit_exceedances", "segments", "nodes", "retrim_ms_per_manoeuvre")
     table = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(json.dumps(summary.get(k), default=float))}</td></tr>"
                     for k in keys)
+    ranked = summary.get("runways") or []
+    if len(ranked) > 1:
+        cols = ("rank", "name", "verdict", "distance_km", "cost", "duration_s", "min_clearance_margin_m",
+                "min_envelope_margin", "planning_s", "reason")
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape('' if r.get(c) is None else str(r.get(c)))}</td>"
+                                        for c in cols) + "</tr>" for r in ranked)
+        table += (f"<tr><th>runway flown</th><td>{html.escape(str(summary.get('runway')))}</td></tr>"
+                  f"</table><h2>Candidate runways, ranked</h2><table id=\"runways\"><tr>{head}</tr>{body}")
     parts = [f3.to_html(full_html=False, include_plotlyjs=True, div_id="view3d"),
              ft.to_html(full_html=False, include_plotlyjs=False, div_id="histories"),
              fe.to_html(full_html=False, include_plotlyjs=False, div_id="envelope")]

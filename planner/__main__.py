@@ -29,6 +29,10 @@ def write_outputs(res, sc, out: Path) -> None:
     pd.DataFrame(res.histories.table()).to_csv(out / "trajectory.csv", index=False)
     h = res.histories
     P = {res.summary["mode"]: np.column_stack([h.x, h.y, h.h])}
+    from planner.frame import DESCRIPTION
+    from planner.geo import scenario_sites, write_geographic
+
+    write_geographic(out, sc.origin, {"planned": (h.x, h.y, h.h)}, scenario_sites(sc, res.summary), DESCRIPTION)
     figures.trajectory_3d(sc.terrain, P, sc.runway, out)
     figures.contour_map(sc.terrain, P, sc.runway, sc.clearance, out)
     figures.time_histories(h, out)

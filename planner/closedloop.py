@@ -78,12 +78,20 @@ class Schedule:
         from planner.simulate import lqr_schedule
 
         t = np.asarray(hist.t, float) + t_offset
+        K = lqr_schedule(trimmer, hist)
+        x8 = np.column_stack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])
+        g = np.column_stack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])
+        path = np.column_stack([hist.x, hist.y, hist.h, np.unwrap(hist.psi), hist.V * np.cos(hist.gamma)])
+        # a manoeuvre the re-trim could not trim has no feedforward and no gains: the controller
+        # flies between its trimmed neighbours instead of being fed NaN (a NaN feedforward drove a
+        # flown elevator to its stop and the aircraft into a spin); the dense checks report it
+        trimmed = np.isfinite(K.reshape(len(t), -1)).all(axis=1) & np.isfinite(x8).all(axis=1) \
+            & np.isfinite(g).all(axis=1) & np.isfinite(path).all(axis=1)
+        if not trimmed.any():
+            raise ValueError("no manoeuvre of the schedule could be trimmed: nothing to fly")
+        t, K, x8, g, path = t[trimmed], K[trimmed], x8[trimmed], g[trimmed], path[trimmed]
         keep = np.r_[True, np.diff(t) > 1e-9]
-        K = lqr_schedule(trimmer, hist)[keep]
-        x8 = np.column_stack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])[keep]
-        g = np.column_stack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])[keep]
-        path = np.column_stack([hist.x, hist.y, hist.h, np.unwrap(hist.psi), hist.V * np.cos(hist.gamma)])[keep]
-        return cls(t[keep], K, x8, g, path)
+        return cls(t[keep], K[keep], x8[keep], g[keep], path[keep])
 
     def rows(self) -> np.ndarray:
         """(m, n_ref) reference rows: K row-major, x8, g, path."""

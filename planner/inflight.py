@@ -33,11 +33,12 @@ from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from planner.closedloop import ClosedLoop, Schedule
 from planner.hold import Hold, NoHold, choose_hold, descent_hold
-from planner.ocp import WALL_S, State
-from planner.onepiece import NoSafeTrajectory, OnePiece
+from planner.ocp import State
+from planner.onepiece import NoSafeTrajectory, bare_reason
 from planner.piecewise import Piecewise
 from planner.retrim import retrim
 from planner.simulate import Flight, flight_from_samples
+from planner.sites import rank_runways
 
 TOUCHDOWN_LATERAL_M = 50.0
 TOUCHDOWN_ALONG_M = 150.0
@@ -105,14 +106,6 @@ def _join(parts):
     return Histories(**out, retrim_s=sum(h.retrim_s for h in parts))
 
 
-def _bare(exc) -> str:
-    """An exception's message without the "no safe trajectory:" prefixes it may carry."""
-    msg = str(exc) or type(exc).__name__
-    while msg.startswith("no safe trajectory: "):
-        msg = msg[len("no safe trajectory: "):]
-    return msg
-
-
 def _flown_track(X) -> float:
     from models.eom import dcm_body_from_ned
 
@@ -172,8 +165,9 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
                "planning_latency_mode": "measured" if fo.planning_latency_s is None else
                f"fixed {fo.planning_latency_s:g} s"}
 
-    def charge(wall_s: float) -> float:
-        return wall_s if fo.planning_latency_s is None else fo.planning_latency_s
+    def charge(wall_s: float, solves: int = 1) -> float:
+        """The flight time a planning step costs: its wall time, or the fixed latency per solve."""
+        return wall_s if fo.planning_latency_s is None else solves * fo.planning_latency_s
 
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
     pre = Trimmer(tables, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
@@ -186,13 +180,16 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
                                jam_now=loop.jam_segments_at(g_pre))
     samples = [np.r_[0.0, state.X][None, :]]
 
-    # 2. the hold, the first command
+    # 2. the hold, the first command; the first plan starts ``lead`` after the failure: hold_s for
+    # each candidate runway it plans to
+    lead = fo.hold_s * len(sc.candidates)
     t_wall = time.perf_counter()
     env = envelope_for(sc, estimator)
     env_s = time.perf_counter() - t_wall
     try:
-        hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway,
-                           horizon_s=max(60.0, 4 * fo.hold_s), wind=sc.wind)
+        nearest = min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
+        hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,
+                           horizon_s=max(60.0, 4 * lead), wind=sc.wind)
     except NoHold as exc:
         r = sc.options.control_reserve
         why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
@@ -202,20 +199,21 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
     t_wall = time.perf_counter()
     problem, env, _ = problem_for(sc, estimator, env, trimmer)
     ctx["problem"] = problem
+    sc0, problem0 = sc, problem               # the candidates' scenario and problem, before a runway is chosen
     constraint_s = time.perf_counter() - t_wall
     if problem.rate_limits is not None:
         summary["transition_limits"] = problem.rate_limits.as_dict()
     summary.update(time_to_first_command_ms=1e3 * first_command_s, envelope_estimate_ms=1e3 * env_s,
                    hold={"V_mps": hold.V, "gamma_deg": float(np.rad2deg(hold.gamma)),
                          "psidot_degps": float(np.rad2deg(hold.psidot))})
-    hold_hist = _helix_histories(trimmer, hold, sc.start, 0.0, MAX_FIRST_TRIES * 4 * fo.hold_s + TAIL_S, sc.wind)
+    hold_hist = _helix_histories(trimmer, hold, sc.start, 0.0, MAX_FIRST_TRIES * 4 * lead + TAIL_S, sc.wind)
     planned_parts = [hold_hist]
     sched = Schedule.from_histories(trimmer, hold_hist)
 
     # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
     # late is tried again from further along the hold; where none is found, the aircraft spirals
     # down in place (descent_hold) and the planner tries again from lower down.
-    replans, t_switch, segs, sols = 0, fo.hold_s, [], []
+    replans, t_switch, segs, sols = 0, lead, [], []
     gen, seg = None, None
     hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
     t_ready, late_tries, spirals, failures = first_command_s, 0, 0, []
@@ -224,17 +222,23 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         t_wall = time.perf_counter()
         failed = None
         try:
+            # every candidate runway planned from the same state, ranked; the best is flown
+            ranking = rank_runways(sc0, problem0, State(*pred), hold.V, mode, u0=hold.u)
+            summary["runways"] = [r.as_dict() for r in ranking.table]
+            if ranking.best is None:
+                raise NoSafeTrajectory(ranking.refusal() if len(ranking.table) > 1 else ranking.table[0].reason)
+            sc = sc0.for_runway(ranking.best.name)
+            planner, first = ranking.plans[ranking.best.name]
+            problem = ctx["problem"] = planner.problem
             if mode == "one-piece":
-                op = OnePiece(problem, sc.options.degree, flown=True, max_wall_s=WALL_S["one-piece"])
-                sol, _ = op.solve(State(*pred), sc.runway, hold.V, sc.options.continuation)
-                seg = sol
+                seg = first
             else:
-                pw = Piecewise(problem, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
-                gen = pw.stream(State(*pred), sc.runway, hold.V, u0=hold.u)
+                pw = planner
+                gen = pw.stream(State(*pred), sc.runway, hold.V, guide=first, u0=hold.u)
                 seg = next(gen)
         except (NoSafeTrajectory, RuntimeError) as exc:
             failed = exc
-        last_charge = charge(constraint_s + time.perf_counter() - t_wall)
+        last_charge = charge(constraint_s + time.perf_counter() - t_wall, len(sc0.candidates))
         t_ready, constraint_s = t_ready + last_charge, 0.0
         if failed is None and t_ready <= t_switch:
             break
@@ -251,7 +255,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
 
         def refused(extra: str = "") -> InFlightResult:
             tried = (f"no plan to the runway was found from {', '.join(failures)} m"
-                     + (" (spiralling down in between)" if spirals else "") + f"; the last: {_bare(failed)}")
+                     + (" (spiralling down in between)" if spirals else "") + f"; the last: {bare_reason(failed)}")
             return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
                            "no safe trajectory", f"no safe trajectory: {tried}{extra}", rng, env)
 
@@ -274,6 +278,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         t_switch, t_ready, late_tries = state.t + spiral.horizon_s, state.t, 0
     latency = t_ready
     summary["spirals"] = spirals
+    summary["runway"] = sc.runway_name
     summary.update(planning_latency_s=last_charge, time_to_first_segment_s=latency)
     samples.append(loop.fly(state, sched, t_switch, rng))
     summary["altitude_lost_before_plan_m"] = float(sc.start.h - state.X[8])
@@ -334,7 +339,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
             seg = gen.send(pred)
         except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
             # recovery: fly a fresh hold from where the aircraft is and plan anew from it
-            failed = f"in flight, segment {k + 1}: {_bare(exc)}"
+            failed = f"in flight, segment {k + 1}: {bare_reason(exc)}"
             seg = None
             while seg is None and recoveries < MAX_RECOVERIES:
                 recoveries, replans = recoveries + 1, replans + 1
@@ -358,7 +363,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
                     gen = pw.stream(State(*pred[:4]), sc.runway, hold2.V, u0=hold2.u)
                     seg = next(gen)
                 except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
-                    failed += f"; recovery {recoveries}: {_bare(exc2)}"
+                    failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
                     samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall), rng))
             if seg is None:
                 return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,

@@ -23,6 +23,14 @@ class NoSafeTrajectory(RuntimeError):
     """The planner found no trajectory satisfying the envelope and terrain constraints."""
 
 
+def bare_reason(exc) -> str:
+    """An exception's message without the "no safe trajectory:" prefixes it may carry."""
+    msg = str(exc) or type(exc).__name__
+    while msg.startswith("no safe trajectory: "):
+        msg = msg[len("no safe trajectory: "):]
+    return msg
+
+
 @dataclass(frozen=True)
 class Step:
     nodes: int

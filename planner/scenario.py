@@ -1,8 +1,13 @@
 """Planning scenarios as TOML files (``scenarios/*.toml``), validated into frozen values.
 
 Positions are in the frame of :mod:`planner.frame`: x north, y east [m], heading clockwise from
-north. Sections: ``[failure]`` kind, degree_deg; ``[start]`` x_m, y_m, h_m, heading_deg, V_mps;
-``[runway]`` x_m, y_m, h_m, optional heading_deg; ``[terrain]`` kind = "gaussians" (peaks:
+north, or in WGS-84 latitude and longitude (:mod:`planner.geo`). Sections: ``[origin]`` lat_deg,
+lon_deg (the local frame's geographic origin: default a geographic DEM's centre, else 0 N 0 E);
+``[failure]`` kind, degree_deg; ``[start]`` x_m, y_m (or lat_deg, lon_deg), h_m, heading_deg,
+V_mps; ``[runway]`` x_m, y_m (or lat_deg, lon_deg), h_m (threshold elevation), optional
+heading_deg (the landing direction; true heading where the position is geographic), name; or
+``[[runways]]``, several candidate runways of the same keys (the main job ranks them,
+:mod:`planner.sites`); ``[terrain]`` kind = "gaussians" (peaks:
 x_m, y_m, height_m, sx_m, sy_m; base_m) or "dem" (path: .npz/.tif or sample:NAME; outside =
 "refuse" (default) or "sea-level"), clearance_m, approach_radius_m; ``[planner]`` mode,
 continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_margin, control_reserve
@@ -25,19 +30,22 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from models import values as V
 from models.limits import CONTROL_RESERVE
 from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
+from planner.geo import Origin
 from planner.ocp import Runway, State
 from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
                              GridTerrain, Peak)
 
 DEG = math.pi / 180
-SECTIONS = ("name", "failure", "start", "runway", "terrain", "planner", "wind", "turbulence", "dispersion",
-            "flight")
+SECTIONS = ("name", "origin", "failure", "start", "runway", "runways", "terrain", "planner", "wind", "turbulence",
+            "dispersion", "flight")
+RUNWAY_KEYS = ("name", "x_m", "y_m", "lat_deg", "lon_deg", "h_m", "heading_deg")
+MAX_RUNWAYS = 8                         # candidates ranked within the first plan's deadline
 PEAK_KEYS = ("x_m", "y_m", "height_m", "sx_m", "sy_m")
 ALTITUDE_RANGE_M = (-500.0, 11_000.0)   # the model's atmosphere (SPEC §8: troposphere, clamped above 11 km)
 POSITION_LIMIT_M = 2_000_000.0          # the flat-earth local frame is meaningless farther out
@@ -68,7 +76,8 @@ class FlightOptions:
     """How the plan is flown after the failure (``[flight]``)."""
 
     planning_latency_s: float | None = None   # None: charge the measured wall time of every solve
-    hold_s: float = 5.0                      # the first plan starts this long after the failure
+    hold_s: float = 5.0                      # the first plan starts this long after the failure (times the
+                                             # number of candidate runways: each is planned)
     replan_error_m: float = 150.0            # a segment is re-planned early past this tracking error
     seed: int = 0                            # turbulence noise
 
@@ -91,6 +100,20 @@ class Scenario:
     turbulence: Turbulence = field(default_factory=Turbulence)
     dispersion: Dispersion = field(default_factory=Dispersion)
     flight: FlightOptions = field(default_factory=FlightOptions)
+    origin: Origin = field(default_factory=Origin)   # the local frame's geographic origin
+    runway_name: str = "runway"
+    runways: tuple[tuple[str, Runway], ...] = ()     # every candidate (name, runway); () = just ``runway``
+
+    @property
+    def candidates(self) -> tuple[tuple[str, Runway], ...]:
+        return self.runways or ((self.runway_name, self.runway),)
+
+    def for_runway(self, name: str) -> "Scenario":
+        """The scenario planned to candidate ``name``: its runway, and the clearance's approach
+        zone about its threshold."""
+        rw = dict(self.candidates)[name]
+        return replace(self, runway=rw, runway_name=name,
+                       clearance=Clearance(self.clearance.h_cl, (rw.x, rw.y), self.clearance.approach_radius))
 
     @property
     def planned_degree_deg(self) -> float:
@@ -125,37 +148,31 @@ class Scenario:
     @classmethod
     def from_dict(cls, d: dict, default_name: str = "scenario") -> "Scenario":
         E = ScenarioError
-        V.table("", d, SECTIONS, E, required=("failure", "start", "runway", "terrain"))
+        V.table("", d, SECTIONS, E, required=("failure", "start", "terrain"))
         f = V.table("failure", d["failure"], ("kind", "degree_deg", "estimate_error_deg"), E,
                     required=("degree_deg",))
-        s = V.table("start", d["start"], ("x_m", "y_m", "h_m", "heading_deg", "V_mps", "gamma_deg",
-                                          "turn_rate_degps"), E, required=("x_m", "y_m", "h_m"))
+        s = V.table("start", d["start"], ("x_m", "y_m", "lat_deg", "lon_deg", "h_m", "heading_deg", "V_mps",
+                                          "gamma_deg", "turn_rate_degps"), E, required=("h_m",))
         wd = V.table("wind", d.get("wind", {}), ("speed_mps", "from_deg", "shear_mps_per_km"), E)
         tb = V.table("turbulence", d.get("turbulence", {}), ("level", "scaling"), E)
         dp = V.table("dispersion", d.get("dispersion", {}), ("longitudinal", "lateral", "control"), E)
         fo = V.table("flight", d.get("flight", {}), FlightOptions.__dataclass_fields__, E)
-        r = V.table("runway", d["runway"], ("x_m", "y_m", "h_m", "heading_deg"), E, required=("x_m", "y_m", "h_m"))
+        if ("runway" in d) == ("runways" in d):
+            raise E("give the landing site as [runway] or as several [[runways]], one of the two")
         t = V.table("terrain", d["terrain"], ("kind", "peaks", "base_m", "path", "outside", "clearance_m",
                                               "approach_radius_m"), E, required=("kind",))
         p = V.table("planner", d.get("planner", {}), PlannerOptions.__dataclass_fields__, E)
-        pos = {"lo": -POSITION_LIMIT_M, "hi": POSITION_LIMIT_M}
-        start = State(V.number("start", "x_m", s["x_m"], E, **pos), V.number("start", "y_m", s["y_m"], E, **pos),
-                      V.number("start", "h_m", s["h_m"], E, *ALTITUDE_RANGE_M),
-                      V.number("start", "heading_deg", s.get("heading_deg", 0.0), E, -360, 360) * DEG)
-        V0 = V.number("start", "V_mps", s.get("V_mps", 60.0), E, 0.0, V_MAX_MPS, lo_open=True)
-        hd = r.get("heading_deg")
-        runway = Runway(V.number("runway", "x_m", r["x_m"], E, **pos), V.number("runway", "y_m", r["y_m"], E, **pos),
-                        V.number("runway", "h_m", r["h_m"], E, *ALTITUDE_RANGE_M),
-                        None if hd is None else V.number("runway", "heading_deg", hd, E, -360, 360) * DEG)
-        clearance = Clearance(V.number("terrain", "clearance_m", t.get("clearance_m", CLEARANCE_M), E, 0.0, 5000.0),
-                              (runway.x, runway.y),
-                              V.number("terrain", "approach_radius_m", t.get("approach_radius_m", APPROACH_RADIUS_M),
-                                       E, 0.0, 200_000.0, lo_open=True))
+        given_origin = None
+        if "origin" in d:
+            o = V.table("origin", d["origin"], ("lat_deg", "lon_deg"), E, required=("lat_deg", "lon_deg"))
+            given_origin = Origin(V.number("origin", "lat_deg", o["lat_deg"], E, -89.0, 89.0),
+                                  V.number("origin", "lon_deg", o["lon_deg"], E, -360.0, 360.0))
         kind = V.choice("terrain", "kind", t["kind"], ("gaussians", "dem"), E)
         only = {"gaussians": ("peaks", "base_m"), "dem": ("path", "outside")}
         wrong = sorted(k for k in only["dem" if kind == "gaussians" else "gaussians"] if k in t)
         if wrong:
             raise E(f"[terrain] key(s) {wrong} do not apply to kind = {kind!r}")
+        pos = {"lo": -POSITION_LIMIT_M, "hi": POSITION_LIMIT_M}
         if kind == "gaussians":
             peaks_in = t.get("peaks", [])
             if not isinstance(peaks_in, list):
@@ -174,9 +191,68 @@ class Scenario:
             path = V.text("terrain", "path", t.get("path"), E)
             outside = V.choice("terrain", "outside", t.get("outside", "refuse"), OUTSIDE_POLICIES, E)
             try:
-                terrain = GridTerrain.load(path).with_outside(outside)
+                terrain = GridTerrain.load(path, given_origin).with_outside(outside)
             except (OSError, ValueError) as exc:
                 raise E(f"[terrain] cannot load DEM {path!r}: {exc}") from None
+        origin = given_origin or getattr(terrain, "origin", None)
+
+        def place(sec: str, q: dict) -> tuple[float, float, bool]:
+            """(x north, y east) [m] of a section's x_m/y_m or lat_deg/lon_deg pair; geographic?"""
+            local, geo = [k in q for k in ("x_m", "y_m")], [k in q for k in ("lat_deg", "lon_deg")]
+            if any(local) and any(geo):
+                raise E(f"[{sec}] give x_m, y_m or lat_deg, lon_deg, not both")
+            if any(geo):
+                if not all(geo):
+                    raise E(f"[{sec}] give both lat_deg and lon_deg")
+                if origin is None:
+                    raise E(f"[{sec}] is given in latitude/longitude, but the local frame has no geographic "
+                            "origin: add [origin] lat_deg, lon_deg (or use a geo-referenced DEM)")
+                x, y = origin.to_local(V.number(sec, "lat_deg", q["lat_deg"], E, -89.0, 89.0),
+                                       V.number(sec, "lon_deg", q["lon_deg"], E, -360.0, 360.0))
+                x, y = float(x), float(y)
+                if max(abs(x), abs(y)) > POSITION_LIMIT_M:
+                    raise E(f"[{sec}] lies {max(abs(x), abs(y)) / 1e3:.0f} km from the origin: the flat-earth "
+                            f"frame stops at {POSITION_LIMIT_M / 1e3:.0f} km")
+                return x, y, True
+            if not all(local):
+                raise E(f"[{sec}] needs its position: x_m and y_m, or lat_deg and lon_deg")
+            return V.number(sec, "x_m", q["x_m"], E, **pos), V.number(sec, "y_m", q["y_m"], E, **pos), False
+
+        def heading(sec: str, q: dict, x: float, y: float, geo: bool, default=None):
+            hd = q.get("heading_deg", default)
+            if hd is None:
+                return None
+            psi = V.number(sec, "heading_deg", hd, E, -360, 360) * DEG
+            if geo:        # a true heading there, in the local frame (meridian convergence)
+                psi = origin.heading_to_local(q["lat_deg"], q["lon_deg"], psi)
+            return psi
+
+        sx, sy, sgeo = place("start", s)
+        start = State(sx, sy, V.number("start", "h_m", s["h_m"], E, *ALTITUDE_RANGE_M),
+                      heading("start", s, sx, sy, sgeo, 0.0))
+        V0 = V.number("start", "V_mps", s.get("V_mps", 60.0), E, 0.0, V_MAX_MPS, lo_open=True)
+        rw_in = [("runway", d["runway"])] if "runway" in d else None
+        if rw_in is None:
+            if not isinstance(d["runways"], list) or not d["runways"]:
+                raise E("[[runways]] must be a non-empty list of runway tables")
+            if len(d["runways"]) > MAX_RUNWAYS:
+                raise E(f"[[runways]] lists {len(d['runways'])} candidates; at most {MAX_RUNWAYS} are ranked")
+            rw_in = [(f"runways[{i}]", q) for i, q in enumerate(d["runways"])]
+        candidates = []
+        for i, (sec, q) in enumerate(rw_in):
+            q = V.table(sec, q, RUNWAY_KEYS, E, required=("h_m",))
+            x, y, geo = place(sec, q)
+            name = V.text(sec, "name", q.get("name", "runway" if sec == "runway" else f"runway {i + 1}"), E)
+            candidates.append((name, Runway(x, y, V.number(sec, "h_m", q["h_m"], E, *ALTITUDE_RANGE_M),
+                                            heading(sec, q, x, y, geo))))
+        names = [n for n, _ in candidates]
+        if len(set(names)) != len(names):
+            raise E(f"runway names must differ, got {names}")
+        runway_name, runway = candidates[0]
+        clearance = Clearance(V.number("terrain", "clearance_m", t.get("clearance_m", CLEARANCE_M), E, 0.0, 5000.0),
+                              (runway.x, runway.y),
+                              V.number("terrain", "approach_radius_m", t.get("approach_radius_m", APPROACH_RADIUS_M),
+                                       E, 0.0, 200_000.0, lo_open=True))
         cont = p.get("continuation", PlannerOptions.continuation)
         if not isinstance(cont, (list, tuple)) or not cont:
             raise E(f"[planner] continuation must be a non-empty list of node counts, got {cont!r}")
@@ -216,7 +292,8 @@ class Scenario:
                  V.number("start", "gamma_deg", s.get("gamma_deg", 0.0), E, -10.0, 10.0) * DEG,
                  V.number("start", "turn_rate_degps", s.get("turn_rate_degps", 0.0), E, -10.0, 10.0) * DEG,
                  V.number("failure", "estimate_error_deg", f.get("estimate_error_deg", 0.0), E, -10.0, 10.0),
-                 wind, turb, disp, flight)
+                 wind, turb, disp, flight, origin or Origin(), runway_name,
+                 tuple(candidates) if "runways" in d else ())
         sc.validate()
         return sc
 
@@ -228,16 +305,22 @@ class Scenario:
         except FailureError as exc:
             raise ScenarioError(f"[failure] {exc}") from None
         if isinstance(self.terrain, GridTerrain) and self.terrain.outside == "refuse":
-            for what, pt in (("start", self.start), ("runway", self.runway)):
+            for what, pt in (("[start]", self.start),) + tuple((self._label(n), r) for n, r in self.candidates):
                 if not self.terrain.covers(pt.x, pt.y):
                     x0, x1, y0, y1 = self.terrain.extent
-                    raise ScenarioError(f"[{what}] (x_m = {pt.x:.0f}, y_m = {pt.y:.0f}) lies outside the DEM "
+                    raise ScenarioError(f"{what} (x_m = {pt.x:.0f}, y_m = {pt.y:.0f}) lies outside the DEM "
                                         f"(x_m north {x0:.0f} .. {x1:.0f}, y_m east {y0:.0f} .. {y1:.0f}), where "
                                         "the terrain is unknown; move it inside, or set [terrain] outside = "
                                         "\"sea-level\"")
-        rw_ground = float(self.terrain.elevation(self.runway.x, self.runway.y))
-        if self.runway.h < rw_ground - 1.0:
-            raise ScenarioError(f"[runway] the threshold (h = {self.runway.h:.0f} m) lies inside the terrain "
-                                f"({rw_ground:.0f} m there); put it on the ground")
-        if self.start.h <= self.runway.h:
-            raise ScenarioError("[start] the aircraft must start above the runway")
+        for name, rw in self.candidates:
+            rw_ground = float(self.terrain.elevation(rw.x, rw.y))
+            if rw.h < rw_ground - 1.0:
+                raise ScenarioError(f"{self._label(name)} the threshold (h = {rw.h:.0f} m) lies inside the terrain "
+                                    f"({rw_ground:.0f} m there); put it on the ground")
+            if self.start.h <= rw.h:
+                raise ScenarioError(f"[start] the aircraft must start above the runway"
+                                    + (f" ({name!r})" if self.runways else ""))
+
+    def _label(self, name: str) -> str:
+        """How a message names a candidate runway's section."""
+        return "[runway]" if not self.runways else f"[[runways]] {name!r}"

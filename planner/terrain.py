@@ -31,7 +31,6 @@ import numpy as np
 OUTSIDE_POLICIES = ("refuse", "sea-level")
 CLEARANCE_M = 609.6
 APPROACH_RADIUS_M = 10_000.0
-R_EARTH = 6_371_000.0
 
 
 @dataclass(frozen=True)
@@ -128,6 +127,7 @@ class GridTerrain:
     z: np.ndarray          # elevation [m], shape (len(x), len(y))
     name: str = "dem"
     outside: str = "refuse"
+    origin: object = None  # planner.geo.Origin of a geo-referenced DEM (its local frame's origin), else None
 
     def __post_init__(self):
         if self.z.ndim != 2 or self.z.shape != (len(self.x), len(self.y)):
@@ -149,10 +149,15 @@ class GridTerrain:
 
     @classmethod
     def from_lonlat(cls, lon: np.ndarray, lat: np.ndarray, z: np.ndarray, name: str = "dem",
-                    sea_level_floor: bool = True) -> "GridTerrain":
-        """Geographic grid (degrees; ``z[i_lat, j_lon]``) to local metres about its centre, x north
-        and y east (equirectangular: adequate over a few hundred km at mid latitudes), water
-        (< 0) floored at sea level where asked."""
+                    sea_level_floor: bool = True, origin=None) -> "GridTerrain":
+        """A geographic grid (WGS-84 degrees; ``z[i_lat, j_lon]``) resampled onto a regular grid of
+        the local frame about ``origin`` (default: the grid's centre) through :mod:`planner.geo`:
+        the largest north-east rectangle inside the grid's footprint, with as many points as the
+        grid, bilinear in latitude and longitude; water (< 0) floored at sea level where asked."""
+        from scipy.interpolate import RegularGridInterpolator
+
+        from planner.geo import Origin
+
         lon, lat, z = np.asarray(lon, float), np.asarray(lat, float), np.asarray(z, float)
         if z.ndim != 2 or z.shape != (len(lat), len(lon)):
             raise ValueError(f"DEM elevation shape {z.shape} does not match (latitude {len(lat)}, "
@@ -161,26 +166,43 @@ class GridTerrain:
             lat, z = lat[::-1], z[::-1]
         if lon[0] > lon[-1]:
             lon, z = lon[::-1], z[:, ::-1]
-        lat0, lon0 = lat.mean(), lon.mean()
-        north = np.deg2rad(lat - lat0) * R_EARTH
-        east = np.deg2rad(lon - lon0) * R_EARTH * np.cos(np.deg2rad(lat0))
+        if not (np.all(np.diff(lat) > 0) and np.all(np.diff(lon) > 0)):
+            raise ValueError("DEM latitudes and longitudes must be strictly monotonic")
+        if lat[0] <= -90.0 or lat[-1] >= 90.0:
+            raise ValueError("DEM latitudes must lie strictly between -90 and 90 deg")
+        origin = origin or Origin(float(lat.mean()), float(lon.mean()))
+        n_s, _ = origin.to_local(lat[0], lon)           # the footprint's four edges, in the local frame
+        n_n, _ = origin.to_local(lat[-1], lon)
+        _, e_w = origin.to_local(lat, lon[0])
+        _, e_e = origin.to_local(lat, lon[-1])
+        north = np.linspace(n_s.max(), n_n.min(), len(lat))
+        east = np.linspace(e_w.max(), e_e.min(), len(lon))
+        if not (north[0] < north[-1] and east[0] < east[-1]):
+            raise ValueError("the DEM's footprint holds no north-east rectangle in the local frame")
+        N, E = np.meshgrid(north, east, indexing="ij")
+        qlat, qlon = origin.to_geodetic(N, E)
+        qlon = qlon + 360.0 * np.round((lon.mean() - qlon) / 360.0)   # the DEM's longitude convention
+        zq = RegularGridInterpolator((lat, lon), z, method="linear")(
+            np.stack([np.clip(qlat, lat[0], lat[-1]), np.clip(qlon, lon[0], lon[-1])], axis=-1))
         if sea_level_floor:
-            z = np.maximum(z, 0.0)
-        return cls(north, east, z, name)
+            zq = np.maximum(zq, 0.0)
+        return cls(north, east, zq, name, origin=origin)
 
     def with_outside(self, outside: str) -> "GridTerrain":
-        return GridTerrain(self.x, self.y, self.z, self.name, outside)
+        return GridTerrain(self.x, self.y, self.z, self.name, outside, self.origin)
 
     @classmethod
-    def load(cls, path: str | Path) -> "GridTerrain":
+    def load(cls, path: str | Path, origin=None) -> "GridTerrain":
         """``.npz`` (matplotlib's sample DEM conventions: ``topo``/``longitude``/``latitude`` or
         ``elevation`` with ``xmin, xmax, ymin, ymax``; or ``x``, ``y``, ``z`` in metres) or
-        GeoTIFF (needs ``rasterio``). ``sample:NAME`` loads matplotlib's sample data."""
+        GeoTIFF (needs ``rasterio``). ``sample:NAME`` loads matplotlib's sample data. A geographic
+        DEM is resampled into the local frame about ``origin`` (default its centre); a DEM in metres
+        is already in it."""
         path = str(path)
         if path.startswith("sample:"):
             import matplotlib.cbook as cbook
             data = cbook.get_sample_data(path.split(":", 1)[1])
-            return cls._from_npz(data, path)
+            return cls._from_npz(data, path, origin)
         if path.lower().endswith((".tif", ".tiff")):
             try:
                 import rasterio
@@ -192,15 +214,15 @@ class GridTerrain:
                 t = src.transform
                 lon = t.c + t.a * (np.arange(src.width) + 0.5)
                 lat = t.f + t.e * (np.arange(src.height) + 0.5)
-            return cls.from_lonlat(lon, lat, z, Path(path).stem)
+            return cls.from_lonlat(lon, lat, z, Path(path).stem, origin=origin)
         try:
             with np.load(path) as data:
-                return cls._from_npz(data, path)
+                return cls._from_npz(data, path, origin)
         except (EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
             raise ValueError(f"{path} is not a readable .npz file ({type(exc).__name__}: {exc})") from None
 
     @classmethod
-    def _from_npz(cls, d, name):
+    def _from_npz(cls, d, name, origin=None):
         keys = set(d.files)
         if {"north_m", "east_m", "elevation_m"} <= keys:
             return cls(np.asarray(d["north_m"], float), np.asarray(d["east_m"], float),
@@ -209,12 +231,12 @@ class GridTerrain:
             raise ValueError(f"{name}: arrays x, y, z do not say which axis is north; name them north_m, east_m "
                              "and elevation_m[i_north, j_east] (metres, the planner's north-east frame)")
         if {"topo", "longitude", "latitude"} <= keys:
-            return cls.from_lonlat(d["longitude"], d["latitude"], d["topo"], "dem")
+            return cls.from_lonlat(d["longitude"], d["latitude"], d["topo"], "dem", origin=origin)
         if {"elevation", "xmin", "xmax", "ymin", "ymax"} <= keys:
             z = np.asarray(d["elevation"], float)
             lon = np.linspace(float(d["xmin"]), float(d["xmax"]), z.shape[1])
             lat = np.linspace(float(d["ymin"]), float(d["ymax"]), z.shape[0])
-            return cls.from_lonlat(lon, lat, z, "dem")
+            return cls.from_lonlat(lon, lat, z, "dem", origin=origin)
         raise ValueError(f"{name}: unknown DEM layout {sorted(keys)}; give north_m, east_m and "
                          "elevation_m[i_north, j_east] arrays in metres")
 

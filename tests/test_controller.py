@@ -72,3 +72,32 @@ def test_integrators_freeze_at_their_clip(tables):
     assert small[1] == pytest.approx(20.0, abs=0.5) and small[0] == pytest.approx(10.0, abs=0.5)
     far = xi_dot(-600.0, -600.0)                    # beyond both clips
     assert far[1] == 0.0 and far[0] == 0.0
+
+
+def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(tables):
+    """A commanded manoeuvre the re-trim cannot trim (NaN feedforward) is left out of the
+    schedule: the controller flies between its trimmed neighbours. (Fed in, a NaN once drove the
+    flown elevator to its stop and the aircraft into a spin on scenarios/salish.toml.)"""
+    import dataclasses
+
+    from envelope.trim import Trimmer
+    from planner.closedloop import Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0,
+                            Wind())
+    good = Schedule.from_histories(tr, hist)
+    assert np.all(np.isfinite(good.rows()))
+    bad_alpha = np.array(hist.alpha, float).copy()
+    bad_alpha[5] = np.nan                                    # one node the re-trim could not trim
+    broken = dataclasses.replace(hist, alpha=bad_alpha)
+    assert not np.all(np.isfinite(broken.alpha))             # negative control: the histories hold a NaN
+    s = Schedule.from_histories(tr, broken)
+    assert np.all(np.isfinite(s.rows()))
+    assert len(s.t) == len(good.t) - 1 and hist.t[5] not in s.t
+    with pytest.raises(ValueError, match="nothing to fly"):
+        Schedule.from_histories(tr, dataclasses.replace(hist, alpha=np.full_like(bad_alpha, np.nan)))

@@ -20,7 +20,9 @@ from envelope.estimator import Estimator, EstimatorError
 from models.exit_codes import ExitCode
 from models.outputs import MARKER, OutputError, check_output_dir, check_output_file, publish_dir
 from planner.scenario import Scenario, ScenarioError
-from planner.terrain import GridTerrain, OutsideTerrain, R_EARTH
+from planner.terrain import GridTerrain, OutsideTerrain
+
+R_EARTH = 6_371_000.0     # mean Earth radius: the test DEM is laid out on a sphere, independently of planner.geo
 from tests.test_planner import MINI, _toml
 
 ROOT = Path(__file__).resolve().parents[1]
