@@ -38,23 +38,35 @@ def default_path() -> Path:
     return Path(str(resources.files("envelope") / "estimator_data" / DEFAULT_DIR))
 
 
-def shipped_path(control_reserve: float) -> Path:
-    """The shipped estimator that learned the envelope with ``control_reserve`` (0: the plain
-    MFE, ``plain``; 0.15: the reserved one, ``reserved``, the default); refused with the list otherwise."""
+MIRRORED_KINDS = ("rudder", "aileron")   # jams whose -d is the left-right mirror image of +d (the pair of
+                                         # ailerons: AILR = +d, AILL = -d mirrors to AILR = -d, AILL = +d)
+
+
+def shipped() -> dict[Path, tuple[str, float]]:
+    """Every shipped estimator directory with the (failure kind, control reserve) it learned."""
     root = default_path().parent
     found = {}
     for d in sorted(p for p in root.iterdir() if (p / "meta.json").is_file()):
         try:
-            found[d] = float(json.loads((d / "meta.json").read_text(encoding="utf-8")).get("control_reserve", 0.0))
+            m = json.loads((d / "meta.json").read_text(encoding="utf-8"))
+            found[d] = (str(m.get("kind", "rudder")), float(m.get("control_reserve", 0.0)))
         except (OSError, ValueError, TypeError, AttributeError):
             continue
-    for d, r in found.items():
-        if abs(r - control_reserve) < 1e-9:
+    return found
+
+
+def shipped_path(control_reserve: float, kind: str = "rudder") -> Path:
+    """The shipped estimator that learned the ``kind`` failures' envelope with ``control_reserve``
+    (rudder: ``plain`` 0, ``reserved`` 0.15, the default; aileron: ``aileron-reserved``);
+    refused with the list of what is shipped otherwise."""
+    found = shipped()
+    for d, (k, r) in found.items():
+        if k == kind and abs(r - control_reserve) < 1e-9:
             return d
-    have = ", ".join(f"{r:g} ({d.name})" for d, r in found.items()) or "none"
-    raise EstimatorError(f"no shipped estimator learned the envelope with a control reserve of {control_reserve:g}; "
-                         f"shipped: {have}. Set [planner] control_reserve to one of them, or train one with "
-                         "`python -m envelope.train --envelope reserved` on a database built with that reserve "
+    have = ", ".join(f"{k} jams at control reserve {r:g} ({d.name})" for d, (k, r) in found.items()) or "none"
+    raise EstimatorError(f"no shipped estimator covers {kind} failures with a control reserve of {control_reserve:g}; "
+                         f"shipped: {have}. Plan one of those ([failure] kind, [planner] control_reserve), or "
+                         "train one with `python -m envelope.train` on a database of that failure kind and reserve "
                          "and pass it with --estimator")
 
 
@@ -205,8 +217,9 @@ class Estimator:
     @property
     def mirrors(self) -> bool:
         """Whether a negative degree is answered by left-right symmetry (see :meth:`boundary`):
-        for the rudder, whose jam at -d is the mirror image of +d, on an estimator trained from 0."""
-        return self.kind == "rudder" and self.degree_range[0] == 0.0
+        for the rudder and the aileron pair, whose jam at -d is the mirror image of +d, on an
+        estimator trained from 0."""
+        return self.kind in MIRRORED_KINDS and self.degree_range[0] == 0.0
 
     def _check_degree(self, degree: float, allow_extrapolation: bool) -> None:
         if not np.all(np.isfinite(degree)):
@@ -222,7 +235,7 @@ class Estimator:
         """Boundary points at arbitrary (h [m], gamma [rad], degree [deg]) (broadcast, m points):
         V (m, K) [m/s], psidot (m, K) [rad/s], exists (m,) bool.
 
-        Negative rudder jams by the aircraft's left-right symmetry: the envelope of -d is that
+        Negative rudder (and aileron-pair) jams by the aircraft's left-right symmetry: the envelope of -d is that
         of +d with psidot negated (and beta, phi and the lateral controls of its trims); the
         points are reversed so that the polygon keeps its orientation. The GTM is symmetric up
         to small terms (SPEC §4: the CG slightly left, Ixy; §5: forced-oscillation tables not

@@ -27,6 +27,14 @@ DEFAULT_HOLD_OUT = (2.5, 7.5, 12.5, 17.5, 22.5)
 LOO_EPOCHS = 0.3      # leave-one-out calibration models get this fraction of the epoch budget
 
 
+def failure_kind(b: store.Boundaries) -> str:
+    """The one jammed-surface kind of a database's failures (``rudder-jam:10`` -> ``rudder``)."""
+    kinds = {label.split("-jam:")[0] for label in b.failure_label if "-jam:" in label}
+    if len(kinds) != 1:
+        raise ValueError(f"an estimator learns one failure kind; the database holds {sorted(kinds) or 'none'}")
+    return kinds.pop()
+
+
 def dataset(b: store.Boundaries, degrees: list[float]):
     """Inputs (n, 3) [h m, gamma rad, degree deg], point targets (n, K, 2) [m/s, rad/s],
     mask (n,) non-empty, normalised area (n,)."""
@@ -121,7 +129,7 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
             p.copy_(q)
         train_loss = float(loss_on(~tv))
     w = Weights(*(p.numpy().astype(np.float32) for p in best_state))
-    meta = {"K": K, "hidden": hidden, "kind": "rudder", "input_lo": lo.tolist(), "input_hi": hi.tolist(),
+    meta = {"K": K, "hidden": hidden, "kind": failure_kind(b), "input_lo": lo.tolist(), "input_hi": hi.tolist(),
             "V_range": vr, "psidot_range": pr, "h": b.h.tolist(), "gamma": b.gamma.tolist(),
             "train_degrees_deg": train_deg, "held_out_degrees_deg": held, "db_sha256": b.sha256,
             "envelope": b.envelope, "control_reserve": b.control_reserve,

@@ -35,11 +35,11 @@ class PlanResult:
 
 
 def load_estimator(sc: Scenario, path=None) -> Estimator:
-    """The estimator of ``path``, or the shipped one that learned the scenario's
-    ``[planner] control_reserve`` envelope; checked against the scenario (:func:`check_scenario`)."""
+    """The estimator of ``path``, or the shipped one that learned the envelope of the scenario's
+    failure kind with its ``[planner] control_reserve``; checked against the scenario (:func:`check_scenario`)."""
     from envelope.estimator import shipped_path
 
-    est = Estimator.load(path if path is not None else shipped_path(sc.options.control_reserve))
+    est = Estimator.load(path if path is not None else shipped_path(sc.options.control_reserve, sc.failure_kind))
     check_scenario(sc, est)
     return est
 

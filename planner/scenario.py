@@ -318,7 +318,7 @@ class Scenario:
                 raise ScenarioError(f"{self._label(name)} the threshold (h = {rw.h:.0f} m) lies inside the terrain "
                                     f"({rw_ground:.0f} m there); put it on the ground")
             if self.start.h <= rw.h:
-                raise ScenarioError(f"[start] the aircraft must start above the runway"
+                raise ScenarioError("[start] the aircraft must start above the runway"
                                     + (f" ({name!r})" if self.runways else ""))
 
     def _label(self, name: str) -> str:

@@ -73,12 +73,20 @@ def _authority(A, B, surface: np.ndarray, name: str, axis: int) -> tuple[np.ndar
     return np.where(eff > 0, up, down) * scale, np.where(eff > 0, down, up) * scale
 
 
+def roll_surface(trimmer) -> str:
+    """The surface that rolls the aircraft: the ailerons, or the rudder where they are lost (an
+    aileron jam: its direct rolling moment only, a conservative share of what the rudder's
+    sideslip gives through the dihedral effect). A jammed surface has no travel to give."""
+    return "aileron" if "aileron" in trimmer.structure.free_groups else "rudder"
+
+
 def roll_authority(trimmer, hist) -> tuple[np.ndarray, np.ndarray]:
     """Sustainable roll rates (right, left) [rad/s] at every node of ``hist``."""
     from planner.retrim import linearise
 
     A, B = linearise(trimmer, hist)
-    return _authority(A, B, np.asarray(hist.aileron), "aileron", 3)
+    name = roll_surface(trimmer)
+    return _authority(A, B, np.asarray(getattr(hist, name)), name, 3)
 
 
 @dataclass(frozen=True)
@@ -125,7 +133,8 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
     conv = np.isfinite(hist.phi[:n]) & np.isfinite(hist.phi[n:2 * n]) & np.isfinite(hist.phi[2 * n:])
     if not conv.any():
         return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
-    p_avail = np.minimum(*_authority(A[:n], B[:n], hist.aileron[:n], "aileron", 3))
+    roll = roll_surface(trimmer)
+    p_avail = np.minimum(*_authority(A[:n], B[:n], np.asarray(getattr(hist, roll))[:n], roll, 3))
     lo, hi = POSITION_LIMITS["elevator"]
     e = np.asarray(hist.elevator[:n])
     travel = np.minimum(np.maximum(hi - e, 0.0), np.maximum(e - lo, 0.0))
