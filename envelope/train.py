@@ -54,7 +54,11 @@ def dataset(b: store.Boundaries, degrees: list[float]):
 def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed: int = 0, max_epochs: int = 10000,
           patience: int = 1500, lr: float = 5e-3, val_fraction: float = 0.15, false_safe_bound: float = 0.005,
           progress: bool = True, calibrate: bool = True) -> Estimator:
-    import torch
+    try:
+        import torch
+    except ImportError:
+        raise ImportError("training the estimator needs torch: pip install 'mfeplan[train]' (planning does not)") \
+            from None
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -222,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted: nothing was written", file=sys.stderr)
         return ExitCode.INTERRUPTED
+    except ImportError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
     est.save(args.out)
     m = est.meta
     print(f"trained {m['K'] + 1} networks on degrees {m['train_degrees_deg']} (held out {m['held_out_degrees_deg']}) "

@@ -9,6 +9,7 @@ import os
 import signal
 import stat
 import subprocess
+import textwrap
 import sys
 import time
 from pathlib import Path
@@ -587,3 +588,34 @@ def test_sigterm_during_the_main_job_leaves_nothing(tmp_path):
     _, err = p.communicate(timeout=300)
     assert p.returncode == ExitCode.INTERRUPTED and "interrupted" in err and "Traceback" not in err, err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["mini.toml"]
+
+
+def test_planning_needs_no_torch(tmp_path):
+    """Inference is numpy-only: with torch made unimportable, the main job's modules load, the
+    shipped estimator answers and a scenario's envelope is built; training says what to install.
+    (Negative control: the same guard does stop an import of torch.)"""
+    code = textwrap.dedent("""
+        import sys
+        sys.modules["torch"] = None                      # import torch now raises ImportError
+        try:
+            import torch  # noqa: F401
+            raise SystemExit("the guard failed")
+        except ImportError:
+            pass
+        import pipelines.emergency, pipelines.montecarlo, planner.inflight  # noqa: F401
+        from planner.plan import envelope_for, load_estimator
+        from planner.scenario import Scenario
+        sc = Scenario.load("scenarios/paper.toml")
+        env = envelope_for(sc, load_estimator(sc).conservative())
+        assert env.exists.any()
+        from envelope import train
+        try:
+            train.train(None)
+        except ImportError as exc:
+            assert "mfeplan[train]" in str(exc), exc
+        else:
+            raise SystemExit("training ran without torch")
+        print("ok")
+        """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0 and p.stdout.strip().endswith("ok"), p.stderr
