@@ -178,7 +178,7 @@ class Estimator:
         lo, hi = self.degree_range
         covered = f"{self.kind} jams of {-hi if self.mirrors else lo:g} .. {hi:g} deg"
         if kind != self.kind:
-            raise EstimatorError(f"no estimator covers a {kind} failure: this one covers {covered} only; "
+            raise EstimatorError(f"this estimator does not cover {kind} failures: it covers {covered} only; "
                                  f"plan a {self.kind} failure, or train an estimator on a {kind} database")
         self._check_degree(np.asarray(degree, float), False)
 

@@ -52,6 +52,7 @@ STEP_G = np.array([0.01 * DEG, 0.01 * DEG, 0.01 * DEG, 0.001])
 MARGINAL = 0.01          # |Re lambda| below this is marginal [1/s] (SPEC §10, §15.1)
 PBH_RTOL = 1e-7          # singular values below this x max|[A B]| count as zero (PBH rank)
 TOL = 1e-10              # converged when max |residual| (scaled, 1/s) is below this
+REPAIR_ROUNDS = None     # trim_grid's repair: rounds of its flood fill (None: until a round fixes nothing)
 CONVERGED, NOT_CONVERGED, LIMITS_VIOLATED = 0, 1, 2
 STATUS_NAMES = {CONVERGED: "converged", NOT_CONVERGED: "not converged", LIMITS_VIOLATED: "limits violated"}
 VIOLATION_NAMES = tuple(LIMITS)
@@ -540,7 +541,8 @@ class Trimmer:
         Anchor: the V nearest the median and the psidot nearest 0, solved cold for every
         (h, gamma); then marched along psidot and then along V, each step warm-started from
         the last converged neighbour with its Jacobian (Broyden updates); finally, points that
-        failed are retried from each converged grid neighbour. Points are returned flattened
+        failed are retried from converged grid neighbours, round after round from the points the
+        last round fixed (a flood fill), until no more converge. Points are returned flattened
         in C order over (h, gamma, psidot, V).
         """
         hs, gs, ps, vs = (np.atleast_1d(np.asarray(a, float)) for a in (h, gamma, psidot, V))
@@ -587,13 +589,20 @@ class Trimmer:
                 run((slice(None), slice(None), slice(None), iv), seed_z, seed_j)
                 good = ok((slice(None), slice(None), slice(None), iv))
                 seed_z[:, good], seed_j[good] = Z[..., iv][:, good], J[:, :, :, iv][good]
-        # repair: failed points from converged neighbours in psidot or V
-        for _ in range(3):
+        # repair, a flood fill: failed points from converged neighbours in psidot or V, round after
+        # round from the points the last round fixed, until a round fixes none. (Three rounds from
+        # every converged point, as before, left whole regions unconverged where a march broke
+        # early: false holes that split a slice's envelope into islands.) Each point is retried
+        # only from a neighbour that converged in the previous round, so the cost stays about
+        # four trims per point fixed.
+        fresh = np.abs(R).max(axis=0) <= TOL                 # round 1: from every converged point
+        for _ in range(npsi + nv if REPAIR_ROUNDS is None else REPAIR_ROUNDS):
             conv = np.abs(R).max(axis=0) <= TOL
+            before = conv.copy()
             fixed = 0
             for axis in (2, 3):
                 for step in (1, -1):
-                    nb_conv = np.roll(conv, step, axis=axis)
+                    nb_conv = np.roll(fresh, step, axis=axis)
                     edge = [slice(None)] * 4
                     edge[axis] = 0 if step == 1 else -1
                     nb_conv[tuple(edge)] = False
@@ -614,6 +623,7 @@ class Trimmer:
                     fixed += int(good.sum())
             if fixed == 0:
                 break
+            fresh = conv & ~before
         Zf = np.where(np.isfinite(Z), Z, 0.0).reshape(6, -1)
         batch = self._finish(H.ravel(), Vs.ravel(), Gm.ravel(), Ps.ravel(), Zf, R.reshape(6, -1), its.ravel())
         return batch

@@ -130,7 +130,7 @@ def test_failure_kind_the_estimator_does_not_cover_is_refused():
 
     est = Estimator.load()
     sc = Scenario.from_dict({**MINI, "failure": {"kind": "aileron", "degree_deg": 10.0}})
-    with pytest.raises(EstimatorError, match=r"no estimator covers a aileron failure.*rudder jams of -25 \.\. 25"):
+    with pytest.raises(EstimatorError, match=r"does not cover aileron failures.*rudder jams of -25 \.\. 25"):
         check_scenario(sc, est)
     check_scenario(Scenario.from_dict(MINI), est)            # control: the rudder is covered
 

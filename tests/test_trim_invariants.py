@@ -165,3 +165,27 @@ def test_modal_and_rank_pbh_tests_agree(trimmer):
         Bn[:, 0, :] /= X8[0][:, None]
         scale = np.maximum(1.0, np.abs(np.concatenate([An, Bn], axis=2)).max(axis=(1, 2)))
         np.testing.assert_array_equal(rank, T._pbh_rank(An, Bn, lam, scale))
+
+
+def test_grid_repair_floods_until_nothing_more_converges(trimmer, monkeypatch):
+    """trim_grid's repair is a flood fill: on the aileron-jammed aircraft at 10 000 ft, gamma -3
+    deg, the continuation marches break early and leave half the slice unconverged; the flood
+    recovers it (543 MFE points: a slice of 9.5 m/s rad/s, as its neighbours in gamma have). The
+    negative control: the earlier three rounds of repair leave the false hole (262 points, half
+    the area), which split such slices of the database into islands and misled the estimator."""
+    from envelope import boundary
+    from envelope.sweep import in_mfe
+
+    tr = trimmer("aileron-jam:10")
+    V, P = np.arange(26, 101, 1.0), np.arange(-16, 12.5, 1.0) * DEG
+
+    def slice_area(rounds):
+        monkeypatch.setattr(T, "REPAIR_ROUNDS", rounds)
+        b = tr.trim_grid(np.array([3048.0]), V, np.array([-3 * DEG]), P)
+        m = in_mfe(b.status, b.stable, b.controllable).reshape(len(P), len(V))
+        return int(m.sum()), boundary.extract(V, P, m, 64).area
+
+    n, area = slice_area(None)
+    n3, area3 = slice_area(3)
+    assert n >= 500 and area > 9.0
+    assert n3 < 0.6 * n and area3 < 0.6 * area
