@@ -1,12 +1,48 @@
-"""``report.html``: one self-contained page (plotly.js inlined) with an interactive 3-D view of
-terrain, planned and flown paths, the time histories, and the envelope with the chosen trim points."""
+"""``report.html``: one self-contained page (plotly.js inlined). It leads with the verdict and its
+reason, then the figures that decide it, each with its unit and rounding (:data:`SUMMARY_ROWS`),
+the ranked candidate runways where there were several, an interactive 3-D view of terrain,
+planned and flown paths, the time histories, and the envelope with the chosen trim points."""
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 
 import numpy as np
+
+
+# the summary's figures as the report shows them: key, label, unit, decimals
+SUMMARY_ROWS = (("failure", "failure (flown)", "", None), ("planned_failure", "failure (planned for)", "", None),
+                ("mode", "planner", "", None), ("runway", "runway flown", "", None),
+                ("time_to_first_command_ms", "first command", "ms", 0),
+                ("time_to_first_segment_s", "first segment after the failure", "s", 2),
+                ("altitude_lost_before_plan_m", "altitude lost before it", "m", 0),
+                ("segments", "segments", "", 0), ("replans", "replans", "", 0),
+                ("traverse_time_s", "flight time", "s", 0), ("cost", "cost (running, u'Ru)", "", 3),
+                ("commanded_min_clearance_m", "least clearance, commanded", "m", 0),
+                ("sim_min_clearance_m", "least clearance, flown", "m", 0),
+                ("sim_max_tracking_error_m", "largest tracking error", "m", 0),
+                ("sim_max_alpha_deg", "largest alpha", "deg", 1), ("sim_max_phi_deg", "largest |phi|", "deg", 1),
+                ("sim_touchdown_error_m", "touchdown from the threshold (along, across)", "m", 0),
+                ("sim_min_control_reserve", "least control travel left, flown", "%", 0))
+
+
+def _fmt(value, unit: str, nd) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, dict):
+        scale = 100.0 if unit == "%" else 1.0
+        return ", ".join(f"{k} {_fmt(v * scale if isinstance(v, (int, float)) else v, unit, nd)}"
+                         for k, v in value.items())
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return str(value)
+    if not np.isfinite(value):
+        return "-"
+    return f"{value:.{nd}f}" + (f" {unit}" if unit else "")
+
+
+def summary_rows(summary: dict) -> list[tuple[str, str]]:
+    """(label, text) of the figures the report leads with, each with its unit and rounding."""
+    return [(label, _fmt(summary[k], unit, nd)) for k, label, unit, nd in SUMMARY_ROWS if k in summary]
 
 
 def write_report(path: Path, sc, summary: dict, hist, flight, envelope) -> Path:
@@ -51,11 +87,8 @@ def write_report(path: Path, sc, summary: dict, hist, flight, envelope) -> Path:
                                         colorbar=dict(title="h [m]"))))
     fe.update_layout(title=f"estimated impaired envelope (γ = {np.rad2deg(envelope.gamma[ig]):.0f}° slices) "
                            "and the planned manoeuvres", xaxis_title="V [m/s]", yaxis_title="ψ̇ [deg/s]", height=550)
-    keys = ("verdict", "mode", "failure", "time_to_first_segment_s", "planning_time_s", "traverse_time_s", "cost",
-            "min_clearance_m", "sim_min_clearance_m", "sim_max_tracking_error_m", "sim_max_alpha_deg",
-            "sim_max_phi_deg", "sim_limit_exceedances", "segments", "nodes", "retrim_ms_per_manoeuvre")
-    table = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(json.dumps(summary.get(k), default=float))}</td></tr>"
-                    for k in keys)
+    table = "".join(f"<tr><th>{html.escape(label)}</th><td>{html.escape(text)}</td></tr>"
+                    for label, text in summary_rows(summary))
     ranked = summary.get("runways") or []
     if len(ranked) > 1:
         cols = ("rank", "name", "verdict", "distance_km", "cost", "duration_s", "min_clearance_margin_m",
@@ -63,16 +96,20 @@ def write_report(path: Path, sc, summary: dict, hist, flight, envelope) -> Path:
         head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
         body = "".join("<tr>" + "".join(f"<td>{html.escape('' if r.get(c) is None else str(r.get(c)))}</td>"
                                         for c in cols) + "</tr>" for r in ranked)
-        table += (f"<tr><th>runway flown</th><td>{html.escape(str(summary.get('runway')))}</td></tr>"
-                  f"</table><h2>Candidate runways, ranked</h2><table id=\"runways\"><tr>{head}</tr>{body}")
+        table += f"</table><h2>Candidate runways, ranked</h2><table id=\"runways\"><tr>{head}</tr>{body}"
     parts = [f3.to_html(full_html=False, include_plotlyjs=True, div_id="view3d"),
              ft.to_html(full_html=False, include_plotlyjs=False, div_id="histories"),
              fe.to_html(full_html=False, include_plotlyjs=False, div_id="envelope")]
+    css = {"flown safely": "safe", "unsafe": "unsafe"}.get(summary.get("verdict_class"), "refused")
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>mfeplan: {html.escape(sc.name)}</title>
 <style>body{{font-family:sans-serif;margin:1.5em}} table{{border-collapse:collapse}}
-th,td{{border:1px solid #ccc;padding:3px 8px;text-align:left}}</style></head>
+th,td{{border:1px solid #ccc;padding:3px 8px;text-align:left}}
+#verdict{{font-size:1.3em;padding:.4em .8em;border-radius:4px}} .safe{{background:#d9f2d9}}
+.unsafe{{background:#f8d0d0}} .refused{{background:#fdf0c8}}</style></head>
 <body><h1>Emergency plan: {html.escape(sc.name)} ({html.escape(summary.get('failure', ''))})</h1>
+<p id="verdict" class="{html.escape(css)}"><b>{html.escape(str(summary.get('verdict_class', 'no verdict')))}</b>:
+{html.escape(str(summary.get('reason', '')))}</p>
 <table id="summary">{table}</table>
 {''.join(parts)}
 </body></html>"""

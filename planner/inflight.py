@@ -223,7 +223,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         failed = None
         try:
             # every candidate runway planned from the same state, ranked; the best is flown
-            ranking = rank_runways(sc0, problem0, State(*pred), hold.V, mode, u0=hold.u)
+            ranking = rank_runways(sc0, problem0, State(*pred), hold.V, mode)
             summary["runways"] = [r.as_dict() for r in ranking.table]
             if ranking.best is None:
                 raise NoSafeTrajectory(ranking.refusal() if len(ranking.table) > 1 else ranking.table[0].reason)

@@ -107,7 +107,7 @@ def margins(problem, sol: Solution) -> tuple[float, float]:
     return float(clearance_margin(problem, X).min()), float(env.min())
 
 
-def rank_runways(sc, problem, start: State, V0: float, mode: str, u0=None, continuation=None) -> Ranking:
+def rank_runways(sc, problem, start: State, V0: float, mode: str) -> Ranking:
     """Plan ``sc``'s every candidate runway from ``start`` (``problem`` is the planner's problem
     for the scenario's first runway; each candidate gets it with its own approach zone), and rank
     them (module docstring). Never raises for a candidate that cannot be reached: its row says why."""
@@ -119,7 +119,7 @@ def rank_runways(sc, problem, start: State, V0: float, mode: str, u0=None, conti
         try:
             if mode == "one-piece":
                 planner = OnePiece(p, sc.options.degree, flown=True, max_wall_s=WALL_S["one-piece"])
-                sol, _ = planner.solve(start, rw, V0, continuation or sc.options.continuation)
+                sol, _ = planner.solve(start, rw, V0, sc.options.continuation)
             else:
                 planner = Piecewise(p, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
                 sol = planner.guide(start, rw, V0)

@@ -80,6 +80,12 @@ def roll_surface(trimmer) -> str:
     return "aileron" if "aileron" in trimmer.structure.free_groups else "rudder"
 
 
+def pitch_control(trimmer) -> str:
+    """The control that pitches the aircraft: the elevator, or the throttle where the elevator is
+    jammed (the thrust line's pitching moment, SPEC §7; the engines' lag is not credited)."""
+    return "elevator" if "elevator" in trimmer.structure.free_groups else "throttle"
+
+
 def roll_authority(trimmer, hist) -> tuple[np.ndarray, np.ndarray]:
     """Sustainable roll rates (right, left) [rad/s] at every node of ``hist``."""
     from planner.retrim import linearise
@@ -135,12 +141,13 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
         return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
     roll = roll_surface(trimmer)
     p_avail = np.minimum(*_authority(A[:n], B[:n], np.asarray(getattr(hist, roll))[:n], roll, 3))
-    lo, hi = POSITION_LIMITS["elevator"]
-    e = np.asarray(hist.elevator[:n])
+    pitch = pitch_control(trimmer)
+    lo, hi = POSITION_LIMITS[pitch]
+    e = np.asarray(getattr(hist, pitch)[:n])
     travel = np.minimum(np.maximum(hi - e, 0.0), np.maximum(e - lo, 0.0))
     from envelope.trim import COMMANDS
 
-    M_a, M_de, Z_a = A[:n, 4, 1], B[:n, 4, COMMANDS.index("elevator")], A[:n, 1, 1]
+    M_a, M_de, Z_a = A[:n, 4, 1], B[:n, 4, COMMANDS.index(pitch)], A[:n, 1, 1]
     gdot_avail = travel * np.abs(M_de) / np.maximum(np.abs(M_a), 1e-6) * np.abs(Z_a)
     dphi = np.abs(hist.phi[2 * n:] - hist.phi[n:2 * n]) / (2 * d)
     psidot_rate = float(np.percentile((SHARE * p_avail / np.maximum(dphi, 1e-3))[conv], DECILE))

@@ -3,6 +3,7 @@ from the 6-DoF simulation; report.html rendered in headless Chromium where insta
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -33,8 +34,14 @@ def test_files_and_summary(job):
     p, out = job
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr       # flown safely from the failure
     for name in ("trajectory.h5", "trajectory.csv", "summary.json", "report.html", "flown_vs_planned.png",
-                 "contour_map.png", "trajectory_3d.png", "time_histories.png", "trim_points.png"):
+                 "contour_map.png", "trajectory_3d.png", "time_histories.png", "trim_points.png",
+                 "trajectory.geojson", "trajectory.kml"):
         assert (out / name).is_file(), name
+    page = (out / "report.html").read_text()
+    assert page.index('id="verdict"') < page.index('id="summary"') and "flown safely" in page
+    head = page.split('id="view3d"')[0]
+    assert not re.search(r"\d\.\d{5,}", head) and "&quot;" not in head       # rounded, with units, unquoted
+    assert re.search(r"<th>largest alpha</th><td>\d+\.\d deg</td>", head)
     s = json.loads((out / "summary.json").read_text())
     for k in FIELDS:
         assert k in s, k
