@@ -199,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hidden", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-epochs", type=int, default=10000)
+    ap.add_argument("--patience", type=int, default=1500,
+                    help="stop when the validation loss has not improved for this many epochs (default %(default)s)")
     ap.add_argument("--false-safe-bound", type=float, default=0.005)
     ap.add_argument("--envelope", choices=sorted(store.BOUNDARY_PREFIXES), default="plain",
                     help="learn the plain MFE or the reserved one (control reserve kept; default %(default)s)")
@@ -210,8 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         hold = [float(x) for x in args.hold_out.split(",")] if args.hold_out else []
     except ValueError:
         ap.error(f"--hold-out must be comma-separated degrees, got {args.hold_out!r}")
-    if args.hidden < 1 or args.max_epochs < 1 or not 0 <= args.false_safe_bound < 1:
-        ap.error("--hidden and --max-epochs must be >= 1, --false-safe-bound in [0, 1)")
+    if args.hidden < 1 or args.max_epochs < 1 or args.patience < 1 or not 0 <= args.false_safe_bound < 1:
+        ap.error("--hidden, --max-epochs and --patience must be >= 1, --false-safe-bound in [0, 1)")
     try:
         problems = store.check(args.db)
         if problems:
@@ -222,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.BAD_INPUT
     try:
         est = train(store.read_boundaries(args.db, args.envelope), hold, args.hidden, args.seed, args.max_epochs,
-                    false_safe_bound=args.false_safe_bound, progress=not args.no_progress)
+                    patience=args.patience, false_safe_bound=args.false_safe_bound, progress=not args.no_progress)
     except KeyboardInterrupt:
         print("\ninterrupted: nothing was written", file=sys.stderr)
         return ExitCode.INTERRUPTED
