@@ -39,9 +39,10 @@ def test_files_and_summary(job):
         assert (out / name).is_file(), name
     page = (out / "report.html").read_text()
     assert page.index('id="verdict"') < page.index('id="summary"') and "flown safely" in page
-    head = page.split('id="view3d"')[0]
-    assert not re.search(r"\d\.\d{5,}", head) and "&quot;" not in head       # rounded, with units, unquoted
-    assert re.search(r"<th>largest alpha</th><td>\d+\.\d deg</td>", head)
+    table = page[page.index('<table id="summary">'):]
+    table = table[:table.index("</table>")]
+    assert not re.search(r"\d\.\d{5,}", table) and "&quot;" not in table     # rounded, with units, unquoted
+    assert re.search(r"<th>largest alpha</th><td>\d+\.\d deg</td>", table)
     s = json.loads((out / "summary.json").read_text())
     for k in FIELDS:
         assert k in s, k

@@ -225,8 +225,10 @@ def test_bad_scenarios():
         Scenario.from_dict({**MINI, "runway": {"x_m": 6000.0, "y_m": 3000.0, "h_m": 0.0}})
     with pytest.raises(ScenarioError, match="travel"):
         Scenario.from_dict({**MINI, "failure": {"kind": "rudder", "degree_deg": 45.0}})
-    with pytest.raises(ScenarioError, match="missing section"):
+    with pytest.raises(ScenarioError, match=r"as \[runway\] or as several \[\[runways\]\]"):
         Scenario.from_dict({k: v for k, v in MINI.items() if k != "runway"})
+    with pytest.raises(ScenarioError, match="missing section"):
+        Scenario.from_dict({k: v for k, v in MINI.items() if k != "terrain"})
     with pytest.raises(ScenarioError, match="must be a number"):
         Scenario.from_dict({**MINI, "start": {**MINI["start"], "h_m": "high"}})
     with pytest.raises(ScenarioError, match="flight_margin"):
