@@ -380,7 +380,9 @@ class Trimmer:
         alpha = np.clip((cl - 0.2) / (5.0), -0.05, 0.25)       # CL ~ 0.2 + 5 alpha: a coarse lift curve
         guess = {"alpha": alpha, "phi": phi, "throttle": np.full_like(h, 0.4), "elevator": np.zeros_like(h),
                  "aileron": np.zeros_like(h), "rudder": np.zeros_like(h), "beta": np.zeros_like(h)}
-        if self.failure.jams and "beta" in self.structure.unknowns:
+        # a jammed rudder flies with sideslip of about its jam angle (SPEC §10: beta free); another
+        # lost group (the ailerons, the elevator) leaves beta an unknown near 0
+        if self.failure.jams and "beta" in self.structure.unknowns and "rudder" not in self.structure.free_groups:
             guess["beta"] = np.full_like(h, 0.8 * self.failure.jams[0][1])
         return np.vstack([guess[u] for u in self.structure.unknowns])
 
