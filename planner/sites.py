@@ -92,10 +92,6 @@ class Ranking:
     def best(self) -> Ranked | None:
         return self.table[0] if self.table and self.table[0].found else None
 
-    @property
-    def planning_s(self) -> float:
-        return float(sum(r.planning_s for r in self.table))
-
     def refusal(self) -> str:
         return "; ".join(f"{r.name}: {r.reason}" for r in self.table)
 
@@ -123,12 +119,12 @@ def rank_runways(sc, problem, start: State, V0: float, mode: str) -> Ranking:
             else:
                 planner = Piecewise(p, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
                 sol = planner.guide(start, rw, V0)
+            clear, env = margins(p, sol)
         except (NoSafeTrajectory, RuntimeError, NoRoute, OutsideTerrain) as exc:
             why = f"the plan leaves the terrain data: {exc}" if isinstance(exc, OutsideTerrain) else bare_reason(exc)
             rows.append(Ranked(name, rw, dist, False, why, math.nan, math.nan, math.nan, math.nan,
                                time.perf_counter() - t))
             continue
-        clear, env = margins(p, sol)
         rows.append(Ranked(name, rw, dist, True, "", running_cost(p, sol), float(sol.tf - sol.t0), clear, env,
                            time.perf_counter() - t))
         plans[name] = (planner, sol)

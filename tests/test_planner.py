@@ -237,14 +237,22 @@ def test_bad_scenarios():
         Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "segment_node": 5}})
 
 
-def test_straight_in_approach_is_flown_straight():
+def test_straight_in_approach_is_flown_straight(monkeypatch):
     """From a 4-deg glide path 6 km before the threshold over flat ground, the approach goes
     straight in: no loop, no dive at the end (the clearance buffer of flown plans tapers to the
-    threshold as the required clearance does; a constant one cannot be met near the runway)."""
+    threshold as the required clearance does; a constant one cannot be met near the runway).
+
+    This approach takes IPOPT about 970 iterations, 5.2 s on the developers' machine, against its
+    6 s deadline: on a loaded or slower machine the deadline's fallback (the finer approach mesh)
+    answers instead, with a turn. The test checks the optimum, so the deadline is lifted here;
+    what a deadline does is tests/test_deadlines.py's."""
     from envelope.estimator import Estimator
+    from planner import ocp
     from planner.piecewise import Piecewise, concatenate
     from planner.plan import problem_for
     from planner.scenario import Scenario
+
+    monkeypatch.setitem(ocp.WALL_S, "approach", 120.0)
 
     # 50 m/s: inside the reserved envelope of the 10 deg jam on a 4 deg descent (40 m/s is its slow edge)
     sc = Scenario.from_dict({**MINI, "start": {"x_m": 0.0, "y_m": 0.0, "h_m": 420.0, "heading_deg": 0.0,

@@ -168,15 +168,22 @@ def test_modal_and_rank_pbh_tests_agree(trimmer):
 
 
 def test_grid_repair_floods_until_nothing_more_converges(trimmer, monkeypatch):
-    """trim_grid's repair is a flood fill: on the aileron-jammed aircraft at 10 000 ft, gamma -3
-    deg, the continuation marches break early and leave half the slice unconverged; the flood
-    recovers it (543 MFE points: a slice of 9.5 m/s rad/s, as its neighbours in gamma have). The
-    negative control: the earlier three rounds of repair leave the false hole (262 points, half
-    the area), which split such slices of the database into islands and misled the estimator."""
+    """trim_grid's repair is a flood fill. Where the continuation marches break early (here: the
+    aileron-jammed aircraft at 10 000 ft, gamma -3 deg, from the former cold guess that gave it 8
+    deg of sideslip), the flood recovers the whole slice (543 MFE points, 9.5 m/s rad/s, as its
+    neighbours in gamma have). The negative control: the former three rounds of repair leave a
+    false hole of half the slice, which split such slices into islands and misled the estimator."""
     from envelope import boundary
     from envelope.sweep import in_mfe
 
     tr = trimmer("aileron-jam:10")
+    good_guess = T.Trimmer.cold_guess
+
+    def sideslip_guess(self, h, V, gamma, psidot):           # the former guess: beta = 0.8 x the jam
+        z = good_guess(self, h, V, gamma, psidot)
+        z[self.structure.unknowns.index("beta")] = 0.8 * self.failure.jams[0][1]
+        return z
+
     V, P = np.arange(26, 101, 1.0), np.arange(-16, 12.5, 1.0) * DEG
 
     def slice_area(rounds):
@@ -185,7 +192,9 @@ def test_grid_repair_floods_until_nothing_more_converges(trimmer, monkeypatch):
         m = in_mfe(b.status, b.stable, b.controllable).reshape(len(P), len(V))
         return int(m.sum()), boundary.extract(V, P, m, 64).area
 
+    n_good, _ = slice_area(None)
+    monkeypatch.setattr(T.Trimmer, "cold_guess", sideslip_guess)
     n, area = slice_area(None)
     n3, area3 = slice_area(3)
-    assert n >= 500 and area > 9.0
+    assert n >= 500 and area > 9.0 and n == n_good             # the flood recovers what a good guess gives
     assert n3 < 0.6 * n and area3 < 0.6 * area
