@@ -246,6 +246,10 @@ def check(path: Path) -> list[str]:
     return problems
 
 
+HOLE_RATIO = 0.6      # a slice under this fraction of both its gamma neighbours' area is a suspect hole ...
+HOLE_FLOOR = 0.5      # ... where both neighbours hold more than this [m/s rad/s]
+
+
 @dataclass(frozen=True)
 class Boundaries:
     """Every slice boundary of a database: V, psidot (failure, h, gamma, K) [m/s, rad/s]."""
@@ -266,6 +270,19 @@ class Boundaries:
 
     def index(self, label: str) -> int:
         return self.failure_label.index(label)
+
+    def suspect_holes(self, ratio: float = HOLE_RATIO, floor: float = HOLE_FLOOR) -> list[dict]:
+        """Slices whose area is below ``ratio`` x both of their gamma neighbours' (each above
+        ``floor`` m/s rad/s): the signature of a continuation that broke, not of the physics (an
+        envelope shrinks smoothly with gamma). Found this way: the aileron database's false holes
+        before trim_grid's repair became a flood fill (README, "Failure kinds")."""
+        A = self.area
+        lo, hi = A[:, :, :-2], A[:, :, 2:]
+        mid = A[:, :, 1:-1]
+        hole = (mid < ratio * np.minimum(lo, hi)) & (np.minimum(lo, hi) > floor)
+        return [{"failure": self.failure_label[f], "h_m": float(self.h[i]),
+                 "gamma_deg": float(np.rad2deg(self.gamma[g + 1])), "area": float(mid[f, i, g]),
+                 "neighbours": [float(lo[f, i, g]), float(hi[f, i, g])]} for f, i, g in zip(*np.nonzero(hole))]
 
 
 def read_boundaries(path: Path, envelope: str = "plain") -> Boundaries:

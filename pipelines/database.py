@@ -222,7 +222,9 @@ def _run_dask(address: str, all_tasks, todo, parts, bar, stop: threading.Event) 
 def report(path: Path) -> dict:
     """Physics sanity of a database (paper Figs. 1 and 3): containment of the 10 deg jam MFE
     in the unimpaired one, area against jam angle at 10 000 ft and gamma = -5 deg, and the
-    level-flight (gamma = 0, psidot = 0) speed range in the MFE at sea level and 6000 m."""
+    level-flight (gamma = 0, psidot = 0) speed range in the MFE at sea level and 6000 m; and the
+    slices suspected of false holes (:meth:`envelope.store.Boundaries.suspect_holes`), plain and
+    reserved."""
     import h5py
 
     b = store.read_boundaries(path)
@@ -249,6 +251,9 @@ def report(path: Path) -> dict:
             V = b.V_axis[row]
             speeds[f"{lb}@{b.h[i]:g}m"] = [float(V.min()), float(V.max())] if V.size else None
     out["level_flight_V_range_mps"] = speeds
+    # a broken continuation leaves a slice far smaller than its gamma neighbours (false holes)
+    out["suspect_holes"] = {env: store.read_boundaries(path, env).suspect_holes()
+                            for env in store.BOUNDARY_PREFIXES}
     return out
 
 

@@ -208,3 +208,22 @@ def test_resume_keeps_a_complete_database(smoke_db, tmp_path, capsys):
     cfg = DatabaseConfig.load(SMOKE)
     assert database.up_to_date(out, cfg)
     assert not database.up_to_date(out, dataclasses.replace(cfg, h_m=(0.0,)))
+
+
+def test_suspect_holes_are_reported(smoke_db):
+    """A slice far smaller than both its gamma neighbours is reported as a suspect false hole
+    (a broken continuation); the smoke database has none, and a planted one is found."""
+    import dataclasses
+
+    from envelope import store
+    from pipelines.database import report
+
+    b = store.read_boundaries(smoke_db)
+    assert report(smoke_db)["suspect_holes"] == {"plain": [], "reserved": []}
+    # three gamma slices (the smoke grid has two, without an interior one)
+    big = np.full(b.area.shape[:2] + (3,), 5.0)
+    three = dataclasses.replace(b, area=big, gamma=np.deg2rad([-5.0, -2.5, 0.0]))
+    assert not three.suspect_holes()
+    big[1, 0, 1] = 1.0                                        # planted: one slice a fifth of its neighbours'
+    holes = dataclasses.replace(three, area=big).suspect_holes()
+    assert len(holes) == 1 and holes[0]["failure"] == b.failure_label[1] and holes[0]["area"] == 1.0
