@@ -300,6 +300,13 @@ class Scenario:
     def validate(self) -> None:
         from models.failures import Failure, FailureError
 
+        if self.failure_kind == "damage":
+            from envelope.estimator import shipped
+
+            have = ", ".join(sorted({f"{k} jams" for k, _ in shipped().values()}))
+            raise ScenarioError("[failure] kind = \"damage\": NASA's damage cases are trimmable (python -m "
+                                "envelope.trim --failure damage:K) but no envelope database or estimator covers "
+                                f"them yet; the shipped estimators cover {have}")
         try:
             Failure.jam(self.failure_kind, self.failure_degree_deg)
         except FailureError as exc:

@@ -65,3 +65,12 @@ def test_inside_the_estimate_the_aircraft_trims_with_its_reserve(aileron, trimme
     assert member[:-1].all() and kept[:-1].all()
     assert not (member[-1] and kept[-1])
     assert np.allclose(np.rad2deg(b.g[:-1, 1]), 10.0)     # the aileron stays at its jam in every trim
+
+
+def test_damage_cases_are_refused_naming_what_is_covered():
+    from planner.scenario import Scenario, ScenarioError
+    from tests.test_planner import MINI
+
+    with pytest.raises(ScenarioError, match=r"damage cases are trimmable.*cover aileron jams, rudder jams"):
+        Scenario.from_dict({**MINI, "failure": {"kind": "damage", "degree_deg": 2.0}})
+    Scenario.from_dict({**MINI, "failure": {"kind": "aileron", "degree_deg": 2.0}})       # control: accepted
