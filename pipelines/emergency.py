@@ -186,6 +186,8 @@ def _run(args) -> int:
     stages["flight"] = time.perf_counter() - t
     print(f"  {'flight':<12}{stages['flight']:8.3f} s", flush=True)
     s = res.summary
+    if s.get("runway") in dict(sc.candidates):       # several candidates: the outputs show the one flown
+        sc = sc.for_runway(s["runway"])
     if res.flight is None:
         print(res.reason, file=sys.stderr)
         return ExitCode.NO_SAFE_TRAJECTORY

@@ -73,3 +73,32 @@ def test_candidates_are_planned_from_one_state_and_ranked(tables, tmp_path):
     costs = {r.name: r.cost for r in ranking.table}
     assert costs["paper"] != pytest.approx(costs["short"], rel=1e-3)
     assert "paper" in table_text(ranking) and "short" in table_text(ranking)
+
+
+def test_the_outputs_show_the_runway_flown():
+    """The main job draws, cuts and reports at the runway it flew, not the scenario's first
+    candidate (negative control: the first candidate's threshold is elsewhere)."""
+    import numpy as np
+
+    from pipelines.emergency import to_threshold
+    from planner.retrim import Histories
+    from planner.scenario import Scenario
+
+    sc = Scenario.from_dict(_two_runway_dict())
+    flown = sc.for_runway("B")
+    assert flown.runway.h == 300.0 and sc.runway.h == 0.0
+    h = np.array([900.0, 600.0, 300.0, 100.0, -50.0])
+    n = len(h)
+    hist = Histories(**{f: np.zeros(n) for f in Histories.__dataclass_fields__ if f not in ("h", "retrim_s")},
+                     h=h, retrim_s=0.0)
+    assert len(to_threshold(hist, flown.runway)) == 3           # cut at B's threshold (300 m)
+    assert len(to_threshold(hist, sc.runway)) == 5              # the first candidate's (0 m) would run on
+
+
+def _two_runway_dict():
+    from tests.test_planner import MINI
+
+    d = {k: v for k, v in MINI.items() if k != "runway"}
+    r = MINI["runway"]
+    d["runways"] = [{**r, "name": "A"}, {**r, "name": "B", "x_m": r["x_m"] + 500.0, "h_m": 300.0}]
+    return d
