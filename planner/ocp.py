@@ -163,6 +163,15 @@ def dynamics(X, U, wind=None):
     return [xd, yd, V * sin(g), r]
 
 
+def final_heading(heading: float, psi_guess: float) -> float:
+    """The landing heading as the (unwrapped) final heading state nearest the guess's: heading +
+    2 pi k. A bound, not sin(psi_f - heading) = 0 with cos >= 0: that pair has a stationary point
+    of its infeasibility where the guess arrives the opposite way (cos = -1, d cos/d psi = 0), and
+    IPOPT's restoration stopped there with "Infeasible_Problem_Detected" (a Monte Carlo case
+    with an imposed runway heading, tests/test_planner.py)."""
+    return float(heading + 2 * np.pi * np.round((psi_guess - heading) / (2 * np.pi)))
+
+
 def violation(w, g, lbx, ubx, lbg, ubg) -> float:
     """Largest violation of a bound or constraint by the (scaled) iterate ``w`` with constraint
     values ``g``; infinite for a non-finite iterate."""
@@ -231,11 +240,6 @@ class OCP:
         lbg.append(np.zeros(n_path))
         ubg.append(np.full(n_path, np.inf))
         self.n_path = n_path
-        # optional final heading: sin(psi_f - psi_rw) = 0, cos >= 0 (bounds switched per solve)
-        self._heading_idx = sum(len(a) for a in lbg)
-        g.append(ca.vertcat(ca.sin(X[3, n] - p[3]), ca.cos(X[3, n] - p[3])))
-        lbg.append(np.array([-np.inf, -np.inf]))
-        ubg.append(np.array([np.inf, np.inf]))
         w = ca.DM(mesh.weights)
         R = problem.weights.array()
         L = sum(R[j] * U[j, :] ** 2 for j in range(3))
@@ -295,10 +299,12 @@ class OCP:
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
         if end_fixed and self._end_rows:
             lbg[self._end_rows[0]:self._end_rows[1]] = -np.inf
-        if heading is not None:
+        if heading is not None:       # the final heading, a bound (see final_heading)
             p[3] = heading
-            i = self._heading_idx
-            lbg[i], ubg[i], lbg[i + 1] = 0.0, 0.0, 0.0
+            i = 4 * self.n + 3
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
+            x0[i] = lbx[i]
         t = time.perf_counter()
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
         solve_s = time.perf_counter() - t

@@ -272,6 +272,34 @@ def test_straight_in_approach_is_flown_straight(monkeypatch):
     assert np.all(np.abs(np.diff(U[:, 0])) <= problem.udot_max[0] * np.diff(t)[:len(U) - 1] + 1e-6)   # nor a fast one
 
 
+def test_a_landing_heading_opposite_the_guess_is_reached():
+    """A Monte Carlo case (still air, 8.4 deg jam; here over flat ground): its first guess
+    arrives at the threshold heading about 180 deg off the imposed landing heading. With the
+    heading as sin(psi_f - psi_rw) = 0, cos >= 0, IPOPT's restoration stopped at that stationary
+    point of the infeasibility and all three guides were refused ("Infeasible_Problem_Detected",
+    measured); as a bound on the unwrapped final heading (planner.ocp.final_heading) the guide
+    converges and lands on the heading."""
+    from envelope.estimator import Estimator
+    from planner.piecewise import Piecewise
+    from planner.plan import problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.from_dict({**MINI, "failure": {"degree_deg": 8.36},
+                             "start": {"x_m": 16307.0, "y_m": -6578.0, "h_m": 3316.0, "heading_deg": 235.7,
+                                       "V_mps": 54.3},
+                             "runway": {"x_m": 0.0, "y_m": 0.0, "h_m": 0.0, "heading_deg": 315.6},
+                             "terrain": {"kind": "gaussians", "peaks": []}})
+    problem, _, _ = problem_for(sc, Estimator.load().conservative())
+    pw = Piecewise(problem)
+    _, _, make = pw.guide_guesses(sc.start, sc.runway, sc.V0)[0]
+    psi_guess = make()[1][-1, 3]
+    assert math.cos(psi_guess - sc.runway.heading) < -0.5          # the guess arrives the opposite way
+    guide = pw.guide(sc.start, sc.runway, sc.V0)
+    assert guide.success
+    err = guide.X[-1, 3] - sc.runway.heading
+    assert abs(math.sin(err)) < 1e-6 and math.cos(err) > 0
+
+
 def test_envelope_constraint_admits_nothing_past_the_networks_boundary(monkeypatch):
     """The NLP's smooth envelope (polar B-splines) lies inside the networks' own boundary, on
     the database's slices and midway between them; without the bulge correction it does not."""
