@@ -1,0 +1,163 @@
+"""Real time, as ratios of this machine's speed (issue 12), in one process.
+
+    python benchmarks/bench_realtime.py [--scenario scenarios/paper.toml]
+
+``calib_s`` is the solve time of a fixed reference NLP, defined here and never to be changed,
+so that every figure reads as a ratio on any machine: the kinematic descent of paper eqs.
+27-30 on 100 degree-4 LGR intervals (400 nodes) over three fixed Gaussian peaks, with box
+bounds on V, gamma and psidot (no envelope), cost int u^T R u dt, free final time, from a fixed
+descending-helix guess, IPOPT with MUMPS at its defaults (print level 0 only). Its build is
+not timed; its solve is (the median of ``--calib-runs``).
+
+Then, on the scenario, from the failure (its degree known, nothing built before it: every
+NLP in these figures is built after the failure, and its build is part of the time):
+
+- ``first_command_ms``: the envelope estimate and the hold manoeuvre (planner.hold);
+- ``first_segment_s``: from the failure to the first flyable segment: the planning envelope
+  (the polar-spline constraint with its bulge correction), the segment NLPs, the guide and the
+  first segment; ``first_segment_build_s`` is its share of NLP builds;
+- ``one_piece_s``: the one-piece plan, continuation 20 -> 400 nodes (builds included;
+  ``one_piece_build_s`` is their share);
+- ``segment_median_ms`` / ``segment_max_ms``: every later segment (the last, the approach,
+  includes its NLP's build).
+
+The last line is: first_command_ms= first_segment_s= one_piece_s= segment_median_ms=
+segment_max_ms= calib_s=, then the same as ratios to calib_s.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import casadi as ca
+import numpy as np
+
+from envelope.estimator import Estimator
+from planner.collocation import Mesh
+from planner.hold import choose_hold
+from planner.onepiece import OnePiece
+from planner.piecewise import Piecewise
+from planner.plan import envelope_for, problem_for
+from planner.scenario import Scenario
+
+# --- the reference NLP: fixed forever (changing it breaks every recorded ratio)
+CALIB_PEAKS = ((12_000.0, 4_000.0, 2_500.0, 3_000.0, 3_000.0),      # x, y, height, sx, sy [m]
+               (6_000.0, -6_000.0, 2_000.0, 2_500.0, 2_000.0),
+               (18_000.0, -3_000.0, 3_000.0, 2_000.0, 2_500.0))
+CALIB_START = (25_000.0, 0.0, 5_000.0, np.pi)                       # x, y, h [m], psi [rad]
+CALIB_CLEARANCE_M = 300.0
+CALIB_BOUNDS = ((40.0, 90.0), (-5 * np.pi / 180, 5 * np.pi / 180), (-3 * np.pi / 180, 3 * np.pi / 180))
+CALIB_R = (1 / 100.0**2, 1 / (20 * np.pi / 180) ** 2, 1 / (20 * np.pi / 180) ** 2)
+
+
+def calibration_nlp():
+    """(solver, x0, lbx, ubx, lbg, ubg) of the reference NLP (see the module docstring)."""
+    mesh = Mesh.uniform(100, 4)
+    n = mesh.n_nodes
+    X = ca.SX.sym("X", 4, n + 1)
+    U = ca.SX.sym("U", 3, n)
+    tf = ca.SX.sym("tf")
+    V, g, r = U[0, :], U[1, :], U[2, :]
+    f = ca.vertcat(V * ca.cos(g) * ca.cos(X[3, :-1]), V * ca.cos(g) * ca.sin(X[3, :-1]), V * ca.sin(g), r)
+    scale = ca.DM([1e4, 1e4, 1e3, 1.0])
+    defect = (ca.DM(mesh.D) @ X.T - tf / 2 * f.T) @ ca.diag(1 / scale)
+    rows = []
+    for k in range(1, n):
+        for x, y, a, sx, sy in CALIB_PEAKS:
+            z = a * ca.exp(-((X[0, k] - x) / sx) ** 2 - ((X[1, k] - y) / sy) ** 2)
+            rows.append((X[2, k] - z - CALIB_CLEARANCE_M) / 100.0)
+    J = tf / 2 * ca.dot(ca.DM(mesh.weights), (sum(CALIB_R[j] * U[j, :] ** 2 for j in range(3))).T)
+    g_all = ca.vertcat(ca.vec(defect), *rows)
+    solver = ca.nlpsol("calib", "ipopt", {"x": ca.vertcat(ca.vec(X), ca.vec(U), tf), "f": J, "g": g_all},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    # the helix guess: two descending turns of radius 4 km about the start's south, then straight in
+    ts = (mesh.tau_states + 1) / 2
+    turns, radius, t_f = 2.0, 4_000.0, 1_250.0
+    ang = CALIB_START[3] - np.pi / 2 + 2 * np.pi * turns * np.minimum(ts / 0.7, 1.0)
+    cx, cy = CALIB_START[0], CALIB_START[1] - radius
+    xg = np.where(ts < 0.7, cx + radius * np.cos(ang), CALIB_START[0] * (1 - (ts - 0.7) / 0.3))
+    yg = np.where(ts < 0.7, cy + radius * np.sin(ang), 0.0)
+    hg = CALIB_START[2] * (1 - ts)
+    psig = np.unwrap(np.r_[CALIB_START[3], np.arctan2(np.diff(yg), np.diff(xg))])
+    Xg = np.vstack([xg, yg, hg, psig])
+    Ug = np.vstack([np.full(n, 60.0), np.full(n, -2 * np.pi / 180), np.gradient(psig, ts * t_f)[:-1]])
+    x0 = np.concatenate([Xg.ravel(order="F"), Ug.ravel(order="F"), [t_f]])
+    lbx = np.full(x0.size, -np.inf)
+    ubx = np.full(x0.size, np.inf)
+    nx = 4 * (n + 1)
+    lbx[:4] = ubx[:4] = CALIB_START
+    lbx[nx - 4:nx - 1] = ubx[nx - 4:nx - 1] = 0.0                    # the runway: x = y = h = 0
+    for j, (lo, hi) in enumerate(CALIB_BOUNDS):
+        lbx[nx + j:nx + 3 * n:3], ubx[nx + j:nx + 3 * n:3] = lo, hi
+    lbx[-1], ubx[-1] = 100.0, 1e5
+    ng = g_all.shape[0]
+    lbg = np.r_[np.zeros(4 * n), np.zeros(ng - 4 * n)]
+    ubg = np.r_[np.zeros(4 * n), np.full(ng - 4 * n, np.inf)]
+    return solver, np.clip(x0, lbx, ubx), lbx, ubx, lbg, ubg
+
+
+def calibrate(runs: int = 3) -> tuple[float, str, int]:
+    """(median solve time [s], IPOPT status, iterations) of the reference NLP."""
+    solver, x0, lbx, ubx, lbg, ubg = calibration_nlp()
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        times.append(time.perf_counter() - t)
+    st = solver.stats()
+    return float(np.median(times)), str(st["return_status"]), int(st["iter_count"])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="scenarios/paper.toml")
+    ap.add_argument("--calib-runs", type=int, default=3)
+    args = ap.parse_args(argv)
+    calib_s, calib_status, calib_iter = calibrate(args.calib_runs)
+    print(f"calibration NLP (400 nodes, no envelope): {calib_s:.3f} s, {calib_status}, {calib_iter} iterations")
+    if calib_status != "Solve_Succeeded":
+        print("the reference NLP did not converge: its time is no calibration")
+        return 1
+
+    sc = Scenario.load(args.scenario)
+    from envelope.estimator import shipped_path
+    est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
+    # -- the failure: the first command
+    t_fail = time.perf_counter()
+    env = envelope_for(sc, est)
+    hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway)
+    first_command_s = time.perf_counter() - t_fail
+    # -- the first segment, from the hold's start (as the main job plans it)
+    problem, env, _ = problem_for(sc, est, env)
+    pw = Piecewise(problem, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
+    gen = pw.stream(sc.start, sc.runway, hold.V, u0=hold.u)
+    first = next(gen)
+    first_segment_s = time.perf_counter() - t_fail
+    first_build_s = pw.build_s + sum(b for _, b in pw.onepiece._ocps.values())
+    segs = [first] + list(gen)
+    later = np.array([s.plan_s for s in segs[1:]]) if len(segs) > 1 else np.array([np.nan])
+    print(f"piecewise: {len(segs)} segments; first segment {first_segment_s:.2f} s after the failure "
+          f"(NLP builds {first_build_s:.2f} s of it); later segments median {1e3 * np.median(later):.0f} ms, "
+          f"max {1e3 * later.max():.0f} ms")
+    # -- the one-piece plan (its own NLPs: built after the failure, timed)
+    t = time.perf_counter()
+    problem1, _, _ = problem_for(sc, est, env)
+    op = OnePiece(problem1, sc.options.degree)
+    sol, steps = op.solve(sc.start, sc.runway, sc.V0, sc.options.continuation)
+    one_piece_s = time.perf_counter() - t
+    one_build_s = sum(s.build_s for s in steps)
+    print(f"one-piece: {sol.mesh.n_nodes} nodes, {one_piece_s:.2f} s (NLP builds {one_build_s:.2f} s, "
+          f"solves {sum(s.solve_s for s in steps):.2f} s), cost {sol.cost:.2f}")
+    figures = {"first_command_ms": 1e3 * first_command_s, "first_segment_s": first_segment_s,
+               "one_piece_s": one_piece_s, "segment_median_ms": 1e3 * float(np.median(later)),
+               "segment_max_ms": 1e3 * float(later.max()), "calib_s": calib_s}
+    targets = {"first_segment_s": 0.2, "one_piece_s": 2.0, "segment_median_ms": 0.01, "segment_max_ms": 0.05}
+    for k, target in targets.items():
+        v = figures[k] / (1e3 if k.endswith("_ms") else 1.0) / calib_s
+        print(f"  {k:<18} {v:8.3f} x calib_s   (issue 12 target <= {target:g})")
+    print(" ".join(f"{k}={v:.3f}" for k, v in figures.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
