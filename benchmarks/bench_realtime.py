@@ -35,7 +35,7 @@ import numpy as np
 from envelope.estimator import Estimator
 from planner.collocation import Mesh
 from planner.hold import choose_hold
-from planner.onepiece import OnePiece
+from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise
 from planner.plan import envelope_for, problem_for
 from planner.scenario import Scenario
@@ -111,7 +111,7 @@ def calibrate(runs: int = 3) -> tuple[float, str, int]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="scenarios/paper.toml")
-    ap.add_argument("--calib-runs", type=int, default=3)
+    ap.add_argument("--calib-runs", type=int, default=1)
     args = ap.parse_args(argv)
     calib_s, calib_status, calib_iter = calibrate(args.calib_runs)
     print(f"calibration NLP (400 nodes, no envelope): {calib_s:.3f} s, {calib_status}, {calib_iter} iterations")
@@ -143,11 +143,15 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     problem1, _, _ = problem_for(sc, est, env)
     op = OnePiece(problem1, sc.options.degree)
-    sol, steps = op.solve(sc.start, sc.runway, sc.V0, sc.options.continuation)
-    one_piece_s = time.perf_counter() - t
-    one_build_s = sum(s.build_s for s in steps)
-    print(f"one-piece: {sol.mesh.n_nodes} nodes, {one_piece_s:.2f} s (NLP builds {one_build_s:.2f} s, "
-          f"solves {sum(s.solve_s for s in steps):.2f} s), cost {sol.cost:.2f}")
+    try:
+        sol, steps = op.solve(sc.start, sc.runway, sc.V0, sc.options.continuation)
+        one_piece_s = time.perf_counter() - t
+        one_build_s = sum(s.build_s for s in steps)
+        print(f"one-piece: {sol.mesh.n_nodes} nodes, {one_piece_s:.2f} s (NLP builds {one_build_s:.2f} s, "
+              f"solves {sum(s.solve_s for s in steps):.2f} s), cost {sol.cost:.2f}")
+    except NoSafeTrajectory as exc:           # reported, not hidden: its time is no plan's
+        one_piece_s = float("nan")
+        print(f"one-piece: refused after {time.perf_counter() - t:.1f} s: {exc}")
     figures = {"first_command_ms": 1e3 * first_command_s, "first_segment_s": first_segment_s,
                "one_piece_s": one_piece_s, "segment_median_ms": 1e3 * float(np.median(later)),
                "segment_max_ms": 1e3 * float(later.max()), "calib_s": calib_s}
