@@ -240,6 +240,13 @@ class OCP:
         lbg.append(np.zeros(n_path))
         ubg.append(np.full(n_path, np.inf))
         self.n_path = n_path
+        # two unbounded rows where the landing heading's sin/cos rows were (see final_heading): they
+        # constrain nothing, but IPOPT's iterates depend on them (why is not known), and without them
+        # the straight-in approach of tests/test_planner.py ended with a 7 m/s speed change in its last
+        # nodes; kept, so that a runway without a heading is planned exactly as before
+        g.append(ca.vertcat(ca.sin(X[3, n] - p[3]), ca.cos(X[3, n] - p[3])))
+        lbg.append(np.array([-np.inf, -np.inf]))
+        ubg.append(np.array([np.inf, np.inf]))
         w = ca.DM(mesh.weights)
         R = problem.weights.array()
         L = sum(R[j] * U[j, :] ** 2 for j in range(3))

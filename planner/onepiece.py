@@ -50,20 +50,16 @@ def clearance_margin(problem: Problem, X: np.ndarray) -> np.ndarray:
 class OnePiece:
     """Mesh-continuation solver for one problem; OCPs cached per mesh."""
 
-    def __init__(self, problem: Problem, degree: int = 4, flown: bool = False, max_wall_s: float | None = None,
-                 rate_limits: bool | None = None):
+    def __init__(self, problem: Problem, degree: int = 4, flown: bool = False, max_wall_s: float | None = None):
         """``max_wall_s``: each mesh solve's budget (default :data:`planner.ocp.WALL_S` of the role:
-        ``guide`` when ``flown``, else ``one-piece``); ``rate_limits``: the manoeuvre transition
-        limits (default: ``flown``)."""
+        ``guide`` when ``flown``, else ``one-piece``)."""
         self.problem, self.degree, self.flown, self.max_wall_s = problem, degree, flown, max_wall_s
-        self.rate_limits = rate_limits
         self._ocps: dict = {}
 
     def ocp(self, mesh: Mesh) -> tuple[OCP, float]:
         if mesh not in self._ocps:
             t = time.perf_counter()
-            self._ocps[mesh] = (OCP(self.problem, mesh, flown=self.flown, max_wall_s=self.max_wall_s,
-                                    rate_limits=self.rate_limits),
+            self._ocps[mesh] = (OCP(self.problem, mesh, flown=self.flown, max_wall_s=self.max_wall_s),
                                 time.perf_counter() - t)
             return self._ocps[mesh]
         return self._ocps[mesh][0], 0.0

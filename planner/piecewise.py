@@ -67,7 +67,6 @@ class Piecewise:
         self._final_ocps: dict[int, OCP] = {}
         self.build_s = time.perf_counter() - t
         self.onepiece = OnePiece(problem, degree, flown=True)      # the guide: flown-plan settings
-        self._free = OnePiece(problem, degree, flown=True, rate_limits=False)   # ... without the transition limits
         self.guide_nodes, self.guide_refine = guide_nodes, guide_refine
 
     def _final(self, duration: float) -> tuple:
@@ -111,8 +110,6 @@ class Piecewise:
         for name, nodes, make in self.guide_guesses(start, runway, V0):
             sol, _ = op.solve_mesh(op.mesh(nodes), start, runway, make())
             if not sol.success and not tried:
-                sol = self._through_free(nodes, start, runway, make())
-            if not sol.success and not tried:
                 sol, _ = op.solve_mesh(op.mesh(2 * nodes), start, runway, sol)
             if sol.success:
                 break
@@ -124,17 +121,6 @@ class Piecewise:
         # it get cornered on the slope: split its cutting intervals as the one-piece solve does
         # (the segments themselves are checked against the envelope between their nodes)
         return op.refine(sol, start, runway, self.guide_refine, envelope=False)
-
-    def _through_free(self, nodes: int, start: State, runway: Runway, guess) -> Solution:
-        """The guide solved without the manoeuvre transition limits, then with them from that
-        solution. From a cold guess the limits' rows (linear in the controls and the final time)
-        led IPOPT to drive the final time to its bound and meet its deadline, where they bind
-        nowhere near the optimum: Monte Carlo cases with jams of 14-16 deg, on flat ground too."""
-        free, _ = self._free.solve_mesh(self._free.mesh(nodes), start, runway, guess)
-        if not free.success:
-            return free
-        sol, _ = self.onepiece.solve_mesh(self.onepiece.mesh(nodes), start, runway, free)
-        return sol
 
     def _final_h(self, h_now: float, h_target: float) -> tuple[float, float]:
         """A segment ends within -drop/2 .. +drop/10 of the guide's altitude step, never above

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -299,31 +298,6 @@ def test_a_landing_heading_opposite_the_guess_is_reached():
     assert guide.success
     err = guide.X[-1, 3] - sc.runway.heading
     assert abs(math.sin(err)) < 1e-6 and math.cos(err) > 0
-
-
-def test_a_guide_the_transition_limits_stall_is_solved_through_a_free_one():
-    """Monte Carlo case 19 of configs/montecarlo-still.toml (a 13.9 deg jam at 3040 m, 7 peaks):
-    from the cold guess, the guide with the manoeuvre transition limits drives its final time
-    toward the 1e5 s bound and meets its deadline (the negative control: 3 s here, 10 s in
-    flight); solved first without the limits and then with them from there, it converges, and
-    its manoeuvres keep the limits."""
-    from envelope.estimator import Estimator
-    from pipelines.montecarlo import Campaign
-    from planner.piecewise import Piecewise
-    from planner.plan import problem_for
-    from planner.scenario import Scenario
-
-    sc = Scenario.from_dict(Campaign.load(Path("configs/montecarlo-still.toml")).scenario(19))
-    problem, _, _ = problem_for(sc, Estimator.load().conservative())
-    pw = Piecewise(problem)
-    pw.onepiece.max_wall_s = 3.0
-    _, nodes, make = pw.guide_guesses(sc.start, sc.runway, sc.V0)[0]
-    direct, _ = pw.onepiece.solve_mesh(pw.onepiece.mesh(nodes), sc.start, sc.runway, make())
-    assert not direct.success and direct.tf > 5_000.0
-    sol = pw._through_free(nodes, sc.start, sc.runway, make())
-    assert sol.success and sol.tf < 2_000.0
-    dt = np.diff(sol.t_nodes)
-    assert np.all(np.abs(np.diff(sol.U, axis=0)) <= np.array(problem.udot_max) * dt[:, None] + 1e-6)
 
 
 def test_envelope_constraint_admits_nothing_past_the_networks_boundary(monkeypatch):
