@@ -24,6 +24,7 @@ bench:
 	$(BIN)/python benchmarks/bench_trim.py
 	$(BIN)/python benchmarks/bench_estimator.py
 	$(BIN)/python benchmarks/bench_planner.py
+	$(BIN)/python benchmarks/bench_realtime.py
 
 database: data/mfe.h5 data/mfe-aileron.h5
 
