@@ -15,14 +15,14 @@ NLP in these figures is built after the failure, and its build is part of the ti
 - ``first_command_ms``: the envelope estimate and the hold manoeuvre (planner.hold);
 - ``first_segment_s``: from the failure to the first flyable segment: the planning envelope
   (the polar-spline constraint with its bulge correction), the segment NLPs, the guide and the
-  first segment; ``first_segment_build_s`` is its share of NLP builds;
-- ``one_piece_s``: the one-piece plan, continuation 20 -> 400 nodes (builds included;
-  ``one_piece_build_s`` is their share);
+  first segment (its share of NLP builds is printed too);
+- ``one_piece_s``: the one-piece plan, continuation 20 -> 400 nodes (builds included, and
+  printed apart; ``nan`` where it is refused, with the reason);
 - ``segment_median_ms`` / ``segment_max_ms``: every later segment (the last, the approach,
   includes its NLP's build).
 
-The last line is: first_command_ms= first_segment_s= one_piece_s= segment_median_ms=
-segment_max_ms= calib_s=, then the same as ratios to calib_s.
+The ratios to calib_s are printed against issue 12's targets; the last line is:
+first_command_ms= first_segment_s= one_piece_s= segment_median_ms= segment_max_ms= calib_s=
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from envelope.estimator import Estimator
+from envelope.estimator import Estimator, shipped_path
 from planner.collocation import Mesh
 from planner.hold import choose_hold
 from planner.onepiece import NoSafeTrajectory, OnePiece
@@ -120,14 +120,13 @@ def main(argv=None) -> int:
         return 1
 
     sc = Scenario.load(args.scenario)
-    from envelope.estimator import shipped_path
     est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
     # -- the failure: the first command
     t_fail = time.perf_counter()
     env = envelope_for(sc, est)
     hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway)
     first_command_s = time.perf_counter() - t_fail
-    # -- the first segment, from the hold's start (as the main job plans it)
+    # -- the first segment, from the start, beginning near the hold manoeuvre
     problem, env, _ = problem_for(sc, est, env)
     pw = Piecewise(problem, sc.options.segment_drop_m, sc.options.segment_nodes, degree=sc.options.degree)
     gen = pw.stream(sc.start, sc.runway, hold.V, u0=hold.u)
