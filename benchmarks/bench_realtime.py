@@ -7,7 +7,9 @@ so that every figure reads as a ratio on any machine: the kinematic descent of p
 27-30 on 100 degree-4 LGR intervals (400 nodes) over three fixed Gaussian peaks, with box
 bounds on V, gamma and psidot (no envelope), cost int u^T R u dt, free final time, from a fixed
 descending-helix guess, IPOPT with MUMPS at its defaults (print level 0 only). Its build is
-not timed; its solve is (the median of ``--calib-runs``).
+not timed; its solve is (the median of ``--calib-runs``). It writes eqs. 27-30 and the cost out
+again on purpose rather than through ``planner.ocp``: a yardstick must not move when the planner
+it measures changes.
 
 Then, on the scenario, from the failure (its degree known, nothing built before it: every
 NLP in these figures is built after the failure, and its build is part of the time):
