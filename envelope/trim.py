@@ -32,6 +32,7 @@ from models.failures import Failure, FailureError
 from models.gtm.aero import IDX
 from models.gtm.model import GTM, N_U
 from models.gtm.tables import AeroTables
+from models.limits import TRIM_LIMITS
 from models.units import DEG, G0
 
 # ----------------------------------------------------------------------------- definitions
@@ -42,10 +43,7 @@ GROUPS = {  # grouped commands of trimgtm (SPEC §6.3): segment -> sign
 }
 COMMANDS = ("elevator", "aileron", "rudder", "throttle")      # grouped control vector g (4)
 STATES8 = ("V", "alpha", "beta", "p", "q", "r", "phi", "theta")
-# SPEC §10 limits (paper): name -> (lower, upper) in SI
-LIMITS = {"elevator": (-30 * DEG, 30 * DEG), "aileron": (-20 * DEG, 20 * DEG), "rudder": (-30 * DEG, 30 * DEG),
-          "phi": (-30 * DEG, 30 * DEG), "alpha": (-math.inf, 10.5 * DEG), "gamma": (-5 * DEG, 5 * DEG),
-          "throttle": (0.0, 1.0)}
+LIMITS = TRIM_LIMITS      # SPEC §10 (models.limits: the one table)
 # central-difference steps (SPEC §10): V 0.003 m/s; angles and rates 1e-4; surfaces 0.01 deg; throttle 0.001
 STEP_X8 = np.array([0.003, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4])
 STEP_G = np.array([0.01 * DEG, 0.01 * DEG, 0.01 * DEG, 0.001])

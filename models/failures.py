@@ -20,10 +20,11 @@ import re
 from dataclasses import dataclass
 
 from models.gtm.damage import DAMAGE_CASES
+from models.limits import TRIM_LIMITS
 from models.units import DEG
 
-# surface travel used as the bound on a jam (SPEC §10 limits) [deg]
-TRAVEL_DEG = {"rudder": 30.0, "aileron": 20.0, "elevator": 30.0}
+# the bound on a jam: the surface's trimmed travel (SPEC §10 limits) [deg]
+TRAVEL_DEG = {k: round(max(-lo, hi) / DEG, 9) for k, (lo, hi) in TRIM_LIMITS.items() if k in ("rudder", "aileron", "elevator")}
 JAM_SEGMENTS = {
     "rudder": (("RUDU", 1), ("RUDL", 1)), "rudder-upper": (("RUDU", 1),), "rudder-lower": (("RUDL", 1),),
     "aileron": (("AILR", 1), ("AILL", -1)), "aileron-left": (("AILL", 1),), "aileron-right": (("AILR", 1),),

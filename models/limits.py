@@ -14,7 +14,18 @@ default asks 15 % of each working control's full travel, on either side: 6 deg o
 """
 from __future__ import annotations
 
+import math
+
 from models.units import DEG
+
+# SPEC §10 limits of a steady manoeuvre (the paper's): surfaces as trimmed, and the flight
+# condition. They bound the trim (envelope.trim), a jam angle (models.failures: a jam within
+# the surface's trimmed travel) and the flight's verdict (alpha and bank, planner.simulate.assess).
+TRIM_LIMITS = {"elevator": (-30 * DEG, 30 * DEG), "aileron": (-20 * DEG, 20 * DEG), "rudder": (-30 * DEG, 30 * DEG),
+               "phi": (-30 * DEG, 30 * DEG), "alpha": (-math.inf, 10.5 * DEG), "gamma": (-5 * DEG, 5 * DEG),
+               "throttle": (0.0, 1.0)}
+ALPHA_MAX = TRIM_LIMITS["alpha"][1]          # [rad] the verdict's angle-of-attack limit
+PHI_MAX = TRIM_LIMITS["phi"][1]              # [rad] the verdict's bank limit
 
 # SPEC §12 position limits (simulation) and SPEC §10 throttle range, SI
 FLOWN_TRAVEL = {"elevator": (-30 * DEG, 20 * DEG), "aileron": (-20 * DEG, 20 * DEG),

@@ -39,9 +39,9 @@ from models import eom
 from models.gtm.geometry import B as SPAN
 from models.gtm.model import GTM
 from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
+from models.units import DEG
 from planner.disturbances import Dispersion, Turbulence, Wind
 
-DEG = np.pi / 180
 SERVO_BW = 2 * np.pi * 5.0                       # [rad/s] (SPEC §12)
 SERVO_RATE = 300 * DEG                           # [rad/s]
 THROTTLE_TAU = 0.5                               # [s] (our assumption: SPEC §7 gives no spool dynamics)

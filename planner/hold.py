@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.units import DEG
 from planner.ocp import Runway, State
 
-DEG = np.pi / 180
 DV = 2.0                    # [m/s]   neighbours that must be members too
 DPSIDOT = 0.5 * DEG         # [rad/s]
 PSIDOT_PREF = 1.0 * DEG     # [rad/s] turn toward the runway at most this fast while holding

@@ -22,17 +22,17 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
 from planner.terrain import Clearance, Terrain
 
-DEG = np.pi / 180
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
 SCALE_T = 1e3
 # manoeuvre transitions: m/s^2, rad/s, rad/s^2 -- the planner's ceiling; the roll and pitch authority
 # the impaired aircraft has left may lower the last two (planner.transitions.rate_limits)
-UDOT_MAX = (0.5, 0.5 * np.pi / 180, 0.5 * np.pi / 180)
+UDOT_MAX = (0.5, 0.5 * DEG, 0.5 * DEG)
 CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
 SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are flown: plus the tracking error
                              # of the 6-DoF aircraft (a few metres to tens); 30 m on the one-piece meshes

@@ -28,20 +28,19 @@ wall time), hold_s, replan_error_m, seed.
 """
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from models import values as V
 from models.limits import CONTROL_RESERVE
+from models.units import DEG
 from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
 from planner.geo import Origin
 from planner.ocp import Runway, State
 from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
                              GridTerrain, Peak)
 
-DEG = math.pi / 180
 SECTIONS = ("name", "origin", "failure", "start", "runway", "runways", "terrain", "planner", "wind", "turbulence",
             "dispersion", "flight")
 RUNWAY_KEYS = ("name", "x_m", "y_m", "lat_deg", "lon_deg", "h_m", "heading_deg")

@@ -28,7 +28,8 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from envelope.trim import COMMANDS, Trimmer
-from planner.closedloop import DEG, POSITION_LIMITS, Q_SCALE, R_SCALE, ClosedLoop, Schedule
+from models.limits import PHI_MAX
+from planner.closedloop import POSITION_LIMITS, Q_SCALE, R_SCALE, ClosedLoop, Schedule
 from planner.speed_floor import ALPHA_LIMIT
 
 
@@ -132,7 +133,7 @@ def simulate(tables, failure, hist, dt: float = 0.02, t_end: float | None = None
     return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s})
 
 
-def assess(flight: Flight, terrain, clearance, alpha_max=ALPHA_LIMIT, phi_max=30 * DEG) -> dict:
+def assess(flight: Flight, terrain, clearance, alpha_max=ALPHA_LIMIT, phi_max=PHI_MAX) -> dict:
     """The verdict of the simulation itself: clearance flown, tracking, limits."""
     above = flight.h - terrain.elevation(flight.x, flight.y)
     outside = clearance.outside_zone(flight.x, flight.y)

@@ -15,8 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-DEG = np.pi / 180
-ALPHA_LIMIT = 10.5 * DEG          # the flight's verdict (planner.simulate.assess)
+from models.limits import ALPHA_MAX as ALPHA_LIMIT   # the flight's verdict (planner.simulate.assess)
 
 
 @dataclass(frozen=True, eq=False)

@@ -36,9 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.units import DEG
 from planner.closedloop import POSITION_LIMITS
 
-DEG = np.pi / 180
 SHARE = 0.5                 # of the sustainable roll rate a planned transition may use
 DECILE = 10                 # the percentile of the envelope's manoeuvres whose authority sets the limits
 SWAP_DEG = 20.0             # a bank reversal larger than this ...

@@ -9,7 +9,7 @@ import pytest
 from envelope.estimator import Estimator, EstimatorError, shipped_path
 from models.limits import CONTROL_RESERVE
 
-DEG = np.pi / 180
+from models.units import DEG
 
 
 @pytest.fixture(scope="module")

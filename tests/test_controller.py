@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-DEG = np.pi / 180
+from models.units import DEG
 
 
 def _fly_straight_hold(tables, monkeypatch, integral: bool):

@@ -12,7 +12,7 @@ import pytest
 from planner.disturbances import FT, KT, Turbulence, Wind, dryden_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
-DEG = np.pi / 180
+from models.units import DEG
 
 
 def test_flight_starts_at_the_failure_with_the_jam_transient(job_out):

@@ -11,7 +11,7 @@ import pytest
 from envelope import reserve, store
 from models.limits import CONTROL_RESERVE, FLOWN_TRAVEL
 
-DEG = np.pi / 180
+from models.units import DEG
 RUDDER_JAM = ("elevator", "aileron")           # working groups with the rudder jammed
 
 

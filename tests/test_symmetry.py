@@ -8,7 +8,7 @@ import pytest
 from envelope.estimator import Estimator
 from envelope.sweep import in_mfe
 
-DEG = np.pi / 180
+from models.units import DEG
 
 
 def test_mirrored_trims_match_real_negative_jam_trims(trimmer):

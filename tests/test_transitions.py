@@ -7,7 +7,7 @@ import numpy as np
 from planner.retrim import retrim
 from planner.transitions import check_transitions, roll_authority
 
-DEG = np.pi / 180
+from models.units import DEG
 
 
 def _hist(trimmer, t, psidot_degps, V=60.0, h=3000.0):
