@@ -119,6 +119,14 @@ class Solution:
     solve_s: float
 
     @property
+    def timed_out_failed(self) -> bool:
+        """Stopped by its wall-clock budget without a usable iterate. Where it stopped depends on
+        the machine's speed and load, so it must not seed another solve: a plan would then
+        differ from run to run (measured on paper.toml: touchdown -151, -143 and +11 m along
+        the runway in three runs with the same fixed latency)."""
+        return not self.success and self.status.startswith("deadline")
+
+    @property
     def t(self) -> np.ndarray:
         return self.t0 + (self.mesh.tau_states + 1) * (self.tf - self.t0) / 2
 

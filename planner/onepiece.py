@@ -105,7 +105,8 @@ class OnePiece:
         steps: list[Step] = []
         sol = None
         for nodes in schedule:
-            sol, st = self.solve_mesh(self.mesh(nodes), start, runway, src if sol is None else sol)
+            sol, st = self.solve_mesh(self.mesh(nodes), start, runway,
+                                      src if sol is None or sol.timed_out_failed else sol)
             steps.append(st)
         sol = self.refine(sol, start, runway, refine_rounds, steps)
         if not sol.success or self.cutting_intervals(sol).size:

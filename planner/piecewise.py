@@ -110,7 +110,7 @@ class Piecewise:
         for name, nodes, make in self.guide_guesses(start, runway, V0):
             sol, _ = op.solve_mesh(op.mesh(nodes), start, runway, make())
             if not sol.success and not tried:
-                sol, _ = op.solve_mesh(op.mesh(2 * nodes), start, runway, sol)
+                sol, _ = op.solve_mesh(op.mesh(2 * nodes), start, runway, make() if sol.timed_out_failed else sol)
             if sol.success:
                 break
             tried.append(f"{name} ({sol.status})")
@@ -171,7 +171,7 @@ class Piecewise:
             for i, make in enumerate(chain):
                 ocp, last = make(), i == len(chain) - 1
                 tau = (ocp.mesh.tau_states + 1) / 2
-                if sol is None:
+                if sol is None or sol.timed_out_failed:
                     Xg, Ug = guide.states_at(tg + tau * dur), guide.controls_at(tg + tau[:-1] * dur)
                     Xg[0] = state
                     tf0 = t_now + dur
@@ -189,7 +189,8 @@ class Piecewise:
                     break
             if not sol.success and not replanned:
                 # recovery: a fresh guide from where the aircraft is now, then carry on
-                guide = self.guide(State(*state), runway, float(np.clip(state_speed(sol), *self.problem.envelope.V_bounds)))
+                V_now = u_last[0] if u_last is not None else guide.controls_at([tg])[0, 0]
+                guide = self.guide(State(*state), runway, float(np.clip(V_now, *self.problem.envelope.V_bounds)))
                 tg, replanned = 0.0, True
                 continue
             if not sol.success:
@@ -210,10 +211,6 @@ class Piecewise:
 
     def plan(self, start: State, runway: Runway, V0: float = 60.0) -> list[Segment]:
         return list(self.stream(start, runway, V0))
-
-
-def state_speed(sol: Solution) -> float:
-    return float(sol.U[0, 0]) if np.isfinite(sol.U[0, 0]) else 50.0
 
 
 def concatenate(segments: list[Segment]):

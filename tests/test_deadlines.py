@@ -85,3 +85,46 @@ def test_a_flight_whose_every_solve_times_out_holds_and_says_why(tables, paper, 
     assert "deadline of 1e-06 s" in res.reason and "spiral" in res.reason
     assert res.flight is not None and res.flight.t[-1] > 30.0     # it held a manoeuvre meanwhile
     assert np.ptp(res.flight.phi) < np.deg2rad(40)                # under control
+
+
+def test_a_failed_solve_stopped_by_its_deadline_never_seeds_the_next(paper, monkeypatch):
+    """Where a wall-clock deadline stops IPOPT depends on the machine's load; a failed iterate
+    taken from there as the next solve's guess made paper.toml's plan differ from run to run
+    with the same fixed latency (touchdown -151, -143 and +11 m along the runway). The
+    continuation starts again from its own guess instead; a failure that IPOPT ended on its own
+    (reproducible) still seeds the next mesh."""
+    import contextlib
+    import dataclasses
+
+    from planner.onepiece import NoSafeTrajectory, OnePiece
+
+    sc, problem = paper
+    op = OnePiece(problem, 4, flown=True)
+    guess = op.first_guess(sc.start, sc.runway, sc.V0)
+    seeds = []
+    real = OnePiece.solve_mesh
+
+    def solve_mesh(self, mesh, start, runway, src):
+        seeds.append(src)
+        sol, step = real(self, mesh, start, runway, src)
+        if len(seeds) == 1:        # the first mesh: as if its deadline had stopped it, infeasible
+            sol = dataclasses.replace(sol, success=False, status="deadline of 3 s: no feasible iterate")
+        return sol, step
+
+    monkeypatch.setattr(OnePiece, "solve_mesh", solve_mesh)
+    with contextlib.suppress(NoSafeTrajectory):      # unrefined, it may cut a hill: only the seeds matter
+        op.solve(sc.start, sc.runway, sc.V0, schedule=(20, 20), refine_rounds=0, guess=guess)
+    assert seeds[1] is guess                          # started again from the guess, not the stopped iterate
+    seeds.clear()
+
+    def ended_by_ipopt(self, mesh, start, runway, src):   # control: IPOPT's own failure seeds the next
+        seeds.append(src)
+        sol, step = real(self, mesh, start, runway, src)
+        if len(seeds) == 1:
+            sol = dataclasses.replace(sol, success=False, status="Infeasible_Problem_Detected")
+        return sol, step
+
+    monkeypatch.setattr(OnePiece, "solve_mesh", ended_by_ipopt)
+    with contextlib.suppress(NoSafeTrajectory):      # unrefined, it may cut a hill: only the seeds matter
+        op.solve(sc.start, sc.runway, sc.V0, schedule=(20, 20), refine_rounds=0, guess=guess)
+    assert seeds[1] is not guess and not seeds[1].success
