@@ -18,7 +18,7 @@ import numpy as np
 
 from envelope.estimator import Estimator
 from envelope.trim import Trimmer
-from models.gtm.tables import AeroTables
+from models.aircraft import load as load_aircraft
 from planner.collocation import Mesh
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     pw_s = time.perf_counter() - t0
     ps = np.array([s.plan_s for s in segs])
     cost = sum(s.running_cost for s in segs)
-    tr = Trimmer(AeroTables.load(), sc.failure_label, jit=False)
+    tr = Trimmer(load_aircraft("gtm"), sc.failure_label, jit=False)
     tn, X = sol.t, sol.X
     U = np.vstack([sol.U, sol.U[-1:]])
     hist = retrim(tr, tn, X, U)

@@ -21,7 +21,7 @@ from scipy.optimize import least_squares
 from tqdm import tqdm
 
 from envelope.trim import NOT_CONVERGED, TOL, Trimmer
-from models.gtm.tables import AeroTables
+from models.aircraft import load as load_aircraft
 from models.units import DEG
 
 
@@ -49,9 +49,9 @@ def main(argv=None) -> int:
     ap.add_argument("--failure", default="rudder-jam:10")
     ap.add_argument("--baseline-points", type=int, default=300)
     args = ap.parse_args(argv)
-    tables = AeroTables.load()
+    gtm = load_aircraft("gtm")
     t0 = time.perf_counter()
-    tr = Trimmer(tables, args.failure)
+    tr = Trimmer(gtm, args.failure)
     print(f"build (CSE + JIT) {time.perf_counter() - t0:.2f} s")
     h, V, g, p = grid()
     tr.trim_grid(h[:1], V[::4], g[::5], p[::5])        # warm-up: mapped Functions built once
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
 
     rng = np.random.default_rng(0)
     idx = rng.choice(len(b), size=min(args.baseline_points, len(b)), replace=False)
-    tr_vm = Trimmer(tables, args.failure, problem=tr.problem)
+    tr_vm = Trimmer(gtm, args.failure, problem=tr.problem)
     t0 = time.perf_counter()
     n_conv = sum(scipy_trim(tr_vm, b.h[i], b.V[i], b.gamma[i], b.psidot[i])
                  for i in tqdm(idx, desc="scipy baseline", unit="trim"))

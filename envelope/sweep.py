@@ -57,23 +57,23 @@ def in_mfe(status, stable, controllable) -> np.ndarray:
 
 
 @lru_cache(maxsize=None)
-def _tables():
-    from models.gtm.tables import AeroTables
+def _aircraft(name: str = "gtm"):
+    from models.aircraft import load
 
-    return AeroTables.load()
+    return load(name)
 
 
 @lru_cache(maxsize=None)
 def _problem(canonical: Failure, jit: bool, threads: int):
     """The compiled trim problem of one failure structure, once per process."""
-    return Trimmer(_tables(), canonical, jit=jit, threads=threads).problem
+    return Trimmer(_aircraft(), canonical, jit=jit, threads=threads).problem
 
 
 def trimmer(label: str, jit: bool = True, threads: int = 2) -> Trimmer:
     """A trimmer for ``label`` sharing the compiled problem of its structure (per process)."""
     f = Failure.parse(label)
     canonical = dataclasses.replace(f, jams=tuple((s, 0.0) for s, _ in f.jams), label="structure")
-    return Trimmer(_tables(), f, problem=_problem(canonical, jit, threads))
+    return Trimmer(_aircraft(), f, problem=_problem(canonical, jit, threads))
 
 
 def run_slab(task: SlabTask) -> dict[str, np.ndarray]:

@@ -1,4 +1,6 @@
-"""Steady-manoeuvre trim of the (impaired) GTM T2, single and batched (paper §II.A; SPEC §10).
+"""Steady-manoeuvre trim of an (impaired) aircraft, single and batched (paper §II.A; SPEC §10).
+
+Any aircraft behind the seam (:class:`models.aircraft.Aircraft`: the GTM T2, the F-16).
 
 Given altitude h, true airspeed V, flight-path angle gamma and turn rate psidot, solve the
 six force and moment balances u_dot = v_dot = w_dot = p_dot = q_dot = r_dot = 0 for
@@ -11,6 +13,7 @@ classified: eigenvalues, stability, controllability with the lost surfaces remov
     python -m envelope.trim --h-m 6000 --v-mps 50 --gamma-deg -2.5 --psidot-degps -5 \
         --failure rudder-jam:10 --json
     python -m envelope.trim --csv points.csv --out trims.csv
+    python -m envelope.trim --aircraft f16 --h-m 0 --v-mps 153 --json
 """
 from __future__ import annotations
 
@@ -27,23 +30,16 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from models.aircraft import AIRCRAFT, COMMANDS, Aircraft, ControlLayout
+from models.aircraft import load as load_aircraft
 from models.exit_codes import ExitCode
 from models.failures import Failure, FailureError
-from models.gtm.aero import IDX
-from models.gtm.model import GTM, N_U
-from models.gtm.tables import AeroTables
 from models.limits import TRIM_LIMITS
-from models.units import DEG, G0
+from models.units import DEG
 
 # ----------------------------------------------------------------------------- definitions
-GROUPS = {  # grouped commands of trimgtm (SPEC §6.3): segment -> sign
-    "elevator": (("ELLOB", 1), ("ELLIB", 1), ("ELRIB", 1), ("ELROB", 1)),
-    "aileron": (("AILR", 1), ("AILL", -1)),
-    "rudder": (("RUDU", 1), ("RUDL", 1)),
-}
-COMMANDS = ("elevator", "aileron", "rudder", "throttle")      # grouped control vector g (4)
 STATES8 = ("V", "alpha", "beta", "p", "q", "r", "phi", "theta")
-LIMITS = TRIM_LIMITS      # SPEC §10 (models.limits: the one table)
+VIOLATION_NAMES = tuple(TRIM_LIMITS)    # the limits every aircraft declares (Aircraft.trim_limits)
 # central-difference steps (SPEC §10): V 0.003 m/s; angles and rates 1e-4; surfaces 0.01 deg; throttle 0.001
 STEP_X8 = np.array([0.003, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4])
 STEP_G = np.array([0.01 * DEG, 0.01 * DEG, 0.01 * DEG, 0.001])
@@ -53,7 +49,6 @@ TOL = 1e-10              # converged when max |residual| (scaled, 1/s) is below 
 REPAIR_ROUNDS = None     # trim_grid's repair: rounds of its flood fill (None: until a round fixes nothing)
 CONVERGED, NOT_CONVERGED, LIMITS_VIOLATED = 0, 1, 2
 STATUS_NAMES = {CONVERGED: "converged", NOT_CONVERGED: "not converged", LIMITS_VIOLATED: "limits violated"}
-VIOLATION_NAMES = tuple(LIMITS)
 
 
 class TrimInputError(ValueError):
@@ -96,9 +91,9 @@ class Structure:
     unknowns: tuple[str, ...]
 
     @classmethod
-    def of(cls, failure: Failure) -> "Structure":
+    def of(cls, failure: Failure, layout: ControlLayout) -> "Structure":
         lost = set(failure.jammed) | set(failure.zero_gain)
-        free = tuple(g for g, segs in GROUPS.items() if any(s not in lost for s, _ in segs))
+        free = tuple(g for g, segs in layout.groups.items() if any(s not in lost for s, _ in segs))
         if len(free) < 2:
             raise FailureError(f"failure {failure.label} leaves {len(free)} of 3 surface groups; "
                                "the six-equation trim needs at least two")
@@ -113,20 +108,6 @@ class Structure:
     def inputs(self) -> tuple[str, ...]:
         """Inputs of the linearised model: free groups and throttle (lost surfaces removed)."""
         return self.free_groups + ("throttle",)
-
-
-def controls_vector(g, jam_values, failure: Failure):
-    """The 20-entry control vector from grouped commands g = [de, da, dr, dT] and jam values
-    (SPEC §6.3: all four elevators = de, AILR = +da, AILL = -da, RUDU = RUDL = dr; jammed
-    segments take their jam value; stabiliser, spoilers, flaps and gear 0)."""
-    u = [ca.SX(0)] * N_U
-    for k, (name, segs) in enumerate(GROUPS.items()):
-        for seg, sign in segs:
-            u[IDX[seg]] = sign * g[k]
-    for (seg, _), val in zip(failure.jams, ca.vertsplit(jam_values) if failure.jams else []):
-        u[IDX[seg]] = val
-    u[18] = u[19] = g[3]
-    return ca.vertcat(*u)
 
 
 def theta_from_gamma(alpha, beta, phi, gamma):
@@ -191,7 +172,7 @@ class TrimProblem:
     with p = [h, V, gamma, psidot, jam angles...].
     """
 
-    def __init__(self, model: GTM, structure: Structure, jit: bool = True, threads: int = 2):
+    def __init__(self, model: Aircraft, structure: Structure, jit: bool = True, threads: int = 2):
         self.model, self.structure, self.threads = model, structure, threads
         n_jam = len(structure.failure.jams)
         z, p = ca.SX.sym("z", 6), ca.SX.sym("p", 4 + n_jam)
@@ -203,13 +184,13 @@ class TrimProblem:
         pr, qr, rr = turn_rates(psidot, phi, theta)
         x8 = ca.vertcat(V, alpha, beta, pr, qr, rr, phi, theta)
         fail = structure.failure
-        xd = model.reduced_expr(x8, controls_vector(g, jams, fail), h)
-        r = ca.vertcat(xd[0] / G0, xd[1:6])
+        xd = model.reduced_expr(x8, model.layout.vector(g, jams, fail.jams), h)
+        r = ca.vertcat(xd[0] / model.gravity, xd[1:6])
         self.residual = _compile(ca.Function("trim_r", [z, p], [r], ["z", "p"], ["r"]), jit)
         self.newton = _compile(ca.Function("trim_rj", [z, p], [r, ca.jacobian(r, z)], ["z", "p"], ["r", "J"]), jit)
         self.point = ca.Function("trim_point", [z, p], [x8, g], ["z", "p"], ["x8", "g"])
         xs, gs, pj = ca.SX.sym("x8", 8), ca.SX.sym("g", 4), ca.SX.sym("pj", 1 + n_jam)
-        f8 = model.reduced_expr(xs, controls_vector(gs, pj[1:], fail), pj[0])
+        f8 = model.reduced_expr(xs, model.layout.vector(gs, pj[1:], fail.jams), pj[0])
         self.f8 = ca.Function("trim_f8", [xs, gs, pj], [f8], ["x8", "g", "pj"], ["x8dot"])
         # central differences (SPEC §10 steps) in one Function: the 24 perturbed evaluations
         # share every subexpression that a perturbation leaves unchanged (ca.cse)
@@ -343,22 +324,26 @@ class Trimmer:
     Built once (the trim equations are compiled on construction) and reused.
     """
 
-    def __init__(self, tables: AeroTables, failure: Failure | str = "none", jit: bool = True,
+    def __init__(self, aircraft: Aircraft, failure: Failure | str = "none", jit: bool = True,
                  problem: TrimProblem | None = None, threads: int = 2):
-        self.failure = Failure.parse(failure) if isinstance(failure, str) else failure
-        self.structure = Structure.of(self.failure)
+        if not isinstance(aircraft, Aircraft):
+            raise TypeError(f"Trimmer needs an aircraft (models.aircraft.Aircraft), not {type(aircraft).__name__}; "
+                            "load one with models.aircraft.load('gtm') or load('f16')")
+        self.failure = Failure.parse(failure, aircraft.failures) if isinstance(failure, str) else failure
+        self.aircraft = aircraft.with_damage(self.failure.damage_case)
+        self.structure = Structure.of(self.failure, aircraft.layout)
         if problem is not None and problem.structure.key != self.structure.key:
             raise ValueError("problem was built for another failure structure")
-        self.problem = problem or TrimProblem(GTM(tables, self.failure.damage_case), self.structure, jit, threads)
+        self.problem = problem or TrimProblem(self.aircraft, self.structure, jit, threads)
         self._jam = np.array([v for _, v in self.failure.jams], float)
 
     def with_failure(self, failure: Failure | str) -> "Trimmer":
         """A trimmer for another failure of the same structure (e.g. another jam angle), sharing
         the compiled problem."""
-        f = Failure.parse(failure) if isinstance(failure, str) else failure
-        s = Structure.of(f)
+        f = Failure.parse(failure, self.aircraft.failures) if isinstance(failure, str) else failure
+        s = Structure.of(f, self.aircraft.layout)
         problem = self.problem if s.key == self.structure.key else None
-        return Trimmer(self.problem.model.tables, f, problem=problem)
+        return Trimmer(self.aircraft, f, problem=problem)
 
     # -- parameters and guesses
     def _params(self, h, V, gamma, psidot) -> np.ndarray:
@@ -367,14 +352,12 @@ class Trimmer:
 
     def cold_guess(self, h, V, gamma, psidot) -> np.ndarray:
         """A guess from coordinated-turn and lift estimates (no prior trim)."""
-        from models.atmosphere import atmosphere
-        from models.gtm.geometry import S
-        from models.gtm.mass import MassProperties
+        from models.atmosphere import atmosphere    # a standard atmosphere: a guess needs no more
 
+        ac = self.aircraft
         rho = np.asarray(atmosphere(ca.DM(h).T).rho).ravel()
-        mass = MassProperties.t2(self.failure.damage_case).mass
-        phi = np.clip(np.arctan(V * psidot / G0), -1.2, 1.2)
-        cl = mass * G0 / np.cos(phi) / (0.5 * rho * V**2 * S)
+        phi = np.clip(np.arctan(V * psidot / ac.gravity), -1.2, 1.2)
+        cl = ac.mass * ac.gravity / np.cos(phi) / (0.5 * rho * V**2 * ac.wing_area)
         alpha = np.clip((cl - 0.2) / (5.0), -0.05, 0.25)       # CL ~ 0.2 + 5 alpha: a coarse lift curve
         guess = {"alpha": alpha, "phi": phi, "throttle": np.full_like(h, 0.4), "elevator": np.zeros_like(h),
                  "aileron": np.zeros_like(h), "rudder": np.zeros_like(h), "beta": np.zeros_like(h)}
@@ -490,8 +473,9 @@ class Trimmer:
         for k, name in enumerate(COMMANDS[:3]):      # a lost group reports its jam value
             if name not in self.structure.free_groups:
                 jams = self.failure.jammed
-                seg, sign = next((s, sg) for s, sg in GROUPS[name] if s in jams) if any(
-                    s in jams for s, _ in GROUPS[name]) else (None, 1)
+                segs = self.aircraft.layout.groups[name]
+                seg, sign = next((s, sg) for s, sg in segs if s in jams) if any(
+                    s in jams for s, _ in segs) else (None, 1)
                 G[k] = sign * jams[seg] if seg else 0.0
         norm = np.abs(R).max(axis=0)
         conv = np.isfinite(norm) & (norm <= TOL)
@@ -499,7 +483,7 @@ class Trimmer:
                 "gamma": gamma, "throttle": G[3]}
         viol = np.zeros((n, len(VIOLATION_NAMES)), bool)
         for j, name in enumerate(VIOLATION_NAMES):
-            lo, hi = LIMITS[name]
+            lo, hi = self.aircraft.trim_limits[name]
             viol[:, j] = conv & ((vals[name] < lo - 1e-9) | (vals[name] > hi + 1e-9))   # 1e-9: round-off
         status = np.where(~conv, NOT_CONVERGED, np.where(viol.any(axis=1), LIMITS_VIOLATED, CONVERGED))
         eig = np.full((n, 8), np.nan + 0j)
@@ -726,7 +710,7 @@ def _read_csv(src: str):
     return df
 
 
-def _parse_row(row) -> tuple[tuple[float, float, float, float], Failure]:
+def _parse_row(row, catalogue=None) -> tuple[tuple[float, float, float, float], Failure]:
     """One CSV row to SI values and its failure; TrimInputError or FailureError names the cell."""
     vals = []
     for c in CSV_COLUMNS[:4]:
@@ -736,10 +720,10 @@ def _parse_row(row) -> tuple[tuple[float, float, float, float], Failure]:
             raise TrimInputError(f"{c} = {row[c]!r} is not a number") from None
     h, V, g, p = vals[0], vals[1], vals[2] * DEG, vals[3] * DEG
     check_manoeuvres(h, V, g, p)
-    return (h, V, g, p), Failure.parse(str(row["failure"]).strip())
+    return (h, V, g, p), Failure.parse(str(row["failure"]).strip(), catalogue)
 
 
-def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
+def _trim_csv(aircraft: Aircraft, src: str, out: str) -> int:
     """Trim every good row of ``src``; a bad row is kept in the output as ``rejected`` with its
     reason, named on stderr with its line number, and the exit code is 1."""
     import pandas as pd
@@ -751,7 +735,7 @@ def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
     bad = []
     for i, row in enumerate(df.to_dict("records")):
         try:
-            vals, f = _parse_row(row)
+            vals, f = _parse_row(row, aircraft.failures)
         except (TrimInputError, FailureError) as exc:
             line = i + 2                                   # the header is line 1
             bad.append(f"line {line}: {exc}")
@@ -762,9 +746,9 @@ def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
     trimmers: dict = {}
     for label, items in good.items():
         f = failures[label]
-        s = Structure.of(f)
+        s = Structure.of(f, aircraft.layout)
         base = trimmers.get(s.key)
-        tr = base.with_failure(f) if base is not None else Trimmer(tables, f)
+        tr = base.with_failure(f) if base is not None else Trimmer(aircraft, f)
         trimmers.setdefault(s.key, tr)
         h, V, g, p = (np.array(x) for x in zip(*(v for _, v in items)))
         b = tr.trim_points(h, V, g, p)
@@ -781,7 +765,7 @@ def _trim_csv(tables: AeroTables, src: str, out: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m envelope.trim``: one trim (``--json`` for machines) or a CSV of trims."""
-    from models.gtm.aerodb import AeroDatabaseError
+    from models.aircraft import AircraftDataError
 
     ap = argparse.ArgumentParser(prog="python -m envelope.trim", description=__doc__.split("\n\n")[0])
     ap.add_argument("--h-m", type=float, help="altitude [m]")
@@ -793,7 +777,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--csv", metavar="IN", help="trim every row of IN (h_m, V_mps, gamma_deg, psidot_degps, failure)")
     ap.add_argument("--out", metavar="OUT", help="CSV written by --csv")
-    ap.add_argument("--db", help="NASA aero database (default: $GTM_AERO_DB, else data/)")
+    ap.add_argument("--aircraft", default="gtm", choices=AIRCRAFT, help="the aircraft (default gtm)")
+    ap.add_argument("--aero-db", help="the GTM's NASA aero database (default: $GTM_AERO_DB, else data/)")
     args = ap.parse_args(argv)
     from models.outputs import OutputError, check_output_file
 
@@ -803,14 +788,15 @@ def main(argv: list[str] | None = None) -> int:
                 ap.error("--csv needs --out")
             _read_csv(args.csv)                     # the input and the output checked before any work
             check_output_file(Path(args.out))
-            return _trim_csv(AeroTables.load(args.db), args.csv, args.out)
+            return _trim_csv(load_aircraft(args.aircraft, args.aero_db), args.csv, args.out)
         if args.h_m is None or args.v_mps is None:
             ap.error("give --h-m and --v-mps (or --csv IN --out OUT)")
-        failure = Failure.parse(args.failure)
+        aircraft = load_aircraft(args.aircraft, args.aero_db)
+        failure = Failure.parse(args.failure, aircraft.failures)
         check_manoeuvres(args.h_m, args.v_mps, args.gamma_deg * DEG, args.psidot_degps * DEG)
-        tr = Trimmer(AeroTables.load(args.db), failure)
+        tr = Trimmer(aircraft, failure)
         d = tr.trim(args.h_m, args.v_mps, args.gamma_deg * DEG, args.psidot_degps * DEG).to_json_dict()
-    except (TrimInputError, FailureError, AeroDatabaseError, OutputError, OSError) as exc:
+    except (TrimInputError, FailureError, AircraftDataError, OutputError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except KeyboardInterrupt:

@@ -19,23 +19,34 @@ import math
 import re
 from dataclasses import dataclass
 
-from models.gtm.damage import DAMAGE_CASES
-from models.limits import TRIM_LIMITS
 from models.units import DEG
 
-# the bound on a jam: the surface's trimmed travel (SPEC §10 limits) [deg]
-TRAVEL_DEG = {k: round(max(-lo, hi) / DEG, 9) for k, (lo, hi) in TRIM_LIMITS.items() if k in ("rudder", "aileron", "elevator")}
-JAM_SEGMENTS = {
-    "rudder": (("RUDU", 1), ("RUDL", 1)), "rudder-upper": (("RUDU", 1),), "rudder-lower": (("RUDL", 1),),
-    "aileron": (("AILR", 1), ("AILL", -1)), "aileron-left": (("AILL", 1),), "aileron-right": (("AILR", 1),),
-    "elevator": (("ELLOB", 1), ("ELLIB", 1), ("ELRIB", 1), ("ELROB", 1)),
-    "elevator-left": (("ELLOB", 1), ("ELLIB", 1)), "elevator-right": (("ELRIB", 1), ("ELROB", 1)),
-}
 _PATTERN = re.compile(r"^(?P<kind>[a-z-]+?)-jam:(?P<deg>[-+0-9.eE]+)$")
 
 
 class FailureError(ValueError):
     """A failure that does not exist or that the model cannot represent."""
+
+
+@dataclass(frozen=True)
+class FailureCatalogue:
+    """The failures one aircraft has (:attr:`models.aircraft.Aircraft.failures`).
+
+    jam_segments: kind -> ((entry of u, sign), ...) jammed together (``rudder``, ``aileron-left``...);
+    travel_deg: surface group -> its travel [deg], the bound on a jam angle;
+    damage_cases: case number -> an object with ``name`` and ``zero_gain`` (entries of u lost).
+    """
+
+    jam_segments: dict
+    travel_deg: dict
+    damage_cases: dict
+
+
+def default_catalogue() -> FailureCatalogue:
+    """The reference aircraft's failures (the GTM T2's, SPEC §11)."""
+    from models.aircraft import failure_catalogue
+
+    return failure_catalogue("gtm")
 
 
 @dataclass(frozen=True)
@@ -45,6 +56,7 @@ class Failure:
     jams: tuple[tuple[str, float], ...] = ()
     damage_case: int = 0
     label: str = "none"
+    zero_gain: tuple[str, ...] = ()      # entries of u a damage case has lost
 
     @property
     def degree_deg(self) -> float:
@@ -57,45 +69,47 @@ class Failure:
     def jammed(self) -> dict[str, float]:
         return dict(self.jams)
 
-    @property
-    def zero_gain(self) -> tuple[str, ...]:
-        return DAMAGE_CASES[self.damage_case].zero_gain if self.damage_case else ()
-
     @classmethod
     def none(cls) -> "Failure":
         return cls()
 
     @classmethod
-    def jam(cls, kind: str, deg: float) -> "Failure":
-        """Jam surface group ``kind`` (a key of JAM_SEGMENTS) at ``deg`` degrees."""
-        if kind not in JAM_SEGMENTS:
-            raise FailureError(f"unknown jammed surface {kind!r}; use one of {sorted(JAM_SEGMENTS)}")
+    def jam(cls, kind: str, deg: float, catalogue: FailureCatalogue | None = None) -> "Failure":
+        """Jam surface group ``kind`` (a key of the catalogue's jam_segments) at ``deg`` degrees."""
+        cat = catalogue or default_catalogue()
+        if kind not in cat.jam_segments:
+            raise FailureError(f"unknown jammed surface {kind!r}; use one of {sorted(cat.jam_segments)}")
         if not math.isfinite(deg):
             raise FailureError(f"jam angle must be a finite number of degrees, got {deg}")
-        travel = TRAVEL_DEG[kind.split("-")[0]]
+        travel = cat.travel_deg[kind.split("-")[0]]
         if abs(deg) > travel:
             raise FailureError(f"{kind} jam at {deg} deg is beyond the surface's travel of ±{travel} deg")
         label = f"{kind}-jam:{deg:g}"
-        return cls(tuple((seg, sign * deg * DEG) for seg, sign in JAM_SEGMENTS[kind]), 0, label)
+        return cls(tuple((seg, sign * deg * DEG) for seg, sign in cat.jam_segments[kind]), 0, label)
 
     @classmethod
-    def damage(cls, case: int) -> "Failure":
-        if case not in DAMAGE_CASES:
-            raise FailureError(f"unknown NASA damage case {case}; cases are 1..6: "
-                               + ", ".join(f"{k} {d.name}" for k, d in DAMAGE_CASES.items()))
-        return cls((), case, f"damage:{case}")
+    def damage(cls, case: int, catalogue: FailureCatalogue | None = None) -> "Failure":
+        cases = (catalogue or default_catalogue()).damage_cases
+        if case not in cases:
+            if not cases:
+                raise FailureError(f"damage case {case}: this aircraft has no damage cases")
+            raise FailureError(f"unknown damage case {case}; cases are {min(cases)}..{max(cases)}: "
+                               + ", ".join(f"{k} {d.name}" for k, d in cases.items()))
+        return cls((), case, f"damage:{case}", tuple(cases[case].zero_gain))
 
     @classmethod
-    def parse(cls, text: str) -> "Failure":
-        """Parse the ``--failure`` syntax (module docstring)."""
+    def parse(cls, text: str, catalogue: FailureCatalogue | None = None) -> "Failure":
+        """Parse the ``--failure`` syntax (module docstring) against an aircraft's catalogue
+        (default: the reference aircraft's)."""
         t = str(text).strip().lower()
         if t in ("none", "unimpaired", ""):
             return cls.none()
         if t.startswith("damage:"):
             try:
-                return cls.damage(int(t.split(":", 1)[1]))
+                case = int(t.split(":", 1)[1])
             except ValueError:
-                raise FailureError(f"damage case must be an integer 1..6, got {text!r}") from None
+                raise FailureError(f"damage case must be an integer, got {text!r}") from None
+            return cls.damage(case, catalogue)
         m = _PATTERN.match(t)
         if not m:
             raise FailureError(f"cannot read failure {text!r}; expected 'none', 'rudder-jam:DEG', "
@@ -105,4 +119,4 @@ class Failure:
             deg = float(m["deg"])
         except ValueError:
             raise FailureError(f"jam angle in {text!r} is not a number") from None
-        return cls.jam(m["kind"], deg)
+        return cls.jam(m["kind"], deg, catalogue)

@@ -156,8 +156,8 @@ def _run(args) -> int:
     from envelope.estimator import EstimatorError
     from envelope.trim import Trimmer
     from models.failures import Failure
-    from models.gtm.aerodb import AeroDatabaseError
-    from models.gtm.tables import AeroTables
+    from models.aircraft import AircraftDataError
+    from models.aircraft import load as load_aircraft
     from models.outputs import OutputError, check_output_dir, publish_dir
     from planner.inflight import check_commanded, fly_from_failure
     from planner.piecewise import running_cost
@@ -173,16 +173,16 @@ def _run(args) -> int:
         est = load_estimator(sc, args.estimator)
         if not args.plain_envelope:
             est = est.conservative()
-        tables = AeroTables.load()
-        trimmer = Trimmer(tables, Failure.jam(sc.failure_kind, sc.planned_degree_deg), jit=False)
+        aircraft = load_aircraft("gtm")
+        trimmer = Trimmer(aircraft, Failure.jam(sc.failure_kind, sc.planned_degree_deg, aircraft.failures), jit=False)
         _stage("load", t, stages)
-    except (ScenarioError, EstimatorError, AeroDatabaseError, OutputError) as exc:
+    except (ScenarioError, EstimatorError, AircraftDataError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     mode = "one-piece" if args.one_piece or sc.options.mode == "one-piece" else "piecewise"
     t = time.perf_counter()
     print(f"  flying from the failure ({mode}, planning in flight) ...", flush=True)
-    res = fly_from_failure(sc, est, tables, mode, trimmer)
+    res = fly_from_failure(sc, est, aircraft, mode, trimmer)
     stages["flight"] = time.perf_counter() - t
     print(f"  {'flight':<12}{stages['flight']:8.3f} s", flush=True)
     s = res.summary

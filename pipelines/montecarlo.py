@@ -215,7 +215,7 @@ def run_case(scenario: dict) -> dict:
            "runway_heading_deg": scenario["runway"].get("heading_deg"), "peaks": len(scenario["terrain"]["peaks"])}
     try:
         from envelope.estimator import EstimatorError
-        from models.gtm.tables import AeroTables
+        from models.aircraft import load as load_aircraft
         from planner.inflight import fly_from_failure
         from planner.scenario import Scenario, ScenarioError
 
@@ -227,7 +227,7 @@ def run_case(scenario: dict) -> dict:
         except (ScenarioError, EstimatorError) as exc:
             row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}")
             return {**row, "wall_s": time.perf_counter() - t0}
-        res = fly_from_failure(sc, est.conservative(), AeroTables.load())
+        res = fly_from_failure(sc, est.conservative(), load_aircraft("gtm"))
         s = res.summary
         worst = None
         if res.flight is not None and res.verdict_class == "unsafe":

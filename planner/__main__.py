@@ -52,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from envelope.estimator import EstimatorError
     from envelope.trim import Trimmer
-    from models.gtm.aerodb import AeroDatabaseError
-    from models.gtm.tables import AeroTables
+    from models.aircraft import AircraftDataError
+    from models.aircraft import load as load_aircraft
     from models.outputs import OutputError, check_output_dir, publish_dir, sigterm_as_interrupt
     from planner.plan import load_estimator, run
     from planner.scenario import Scenario, ScenarioError
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         sc = Scenario.load(args.scenario)
         check_output_dir(args.out)
         est = load_estimator(sc, args.estimator)
-        trimmer = Trimmer(AeroTables.load(), sc.failure_label, jit=False)
+        trimmer = Trimmer(load_aircraft("gtm"), sc.failure_label, jit=False)
         res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
         publish_dir(args.out, lambda tmp: write_outputs(res, sc, tmp))
         return res
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with sigterm_as_interrupt():
             res = plan_and_write()
-    except (ScenarioError, EstimatorError, AeroDatabaseError, OutputError) as exc:
+    except (ScenarioError, EstimatorError, AircraftDataError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except KeyboardInterrupt:

@@ -34,11 +34,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from envelope.trim import COMMANDS, Structure, Trimmer, controls_vector
+from envelope.trim import COMMANDS, Structure, Trimmer
 from models import eom
-from models.gtm.geometry import B as SPAN
-from models.gtm.model import GTM
-from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
 from models.units import DEG
 from planner.disturbances import Dispersion, Turbulence, Wind
 
@@ -114,14 +111,14 @@ class FlownState:
 class ClosedLoop:
     """One flown aircraft: ``failure`` (the true one), ``wind``, ``turbulence``, ``dispersion``."""
 
-    def __init__(self, tables, failure, wind: Wind = Wind(), turbulence: Turbulence = Turbulence(),
+    def __init__(self, aircraft, failure, wind: Wind = Wind(), turbulence: Turbulence = Turbulence(),
                  dispersion: Dispersion = Dispersion(), dt: float = 0.02):
         from models.failures import Failure
 
-        f = Failure.parse(failure) if isinstance(failure, str) else failure
+        f = Failure.parse(failure, aircraft.failures) if isinstance(failure, str) else failure
         self.failure, self.wind, self.turbulence, self.dispersion, self.dt = f, wind, turbulence, dispersion, dt
-        self.structure = s = Structure.of(f)
-        self.model = GTM(tables, f.damage_case)
+        self.structure = s = Structure.of(f, aircraft.layout)
+        self.model = aircraft.with_damage(f.damage_case)
         self.inputs = [COMMANDS.index(c) for c in s.inputs]
         self.n_in = len(self.inputs)
         self.nj = len(f.jams)
@@ -163,8 +160,9 @@ class ClosedLoop:
         ug = tz[0]
         vg = sv * ca.sqrt(tv) * (tz[1] + math.sqrt(3) * tv * tz[2])
         wg = sw * ca.sqrt(tw) * (tz[3] + math.sqrt(3) * tw * tz[4])
-        tp, tq, tr = 4 * SPAN / (math.pi * Vg), 4 * SPAN / (math.pi * Vg), 3 * SPAN / (math.pi * Vg)
-        kp = math.sqrt(math.pi) * sw * ca.sqrt(0.8 / Vg) * (math.pi / (4 * SPAN)) ** (1 / 6) / ca.fmax(Lw, 1.0) ** (1 / 3)
+        span = self.model.span
+        tp, tq, tr = 4 * span / (math.pi * Vg), 4 * span / (math.pi * Vg), 3 * span / (math.pi * Vg)
+        kp = math.sqrt(math.pi) * sw * ca.sqrt(0.8 / Vg) * (math.pi / (4 * span)) ** (1 / 6) / ca.fmax(Lw, 1.0) ** (1 / 3)
         pg = tz[5]
         qg = (wg - tz[6]) / (Vg * tq)
         rg = -(vg - tz[7]) / (Vg * tr)
@@ -200,7 +198,7 @@ class ClosedLoop:
         act_dot = []
         sat_surface, sat_throttle = ca.SX(0), ca.SX(0)
         for i, name in enumerate(GROUP_NAMES):
-            lo, hi = POSITION_LIMITS[name]
+            lo, hi = self.model.flown_travel[name]
             c = ca.fmin(ca.fmax(cmd[i], lo), hi)
             if name == "throttle":
                 sat_throttle = ca.fabs(cmd[i] - c) > 0
@@ -214,15 +212,14 @@ class ClosedLoop:
                 act_dot.append(ca.SX(0))                  # the lost group's command goes nowhere
         jam = [v for _, v in f.jams]
         jact_dot = [ca.fmin(ca.fmax(SERVO_BW * (jam[k] - jact[k]), -SERVO_RATE), SERVO_RATE) for k in range(nj)]
-        u20 = controls_vector(act, jact if nj else ca.DM(), f)
+        u20 = self.model.layout.vector(act, jact if nj else ca.DM(), f.jams)
         # --- the aircraft: aerodynamics see the air-relative velocity less the gusts
         x12 = X[0:12]
         xa = ca.vertcat(va - ca.vertcat(ug, vg, wg), w - ca.vertcat(pg, qg, rg), X[6:12])
         disp = self.dispersion
-        F, M, *_ = self.model._forces(x12, u20, None if disp.nominal else disp.coefficient_scale(),
-                                      None if disp.nominal else 1.0 + disp.control, xa)
-        mp = self.model.mass_properties
-        xd = eom.rigid_body(x12, F, M, mp.mass, mp.J)
+        F, M = self.model.forces(x12, u20, xa, None if disp.nominal else disp.coefficient_scale(),
+                                 None if disp.nominal else 1.0 + disp.control)
+        xd = eom.rigid_body(x12, F, M, self.model.mass, self.model.J)
         h_dot = xd[8]
         if self.wind.shear_mps_per_km:                   # -C_bn dW/dt, dW/dt = dW/dh h_dot
             a = math.radians(self.wind.from_deg)
@@ -263,12 +260,10 @@ class ClosedLoop:
 
     def jam_segments_at(self, g) -> np.ndarray:
         """Values of the jammed segments under grouped controls g (before the jam)."""
-        from envelope.trim import GROUPS
-
         out = []
         for seg, _ in self.failure.jams:
             val = 0.0
-            for k, (_, segs) in enumerate(GROUPS.items()):
+            for k, (_, segs) in enumerate(self.model.layout.groups.items()):
                 for s, sign in segs:
                     if s == seg:
                         val = sign * float(g[k])
@@ -278,11 +273,9 @@ class ClosedLoop:
     def surfaces(self, X: np.ndarray) -> np.ndarray:
         """Grouped surfaces as flown (k, 4) from states X (n_x, k): a jammed group shows its
         jammed segments' actuators (their group command goes nowhere)."""
-        from envelope.trim import GROUPS
-
         g = np.array(X[14:18], float).T.copy()
         for j, (seg, _) in enumerate(self.failure.jams):
-            for k, (_, segs) in enumerate(GROUPS.items()):
+            for k, (_, segs) in enumerate(self.model.layout.groups.items()):
                 for s_, sign in segs:
                     if s_ == seg and k not in self.inputs:
                         g[:, k] = sign * np.asarray(X[18 + j])
@@ -292,7 +285,8 @@ class ClosedLoop:
     def parameters(self, schedule: Schedule, i: int, j: int, h: float) -> np.ndarray:
         """The compiled loop's parameter vector between schedule nodes i and j at altitude h."""
         rows = schedule.rows()
-        return np.r_[schedule.t[i], schedule.t[j], rows[i], rows[j], self.turbulence.parameters(h)]
+        turbulence = self.turbulence.parameters(h, self.model.dynamic_scale)
+        return np.r_[schedule.t[i], schedule.t[j], rows[i], rows[j], turbulence]
 
     def fly(self, state: FlownState, schedule: Schedule, t_end: float, rng: np.random.Generator) -> np.ndarray:
         """Advance ``state`` (in place) to ``t_end`` under ``schedule``; returns the samples

@@ -71,12 +71,13 @@ SCALINGS = ("dynamic", "none")
 
 @dataclass(frozen=True)
 class Turbulence:
-    """Dryden turbulence of a severity ``level``. The GTM T2 is a 5.5 % dynamically scaled model
-    of a transport (SPEC, header): with ``scaling = "dynamic"`` (default) it meets the turbulence
-    an airliner meets, scaled by Froude similarity (intensities times sqrt(n), scale lengths
-    times n, n = 0.055), so that gust angles of attack and sideslip are the full-scale ones;
-    ``"none"`` applies the specification's full-scale intensities to the model itself (about
-    four times the gust angles)."""
+    """Dryden turbulence of a severity ``level``. A dynamically scaled aircraft (the GTM T2 is a
+    5.5 % model of a transport, SPEC header; :attr:`models.aircraft.Aircraft.dynamic_scale`)
+    with ``scaling = "dynamic"`` (default) meets the turbulence an airliner meets, scaled by
+    Froude similarity (intensities times sqrt(n), scale lengths times n, n = 0.055 for the T2),
+    so that gust angles of attack and sideslip are the full-scale ones; ``"none"`` applies the
+    specification's full-scale intensities to the model itself (about four times the gust
+    angles). A full-size aircraft (n = 1) meets the specification's turbulence either way."""
 
     level: str = "none"
     seed: int = 0
@@ -88,13 +89,12 @@ class Turbulence:
         if self.scaling not in SCALINGS:
             raise ValueError(f"turbulence scaling must be one of {SCALINGS}, got {self.scaling!r}")
 
-    def parameters(self, h: float) -> tuple[float, ...]:
-        """(sigma_u, sigma_v, sigma_w, L_u, L_v, L_w) flown at altitude h [m/s, m]."""
+    def parameters(self, h: float, n: float) -> tuple[float, ...]:
+        """(sigma_u, sigma_v, sigma_w, L_u, L_v, L_w) flown at altitude h [m/s, m] by an aircraft of
+        dynamic scale ``n``."""
         p = dryden_parameters(h, self.level)
         if self.scaling == "none":
             return p
-        from models.gtm.geometry import DYNAMIC_SCALE as n
-
         return tuple(v * math.sqrt(n) for v in p[:3]) + tuple(v * n for v in p[3:])
 
     def as_dict(self) -> dict:

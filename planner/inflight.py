@@ -140,16 +140,16 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
     return a
 
 
-def fly_from_failure(sc, estimator, tables, mode: str = "piecewise", trimmer: Trimmer | None = None,
+def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: Trimmer | None = None,
                      progress=None, debug: bool = False) -> InFlightResult:
     """Co-simulate ``sc`` from its failure (see the module docstring)."""
     ctx: dict = {}
-    res = _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx)
+    res = _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx)
     res.problem = ctx.get("problem")
     return res
 
 
-def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlightResult:
+def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> InFlightResult:
     from models.failures import Failure
     from planner.plan import envelope_for, problem_for
 
@@ -157,8 +157,8 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
     rng = np.random.default_rng(fo.seed)
     true_failure = Failure.jam(sc.failure_kind, sc.failure_degree_deg)
     plan_failure = Failure.jam(sc.failure_kind, sc.planned_degree_deg)
-    trimmer = trimmer or Trimmer(tables, plan_failure, jit=False)
-    loop = ClosedLoop(tables, true_failure, sc.wind, sc.turbulence, sc.dispersion)
+    trimmer = trimmer or Trimmer(aircraft, plan_failure, jit=False)
+    loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion)
     summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,
                "estimate_error_deg": sc.estimate_error_deg, "wind": sc.wind.as_dict(),
                "turbulence": sc.turbulence.as_dict(), "dispersion": sc.dispersion.as_dict(), "mode": mode,
@@ -170,7 +170,7 @@ def _fly(sc, estimator, tables, mode, trimmer, progress, debug, ctx) -> InFlight
         return wall_s if fo.planning_latency_s is None else solves * fo.planning_latency_s
 
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
-    pre = Trimmer(tables, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
+    pre = Trimmer(aircraft, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
     if pre.status != CONVERGED:
         return InFlightResult("no safe trajectory", f"no safe trajectory: the unimpaired aircraft cannot trim the "
                               f"start manoeuvre (h {sc.start.h:.0f} m, V {sc.V0:.1f} m/s)", summary)

@@ -28,8 +28,9 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from envelope.trim import COMMANDS, Trimmer
+from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
 from models.limits import PHI_MAX
-from planner.closedloop import POSITION_LIMITS, Q_SCALE, R_SCALE, ClosedLoop, Schedule
+from planner.closedloop import Q_SCALE, R_SCALE, ClosedLoop, Schedule
 from planner.speed_floor import ALPHA_LIMIT
 
 
@@ -112,14 +113,14 @@ def flight_from_samples(samples: np.ndarray, schedule: Schedule | None, runway_x
                       controls=Xs[14:18].T if loop is None else loop.surfaces(Xs), tracking_error=err, sim_s=0.0)
 
 
-def simulate(tables, failure, hist, dt: float = 0.02, t_end: float | None = None) -> Flight:
+def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = None) -> Flight:
     """Fly the re-trimmed plan ``hist`` (planner.retrim.Histories) with ``failure``, from its
     first node's trim, in still air with the planning model (the idealised check)."""
     from models.failures import Failure
 
     f = Failure.parse(failure) if isinstance(failure, str) else failure
-    trimmer = Trimmer(tables, f, jit=False)
-    loop = ClosedLoop(tables, f, dt=dt)
+    trimmer = Trimmer(aircraft, f, jit=False)
+    loop = ClosedLoop(aircraft, f, dt=dt)
     t0 = float(hist.t[0])
     sched = Schedule.from_histories(trimmer, hist, -t0)
     x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
 from models.units import DEG
-from planner.closedloop import POSITION_LIMITS
 
 SHARE = 0.5                 # of the sustainable roll rate a planned transition may use
 DECILE = 10                 # the percentile of the envelope's manoeuvres whose authority sets the limits

@@ -30,17 +30,25 @@ def tables():
     return AeroTables.load(_db_or_skip())
 
 
+@pytest.fixture(scope="session")
+def gtm(tables):
+    """The GTM T2 behind the aircraft seam (models.aircraft.Aircraft), built once."""
+    from models.gtm.model import GTM
+
+    return GTM(tables)
+
+
 @lru_cache(maxsize=None)
-def _trimmer(tables, failure: str, jit: bool):
+def _trimmer(aircraft, failure: str, jit: bool):
     from envelope.trim import Trimmer
 
-    return Trimmer(tables, failure, jit=jit)
+    return Trimmer(aircraft, failure, jit=jit)
 
 
 @pytest.fixture(scope="session")
-def trimmer(tables):
-    """trimmer(failure, jit=False) -> a Trimmer built once per session."""
-    return lambda failure="none", jit=False: _trimmer(tables, failure, jit)
+def trimmer(gtm):
+    """trimmer(failure, jit=False) -> a GTM Trimmer built once per session."""
+    return lambda failure="none", jit=False: _trimmer(gtm, failure, jit)
 
 
 @pytest.fixture(scope="session")

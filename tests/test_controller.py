@@ -9,7 +9,7 @@ import pytest
 from models.units import DEG
 
 
-def _fly_straight_hold(tables, monkeypatch, integral: bool):
+def _fly_straight_hold(gtm, monkeypatch, integral: bool):
     import planner.closedloop as cl
     from envelope.trim import Trimmer
     from planner.closedloop import ClosedLoop, Schedule
@@ -21,11 +21,11 @@ def _fly_straight_hold(tables, monkeypatch, integral: bool):
     if not integral:                     # the gains are compiled in at construction
         for k in ("K_IH", "K_IY", "K_IX"):
             monkeypatch.setattr(cl, k, 0.0)
-    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
     hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 300.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 400.0,
                             Wind())
     sched = Schedule.from_histories(tr, hist)
-    loop = ClosedLoop(tables, "rudder-jam:10", Wind(), Turbulence(), Dispersion(0.1, -0.1, -0.1))
+    loop = ClosedLoop(gtm, "rudder-jam:10", Wind(), Turbulence(), Dispersion(0.1, -0.1, -0.1))
     x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
     g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
     out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g), sched, 300.0, np.random.default_rng(1))
@@ -34,18 +34,18 @@ def _fly_straight_hold(tables, monkeypatch, integral: bool):
     return np.column_stack([out[late, 13] - P[:, 0], out[late, 14] - P[:, 1], out[late, 9] - P[:, 2]])
 
 
-def test_integral_action_removes_the_steady_tracking_error(tables, monkeypatch):
-    err = _fly_straight_hold(tables, monkeypatch, integral=True)
+def test_integral_action_removes_the_steady_tracking_error(gtm, monkeypatch):
+    err = _fly_straight_hold(gtm, monkeypatch, integral=True)
     assert np.abs(err).max() < 1.5                                # metres, north, east and altitude
 
 
-def test_negative_control_proportional_loops_leave_a_steady_error(tables, monkeypatch):
-    err = _fly_straight_hold(tables, monkeypatch, integral=False)
+def test_negative_control_proportional_loops_leave_a_steady_error(gtm, monkeypatch):
+    err = _fly_straight_hold(gtm, monkeypatch, integral=False)
     assert np.abs(err[:, 1]).min() > 5.0                          # east offset of ~9.5 m, held
     assert np.abs(err[:, 2]).min() > 1.0                          # and ~1.9 m of altitude
 
 
-def test_integrators_freeze_at_their_clip(tables):
+def test_integrators_freeze_at_their_clip(gtm):
     """Conditional integration: a cross-track error whose correction is within its clip is
     integrated; one far beyond it (600 m: 0.004 rad/m x 600 m > 20 deg) is not, so the
     integrator cannot wind up during a large transient. Altitude likewise."""
@@ -56,10 +56,10 @@ def test_integrators_freeze_at_their_clip(tables):
     from planner.inflight import _helix_histories
     from planner.ocp import State
 
-    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
     hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
     sched = Schedule.from_histories(tr, hist)
-    loop = ClosedLoop(tables, "rudder-jam:10")
+    loop = ClosedLoop(gtm, "rudder-jam:10")
     x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
     g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
     P = loop.parameters(sched, 0, 1, 3000.0)
@@ -74,7 +74,7 @@ def test_integrators_freeze_at_their_clip(tables):
     assert far[1] == 0.0 and far[0] == 0.0
 
 
-def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(tables):
+def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(gtm):
     """A commanded manoeuvre the re-trim cannot trim (NaN feedforward) is left out of the
     schedule: the controller flies between its trimmed neighbours. (Fed in, a NaN once drove the
     flown elevator to its stop and the aircraft into a spin on scenarios/salish.toml.)"""
@@ -87,7 +87,7 @@ def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(tables):
     from planner.inflight import _helix_histories
     from planner.ocp import State
 
-    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
     hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0,
                             Wind())
     good = Schedule.from_histories(tr, hist)

@@ -80,7 +80,7 @@ def test_stored_trims_match_one_by_one_trims(smoke_db, trimmer):
         if cold:
             r = tr.trim(h, V, g, p)
         else:
-            z = np.array([[data[u][key]] for u in Structure.of(tr.failure).unknowns])
+            z = np.array([[data[u][key]] for u in Structure.of(tr.failure, tr.aircraft.layout).unknowns])
             r = tr.trim_points(h, V, g, p, guess=z).result(0)
             assert r.iterations <= 2, "a stored trim must already be a root"
         assert r.status == status[key], idx

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def paper(tables):
+def paper(gtm):
     from planner.plan import load_estimator, problem_for
     from planner.scenario import Scenario
 
@@ -67,7 +67,7 @@ def test_guide_falls_back_to_its_other_guesses_and_names_them(paper, monkeypatch
     assert all(n in msg for n in names) and "deadline of 1e-06 s" in msg
 
 
-def test_a_flight_whose_every_solve_times_out_holds_and_says_why(tables, paper, monkeypatch):
+def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, monkeypatch):
     """All budgets at a microsecond: the co-simulation answers 'no safe trajectory' with the
     deadlines as its reason, and the aircraft has flown its hold meanwhile (no exception)."""
     import dataclasses
@@ -80,7 +80,7 @@ def test_a_flight_whose_every_solve_times_out_holds_and_says_why(tables, paper, 
     sc = dataclasses.replace(sc, flight=dataclasses.replace(sc.flight, planning_latency_s=3.0))
     for role in ocp.WALL_S:
         monkeypatch.setitem(ocp.WALL_S, role, 1e-6)
-    res = fly_from_failure(sc, load_estimator(sc).conservative(), tables)
+    res = fly_from_failure(sc, load_estimator(sc).conservative(), gtm)
     assert res.verdict_class == "no safe trajectory"
     assert "deadline of 1e-06 s" in res.reason and "spiral" in res.reason
     assert res.flight is not None and res.flight.t[-1] > 30.0     # it held a manoeuvre meanwhile

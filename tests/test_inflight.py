@@ -39,7 +39,7 @@ def test_summary_states_the_air_and_the_clock(job_out):
 
 
 @pytest.fixture(scope="module")
-def hold_flight(tables):
+def hold_flight(gtm):
     """A 10 deg rudder jam holding a steady manoeuvre for 120 s, in calm air and in a wind."""
     from envelope.trim import Trimmer
     from planner.closedloop import ClosedLoop, Schedule
@@ -47,14 +47,14 @@ def hold_flight(tables):
     from planner.inflight import _helix_histories
     from planner.ocp import State
 
-    tr = Trimmer(tables, "rudder-jam:10", jit=False)
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
     hold = Hold(60.0, -2 * DEG, 0.5 * DEG, 120.0, 0.0)
     start = State(0.0, 0.0, 3000.0, 0.0)
 
     def fly(wind, turbulence=Turbulence()):
         hist = _helix_histories(tr, hold, start, 0.0, 240.0, wind)
         sched = Schedule.from_histories(tr, hist)
-        loop = ClosedLoop(tables, "rudder-jam:10", wind, turbulence)
+        loop = ClosedLoop(gtm, "rudder-jam:10", wind, turbulence)
         x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
         g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
         st = loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g)
@@ -106,15 +106,20 @@ def test_turbulence_has_its_specified_intensity(hold_flight):
     assert np.all(calm[:, -(N_TURB + N_INT)] == 0.0)                                 # control: no turbulence, no gust
 
 
-def test_dynamic_scaling_of_the_turbulence():
-    """Froude similarity for the 5.5 % model: intensities times sqrt(0.055), lengths times 0.055."""
-    full = Turbulence("moderate", scaling="none").parameters(3000.0)
-    scaled = Turbulence("moderate").parameters(3000.0)
+def test_dynamic_scaling_of_the_turbulence(gtm):
+    """Froude similarity for the 5.5 % model: intensities times sqrt(0.055), lengths times 0.055;
+    a full-size aircraft (the F-16) meets the specification's turbulence."""
+    from models.f16.model import F16
+
+    assert gtm.dynamic_scale == 0.055
+    full = Turbulence("moderate", scaling="none").parameters(3000.0, gtm.dynamic_scale)
+    scaled = Turbulence("moderate").parameters(3000.0, gtm.dynamic_scale)
     assert scaled[0] == pytest.approx(full[0] * 0.055**0.5) and scaled[3] == pytest.approx(full[3] * 0.055)
     assert full == dryden_parameters(3000.0, "moderate")
+    assert Turbulence("moderate").parameters(3000.0, F16().dynamic_scale) == full
 
 
-def test_planning_latency_is_flown(tables):
+def test_planning_latency_is_flown(gtm):
     """A planner slower than the hold's horizon makes the aircraft hold longer: the first
     segment begins later and from further along, counted as a replan."""
     from envelope.estimator import Estimator
@@ -125,7 +130,7 @@ def test_planning_latency_is_flown(tables):
 
     d = tomllib.loads((ROOT / "scenarios" / "paper.toml").read_text())
     d["flight"] = {"planning_latency_s": 12.0, "hold_s": 5.0}
-    res = fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), tables)
+    res = fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
     assert res.summary["replans"] >= 1
     # the first try is ready at 12 s, after its switch at 5 s; the second plans from 12 + 12 + 5 s
     # ahead, is ready at 24 s, and its segment begins 5 s later

@@ -115,7 +115,7 @@ MINI = {
 
 
 @pytest.fixture(scope="module")
-def mini_plans(tables):
+def mini_plans(gtm):
     from envelope.estimator import Estimator
     from envelope.trim import Trimmer
     from planner.plan import run
@@ -123,7 +123,7 @@ def mini_plans(tables):
 
     sc = Scenario.from_dict(MINI)
     est = Estimator.load()
-    tr = Trimmer(tables, sc.failure_label, jit=False)
+    tr = Trimmer(gtm, sc.failure_label, jit=False)
     return sc, run(sc, "one-piece", est, tr), run(sc, "piecewise", est, tr)
 
 
@@ -159,7 +159,7 @@ def test_dynamics_hold_between_nodes(mini_plans):
     assert trapezoid(hdot, t) == pytest.approx(X[-1, 2] - X[0, 2], rel=2e-3, abs=10.0)
 
 
-def test_cli_contract(tables, tmp_path):
+def test_cli_contract(gtm, tmp_path):
     import subprocess
     import sys
 
@@ -206,14 +206,14 @@ def _toml(d: dict) -> str:
         {"x_m": 12000.0 + 4500 * math.cos(a), "y_m": 6000.0 + 4500 * math.sin(a), "height_m": 6000.0,
          "sx_m": 1500.0, "sy_m": 1500.0} for a in np.linspace(0, 2 * math.pi, 13)[:-1]]}}, "no corridor"),
 ])
-def test_infeasible_requests_say_why(tables, change, why):
+def test_infeasible_requests_say_why(gtm, change, why):
     from envelope.estimator import Estimator
     from envelope.trim import Trimmer
     from planner.plan import run
     from planner.scenario import Scenario
 
     sc = Scenario.from_dict({**MINI, **change})
-    res = run(sc, "piecewise", Estimator.load(), Trimmer(tables, sc.failure_label, jit=False))
+    res = run(sc, "piecewise", Estimator.load(), Trimmer(gtm, sc.failure_label, jit=False))
     assert not res.summary["feasible"] and why in res.summary["reason"]
     assert "no safe trajectory" in res.summary["reason"]
 

@@ -155,7 +155,7 @@ def test_start_outside_the_estimator_is_refused(start, match):
 
 
 # ------------------------------------------------------------------ feasible means every check
-def test_trim_check_failures_make_a_plan_infeasible(tables, monkeypatch):
+def test_trim_check_failures_make_a_plan_infeasible(gtm, monkeypatch):
     """A plan whose dense points the impaired aircraft cannot trim is not feasible."""
     import planner.plan as plan
     from envelope.trim import Trimmer
@@ -169,7 +169,7 @@ def test_trim_check_failures_make_a_plan_infeasible(tables, monkeypatch):
 
     sc = Scenario.from_dict(MINI)
     est = Estimator.load()
-    tr = Trimmer(tables, sc.failure_label, jit=False)
+    tr = Trimmer(gtm, sc.failure_label, jit=False)
     good = plan.run(sc, "piecewise", est, tr)
     assert good.summary["feasible"], good.summary.get("reason")          # control
     monkeypatch.setattr(plan, "verify", with_trim_failures)
@@ -472,7 +472,7 @@ def longer_cfg(tmp_path_factory):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_two_worker_build_interrupts_cleanly(tables, longer_cfg, tmp_path, sig):
+def test_two_worker_build_interrupts_cleanly(gtm, longer_cfg, tmp_path, sig):
     """With a pool of two workers, SIGTERM or Ctrl-C prints the documented message, exits 130,
     and leaves no worker behind."""
     import psutil
@@ -496,7 +496,7 @@ def test_two_worker_build_interrupts_cleanly(tables, longer_cfg, tmp_path, sig):
     assert not alive
 
 
-def test_kill_9_leaves_no_orphan_workers(tables, longer_cfg, tmp_path):
+def test_kill_9_leaves_no_orphan_workers(gtm, longer_cfg, tmp_path):
     import psutil
 
     out = tmp_path / "mfe.h5"
@@ -521,7 +521,7 @@ def test_kill_9_leaves_no_orphan_workers(tables, longer_cfg, tmp_path):
 
 
 # ------------------------------------------------------------------ the trim CLI keeps good rows
-def test_trim_csv_keeps_good_rows_and_names_the_bad_one(tables, tmp_path):
+def test_trim_csv_keeps_good_rows_and_names_the_bad_one(gtm, tmp_path):
     src = tmp_path / "in.csv"
     src.write_text("h_m,V_mps,gamma_deg,psidot_degps,failure\n"
                    "1000,60,0,0,none\n"

@@ -30,7 +30,7 @@ def test_ranking_rule_verdict_then_margins_then_cost():
     assert min(rows, key=lambda r: r.cost if r.found else math.inf).name == "outside the envelope"
 
 
-def test_candidates_are_planned_from_one_state_and_ranked(tables, tmp_path):
+def test_candidates_are_planned_from_one_state_and_ranked(gtm, tmp_path):
     """paper.toml with two candidates: the paper's runway and one north of the range (19 km
     north, 9 km east). Both are planned from the start; the ranking follows the rule; the best's
     plan ends on its threshold; the loser's row records its own cost and margins."""
@@ -60,7 +60,7 @@ def test_candidates_are_planned_from_one_state_and_ranked(tables, tmp_path):
     p.write_text(text)
     sc = Scenario.load(p)
     est = load_estimator(sc).conservative()
-    problem, _, _ = problem_for(sc, est, trimmer=Trimmer(tables, "rudder-jam:10", jit=False))
+    problem, _, _ = problem_for(sc, est, trimmer=Trimmer(gtm, "rudder-jam:10", jit=False))
     ranking = rank_runways(sc, problem, sc.start, sc.V0, "piecewise")
     assert [r.rank for r in ranking.table] == [1, 2]
     assert sorted(r.name for r in ranking.table) == ["paper", "short"]

@@ -63,7 +63,7 @@ def test_negative_jams_are_covered():
         est.check_covers("rudder", -26.0)
 
 
-def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(tables, monkeypatch):
+def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(gtm, monkeypatch):
     """The one-piece plan of a -10 deg jam over the world mirrored about the north axis is the
     mirror image (y and psidot negated) of the +10 deg plan."""
     from envelope.trim import Trimmer
@@ -86,14 +86,14 @@ def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(tables, monkeyp
     import planner.plan as plan
 
     real = plan.rate_limits
-    fixed = real(Trimmer(tables, "rudder-jam:10", jit=False), plan.envelope_for(Scenario.from_dict(base), est),
+    fixed = real(Trimmer(gtm, "rudder-jam:10", jit=False), plan.envelope_for(Scenario.from_dict(base), est),
                  MINI["start"]["h_m"], plan.UDOT_MAX)
     monkeypatch.setattr(plan, "rate_limits", lambda *a, **k: fixed)
     def plans(estimator, reserve):
         out = []
         for d in (base, mirrored):
             sc = Scenario.from_dict({**d, "planner": {**d["planner"], "control_reserve": reserve}})
-            res = run(sc, "one-piece", estimator, Trimmer(tables, sc.failure_label, jit=False), trim_check=False)
+            res = run(sc, "one-piece", estimator, Trimmer(gtm, sc.failure_label, jit=False), trim_check=False)
             assert res.summary["feasible"], res.summary.get("reason")
             out.append(res.solutions[0])
         return out

@@ -16,13 +16,14 @@ def xdot_at(tables, failure, r) -> np.ndarray:
     import casadi as ca
 
     f = Failure.parse(failure)
-    s = T.Structure.of(f)
+    model = GTM(tables, f.damage_case)
+    s = T.Structure.of(f, model.layout)
     g = ca.DM([r.elevator, r.aileron, r.rudder, r.throttle])
-    u = ca.DM(T.controls_vector(ca.SX(g), ca.DM([v for _, v in f.jams]) if f.jams else ca.DM(), f))
+    u = ca.evalf(model.layout.vector(ca.SX(g), ca.DM([v for _, v in f.jams]) if f.jams else ca.DM(), f.jams))
     vb = np.array(body_velocity(r.V, r.alpha, r.beta)).ravel()
     x = np.r_[vb, r.p, r.q, r.r, 0.0, 0.0, r.h, r.phi, r.theta, 0.3]
     assert s.free_groups
-    return np.array(GTM(tables, f.damage_case).xdot(x, u).full()).ravel()
+    return np.array(model.xdot(x, u).full()).ravel()
 
 
 CASES = [("none", 0, 60, 0, 0), ("none", 3048, 55, -3, 4), ("rudder-jam:10", 3048, 50, -5, -3),

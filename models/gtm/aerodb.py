@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from models.aircraft import AircraftDataError
+
 ENV_VAR = "GTM_AERO_DB"
 FILENAME = "T2_polynomial_aerodatabase.mat"
 SHA256 = "7f34845a54bcecdd788f91226b6be6b386612b3cb691a42538854b4c49466f5c"
@@ -27,7 +29,7 @@ TABLES = ("C6_bas", "dC3_sym", "dC6_rud", "dC6_ail", "dC6_spo", "dC3_ele", "flap
           "dC3_lgr", "dC3_p", "dC3_q", "dC3_r", "dC6_w", "dC6_damage")
 
 
-class AeroDatabaseError(RuntimeError):
+class AeroDatabaseError(AircraftDataError):
     """NASA's aerodynamic database is missing, unreadable or not the expected file."""
 
 

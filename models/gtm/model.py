@@ -16,28 +16,78 @@ import casadi as ca
 import numpy as np
 
 from models import eom
+from models.aircraft import Aircraft, ControlLayout
 from models.atmosphere import atmosphere
 from models.gtm import aero, engines
-from models.gtm.geometry import B, CBAR, R_REF_ARS, S
+from models.gtm.failures import FAILURES
+from models.gtm.geometry import B, CBAR, DYNAMIC_SCALE, R_REF_ARS, S
 from models.gtm.mass import MassProperties
 from models.gtm.tables import AeroTables
+from models.limits import FLOWN_TRAVEL, TRIM_LIMITS
 from models.units import G0
 
 N_U = len(aero.SURFACES) + 2
 CONTROLS = aero.SURFACES + ("THR_L", "THR_R")
+# grouped commands of trimgtm (SPEC §6.3): all four elevators = elevator, AILR = +aileron,
+# AILL = -aileron, RUDU = RUDL = rudder, both throttles = throttle; stabiliser, spoilers, flaps, gear 0
+LAYOUT = ControlLayout(
+    names=CONTROLS,
+    groups={"elevator": (("ELLOB", 1), ("ELLIB", 1), ("ELRIB", 1), ("ELROB", 1)),
+            "aileron": (("AILR", 1), ("AILL", -1)),
+            "rudder": (("RUDU", 1), ("RUDL", 1))},
+    throttles=("THR_L", "THR_R"))
 
 
 @dataclass(frozen=True, eq=False)
-class GTM:
+class GTM(Aircraft):
     """One configuration of the aircraft (damage case is structural); Functions built lazily, once."""
 
     tables: AeroTables
     damage_case: int = 0
     stall_asymmetry: bool = False
+    name = "gtm"
+    dynamic_scale = DYNAMIC_SCALE          # the T2 is a 5.5 % dynamically scaled model (SPEC, header)
+    layout = LAYOUT
+    trim_limits = TRIM_LIMITS
+    flown_travel = FLOWN_TRAVEL
 
     @property
     def mass_properties(self) -> MassProperties:
         return MassProperties.t2(self.damage_case)
+
+    @property
+    def mass(self) -> float:
+        return self.mass_properties.mass
+
+    @property
+    def gravity(self) -> float:
+        return G0
+
+    @property
+    def wing_area(self) -> float:
+        return S
+
+    @property
+    def span(self) -> float:
+        return B
+
+    @property
+    def J(self):
+        return self.mass_properties.J
+
+    @property
+    def failures(self):
+        return FAILURES
+
+    def forces(self, x, u, x_air=None, coeff_scale=None, control_scale=None):
+        """SPEC §3, §6.8, §7, §9 (:meth:`_forces`). Entries of ``u`` that are the constant 0 drop
+        their table lookups (exactly: every increment table is zero at zero deflection), so a
+        graph built for grouped controls is several times cheaper than the generic one."""
+        F, M, *_ = self._forces(x, u, coeff_scale, control_scale, x_air)
+        return F, M
+
+    def with_damage(self, case: int) -> "GTM":
+        return self if case == self.damage_case else GTM(self.tables, case, self.stall_asymmetry)
 
     def _forces(self, x, u, coeff_scale=None, control_scale=None, x_air=None):
         """Total force and moment about the CG, body axes [N, N m] (SPEC §3, §6.8, §7, §9).
@@ -65,23 +115,6 @@ class GTM:
         F = F_a + F_t + eom.gravity_body(mp.mass, G0, phi, theta)
         return F, M_a + M_t, C, parts, qbar
 
-    def xdot_expr(self, x, u):
-        """x_dot = f(x, u), 12 states (SPEC §9), built symbolically from expressions.
-
-        Entries of ``u`` that are the constant 0 drop their table lookups (exactly: every
-        increment table is zero at zero deflection), so a graph built for grouped controls
-        is several times cheaper than the generic one.
-        """
-        F, M, *_ = self._forces(x, u)
-        mp = self.mass_properties
-        return eom.rigid_body(x, F, M, mp.mass, mp.J)
-
-    @cached_property
-    def xdot(self) -> ca.Function:
-        """x_dot = f(x, u), 12 states, every control free (SPEC §9)."""
-        x, u = ca.SX.sym("x", 12), ca.SX.sym("u", N_U)
-        return ca.Function("gtm_xdot", [x, u], [self.xdot_expr(x, u)], ["x", "u"], ["xdot"])
-
     @cached_property
     def loads(self) -> ca.Function:
         """(x, u) -> force [N], moment [N m], coefficients C (6), qbar [Pa]."""
@@ -99,14 +132,6 @@ class GTM:
                            [c.basic, c.surfaces, c.rates, c.total, c.per_surface, c.blend_case, c.omega, c.osc],
                            ["alpha", "beta", "V", "pqr", "surf"],
                            ["basic", "surfaces", "rates", "total", "per_surface", "case", "omega", "osc"])
-
-    def reduced_expr(self, x8, u, h):
-        """8-state model [V, alpha, beta, p, q, r, phi, theta] at altitude h (SPEC §9), symbolic."""
-        V, alpha, beta = x8[0], x8[1], x8[2]
-        vb = eom.body_velocity(V, alpha, beta)
-        x12 = ca.vertcat(vb, x8[3:6], 0, 0, h, x8[6], x8[7], 0)
-        xd = self.xdot_expr(x12, u)
-        return ca.vertcat(eom.wind_axis_rates(vb, xd[0:3]), xd[3:6], xd[9], xd[10])
 
     @cached_property
     def reduced(self) -> ca.Function:
