@@ -88,8 +88,8 @@ def write(out: Path, cfg, results: list[dict]) -> dict:
     ``cfg``: the resolved configuration (failures, h_m, gamma, psidot, V_mps, K, to_json()).
     Written to a temporary file and renamed when complete.
     """
+    from models.aircraft import provenance
     from models.failures import Failure
-    from models.gtm import aerodb
 
     out = Path(out)
     nf, nh = len(cfg.failures), len(cfg.h_m)
@@ -168,9 +168,9 @@ def write(out: Path, cfg, results: list[dict]) -> dict:
             var(f"{pre}_islands", stack(f"{pre}_islands").astype(np.int16), bd[:3], "1", f"separate {what} regions")
             var(f"{pre}_area", stack(f"{pre}_area"), bd[:3], "m s-1 rad s-1", f"area of the {what} boundary region")
         in_mfe = int(stack("in_mfe").sum())
-        f.attrs.update(format=FORMAT, title="GTM T2 manoeuvring flight envelope (mfeplan)",
+        f.attrs.update(format=FORMAT, **provenance(getattr(cfg, "aircraft", "gtm")),
                        config=cfg.to_json(), mfeplan_version=_version(), git_revision=_git_revision(),
-                       aero_db_sha256=aerodb.SHA256, created_utc=datetime.now(timezone.utc).isoformat(),
+                       created_utc=datetime.now(timezone.utc).isoformat(),
                        trims=int(cfg.n_trims), in_mfe_count=in_mfe,
                        in_reserved_mfe_count=int(stack("in_reserved_mfe").sum()),
                        control_reserve=float(cfg.control_reserve),

@@ -41,6 +41,7 @@ class SlabTask:
     jit: bool = True
     threads: int = 2
     control_reserve: float = CONTROL_RESERVE
+    aircraft: str = "gtm"               # models.aircraft.AIRCRAFT
 
     @property
     def key(self) -> str:
@@ -64,28 +65,29 @@ def _aircraft(name: str = "gtm"):
 
 
 @lru_cache(maxsize=None)
-def _problem(canonical: Failure, jit: bool, threads: int):
+def _problem(canonical: Failure, jit: bool, threads: int, aircraft: str = "gtm"):
     """The compiled trim problem of one failure structure, once per process."""
-    return Trimmer(_aircraft(), canonical, jit=jit, threads=threads).problem
+    return Trimmer(_aircraft(aircraft), canonical, jit=jit, threads=threads).problem
 
 
-def trimmer(label: str, jit: bool = True, threads: int = 2) -> Trimmer:
-    """A trimmer for ``label`` sharing the compiled problem of its structure (per process)."""
-    f = Failure.parse(label)
+def trimmer(label: str, jit: bool = True, threads: int = 2, aircraft: str = "gtm") -> Trimmer:
+    """A trimmer for ``label`` of ``aircraft`` sharing the compiled problem of its structure (per process)."""
+    ac = _aircraft(aircraft)
+    f = Failure.parse(label, ac.failures)
     canonical = dataclasses.replace(f, jams=tuple((s, 0.0) for s, _ in f.jams), label="structure")
-    return Trimmer(_aircraft(), f, problem=_problem(canonical, jit, threads))
+    return Trimmer(ac, f, problem=_problem(canonical, jit, threads, aircraft))
 
 
 def run_slab(task: SlabTask) -> dict[str, np.ndarray]:
     """Trim one slab and extract its boundaries, plain and reserved. Arrays are shaped
     (gamma, psidot, V[, ...]); boundary arrays (gamma, K)."""
-    tr = trimmer(task.failure, task.jit, task.threads)
-    free = tr.structure.free_groups
+    tr = trimmer(task.failure, task.jit, task.threads, task.aircraft)
+    free, travel = tr.structure.free_groups, tr.aircraft.flown_travel
     gam, psi, V = (np.asarray(a, float) for a in (task.gamma, task.psidot, task.V))
     b = tr.trim_grid(np.array([task.h]), V, gam, psi)
     shape = (len(gam), len(psi), len(V))
     member = in_mfe(b.status, b.stable, b.controllable).reshape(shape)
-    member_r = member & reserve.keeps_reserve(b.g, free, task.control_reserve).reshape(shape)
+    member_r = member & reserve.keeps_reserve(b.g, free, task.control_reserve, travel).reshape(shape)
     Z = b.z.reshape(shape + (6,))
     out = {
         "x8": b.x8.reshape(shape + (8,)), "g": b.g.reshape(shape + (4,)),
@@ -97,7 +99,7 @@ def run_slab(task: SlabTask) -> dict[str, np.ndarray]:
         "controllable": b.controllable.reshape(shape),
         "controllability_rank": b.controllability_rank.reshape(shape).astype(np.int8),
         "iterations": b.iterations.reshape(shape).astype(np.int16), "in_mfe": member,
-        "travel_left": reserve.travel_left(b.g, free).reshape(shape + (4,)), "in_reserved_mfe": member_r,
+        "travel_left": reserve.travel_left(b.g, free, travel).reshape(shape + (4,)), "in_reserved_mfe": member_r,
     }
     refine_trims = 0
     for prefix, grid_member, reserved in (("boundary", member, False), ("reserved_boundary", member_r, True)):
@@ -110,7 +112,7 @@ def run_slab(task: SlabTask) -> dict[str, np.ndarray]:
                 r = tr.trim_points(np.full(len(pts), task.h), pts[:, 0], np.full(len(pts), g), pts[:, 1],
                                    guess=Z[ig].reshape(-1, 6)[seeds].T)
                 ok = in_mfe(r.status, r.stable, r.controllable)
-                return ok & reserve.keeps_reserve(r.g, free, task.control_reserve) if reserved else ok
+                return ok & reserve.keeps_reserve(r.g, free, task.control_reserve, travel) if reserved else ok
 
             sb = boundary.extract(V, psi, grid_member[ig], task.K, refine, task.refine_steps)
             bV[ig], bP[ig], flags[ig], islands[ig], area[ig] = sb.V, sb.psidot, sb.flags, sb.n_islands, sb.area

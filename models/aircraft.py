@@ -159,6 +159,18 @@ def failure_catalogue(name: str = "gtm"):
     raise ValueError(f"unknown aircraft {name!r}; this project models {', '.join(AIRCRAFT)}")
 
 
+def provenance(name: str = "gtm") -> dict:
+    """What an envelope database records about its aircraft's data (HDF5 root attributes)."""
+    if name == "gtm":
+        from models.gtm.aerodb import SHA256
+
+        return {"aircraft": "gtm", "title": "GTM T2 manoeuvring flight envelope (mfeplan)", "aero_db_sha256": SHA256}
+    if name == "f16":
+        return {"aircraft": "f16", "title": "F-16 (Stevens & Lewis) manoeuvring flight envelope (mfeplan)",
+                "aero_data": "Stevens, Lewis & Johnson, Aircraft Control and Simulation, 3rd ed. (2016), App. A"}
+    raise ValueError(f"unknown aircraft {name!r}; this project models {', '.join(AIRCRAFT)}")
+
+
 def load(name: str = "gtm", aero_db=None) -> Aircraft:
     """An aircraft by name: ``gtm`` (the NASA GTM T2, from NASA's tables: ``aero_db``, else
     ``$GTM_AERO_DB``, else ``data/``) or ``f16`` (Stevens & Lewis, its tables in the code)."""

@@ -19,6 +19,9 @@
 
     [solver]
     jit = true                           # compile the trim Functions to C
+
+    [aircraft]
+    name = "gtm"                         # models.aircraft.AIRCRAFT: gtm (default) or f16
 """
 from __future__ import annotations
 
@@ -31,13 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from models import values as V
+from models.aircraft import AIRCRAFT, failure_catalogue
 from models.failures import Failure, FailureError
 from models.limits import CONTROL_RESERVE
 from models.units import DEG
 
 SECTIONS = {"failure": {"kind", "degrees_deg", "unimpaired"},
             "grid": {"h_m", "gamma_deg", "psidot_degps", "V_mps"},
-            "boundary": {"K", "refine_steps", "control_reserve"}, "solver": {"jit"}}
+            "boundary": {"K", "refine_steps", "control_reserve"}, "solver": {"jit"}, "aircraft": {"name"}}
 
 
 class ConfigError(ValueError):
@@ -87,6 +91,7 @@ class DatabaseConfig:
     refine_steps: int = 6
     jit: bool = True
     control_reserve: float = CONTROL_RESERVE
+    aircraft: str = "gtm"
 
     @classmethod
     def from_dict(cls, d: dict) -> "DatabaseConfig":
@@ -99,6 +104,10 @@ class DatabaseConfig:
                                                                                "V_mps"))
         b = V.table("boundary", d.get("boundary", {}), SECTIONS["boundary"], E)
         s = V.table("solver", d.get("solver", {}), SECTIONS["solver"], E)
+        a = V.table("aircraft", d.get("aircraft", {}), SECTIONS["aircraft"], E)
+        name = V.text("aircraft", "name", a.get("name", "gtm"), E)
+        if name not in AIRCRAFT:
+            raise E(f"[aircraft] name = {name!r}: this project models {', '.join(AIRCRAFT)}")
         cfg = cls(kind=V.text("failure", "kind", f.get("kind", "rudder"), E),
                   degrees_deg=_axis(f["degrees_deg"], "failure.degrees_deg") if f.get("degrees_deg") else (),
                   unimpaired=V.boolean("failure", "unimpaired", f.get("unimpaired", True), E),
@@ -108,7 +117,8 @@ class DatabaseConfig:
                   refine_steps=V.integer("boundary", "refine_steps", b.get("refine_steps", 6), E, 0, 20),
                   jit=V.boolean("solver", "jit", s.get("jit", True), E),
                   control_reserve=V.number("boundary", "control_reserve", b.get("control_reserve", CONTROL_RESERVE),
-                                           E, 0.0, 0.45))
+                                           E, 0.0, 0.45),
+                  aircraft=name)
         cfg.validate()
         return cfg
 
@@ -155,7 +165,9 @@ class DatabaseConfig:
     @property
     def failures(self) -> tuple[str, ...]:
         """Failure labels: 'none' first (when asked for), then each jam degree."""
-        labels = (["none"] if self.unimpaired else []) + [Failure.jam(self.kind, d).label for d in self.degrees_deg]
+        cat = failure_catalogue(self.aircraft)
+        labels = (["none"] if self.unimpaired else []) + [Failure.jam(self.kind, d, cat).label
+                                                          for d in self.degrees_deg]
         return tuple(labels)
 
     @property
@@ -171,4 +183,9 @@ class DatabaseConfig:
         return len(self.failures) * len(self.h_m) * len(self.gamma_deg) * len(self.psidot_degps) * len(self.V_mps)
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        """The resolved config as stored in the database; the default aircraft is left out, so that
+        databases built before the key existed still match their config (``--resume``)."""
+        d = asdict(self)
+        if d["aircraft"] == "gtm":
+            del d["aircraft"]
+        return json.dumps(d, sort_keys=True)

@@ -42,7 +42,7 @@ RATE_PER_CORE = 3000.0     # trims per second per core, grid + boundary refineme
 def tasks(cfg: DatabaseConfig, threads: int = 1) -> list[SlabTask]:
     """Slabs in (failure, h) order: index i = failure * n_h + h."""
     return [SlabTask(f, h, tuple(cfg.gamma), tuple(cfg.psidot), cfg.V_mps, cfg.K, cfg.refine_steps, cfg.jit, threads,
-                     cfg.control_reserve)
+                     cfg.control_reserve, cfg.aircraft)
             for f in cfg.failures for h in cfg.h_m]
 
 
@@ -302,14 +302,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.out:
         ap.error("--out is required")
-    from models.gtm.aerodb import AeroDatabaseError, locate
+    from models.aircraft import AircraftDataError
+    from models.aircraft import load as load_aircraft
     from models.outputs import OutputError, check_output_file
 
     try:
         out = check_output_file(Path(args.out))         # before any work
-        locate()
+        load_aircraft(cfg.aircraft)                      # its data found and verified (the GTM's NASA tables)
         s = build(cfg, out, args.resume, args.scheduler, args.workers, not args.no_progress)
-    except (ConfigError, AeroDatabaseError, OutputError) as exc:
+    except (ConfigError, AircraftDataError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except KeyboardInterrupt as exc:

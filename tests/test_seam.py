@@ -13,9 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("models", "envelope", "planner", "pipelines", "benchmarks")
 GTM_CONTROLS = {"RUDU", "RUDL", "AILR", "AILL", "ELLOB", "ELLIB", "ELRIB", "ELROB", "THR_L", "THR_R", "FLAPLOB"}
 ALLOWED = {
-    "models/aircraft.py": "the registry: loads an aircraft by name",
-    "envelope/store.py": "records the NASA tables' provenance in the MFE file (the database names no aircraft yet)",
-    "pipelines/database.py": "checks NASA's tables before a build (the database config names no aircraft yet)",
+    "models/aircraft.py": "the registry: loads an aircraft, its failures and its data's provenance by name",
 }
 
 

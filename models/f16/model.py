@@ -51,12 +51,13 @@ LAYOUT = ControlLayout(names=("elevator", "aileron", "rudder", "throttle"),
                                "rudder": (("rudder", 1),)},
                        throttles=("throttle",))
 # surface travel (Appendix A: elevator +-25, aileron +-21.5, rudder +-30 deg) and the limits of a
-# steady manoeuvre this project flies it within: alpha over the tables' range, bank and path angle
-# of the MFE (our choice for this aircraft, documented in the README)
+# steady manoeuvre this project flies it within (our choice for this aircraft, in the README):
+# alpha -10 .. 25 deg (the tables reach 45 deg; the manoeuvres stay clear of the post-stall region
+# they describe), bank 60 deg, flight-path angle 10 deg
 TRAVEL = {"elevator": (-25 * DEG, 25 * DEG), "aileron": (-21.5 * DEG, 21.5 * DEG), "rudder": (-30 * DEG, 30 * DEG),
           "throttle": (0.0, 1.0)}
 TRIM_LIMITS = {**{k: TRAVEL[k] for k in ("elevator", "aileron", "rudder")},
-               "phi": (-60 * DEG, 60 * DEG), "alpha": (-10 * DEG, 45 * DEG), "gamma": (-10 * DEG, 10 * DEG),
+               "phi": (-60 * DEG, 60 * DEG), "alpha": (-10 * DEG, 25 * DEG), "gamma": (-10 * DEG, 10 * DEG),
                "throttle": (0.0, 1.0)}
 FAILURES = FailureCatalogue(
     jam_segments={"rudder": (("rudder", 1),), "aileron": (("aileron", 1),), "elevator": (("elevator", 1),)},
