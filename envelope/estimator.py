@@ -42,30 +42,31 @@ MIRRORED_KINDS = ("rudder", "aileron")   # jams whose -d is the left-right mirro
                                          # ailerons: AILR = +d, AILL = -d mirrors to AILR = -d, AILL = +d)
 
 
-def shipped() -> dict[Path, tuple[str, float]]:
-    """Every shipped estimator directory with the (failure kind, control reserve) it learned."""
+def shipped(aircraft: str = "gtm") -> dict[Path, tuple[str, float]]:
+    """Every shipped estimator directory of ``aircraft`` with the (failure kind, control reserve) it learned."""
     root = default_path().parent
     found = {}
     for d in sorted(p for p in root.iterdir() if (p / "meta.json").is_file()):
         try:
             m = json.loads((d / "meta.json").read_text(encoding="utf-8"))
-            found[d] = (str(m.get("kind", "rudder")), float(m.get("control_reserve", 0.0)))
+            if str(m.get("aircraft", "gtm")) == aircraft:
+                found[d] = (str(m.get("kind", "rudder")), float(m.get("control_reserve", 0.0)))
         except (OSError, ValueError, TypeError, AttributeError):
             continue
     return found
 
 
-def shipped_path(control_reserve: float, kind: str = "rudder") -> Path:
-    """The shipped estimator that learned the ``kind`` failures' envelope with ``control_reserve``
-    (rudder: ``plain`` 0, ``reserved`` 0.15, the default; aileron: ``aileron-reserved``);
-    refused with the list of what is shipped otherwise."""
-    found = shipped()
+def shipped_path(control_reserve: float, kind: str = "rudder", aircraft: str = "gtm") -> Path:
+    """The shipped estimator that learned the ``kind`` failures' envelope of ``aircraft`` with
+    ``control_reserve`` (GTM rudder: ``plain`` 0, ``reserved`` 0.15, the default; GTM aileron:
+    ``aileron-reserved``; F-16 rudder: ``f16-plain`` 0); refused with the list of what is shipped otherwise."""
+    found = shipped(aircraft)
     for d, (k, r) in found.items():
         if k == kind and abs(r - control_reserve) < 1e-9:
             return d
     have = ", ".join(f"{k} jams at control reserve {r:g} ({d.name})" for d, (k, r) in found.items()) or "none"
-    raise EstimatorError(f"no shipped estimator covers {kind} failures with a control reserve of {control_reserve:g}; "
-                         f"shipped: {have}. Plan one of those ([failure] kind, [planner] control_reserve), or "
+    raise EstimatorError(f"no shipped estimator covers {kind} failures of the {aircraft} with a control reserve of "
+                         f"{control_reserve:g}; shipped for the {aircraft}: {have}. Plan one of those ([failure] kind, [planner] control_reserve), or "
                          "train one with `python -m envelope.train` on a database of that failure kind and reserve "
                          "and pass it with --estimator")
 
@@ -159,6 +160,17 @@ class Estimator:
     @property
     def kind(self) -> str:
         return str(self.meta.get("kind", "rudder"))
+
+    @property
+    def aircraft(self) -> str:
+        """The aircraft whose envelope it learned (models.aircraft.AIRCRAFT; older estimators: the GTM)."""
+        return str(self.meta.get("aircraft", "gtm"))
+
+    def check_aircraft(self, aircraft: str) -> None:
+        """Refuse to stand in for another aircraft's envelope."""
+        if aircraft != self.aircraft:
+            raise EstimatorError(f"the estimator learned the {self.aircraft}'s envelope, the scenario flies the "
+                                 f"{aircraft} ([aircraft] name); give an estimator trained on a {aircraft} database")
 
     @property
     def control_reserve(self) -> float:

@@ -267,6 +267,7 @@ class Boundaries:
     sha256: str
     envelope: str = "plain"          # "plain" MFE, or "reserved" (control_reserve kept)
     control_reserve: float = 0.0
+    aircraft: str = "gtm"            # models.aircraft.AIRCRAFT (a database from before the key: the GTM)
 
     def index(self, label: str) -> int:
         return self.failure_label.index(label)
@@ -302,4 +303,4 @@ def read_boundaries(path: Path, envelope: str = "plain") -> Boundaries:
         return Boundaries(labels, f["failure_degree_deg"][()], f["h"][()], f["gamma"][()], f["V"][()],
                           f["psidot"][()], f[f"{pre}_V"][()], f[f"{pre}_psidot"][()],
                           f[f"{pre}_flags"][()], f[f"{pre}_area"][()], str(f.attrs["content_sha256"]),
-                          envelope, reserve)
+                          envelope, reserve, str(f.attrs.get("aircraft", "gtm")))

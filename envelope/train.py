@@ -133,7 +133,7 @@ def train(b: store.Boundaries, hold_out=DEFAULT_HOLD_OUT, hidden: int = 32, seed
             p.copy_(q)
         train_loss = float(loss_on(~tv))
     w = Weights(*(p.numpy().astype(np.float32) for p in best_state))
-    meta = {"K": K, "hidden": hidden, "kind": failure_kind(b), "input_lo": lo.tolist(), "input_hi": hi.tolist(),
+    meta = {"K": K, "hidden": hidden, "aircraft": b.aircraft, "kind": failure_kind(b), "input_lo": lo.tolist(), "input_hi": hi.tolist(),
             "V_range": vr, "psidot_range": pr, "h": b.h.tolist(), "gamma": b.gamma.tolist(),
             "train_degrees_deg": train_deg, "held_out_degrees_deg": held, "db_sha256": b.sha256,
             "envelope": b.envelope, "control_reserve": b.control_reserve,

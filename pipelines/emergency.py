@@ -173,7 +173,7 @@ def _run(args) -> int:
         est = load_estimator(sc, args.estimator)
         if not args.plain_envelope:
             est = est.conservative()
-        aircraft = load_aircraft("gtm")
+        aircraft = load_aircraft(sc.aircraft)
         trimmer = Trimmer(aircraft, Failure.jam(sc.failure_kind, sc.planned_degree_deg, aircraft.failures), jit=False)
         _stage("load", t, stages)
     except (ScenarioError, EstimatorError, AircraftDataError, OutputError) as exc:

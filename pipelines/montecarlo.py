@@ -227,7 +227,7 @@ def run_case(scenario: dict) -> dict:
         except (ScenarioError, EstimatorError) as exc:
             row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}")
             return {**row, "wall_s": time.perf_counter() - t0}
-        res = fly_from_failure(sc, est.conservative(), load_aircraft("gtm"))
+        res = fly_from_failure(sc, est.conservative(), load_aircraft(sc.aircraft))
         s = res.summary
         worst = None
         if res.flight is not None and res.verdict_class == "unsafe":

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         sc = Scenario.load(args.scenario)
         check_output_dir(args.out)
         est = load_estimator(sc, args.estimator)
-        trimmer = Trimmer(load_aircraft("gtm"), sc.failure_label, jit=False)
+        trimmer = Trimmer(load_aircraft(sc.aircraft), sc.failure_label, jit=False)
         res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
         publish_dir(args.out, lambda tmp: write_outputs(res, sc, tmp))
         return res

@@ -51,8 +51,14 @@ K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, ra
 K_IH, K_IY, K_IX = K_H / 20.0, K_Y / 20.0, K_X / 80.0          # rad/(m s), rad/(m s), 1/s^2
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
 N_INT = 3
-PHI_REF_MAX = 26 * DEG                           # bank reference clamp, inside the 30 deg limit
-ALPHA_PROTECT, K_ALPHA = 9.0 * DEG, 6.0          # alpha protection: lowest onset, gain on the excess [rad/rad]
+PHI_REF_INSIDE_DEG = 4.0                         # bank reference clamp, this far inside the bank limit (GTM: 26 deg)
+ALPHA_PROTECT_INSIDE_DEG = 1.5                   # alpha protection's lowest onset, this far below the alpha
+K_ALPHA = 6.0                                    # limit (GTM: 9 deg); gain on the excess [rad/rad]
+
+
+def inside(limit: float, by_deg: float) -> float:
+    """``by_deg`` degrees inside a limit [rad], in whole degrees first (the GTM's 26 and 9 deg exactly)."""
+    return (round(limit / DEG, 9) - by_deg) * DEG
 ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
 GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
 N_TURB = 8
@@ -187,8 +193,11 @@ class ClosedLoop:
         d_phi = ca.fmin(ca.fmax(K_PSI * d_psi, -10 * DEG), 10 * DEG)
         x8 = ca.vertcat(V, alpha, beta, w[0], w[1], w[2], phi, theta)
         r_ = xr + ca.vertcat(d_V, 0, 0, 0, 0, 0, d_phi, d_gamma)
-        r_[6] = ca.fmin(ca.fmax(r_[6], -PHI_REF_MAX), PHI_REF_MAX)
-        over = ca.fmax(alpha - ca.fmax(ALPHA_PROTECT, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
+        lim = self.model.trim_limits                       # the aircraft's bank and alpha limits
+        phi_ref_max = inside(lim["phi"][1], PHI_REF_INSIDE_DEG)
+        alpha_protect = inside(lim["alpha"][1], ALPHA_PROTECT_INSIDE_DEG)
+        r_[6] = ca.fmin(ca.fmax(r_[6], -phi_ref_max), phi_ref_max)
+        over = ca.fmax(alpha - ca.fmax(alpha_protect, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
         r_[1] = r_[1] - K_ALPHA * over
         r_[7] = r_[7] - K_ALPHA * over
         du = -ca.mtimes(Kt, x8 - r_)

@@ -114,12 +114,12 @@ def _flown_track(X) -> float:
     return float(np.arctan2(v[1], v[0]))
 
 
-def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float) -> dict:
-    """The verdict of the flight from the failure: the 6-DoF limits and clearance
+def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float, aircraft=None) -> dict:
+    """The verdict of the flight from the failure: the 6-DoF limits and clearance of ``aircraft``
     (:func:`planner.simulate.assess`) and the touchdown."""
     from planner.simulate import assess
 
-    a = assess(flight, terrain, clearance)
+    a = assess(flight, terrain, clearance, aircraft=aircraft)
     heading = runway.heading if runway.heading is not None else final_track
     dn, de = flight.x[-1] - runway.x, flight.y[-1] - runway.y
     along = dn * np.cos(heading) + de * np.sin(heading)
@@ -134,7 +134,8 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
             a["verdict"] = (f"touchdown {along:+.0f} m along and {lateral:+.0f} m across the threshold (limits "
                             f"{TOUCHDOWN_ALONG_M:.0f} m, {TOUCHDOWN_LATERAL_M:.0f} m)")
     # every surface as flown (the jammed one too): the same fraction as the database's travel_left_*
-    left = travel_left(flight.controls, CONTROLS) if len(flight.controls) else None
+    left = travel_left(flight.controls, CONTROLS, None if aircraft is None else aircraft.flown_travel) \
+        if len(flight.controls) else None
     a["sim_min_control_reserve"] = {name: (float(np.nanmin(left[:, j])) if left is not None else None)
                                     for j, name in enumerate(CONTROLS)}
     return a
@@ -155,8 +156,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> InFlig
 
     fo = sc.flight
     rng = np.random.default_rng(fo.seed)
-    true_failure = Failure.jam(sc.failure_kind, sc.failure_degree_deg)
-    plan_failure = Failure.jam(sc.failure_kind, sc.planned_degree_deg)
+    true_failure = Failure.jam(sc.failure_kind, sc.failure_degree_deg, aircraft.failures)
+    plan_failure = Failure.jam(sc.failure_kind, sc.planned_degree_deg, aircraft.failures)
     trimmer = trimmer or Trimmer(aircraft, plan_failure, jit=False)
     loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion)
     summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,
@@ -395,7 +396,7 @@ def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols,
                              sc.terrain)
     final_track = float(np.arctan2(np.diff(flight.y[-20:]).sum(), np.diff(flight.x[-20:]).sum())) \
         if len(flight.x) > 20 else 0.0
-    a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track)
+    a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track, loop.model)
     summary.update(a, replans=replans, segments=len(segs),
                    segment_planning_s=[s.planning_s for s in segs], segment_late_s=[s.late_s for s in segs],
                    segment_prediction_error_m=[s.prediction_error_m for s in segs])

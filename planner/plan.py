@@ -39,7 +39,8 @@ def load_estimator(sc: Scenario, path=None) -> Estimator:
     failure kind with its ``[planner] control_reserve``; checked against the scenario (:func:`check_scenario`)."""
     from envelope.estimator import shipped_path
 
-    est = Estimator.load(path if path is not None else shipped_path(sc.options.control_reserve, sc.failure_kind))
+    est = Estimator.load(path if path is not None else shipped_path(sc.options.control_reserve, sc.failure_kind,
+                                                                   sc.aircraft))
     check_scenario(sc, est)
     return est
 
@@ -48,6 +49,7 @@ def check_scenario(sc: Scenario, estimator: Estimator) -> None:
     """Refuse (EstimatorError) a scenario the estimator cannot answer: another failure kind, a
     degree outside its training, a start outside its altitude or speed range, an envelope of
     another control reserve than the scenario's."""
+    estimator.check_aircraft(sc.aircraft)
     estimator.check_reserve(sc.options.control_reserve)
     estimator.check_covers(sc.failure_kind, sc.failure_degree_deg)
     estimator.check_covers(sc.failure_kind, sc.planned_degree_deg)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from models import values as V
+from models.aircraft import AIRCRAFT, failure_catalogue
 from models.limits import CONTROL_RESERVE
 from models.units import DEG
 from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
@@ -41,8 +42,8 @@ from planner.ocp import Runway, State
 from planner.terrain import (APPROACH_RADIUS_M, CLEARANCE_M, OUTSIDE_POLICIES, Clearance, GaussianTerrain,
                              GridTerrain, Peak)
 
-SECTIONS = ("name", "origin", "failure", "start", "runway", "runways", "terrain", "planner", "wind", "turbulence",
-            "dispersion", "flight")
+SECTIONS = ("name", "aircraft", "origin", "failure", "start", "runway", "runways", "terrain", "planner", "wind",
+            "turbulence", "dispersion", "flight")
 RUNWAY_KEYS = ("name", "x_m", "y_m", "lat_deg", "lon_deg", "h_m", "heading_deg")
 MAX_RUNWAYS = 8                         # candidates ranked within the first plan's deadline
 PEAK_KEYS = ("x_m", "y_m", "height_m", "sx_m", "sy_m")
@@ -102,6 +103,7 @@ class Scenario:
     origin: Origin = field(default_factory=Origin)   # the local frame's geographic origin
     runway_name: str = "runway"
     runways: tuple[tuple[str, Runway], ...] = ()     # every candidate (name, runway); () = just ``runway``
+    aircraft: str = "gtm"                            # [aircraft] name (models.aircraft.AIRCRAFT)
 
     @property
     def candidates(self) -> tuple[tuple[str, Runway], ...]:
@@ -156,6 +158,8 @@ class Scenario:
         tb = V.table("turbulence", d.get("turbulence", {}), ("level", "scaling"), E)
         dp = V.table("dispersion", d.get("dispersion", {}), ("longitudinal", "lateral", "control"), E)
         fo = V.table("flight", d.get("flight", {}), FlightOptions.__dataclass_fields__, E)
+        ac = V.table("aircraft", d.get("aircraft", {}), ("name",), E)
+        aircraft = V.choice("aircraft", "name", ac.get("name", "gtm"), AIRCRAFT, E)
         if ("runway" in d) == ("runways" in d):
             raise E("give the landing site as [runway] or as several [[runways]], one of the two")
         t = V.table("terrain", d["terrain"], ("kind", "peaks", "base_m", "path", "outside", "clearance_m",
@@ -292,7 +296,7 @@ class Scenario:
                  V.number("start", "turn_rate_degps", s.get("turn_rate_degps", 0.0), E, -10.0, 10.0) * DEG,
                  V.number("failure", "estimate_error_deg", f.get("estimate_error_deg", 0.0), E, -10.0, 10.0),
                  wind, turb, disp, flight, origin or Origin(), runway_name,
-                 tuple(candidates) if "runways" in d else ())
+                 tuple(candidates) if "runways" in d else (), aircraft)
         sc.validate()
         return sc
 
@@ -302,12 +306,12 @@ class Scenario:
         if self.failure_kind == "damage":
             from envelope.estimator import shipped
 
-            have = ", ".join(sorted({f"{k} jams" for k, _ in shipped().values()}))
+            have = ", ".join(sorted({f"{k} jams" for k, _ in shipped(self.aircraft).values()}))
             raise ScenarioError("[failure] kind = \"damage\": NASA's damage cases are trimmable (python -m "
                                 "envelope.trim --failure damage:K) but no envelope database or estimator covers "
                                 f"them yet; the shipped estimators cover {have}")
         try:
-            Failure.jam(self.failure_kind, self.failure_degree_deg)
+            Failure.jam(self.failure_kind, self.failure_degree_deg, failure_catalogue(self.aircraft))
         except FailureError as exc:
             raise ScenarioError(f"[failure] {exc}") from None
         if isinstance(self.terrain, GridTerrain) and self.terrain.outside == "refuse":

@@ -28,10 +28,10 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from envelope.trim import COMMANDS, Trimmer
+from models.limits import ALPHA_MAX as ALPHA_LIMIT
 from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
 from models.limits import PHI_MAX
 from planner.closedloop import Q_SCALE, R_SCALE, ClosedLoop, Schedule
-from planner.speed_floor import ALPHA_LIMIT
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,7 @@ def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = No
     first node's trim, in still air with the planning model (the idealised check)."""
     from models.failures import Failure
 
-    f = Failure.parse(failure) if isinstance(failure, str) else failure
+    f = Failure.parse(failure, aircraft.failures) if isinstance(failure, str) else failure
     trimmer = Trimmer(aircraft, f, jit=False)
     loop = ClosedLoop(aircraft, f, dt=dt)
     t0 = float(hist.t[0])
@@ -134,8 +134,13 @@ def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = No
     return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s})
 
 
-def assess(flight: Flight, terrain, clearance, alpha_max=ALPHA_LIMIT, phi_max=PHI_MAX) -> dict:
-    """The verdict of the simulation itself: clearance flown, tracking, limits."""
+def assess(flight: Flight, terrain, clearance, alpha_max=ALPHA_LIMIT, phi_max=PHI_MAX, aircraft=None) -> dict:
+    """The verdict of the simulation itself: clearance flown, tracking, limits (the aircraft's:
+    its trim limits' alpha and bank and its flown travel; by default the GTM's)."""
+    travel = POSITION_LIMITS
+    if aircraft is not None:
+        alpha_max, phi_max = aircraft.trim_limits["alpha"][1], aircraft.trim_limits["phi"][1]
+        travel = aircraft.flown_travel
     above = flight.h - terrain.elevation(flight.x, flight.y)
     outside = clearance.outside_zone(flight.x, flight.y)
     exceed = []
@@ -144,7 +149,7 @@ def assess(flight: Flight, terrain, clearance, alpha_max=ALPHA_LIMIT, phi_max=PH
     if np.nanmax(np.abs(flight.phi)) > phi_max:
         exceed.append(f"|phi| {np.rad2deg(np.nanmax(np.abs(flight.phi))):.1f} deg > {np.rad2deg(phi_max):.0f} deg")
     for j, name in enumerate(("elevator", "aileron", "rudder", "throttle")):
-        lo, hi = POSITION_LIMITS[name]
+        lo, hi = travel[name]
         c = flight.controls[:, j]
         if np.any(c < lo - 1e-6) or np.any(c > hi + 1e-6):
             exceed.append(f"{name} outside its travel")

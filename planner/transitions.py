@@ -60,13 +60,15 @@ class TransitionCheck:
                 "first_transition_violation_s": self.first_violation_s}
 
 
-def _authority(A, B, surface: np.ndarray, name: str, axis: int) -> tuple[np.ndarray, np.ndarray]:
+def _authority(A, B, surface: np.ndarray, name: str, axis: int, travel: dict = POSITION_LIMITS
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Sustainable rates (+, -) about ``axis`` (3 roll, 4 pitch of [V, alpha, beta, p, q, r, ...])
-    from the ``name`` surface's travel left, its effectiveness and the rate damping."""
+    from the ``name`` surface's travel left (``travel``: the aircraft's flown travel), its
+    effectiveness and the rate damping."""
     from envelope.trim import COMMANDS
 
     damping, eff = A[:, axis, axis], B[:, axis, COMMANDS.index(name)]
-    lo, hi = POSITION_LIMITS[name]
+    lo, hi = travel[name]
     up, down = np.maximum(hi - surface, 0.0), np.maximum(surface - lo, 0.0)
     # a positive rate needs the surface toward the sign of its effectiveness
     scale = np.abs(eff) / np.maximum(np.abs(damping), 1e-6)
@@ -140,9 +142,10 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
     if not conv.any():
         return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
     roll = roll_surface(trimmer)
-    p_avail = np.minimum(*_authority(A[:n], B[:n], np.asarray(getattr(hist, roll))[:n], roll, 3))
+    flown = trimmer.aircraft.flown_travel
+    p_avail = np.minimum(*_authority(A[:n], B[:n], np.asarray(getattr(hist, roll))[:n], roll, 3, flown))
     pitch = pitch_control(trimmer)
-    lo, hi = POSITION_LIMITS[pitch]
+    lo, hi = flown[pitch]
     e = np.asarray(getattr(hist, pitch)[:n])
     travel = np.minimum(np.maximum(hi - e, 0.0), np.maximum(e - lo, 0.0))
     from envelope.trim import COMMANDS

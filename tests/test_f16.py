@@ -145,3 +145,43 @@ def test_the_model_check_case_of_table_3_5_2():
     finally:
         f16model.H_ENGINE = orig
     assert np.abs(xd_f[4:6] - xd_book[7:9]).max() / np.abs(xd_book[7:9]).max() > 1e-3
+
+
+@pytest.fixture(scope="module")
+def f16_scenario():
+    from pathlib import Path
+
+    from planner.plan import load_estimator
+    from planner.scenario import Scenario
+
+    sc = Scenario.load(Path(__file__).resolve().parents[1] / "scenarios" / "f16.toml")
+    return sc, load_estimator(sc).conservative()
+
+
+def test_the_f16_is_flown_safely_from_its_failure(f16_scenario, monkeypatch):
+    """The seam end to end: the F-16's database, its shipped estimator (a 7.5 deg jam it was not
+    trained on), the planner in flight and the 6-DoF F-16 from the failure, judged by its own
+    limits (alpha 25 deg, bank 60 deg). Negative control: the closed loop with the GTM's bank
+    clamp (26 deg) cannot follow the F-16's planned turns and the flight is not safe."""
+    from models.f16.model import F16
+    from planner import closedloop
+    from planner.inflight import fly_from_failure
+
+    sc, est = f16_scenario
+    res = fly_from_failure(sc, est, F16())
+    s = res.summary
+    assert res.verdict_class == "flown safely", res.reason
+    assert abs(s["sim_touchdown_error_m"]["along"]) < 150 and abs(s["sim_touchdown_error_m"]["lateral"]) < 50
+    assert s["sim_max_alpha_deg"] <= 25.0 and s["sim_max_phi_deg"] <= 60.0 and s["sim_min_clearance_m"] >= 609.6
+    monkeypatch.setattr(closedloop, "PHI_REF_INSIDE_DEG", 34.0)      # 60 - 34 = the GTM's 26 deg
+    assert fly_from_failure(sc, est, F16()).verdict_class != "flown safely"
+
+
+def test_an_estimator_of_another_aircraft_is_refused(f16_scenario):
+    from envelope.estimator import Estimator, EstimatorError, shipped_path
+    from planner.plan import check_scenario
+
+    sc, _ = f16_scenario
+    with pytest.raises(EstimatorError, match="learned the gtm's envelope, the scenario flies the f16"):
+        check_scenario(sc, Estimator.load(shipped_path(0.0)))
+    assert Estimator.load(shipped_path(0.0, "rudder", "f16")).aircraft == "f16"
