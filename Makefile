@@ -35,14 +35,14 @@ data/mfe-%.h5: configs/database-%.toml
 	$(BIN)/python -m pipelines.database --config $< --out $@ --resume
 
 estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-f16.h5
-	$(BIN)/python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/plain
-	$(BIN)/python -m envelope.train --db data/mfe.h5 --envelope reserved --out envelope/estimator_data/reserved
-	$(BIN)/python -m envelope.evaluate --db data/mfe.h5 --figure out/figures
-	$(BIN)/python -m envelope.evaluate --db data/mfe.h5 --estimator envelope/estimator_data/reserved
-	$(BIN)/python -m envelope.train --db data/mfe-aileron.h5 --envelope reserved --hold-out 2.5,7.5,12.5,17.5 --out envelope/estimator_data/aileron-reserved
-	$(BIN)/python -m envelope.evaluate --db data/mfe-aileron.h5 --estimator envelope/estimator_data/aileron-reserved
-	$(BIN)/python -m envelope.train --db data/mfe-f16.h5 --hold-out 7.5,12.5 --out envelope/estimator_data/f16-plain
-	$(BIN)/python -m envelope.evaluate --db data/mfe-f16.h5 --estimator envelope/estimator_data/f16-plain
+	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --out envelope/estimator_data/plain
+	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --envelope reserved --out envelope/estimator_data/reserved
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --figure out/figures
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator envelope/estimator_data/reserved
+	$(BIN)/python -m envelope.train --mfe-db data/mfe-aileron.h5 --envelope reserved --hold-out 2.5,7.5,12.5,17.5 --out envelope/estimator_data/aileron-reserved
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-aileron.h5 --estimator envelope/estimator_data/aileron-reserved
+	$(BIN)/python -m envelope.train --mfe-db data/mfe-f16.h5 --hold-out 7.5,12.5 --out envelope/estimator_data/f16-plain
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-f16.h5 --estimator envelope/estimator_data/f16-plain
 
 plan: setup
 	$(BIN)/python -m pipelines.emergency --scenario scenarios/paper.toml --out out/paper
@@ -51,7 +51,7 @@ montecarlo: setup
 	$(BIN)/python -m pipelines.montecarlo --config configs/montecarlo.toml --out out/montecarlo
 
 figures: data/mfe.h5
-	$(BIN)/python -m pipelines.figures envelope --db data/mfe.h5 --out out/figures
+	$(BIN)/python -m pipelines.figures envelope --mfe-db data/mfe.h5 --out out/figures
 
 clean:
 	rm -rf $(VENV) build *.egg-info

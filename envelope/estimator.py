@@ -66,7 +66,7 @@ def shipped_path(control_reserve: float, kind: str = "rudder", aircraft: str = "
             return d
     have = ", ".join(f"{k} jams at control reserve {r:g} ({d.name})" for d, (k, r) in found.items()) or "none"
     raise EstimatorError(f"no shipped estimator covers {kind} failures of the {aircraft} with a control reserve of "
-                         f"{control_reserve:g}; shipped for the {aircraft}: {have}. Plan one of those ([failure] kind, [planner] control_reserve), or "
+                         f"{control_reserve:g}; shipped: {have} (for the {aircraft}). Plan one of those ([failure] kind, [planner] control_reserve), or "
                          "train one with `python -m envelope.train` on a database of that failure kind and reserve "
                          "and pass it with --estimator")
 
@@ -122,7 +122,7 @@ class Estimator:
             meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
         except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
             raise EstimatorError(f"cannot load an estimator from {path}: {exc}; train one with "
-                                 "`python -m envelope.train --db data/mfe.h5 --out DIR` (or `make estimator`)") from None
+                                 "`python -m envelope.train --mfe-db data/mfe.h5 --out DIR` (or `make estimator`)") from None
         est = cls(w, meta)
         est._check_consistent(path)
         return est

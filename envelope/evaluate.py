@@ -1,6 +1,6 @@
 """How well an estimator predicts envelopes of failure degrees it was not trained on.
 
-    python -m envelope.evaluate --db data/mfe.h5 --estimator envelope/estimator_data/plain --json
+    python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator envelope/estimator_data/plain --json
 
 Per held-out degree and over all of them: median and minimum polygon IoU of estimated against
 true slices, mean and max boundary-point error normalised by the slice's extent, and the
@@ -147,7 +147,8 @@ def _figure(est: Estimator, b: store.Boundaries, degrees: list[float], out: Path
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m envelope.evaluate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--db", required=True, type=Path)
+    ap.add_argument("--mfe-db", "--db", dest="db", required=True, type=Path,
+                    help="the MFE database (HDF5, python -m pipelines.database); --db is the old name")
     ap.add_argument("--estimator", type=Path, default=None, help="estimator directory (default: the shipped one)")
     ap.add_argument("--degrees", help="comma-separated degrees (default: the estimator's held-out ones)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

@@ -1,7 +1,7 @@
 """Train the neural envelope estimator on an MFE database (paper §II.B, Fig. 1).
 
-    python -m envelope.train --db data/mfe.h5 --out data/estimator/
-    python -m envelope.train --db data/mfe.h5 --out envelope/estimator_data/plain   # make estimator
+    python -m envelope.train --mfe-db data/mfe.h5 --out data/estimator/
+    python -m envelope.train --mfe-db data/mfe.h5 --out envelope/estimator_data/plain   # make estimator
 
 K + 1 tanh MLPs (3 -> H -> H -> 2) packed along a leading network axis and trained together
 with torch on the CPU (full batch, Adam with a cosine learning-rate decay, fixed seed, early
@@ -192,7 +192,8 @@ def calibrate_margin(models: list[tuple[Estimator, np.ndarray]], b: store.Bounda
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m envelope.train", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--db", required=True, type=Path)
+    ap.add_argument("--mfe-db", "--db", dest="db", required=True, type=Path,
+                    help="the MFE database (HDF5, python -m pipelines.database); --db is the old name")
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--hold-out", default=",".join(f"{d:g}" for d in DEFAULT_HOLD_OUT),
                     help="comma-separated failure degrees kept out of training (default %(default)s)")

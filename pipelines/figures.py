@@ -1,6 +1,6 @@
 """Figures of the MFE database (PNG), after the paper's Figs. 1-3.
 
-    python -m pipelines.figures envelope --db data/mfe.h5 --out out/figures
+    python -m pipelines.figures envelope --mfe-db data/mfe.h5 --out out/figures
 
 fig1_slices.png   V-psidot slices at 10 000 ft, gamma = -5 deg: unimpaired and jams 0/10/20/25 deg
 fig2_clouds.png   3-D MFE point clouds (V, gamma, psidot): unimpaired at sea level, 10 deg jam at 10 000 ft
@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.figures", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     env = sub.add_parser("envelope", help="Figs. 1-3 from an MFE database")
-    env.add_argument("--db", required=True, type=Path)
+    env.add_argument("--mfe-db", "--db", dest="db", required=True, type=Path,
+                     help="the MFE database (HDF5); --db is the old name")
     env.add_argument("--out", required=True, type=Path)
     args = ap.parse_args(argv)
     problems = store.check(args.db)

@@ -49,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, type=Path, help="a new or empty directory, or an earlier output")
     ap.add_argument("--estimator", default=None, help="estimator directory (default: the shipped one)")
     ap.add_argument("--no-trim-check", action="store_true", help="skip the dense trim check")
+    ap.add_argument("--plain-envelope", action="store_true", help="plan in the estimated envelope without the "
+                    "estimator's calibrated margin (default: the conservative envelope, as the main job)")
     args = ap.parse_args(argv)
     from envelope.estimator import EstimatorError
     from envelope.trim import Trimmer
@@ -62,8 +64,11 @@ def main(argv: list[str] | None = None) -> int:
         sc = Scenario.load(args.scenario)
         check_output_dir(args.out)
         est = load_estimator(sc, args.estimator)
+        if not args.plain_envelope:
+            est = est.conservative()
         trimmer = Trimmer(load_aircraft(sc.aircraft), sc.failure_label, jit=False)
         res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
+        res.summary["envelope_mode"] = "plain" if args.plain_envelope else f"conservative (margin {est.margin:.4f})"
         publish_dir(args.out, lambda tmp: write_outputs(res, sc, tmp))
         return res
 

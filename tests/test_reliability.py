@@ -284,7 +284,7 @@ def test_evaluate_checks_the_database(smoke_db, tmp_path):
     meta = json.loads((est / "meta.json").read_text())
     meta["db_sha256"] = "0" * 64                                     # as if trained on another database
     (est / "meta.json").write_text(json.dumps(meta))
-    k = _py("envelope.evaluate", "--db", str(smoke_db), "--degrees", "10")      # the shipped estimator: K = 64
+    k = _py("envelope.evaluate", "--mfe-db", str(smoke_db), "--degrees", "10")      # the shipped estimator: K = 64
     assert k.returncode == ExitCode.BAD_INPUT and "boundary points" in _one_line_error(k)
 
     bad = tmp_path / "bad.h5"
