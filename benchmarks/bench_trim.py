@@ -34,12 +34,12 @@ def scipy_trim(tr: Trimmer, h, V, gamma, psidot):
     """One point: least_squares on the residual, then the same classification."""
     P = tr._params(*(np.atleast_1d(float(x)) for x in (h, V, gamma, psidot)))
     z0 = tr.cold_guess(*P[:4])[:, 0]
-    f = tr.problem.residual
+    f = tr.problem.residual.function
     sol = least_squares(lambda z: np.array(f(z, P[:, 0]).full()).ravel(), z0, method="trf",
                         xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
     conv = np.abs(sol.fun).max() <= TOL
     if conv:
-        x8, g = (np.array(o.full()) for o in tr.problem.point(sol.x, P[:, 0]))
+        x8, g = (np.array(o.full()) for o in tr.problem.point.function(sol.x, P[:, 0]))
         tr.classify(x8, g, np.atleast_1d(float(h)))
     return conv
 

@@ -1,4 +1,4 @@
-"""One exit-code table for every command (``python -m envelope.trim``, ``pipelines.database``,
+"""One exit-code table for every command (``python -m pipelines.trim``, ``pipelines.database``,
 ``envelope.train``, ``envelope.evaluate``, ``planner``, ``pipelines.emergency``):
 
 ====  =====================================================================================

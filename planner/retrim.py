@@ -104,7 +104,5 @@ def linearise(trimmer: Trimmer, hist: Histories) -> tuple[np.ndarray, np.ndarray
     controls (elevator, aileron, rudder, throttle)."""
     x8 = np.vstack([hist.V, hist.alpha, hist.beta, hist.p, hist.q, hist.r, hist.phi, hist.theta])
     g = np.vstack([hist.elevator, hist.aileron, hist.rudder, hist.throttle])
-    pj = np.vstack([hist.h] + [np.full(len(hist.t), v) for v in trimmer._jam])
-    A, B = trimmer.problem.eval("linearise", x8, g, pj)
-    n = len(hist.t)
-    return A.reshape(8, n, 8).transpose(1, 0, 2), B.reshape(8, n, 4).transpose(1, 0, 2)
+    lin = trimmer.linearise(x8, g, hist.h)
+    return lin.A, lin.B

@@ -308,7 +308,7 @@ class Scenario:
 
             have = ", ".join(sorted({f"{k} jams" for k, _ in shipped(self.aircraft).values()}))
             raise ScenarioError("[failure] kind = \"damage\": NASA's damage cases are trimmable (python -m "
-                                "envelope.trim --failure damage:K) but no envelope database or estimator covers "
+                                "pipelines.trim --failure damage:K) but no envelope database or estimator covers "
                                 f"them yet; the shipped estimators cover {have}")
         try:
             Failure.jam(self.failure_kind, self.failure_degree_deg, failure_catalogue(self.aircraft))

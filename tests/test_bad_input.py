@@ -79,7 +79,7 @@ def test_unreadable_database(tmp_path):
 
 
 def _cli(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "envelope.trim", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "pipelines.trim", *args], capture_output=True, text=True,
                           env=env, timeout=300)
 
 

@@ -59,7 +59,7 @@ def test_level_trims_match_table_3_6_2(trim, V, throttle, alpha_deg, elevator_de
     assert r.status_name != "not converged" and r.residual < 1e-9
     # (1) the book's point, in the project's equations (unknowns alpha, phi, throttle, surfaces)
     z = np.array([[float(alpha_deg) * DEG], [0.0], [float(throttle)], [float(elevator_deg) * DEG], [0.0], [0.0]])
-    (res,) = tr.problem.eval("residual", z, tr._params(np.zeros(1), np.array([V * FT]), np.zeros(1), np.zeros(1)))
+    (res,) = tr.problem.residual(z, tr._params(np.zeros(1), np.array([V * FT]), np.zeros(1), np.zeros(1)))
     assert np.abs(res).max() < 1e-3
     # (2) the project's root against the book
     for got, text in ((r.throttle, throttle), (r.alpha / DEG, alpha_deg), (r.elevator / DEG, elevator_deg)):

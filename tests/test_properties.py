@@ -175,7 +175,8 @@ def trim_csvs(draw):
 @given(trim_csvs())
 def test_trim_csv_rows_are_parsed_or_named(tmp_path_factory, text):
     """Reading and parsing a CSV row never raises anything but TrimInputError/FailureError."""
-    from envelope.trim import TrimInputError, _parse_row, _read_csv
+    from envelope.trim import TrimInputError
+    from pipelines.trim import _parse_row, _read_csv
     from models.failures import FailureError
 
     p = tmp_path_factory.mktemp("t") / "in.csv"
@@ -240,7 +241,7 @@ def test_trim_cli_on_generated_csvs(aero, tmp_path, text):
     src.write_text(text)
     out = tmp_path / "o" / "out.csv"
     before = _snapshot(work)
-    p = _run(["envelope.trim", "--csv", str(src), "--out", str(out)], cwd=ROOT)
+    p = _run(["pipelines.trim", "--csv", str(src), "--out", str(out)], cwd=ROOT)
     _assert_clean(p)
     assert _snapshot(work) == before
 

@@ -529,7 +529,7 @@ def test_trim_csv_keeps_good_rows_and_names_the_bad_one(gtm, tmp_path):
                    "1000,60,0,0,rudder-jam:99\n"
                    "2000,65,-2,1,rudder-jam:5\n")
     out = tmp_path / "out.csv"
-    p = _py("envelope.trim", "--csv", str(src), "--out", str(out), timeout=300)
+    p = _py("pipelines.trim", "--csv", str(src), "--out", str(out), timeout=300)
     assert p.returncode == ExitCode.BAD_INPUT
     assert "line 3: V_mps = 'fast' is not a number" in p.stderr and "line 4:" in p.stderr and "Traceback" not in p.stderr
     import pandas as pd
@@ -544,7 +544,7 @@ def test_trim_csv_keeps_good_rows_and_names_the_bad_one(gtm, tmp_path):
 def test_trim_csv_unreadable(tmp_path, content, match):
     src = tmp_path / "in.csv"
     src.write_bytes(content)
-    p = _py("envelope.trim", "--csv", str(src), "--out", str(tmp_path / "o.csv"), timeout=120)
+    p = _py("pipelines.trim", "--csv", str(src), "--out", str(tmp_path / "o.csv"), timeout=120)
     assert p.returncode == ExitCode.BAD_INPUT and match in _one_line_error(p)
     assert not (tmp_path / "o.csv").exists()
 

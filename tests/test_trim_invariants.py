@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from envelope import trim as T
+from envelope.linear import _pbh_rank
 from models.eom import body_velocity
 from models.gtm.model import GTM
 from models.units import DEG
@@ -154,10 +155,8 @@ def test_modal_and_rank_pbh_tests_agree(trimmer):
     b = tr.trim_points(np.full(6, 3048.0), np.linspace(40, 70, 6), np.zeros(6), np.linspace(-5, 5, 6) * DEG)
     ok = b.status != T.NOT_CONVERGED
     X8, G = b.x8[ok].T, b.g[ok].T
-    PJ = np.vstack([b.h[ok]] + [np.full(ok.sum(), v) for v in tr._jam])
-    A, B = tr.problem.eval("linearise", X8, G, PJ)
-    A = A.reshape(8, -1, 8).transpose(1, 0, 2)
-    B = B.reshape(8, -1, 4).transpose(1, 0, 2)
+    lin = tr.linearise(X8, G, b.h[ok])
+    A, B = lin.A, lin.B
     for Bsel in (B[:, :, [0, 1, 3]], B[:, :, [3]]):
         lam, _, _, _, rank = T.linear_analysis(A, Bsel, X8[0])
         An, Bn = A.copy(), Bsel.copy()
@@ -165,7 +164,7 @@ def test_modal_and_rank_pbh_tests_agree(trimmer):
         An[:, :, 0] *= X8[0][:, None]
         Bn[:, 0, :] /= X8[0][:, None]
         scale = np.maximum(1.0, np.abs(np.concatenate([An, Bn], axis=2)).max(axis=(1, 2)))
-        np.testing.assert_array_equal(rank, T._pbh_rank(An, Bn, lam, scale))
+        np.testing.assert_array_equal(rank, _pbh_rank(An, Bn, lam, scale))
 
 
 def test_grid_repair_floods_until_nothing_more_converges(trimmer, monkeypatch):

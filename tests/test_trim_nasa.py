@@ -111,7 +111,7 @@ def longitudinal_modes(trimmer, r, alpha_side: str = "central"):
     breakpoints, where NASA's linearisation takes one side, SPEC §10, §14)."""
     x8 = np.array([r.V, r.alpha, r.beta, r.p, r.q, r.r, r.phi, r.theta])[:, None]
     g = np.array([r.elevator, r.aileron, r.rudder, r.throttle])[:, None]
-    A, _ = trimmer.problem.eval("linearise", x8, g, np.array([[r.h]]))
+    A = trimmer.linearise(x8, g, np.array([r.h])).A[0]
     if alpha_side == "upper":
         d = np.zeros((8, 1))
         d[1] = STEP_X8[1]
