@@ -276,7 +276,7 @@ class Boundaries:
         """Slices whose area is below ``ratio`` x both of their gamma neighbours' (each above
         ``floor`` m/s rad/s): the signature of a continuation that broke, not of the physics (an
         envelope shrinks smoothly with gamma). Found this way: the aileron database's false holes
-        before trim_grid's repair became a flood fill (README, "Failure kinds")."""
+        before trim_grid's repair became a flood fill (docs/failures.md)."""
         A = self.area
         lo, hi = A[:, :, :-2], A[:, :, 2:]
         mid = A[:, :, 1:-1]

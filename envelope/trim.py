@@ -131,10 +131,14 @@ class TrimProblem:
 
     Batched Functions (:class:`envelope.batch.Batched`: SX, JIT-compiled when possible, called
     on columns):
+
+    ```text
       residual(z, p) -> r        r = [V_dot/g, alpha_dot, beta_dot, p_dot, q_dot, r_dot] [1/s]
       newton(z, p) -> (r, dr/dz)
       point(z, p) -> (x8, g)     the trimmed 8-state vector and grouped commands
       linearise(x8, g, pj) -> (A 8x8, B 8x4)   the central-difference Jacobians (SPEC §10)
+    ```
+
     and the plain Function f8(x8, g, pj) -> x8_dot, the 8-state model [V, alpha, beta, p, q, r,
     phi, theta]; p = [h, V, gamma, psidot, jam angles...], pj = [h, jam angles...].
     """

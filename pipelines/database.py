@@ -36,7 +36,7 @@ from models.exit_codes import ExitCode
 from models.outputs import signals_held
 from pipelines.config import ConfigError, DatabaseConfig
 
-RATE_PER_CORE = 3000.0     # trims per second per core, grid + boundary refinement (measured, README)
+RATE_PER_CORE = 3000.0     # trims per second per core, grid + boundary refinement (measured, docs/database.md)
 
 
 def tasks(cfg: DatabaseConfig, threads: int = 1) -> list[SlabTask]:

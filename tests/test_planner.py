@@ -140,7 +140,7 @@ def test_plans_are_safe_and_flyable(mini_plans):
         assert np.hypot(h.x[-1] - 12000, h.y[-1] - 6000) < 1e-3
         assert np.all(np.abs(h.phi) <= np.deg2rad(30) + 1e-9) and np.all(h.alpha <= np.deg2rad(10.5) + 1e-9)
         assert np.all(h.rudder == pytest.approx(np.deg2rad(10.0)))
-    # the paper case meets 1.10 (README); on this small case the flown-plan settings of the segments (a 30 m
+    # on this small case the flown-plan settings of the segments (a 30 m
     # buffer on a 300 m clearance, manoeuvre-transition limits) cost a little more than the plain optimum
     assert pw.summary["cost"] <= 1.15 * one.summary["cost"]
     assert pw.summary["segments"] > 3 and pw.summary["realtime"]

@@ -552,9 +552,9 @@ def test_trim_csv_unreadable(tmp_path, content, match):
 # ------------------------------------------------------------------ one exit-code table
 def test_exit_codes_are_one_table():
     assert [int(c) for c in ExitCode] == [0, 1, 2, 3, 130]
-    readme = (ROOT / "README.md").read_text()
+    table = (ROOT / "docs" / "guarantees.md").read_text()
     for c in ExitCode:
-        assert f"| {int(c)} |" in readme, c
+        assert f"| {int(c)} |" in table, c
 
 
 def test_no_safe_trajectory_is_said_once(tmp_path):

@@ -16,7 +16,7 @@ RUDDER_JAM = ("elevator", "aileron")           # working groups with the rudder 
 
 
 def test_travel_left_is_the_fraction_to_the_nearer_flown_stop():
-    G = np.array([[-2 * DEG, -18.9 * DEG, 10 * DEG, 0.5],      # the README's 20-deg case: 1.1 deg of aileron left
+    G = np.array([[-2 * DEG, -18.9 * DEG, 10 * DEG, 0.5],      # the documented 20-deg case (docs/main-job.md): 1.1 deg of aileron left
                   [15 * DEG, 0.0, 0.0, 0.9]])
     left = reserve.travel_left(G, RUDDER_JAM)
     assert left[0, 1] == pytest.approx(1.1 / 40)

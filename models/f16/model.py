@@ -51,7 +51,7 @@ LAYOUT = ControlLayout(names=("elevator", "aileron", "rudder", "throttle"),
                                "rudder": (("rudder", 1),)},
                        throttles=("throttle",))
 # surface travel (Appendix A: elevator +-25, aileron +-21.5, rudder +-30 deg) and the limits of a
-# steady manoeuvre this project flies it within (our choice for this aircraft, in the README):
+# steady manoeuvre this project flies it within (our choice for this aircraft, docs/model.md):
 # alpha -10 .. 25 deg (the tables reach 45 deg; the manoeuvres stay clear of the post-stall region
 # they describe), bank 60 deg, flight-path angle 10 deg
 TRAVEL = {"elevator": (-25 * DEG, 25 * DEG), "aileron": (-21.5 * DEG, 21.5 * DEG), "rudder": (-30 * DEG, 30 * DEG),
