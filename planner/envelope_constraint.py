@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from envelope.estimator import Envelope
+from planner.margins import CONSTRAINT_MARGIN
 
 EDGE_SAMPLES = 2          # boundary points checked per polygon edge in the bulge correction
 CORRECTION_ROUNDS = 6
@@ -31,7 +32,7 @@ class EnvelopeConstraint:
     envelope: Envelope
     n_theta: int = 72
     frozen_h: float | None = None
-    margin: float = 0.01          # kept inside the boundary (normalised)
+    margin: float = CONSTRAINT_MARGIN   # kept inside the boundary (normalised; planner.margins)
 
     def __post_init__(self):
         env = self.envelope

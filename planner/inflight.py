@@ -152,7 +152,7 @@ def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: 
 
 def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> InFlightResult:
     from models.failures import Failure
-    from planner.plan import envelope_for, problem_for
+    from planner.plan import envelope_for, margins_for, problem_for
 
     fo = sc.flight
     rng = np.random.default_rng(fo.seed)
@@ -187,6 +187,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> InFlig
     t_wall = time.perf_counter()
     env = envelope_for(sc, estimator)
     env_s = time.perf_counter() - t_wall
+    summary["planning_margins"] = margins_for(sc, estimator).as_dict()
     try:
         nearest = min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
         hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,

@@ -10,6 +10,7 @@ import numpy as np
 from envelope.estimator import Estimator
 from envelope.trim import Trimmer
 from planner.envelope_constraint import EnvelopeConstraint
+from planner.margins import PlanningMargins
 from planner.ocp import UDOT_MAX, Problem
 from planner.onepiece import NoSafeTrajectory, OnePiece
 from planner.piecewise import Piecewise, concatenate
@@ -56,12 +57,19 @@ def check_scenario(sc: Scenario, estimator: Estimator) -> None:
     estimator.check_start(sc.start.h, sc.V0)
 
 
+def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
+    """The planning margins (:mod:`planner.margins`): the estimator's own (0 for a plain one) and
+    the scenario's flight margin, and the constraint's slack."""
+    return PlanningMargins(estimator.margin, sc.options.flight_margin)
+
+
 def envelope_for(sc: Scenario, estimator: Estimator):
-    """The planning envelope: the estimate for the degree the planner believes, shrunk by the
-    estimator's margin and the scenario's flight margin (the tracking headroom)."""
+    """The planning envelope: the estimate for the degree the planner believes, its boundary
+    moved inward by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`)."""
     check_scenario(sc, estimator)
-    if sc.options.flight_margin:
-        estimator = estimator.conservative(estimator.margin + sc.options.flight_margin)
+    m = margins_for(sc, estimator)
+    if m.flight:
+        estimator = estimator.conservative(m.boundary)
     return estimator.envelope(sc.planned_degree_deg)      # the planner knows the estimate, not the truth
 
 
@@ -72,7 +80,8 @@ def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer |
     limits of the authority left (planner.transitions.rate_limits)."""
     t = time.perf_counter()
     env = env if env is not None else envelope_for(sc, estimator)
-    ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None)
+    ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None,
+                            margin=margins_for(sc, estimator).constraint)
     floor, rates = None, None
     if trimmer is not None and sc.options.trim_alpha_margin_deg > 0:
         floor = SpeedFloor.compute(trimmer, env.h, ec.V_bounds, np.deg2rad(sc.options.trim_alpha_margin_deg))
@@ -89,7 +98,8 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
     stage: dict[str, float] = {}
     t_all = time.perf_counter()
     problem, env, stage["envelope"] = problem_for(sc, estimator, trimmer=trimmer)
-    summary = {"scenario": sc.name, "mode": mode, "failure": sc.failure_label, "feasible": False}
+    summary = {"scenario": sc.name, "mode": mode, "failure": sc.failure_label, "feasible": False,
+               "planning_margins": margins_for(sc, estimator).as_dict()}
     t = time.perf_counter()
     ground = float(sc.terrain.elevation(sc.start.x, sc.start.y))
     if sc.start.h < ground + 1.0:

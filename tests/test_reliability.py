@@ -621,3 +621,28 @@ def test_planning_needs_no_torch(tmp_path):
         """)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert p.returncode == 0 and p.stdout.strip().endswith("ok"), p.stderr
+
+
+def test_every_planning_margin_is_one_object_and_recorded(gtm):
+    """The three margins between the estimate and the plan (planner.margins) come from one object:
+    the estimator's calibrated margin, the scenario's flight margin and the constraint's slack;
+    the planning envelope uses the first two and the NLP the third."""
+    import dataclasses
+
+    from planner.margins import CONSTRAINT_MARGIN, PlanningMargins
+    from planner.plan import envelope_for, load_estimator, margins_for, problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.load(ROOT / "scenarios" / "paper.toml")
+    est = load_estimator(sc).conservative()
+    m = margins_for(sc, est)
+    assert m == PlanningMargins(est.margin, sc.options.flight_margin, CONSTRAINT_MARGIN)
+    assert m.total == pytest.approx(est.margin + 0.03 + 0.01)
+    assert envelope_for(sc, est).estimator.margin == pytest.approx(m.boundary)
+    problem, _, _ = problem_for(sc, est)
+    assert problem.envelope.margin == m.constraint
+    assert m.as_dict()["total"] == m.total
+    no_flight = dataclasses.replace(sc, options=dataclasses.replace(sc.options, flight_margin=0.0))
+    assert envelope_for(no_flight, est).estimator.margin == est.margin         # control: the flight margin is 0
+    with pytest.raises(ValueError, match="flight must be >= 0"):
+        PlanningMargins(0.0, -0.01)
