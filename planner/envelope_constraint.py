@@ -15,10 +15,12 @@ r = 0. ``frozen_h`` evaluates the envelope at one altitude (the paper's choice).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
+from envelope.batch import Batched
 from envelope.estimator import Envelope
 from planner.margins import CONSTRAINT_MARGIN
 
@@ -114,12 +116,17 @@ class EnvelopeConstraint:
         theta = ca.atan2(w, u)
         return self._r(ca.vertcat(theta, hh, gg)) - self.margin - rho
 
+    @cached_property
+    def _value(self) -> Batched:
+        """expr() as a Function, built once, evaluated on columns (:class:`envelope.batch.Batched`)."""
+        hs, Vs, gs, ps = ca.SX.sym("h"), ca.SX.sym("V"), ca.SX.sym("g"), ca.SX.sym("p")
+        return Batched(ca.Function("env_margin", [hs, Vs, gs, ps], [self.expr(hs, Vs, gs, ps)]), threads=1)
+
     def value(self, h, V, gamma, psidot) -> np.ndarray:
         """The same, numerically (vectorised)."""
-        hs, Vs, gs, ps = ca.SX.sym("h"), ca.SX.sym("V"), ca.SX.sym("g"), ca.SX.sym("p")
-        f = ca.Function("env_margin", [hs, Vs, gs, ps], [self.expr(hs, Vs, gs, ps)])
         h, V, gamma, psidot = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float)) for a in (h, V, gamma, psidot)))
-        return np.array(f.map(h.size)(h.ravel(), V.ravel(), gamma.ravel(), psidot.ravel())).ravel().reshape(h.shape)
+        (out,) = self._value(*(a.ravel()[None, :] for a in (h, V, gamma, psidot)))
+        return out.ravel().reshape(h.shape)
 
     def center(self, h, gamma) -> tuple[float, float]:
         hg = ca.vertcat(min(max(h, self._bounds[0]), self._bounds[1]), min(max(gamma, self._bounds[2]), self._bounds[3]))
