@@ -1,6 +1,6 @@
 """Control-authority reserve of a trim (issue 11 item 5): the travel each working control has
 left to its nearer flown stop, as a fraction of its full travel (the aircraft's
-:attr:`models.aircraft.Aircraft.flown_travel`; by default the GTM's, :data:`models.limits.FLOWN_TRAVEL`).
+:attr:`models.aircraft.Aircraft.flown_travel`).
 
 A lost group (jammed, or zero gain in a damage case) has no reserve to keep: its entry is NaN
 and it is left out of the test. A trim that did not converge (NaN controls) has no reserve.
@@ -9,15 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.limits import FLOWN_TRAVEL
-
 CONTROLS = ("elevator", "aileron", "rudder", "throttle")      # order of the grouped control vector g
 
 
-def travel_left(G: np.ndarray, free_groups: tuple[str, ...], travel: dict | None = None) -> np.ndarray:
+def travel_left(G: np.ndarray, free_groups: tuple[str, ...], travel: dict) -> np.ndarray:
     """N x 4 fractions in [.., 0.5] (negative beyond a stop) from grouped controls ``G`` (N x 4,
-    SI); NaN for a lost group. Throttle always works. ``travel``: group -> (lower, upper) [SI]."""
-    travel = FLOWN_TRAVEL if travel is None else travel
+    SI); NaN for a lost group. Throttle always works. ``travel``: the aircraft's flown travel,
+    group -> (lower, upper) [SI]."""
     G = np.atleast_2d(np.asarray(G, float))
     out = np.full(G.shape, np.nan)
     for j, name in enumerate(CONTROLS):
@@ -28,8 +26,7 @@ def travel_left(G: np.ndarray, free_groups: tuple[str, ...], travel: dict | None
     return out
 
 
-def keeps_reserve(G: np.ndarray, free_groups: tuple[str, ...], fraction: float,
-                  travel: dict | None = None) -> np.ndarray:
+def keeps_reserve(G: np.ndarray, free_groups: tuple[str, ...], fraction: float, travel: dict) -> np.ndarray:
     """True where every working control keeps at least ``fraction`` of its travel."""
     left = travel_left(G, free_groups, travel)
     working = ~np.isnan(left)

@@ -34,7 +34,7 @@ FLAGS01 = {"stable": "all Re(lambda) < 0.01 1/s (marginal roots count as stable)
            "controllable": "full-rank controllability matrix, lost surfaces removed from the inputs (PBH)",
            "in_mfe": "converged, within the SPEC §10 limits, and stable or controllable (paper §II.B)",
            "in_reserved_mfe": "in_mfe, and every working control keeps the control_reserve fraction of its "
-                              "flown travel (models.limits, envelope.reserve)"}
+                              "flown travel (the aircraft's flown_travel, envelope.reserve)"}
 TRAVEL_VARS = tuple(f"travel_left_{c}" for c in ("elevator", "aileron", "rudder", "throttle"))
 BOUNDARY_PREFIXES = {"plain": "boundary", "reserved": "reserved_boundary"}
 DIMS5 = ("failure", "h", "gamma", "psidot", "V")

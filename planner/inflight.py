@@ -114,7 +114,7 @@ def _flown_track(X) -> float:
     return float(np.arctan2(v[1], v[0]))
 
 
-def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float, aircraft=None) -> dict:
+def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float, aircraft) -> dict:
     """The verdict of the flight from the failure: the 6-DoF limits and clearance of ``aircraft``
     (:func:`planner.simulate.assess`) and the touchdown."""
     from planner.simulate import assess
@@ -134,8 +134,7 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
             a["verdict"] = (f"touchdown {along:+.0f} m along and {lateral:+.0f} m across the threshold (limits "
                             f"{TOUCHDOWN_ALONG_M:.0f} m, {TOUCHDOWN_LATERAL_M:.0f} m)")
     # every surface as flown (the jammed one too): the same fraction as the database's travel_left_*
-    left = travel_left(flight.controls, CONTROLS, None if aircraft is None else aircraft.flown_travel) \
-        if len(flight.controls) else None
+    left = travel_left(flight.controls, CONTROLS, aircraft.flown_travel) if len(flight.controls) else None
     a["sim_min_control_reserve"] = {name: (float(np.nanmin(left[:, j])) if left is not None else None)
                                     for j, name in enumerate(CONTROLS)}
     return a

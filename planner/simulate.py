@@ -28,9 +28,6 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from envelope.trim import COMMANDS, Trimmer
-from models.limits import ALPHA_MAX as ALPHA_LIMIT
-from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
-from models.limits import PHI_MAX
 from planner.closedloop import Q_SCALE, R_SCALE, ClosedLoop, Schedule
 
 
@@ -134,13 +131,12 @@ def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = No
     return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s})
 
 
-def assess(flight: Flight, terrain, clearance, alpha_max=ALPHA_LIMIT, phi_max=PHI_MAX, aircraft=None) -> dict:
-    """The verdict of the simulation itself: clearance flown, tracking, limits (the aircraft's:
-    its trim limits' alpha and bank and its flown travel; by default the GTM's)."""
-    travel = POSITION_LIMITS
-    if aircraft is not None:
-        alpha_max, phi_max = aircraft.trim_limits["alpha"][1], aircraft.trim_limits["phi"][1]
-        travel = aircraft.flown_travel
+def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
+    """The verdict of the simulation itself: clearance flown, tracking, and the aircraft's limits
+    (its trim limits' alpha and bank, :attr:`models.aircraft.Aircraft.trim_limits`, and its flown
+    travel)."""
+    alpha_max, phi_max = aircraft.trim_limits["alpha"][1], aircraft.trim_limits["phi"][1]
+    travel = aircraft.flown_travel
     above = flight.h - terrain.elevation(flight.x, flight.y)
     outside = clearance.outside_zone(flight.x, flight.y)
     exceed = []

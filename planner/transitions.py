@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.limits import FLOWN_TRAVEL as POSITION_LIMITS
 from models.units import DEG
 
 SHARE = 0.5                 # of the sustainable roll rate a planned transition may use
@@ -60,8 +59,7 @@ class TransitionCheck:
                 "first_transition_violation_s": self.first_violation_s}
 
 
-def _authority(A, B, surface: np.ndarray, name: str, axis: int, travel: dict = POSITION_LIMITS
-               ) -> tuple[np.ndarray, np.ndarray]:
+def _authority(A, B, surface: np.ndarray, name: str, axis: int, travel: dict) -> tuple[np.ndarray, np.ndarray]:
     """Sustainable rates (+, -) about ``axis`` (3 roll, 4 pitch of [V, alpha, beta, p, q, r, ...])
     from the ``name`` surface's travel left (``travel``: the aircraft's flown travel), its
     effectiveness and the rate damping."""
@@ -94,7 +92,7 @@ def roll_authority(trimmer, hist) -> tuple[np.ndarray, np.ndarray]:
 
     A, B = linearise(trimmer, hist)
     name = roll_surface(trimmer)
-    return _authority(A, B, np.asarray(getattr(hist, name)), name, 3)
+    return _authority(A, B, np.asarray(getattr(hist, name)), name, 3, trimmer.aircraft.flown_travel)
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ def test_inside_the_estimate_the_aircraft_trims_with_its_reserve(aileron, trimme
     b = tr.trim_points(np.full(V.size + 1, 3000.0), np.r_[V, 95.0], np.full(V.size + 1, env.gamma[ig]),
                        np.r_[P, -15 * DEG])
     member = in_mfe(b.status, b.stable, b.controllable)
-    kept = keeps_reserve(b.g, tr.structure.free_groups, CONTROL_RESERVE)
+    kept = keeps_reserve(b.g, tr.structure.free_groups, CONTROL_RESERVE, tr.aircraft.flown_travel)
     assert member[:-1].all() and kept[:-1].all()
     assert not (member[-1] and kept[-1])
     assert np.allclose(np.rad2deg(b.g[:-1, 1]), 10.0)     # the aileron stays at its jam in every trim

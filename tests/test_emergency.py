@@ -66,7 +66,7 @@ def test_files_and_summary(job):
     assert (out / ".mfeplan-output").is_file()
 
 
-def test_verdict_comes_from_the_simulation(job, tables):
+def test_verdict_comes_from_the_simulation(job, gtm):
     """Recompute the verdict from the flown trajectory stored in the file; and a flight that
     hits a hill gets a different verdict than its plan."""
     from planner.scenario import Scenario
@@ -79,14 +79,14 @@ def test_verdict_comes_from_the_simulation(job, tables):
         fl = Flight(**{k: f[f"flown/{k}"][()] for k in ("t", "x", "y", "h", "V", "alpha", "beta", "phi", "theta",
                                                          "psi", "tracking_error")}, controls=f["flown/controls"][()],
                     sim_s=0.0)
-    again = assess(fl, sc.terrain, sc.clearance)
+    again = assess(fl, sc.terrain, sc.clearance, gtm)
     assert again["verdict"] == s["verdict"]
     assert again["sim_min_clearance_m"] == pytest.approx(s["sim_min_clearance_m"])
     assert s["sim_min_clearance_m"] != s["min_clearance_m"]            # flown, not planned
     low = Flight(**{**fl.__dict__, "h": fl.h - 2000.0})
-    assert "terrain" in assess(low, sc.terrain, sc.clearance)["verdict"]
+    assert "terrain" in assess(low, sc.terrain, sc.clearance, gtm)["verdict"]
     rolled = Flight(**{**fl.__dict__, "phi": fl.phi + np.deg2rad(40.0)})
-    assert "phi" in assess(rolled, sc.terrain, sc.clearance)["verdict"]
+    assert "phi" in assess(rolled, sc.terrain, sc.clearance, gtm)["verdict"]
 
 
 def test_bad_scenario_leaves_no_output(tmp_path):

@@ -146,7 +146,7 @@ def job_out(paper_job):
     return out
 
 
-def test_flight_ends_where_it_meets_the_ground():
+def test_flight_ends_where_it_meets_the_ground(gtm):
     """A flight that descends into the terrain 10 km short of the runway ends there (and is
     judged as hitting the terrain), instead of integrating on below the ground."""
     from planner.simulate import assess, flight_from_samples
@@ -161,6 +161,6 @@ def test_flight_ends_where_it_meets_the_ground():
     ter = GaussianTerrain((), base=100.0)
     fl = flight_from_samples(S, None, (0.0, 0.0, 0.0), None, ter)
     assert fl.t[-1] == pytest.approx(101.0) and fl.h[-1] < 100.0 - 1.0
-    assert "terrain" in assess(fl, ter, Clearance(0.0, (0.0, 0.0), 1000.0))["verdict"]
+    assert "terrain" in assess(fl, ter, Clearance(0.0, (0.0, 0.0), 1000.0), gtm)["verdict"]
     whole = flight_from_samples(S, None, (0.0, 0.0, 0.0), None, None)          # control: no terrain given
     assert whole.t[-1] == pytest.approx(k - 1.0)

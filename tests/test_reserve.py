@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from envelope import reserve, store
-from models.limits import CONTROL_RESERVE, FLOWN_TRAVEL
+from models.gtm.limits import FLOWN_TRAVEL
+from models.limits import CONTROL_RESERVE
 
 from models.units import DEG
 RUDDER_JAM = ("elevator", "aileron")           # working groups with the rudder jammed
@@ -18,7 +19,7 @@ RUDDER_JAM = ("elevator", "aileron")           # working groups with the rudder 
 def test_travel_left_is_the_fraction_to_the_nearer_flown_stop():
     G = np.array([[-2 * DEG, -18.9 * DEG, 10 * DEG, 0.5],      # the documented 20-deg case (docs/main-job.md): 1.1 deg of aileron left
                   [15 * DEG, 0.0, 0.0, 0.9]])
-    left = reserve.travel_left(G, RUDDER_JAM)
+    left = reserve.travel_left(G, RUDDER_JAM, FLOWN_TRAVEL)
     assert left[0, 1] == pytest.approx(1.1 / 40)
     assert left[0, 0] == pytest.approx(22 / 50)                # elevator -30 .. +20 deg (SPEC §12): +20 is nearer
     assert left[1, 0] == pytest.approx(5 / 50) and left[1, 3] == pytest.approx(0.1)
@@ -28,13 +29,13 @@ def test_travel_left_is_the_fraction_to_the_nearer_flown_stop():
 
 def test_keeps_reserve_and_its_negative_controls():
     ok = np.array([[0.0, 10 * DEG, 25 * DEG, 0.5]])            # rudder near its stop, but jammed: ignored
-    assert reserve.keeps_reserve(ok, RUDDER_JAM, 0.15).all()
-    assert not reserve.keeps_reserve(ok, ("elevator", "aileron", "rudder"), 0.15).any()   # free rudder: counted
+    assert reserve.keeps_reserve(ok, RUDDER_JAM, 0.15, FLOWN_TRAVEL).all()
+    assert not reserve.keeps_reserve(ok, ("elevator", "aileron", "rudder"), 0.15, FLOWN_TRAVEL).any()   # free rudder: counted
     one_percent = np.array([[0.0, 19.6 * DEG, 0.0, 0.5]])      # 1 % of the aileron's travel left
-    assert not reserve.keeps_reserve(one_percent, RUDDER_JAM, 0.15).any()
-    assert reserve.keeps_reserve(one_percent, RUDDER_JAM, 0.0).all()
-    assert not reserve.keeps_reserve(np.array([[0.0, 0.0, 0.0, 0.05]]), RUDDER_JAM, 0.15).any()   # idle, 5 %
-    assert not reserve.keeps_reserve(np.full((1, 4), np.nan), RUDDER_JAM, 0.0).any()       # not converged
+    assert not reserve.keeps_reserve(one_percent, RUDDER_JAM, 0.15, FLOWN_TRAVEL).any()
+    assert reserve.keeps_reserve(one_percent, RUDDER_JAM, 0.0, FLOWN_TRAVEL).all()
+    assert not reserve.keeps_reserve(np.array([[0.0, 0.0, 0.0, 0.05]]), RUDDER_JAM, 0.15, FLOWN_TRAVEL).any()   # idle, 5 %
+    assert not reserve.keeps_reserve(np.full((1, 4), np.nan), RUDDER_JAM, 0.0, FLOWN_TRAVEL).any()       # not converged
 
 
 def test_database_holds_the_reserve_and_the_reserved_envelope(smoke_db):
@@ -74,14 +75,14 @@ def test_a_trim_with_one_percent_aileron_left_is_outside_the_reserved_envelope(t
     tr = trimmer("rudder-jam:15")
     V, P = np.meshgrid(np.arange(40.0, 90.0, 2.0), np.arange(-14.0, 6.0, 0.25) * DEG)
     b = tr.trim_points(np.full(V.size, 3000.0), V.ravel(), np.full(V.size, -2 * DEG), P.ravel())
-    left = reserve.travel_left(b.g, tr.structure.free_groups)[:, 1]
+    left = reserve.travel_left(b.g, tr.structure.free_groups, FLOWN_TRAVEL)[:, 1]
     plain, reserved = Estimator.load(shipped_path(0.0)), Estimator.load(shipped_path(CONTROL_RESERVE))
     inside = plain.envelope(15.0).contains(3000.0, b.V, -2 * DEG, b.psidot) & (b.status == 0)
     assert inside.any()
     i = np.flatnonzero(inside)[np.argmin(left[inside])]
     assert left[i] < 0.05
     assert not reserved.envelope(15.0).contains(3000.0, b.V[i], -2 * DEG, b.psidot[i])
-    L = reserve.travel_left(b.g, tr.structure.free_groups)
+    L = reserve.travel_left(b.g, tr.structure.free_groups, FLOWN_TRAVEL)
     every = np.min(np.where(np.isnan(L), np.inf, L), axis=1)     # the jammed rudder's NaN left out
     j = np.flatnonzero(inside)[np.argmax(every[inside])]         # control: the one with most reserve on every
     assert every[j] > 0.2                                        # control is inside

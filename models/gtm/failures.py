@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from models.failures import FailureCatalogue
 from models.gtm.damage import DAMAGE_CASES
-from models.limits import TRIM_LIMITS
+from models.gtm.limits import TRIM_LIMITS
 from models.units import DEG
 
 JAM_SEGMENTS = {
