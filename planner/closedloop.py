@@ -51,14 +51,9 @@ K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, ra
 K_IH, K_IY, K_IX = K_H / 20.0, K_Y / 20.0, K_X / 80.0          # rad/(m s), rad/(m s), 1/s^2
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
 N_INT = 3
-PHI_REF_INSIDE_DEG = 4.0                         # bank reference clamp, this far inside the bank limit (GTM: 26 deg)
-ALPHA_PROTECT_INSIDE_DEG = 1.5                   # alpha protection's lowest onset, this far below the alpha
-K_ALPHA = 6.0                                    # limit (GTM: 9 deg); gain on the excess [rad/rad]
-
-
-def inside(limit: float, by_deg: float) -> float:
-    """``by_deg`` degrees inside a limit [rad], in whole degrees first (the GTM's 26 and 9 deg exactly)."""
-    return (round(limit / DEG, 9) - by_deg) * DEG
+PHI_REF_INSIDE_DEG = 4.0          # bank reference clamp, this far inside the aircraft's bank limit (GTM: 26 deg)
+ALPHA_PROTECT_INSIDE_DEG = 1.5    # alpha protection's lowest onset, this far below its alpha limit (GTM: 9 deg)
+K_ALPHA = 6.0                                    # alpha protection's gain on the excess [rad/rad]
 ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
 GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
 N_TURB = 8
@@ -112,6 +107,11 @@ class FlownState:
 
     t: float
     X: np.ndarray
+
+
+def inside(limit: float, by_deg: float) -> float:
+    """``by_deg`` degrees inside a limit [rad], in whole degrees first (the GTM's 26 and 9 deg exactly)."""
+    return (round(limit / DEG, 9) - by_deg) * DEG
 
 
 class ClosedLoop:
