@@ -9,7 +9,9 @@ the case index): a Max-Set-of-Gaussians world built to be plainly feasible (no p
 ``min_peak_distance_to_runway_m`` of the runway, the start at least
 ``min_height_above_ground_m`` above the ground beneath it), the start state, the runway and its
 heading, the jam degree and its sign, the wind, the turbulence level, the aerodynamic
-dispersion and the error of the failure estimate. It is flown by
+dispersion and the error of the failure estimate. ``[campaign] planning_latency_s`` charges every
+solve that fixed time instead of its measured wall time: a campaign whose verdicts do not depend
+on the machine's load (each case then flies the same way run after run). It is flown by
 :func:`planner.inflight.fly_from_failure` in a process of its own, bounded by ``timeout_s``.
 Every case ends in one of three classes -- *flown safely*, *no safe trajectory* (the reason),
 *unsafe* (the reason) -- or is counted as a program error or a timeout, which are bugs.
@@ -79,6 +81,7 @@ class Campaign:
     turbulence: tuple[str, ...] = ("moderate",)
     dispersion: float = 0.10                   # each of longitudinal, lateral, control within +-
     estimate_error_deg: float = 1.0            # uniform within +-
+    planning_latency_s: float | None = None    # None: every case charges its measured planning time
 
     @classmethod
     def load(cls, path: Path) -> "Campaign":
@@ -97,7 +100,7 @@ class Campaign:
     def from_dict(cls, d: dict) -> "Campaign":
         E = CampaignError
         V.table("", d, ("campaign", "world", "start", "failure", "air"), E)
-        c = V.table("campaign", d.get("campaign", {}), ("cases", "seed", "timeout_s"), E)
+        c = V.table("campaign", d.get("campaign", {}), ("cases", "seed", "timeout_s", "planning_latency_s"), E)
         w = V.table("world", d.get("world", {}), ("peaks", "peak_height_m", "peak_width_m",
                                                   "min_peak_distance_to_runway_m", "runway_heading_given"), E)
         s = V.table("start", d.get("start", {}), ("distance_m", "h_m", "min_height_above_ground_m", "V_mps"), E)
@@ -150,10 +153,17 @@ class Campaign:
                                         f.get("estimate_error_deg", dflt.estimate_error_deg), E, 0, 10),
             wind_speed_mps=rng_("air", "wind_speed_mps", a.get("wind_speed_mps"), dflt.wind_speed_mps, 0, 50),
             turbulence=turb,
-            dispersion=V.number("air", "dispersion", a.get("dispersion", dflt.dispersion), E, 0, 0.5))
+            dispersion=V.number("air", "dispersion", a.get("dispersion", dflt.dispersion), E, 0, 0.5),
+            planning_latency_s=None if c.get("planning_latency_s") is None else
+            V.number("campaign", "planning_latency_s", c["planning_latency_s"], E, 0.0, 600.0))
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=str).encode()).hexdigest()
+        """The campaign's identity for a resume; a measured latency (the default) is left out, so
+        that campaigns started before the key existed resume."""
+        d = asdict(self)
+        if d["planning_latency_s"] is None:
+            del d["planning_latency_s"]
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
     # -- one case
     def scenario(self, index: int) -> dict:
@@ -198,7 +208,8 @@ class Campaign:
             "wind": {"speed_mps": self.wind_speed_mps.draw(rng), "from_deg": float(rng.uniform(0, 360))},
             "turbulence": {"level": str(rng.choice(self.turbulence))},
             "dispersion": disp,
-            "flight": {"seed": int(rng.integers(0, 2**31))},
+            "flight": {"seed": int(rng.integers(0, 2**31)),
+                       **({} if self.planning_latency_s is None else {"planning_latency_s": self.planning_latency_s})},
         }
 
 

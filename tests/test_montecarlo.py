@@ -98,6 +98,26 @@ def test_cases_are_deterministic_and_feasible_by_construction():
     assert min(degrees) < 0 < max(degrees)                       # both signs
 
 
+def test_a_fixed_planning_latency_reaches_every_case_and_keeps_old_digests():
+    """[campaign] planning_latency_s charges every solve a fixed time (a campaign that does not
+    depend on the machine's load); without it each case charges its measured time, and the
+    campaign's identity (resume digest) is what it was before the key existed."""
+    from planner.scenario import Scenario
+
+    fixed = mc.Campaign.from_dict({"campaign": {"cases": 5, "seed": 3, "planning_latency_s": 3.0}})
+    measured = mc.Campaign.from_dict({"campaign": {"cases": 5, "seed": 3}})
+    assert Scenario.from_dict(fixed.scenario(2)).flight.planning_latency_s == 3.0
+    assert Scenario.from_dict(measured.scenario(2)).flight.planning_latency_s is None     # control
+    fa, ma = fixed.scenario(2), measured.scenario(2)
+    assert {k: v for k, v in fa.items() if k != "flight"} == {k: v for k, v in ma.items() if k != "flight"}
+    assert fixed.digest() != measured.digest()
+    legacy = {k: v for k, v in mc.asdict(measured).items() if k != "planning_latency_s"}
+    assert measured.digest() == mc.hashlib.sha256(mc.json.dumps(legacy, sort_keys=True, default=str)
+                                                  .encode()).hexdigest()
+    with pytest.raises(mc.CampaignError, match="planning_latency_s"):
+        mc.Campaign.from_dict({"campaign": {"planning_latency_s": -1.0}})
+
+
 def test_wilson_interval():
     lo, hi = mc.wilson(99, 100)
     assert lo == pytest.approx(0.9455, abs=1e-3) and hi == pytest.approx(0.9982, abs=1e-3)
