@@ -112,7 +112,9 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
     dn, de = flight.x[-1] - runway.x, flight.y[-1] - runway.y
     along = dn * np.cos(heading) + de * np.sin(heading)
     lateral = -dn * np.sin(heading) + de * np.cos(heading)
-    reached = bool(np.isfinite(flight.h[-1]) and flight.h[-1] <= runway.h + 1.0)
+    if a["sim_diverged_at_s"] is not None:          # no touchdown to measure: where it ended is not a place
+        along = lateral = float("nan")
+    reached = bool(a["sim_diverged_at_s"] is None and flight.h[-1] <= runway.h + 1.0)
     a.update(sim_touchdown_error_m={"along": float(along), "lateral": float(lateral)}, sim_touchdown=reached,
              sim_touchdown_speed_mps=float(flight.V[-1]))
     if a["verdict"] == "flyable":
@@ -138,13 +140,11 @@ def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: 
 
 
 def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanResult:
-    from models.failures import Failure
     from planner.plan import envelope_for, margins_for, problem_for
 
     fo = sc.flight
     rng = np.random.default_rng(fo.seed)
-    true_failure = Failure.jam(sc.failure_kind, sc.failure_degree_deg, aircraft.failures)
-    plan_failure = Failure.jam(sc.failure_kind, sc.planned_degree_deg, aircraft.failures)
+    true_failure, plan_failure = sc.failure(), sc.failure(planned=True)
     trimmer = trimmer or Trimmer(aircraft, plan_failure, jit=False)
     loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion)
     summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,

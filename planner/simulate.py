@@ -130,38 +130,66 @@ def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = No
     return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s})
 
 
+DIVERGED_MPS = 340.0     # an airspeed past the speed of sound: the integration has left the physics (the
+                         # aerodynamic model is incompressible, SPEC §5), whatever the states still say
+
+
 def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
     """The verdict of the simulation itself: clearance flown, tracking, and the aircraft's limits
     (its trim limits' alpha and bank, :attr:`models.aircraft.Aircraft.trim_limits`, and its flown
-    travel)."""
+    travel).
+
+    An unsafe verdict names the first thing that went wrong and when (the cause an engineer
+    looks for: a departure in bank at 104 s, not the absurd clearance of the diverged flight
+    after it), then what followed; every figure is taken before the flight diverged."""
     alpha_max, phi_max = aircraft.trim_limits["alpha"][1], aircraft.trim_limits["phi"][1]
     travel = aircraft.flown_travel
-    above = flight.h - terrain.elevation(flight.x, flight.y)
-    outside = clearance.outside_zone(flight.x, flight.y)
-    exceed = []
-    if np.nanmax(flight.alpha) > alpha_max:
-        exceed.append(f"alpha {np.rad2deg(np.nanmax(flight.alpha)):.1f} deg > {np.rad2deg(alpha_max):.1f} deg")
-    if np.nanmax(np.abs(flight.phi)) > phi_max:
-        exceed.append(f"|phi| {np.rad2deg(np.nanmax(np.abs(flight.phi))):.1f} deg > {np.rad2deg(phi_max):.0f} deg")
+    with np.errstate(invalid="ignore"):
+        gone = ~np.isfinite(flight.h) | ~np.isfinite(flight.V) | (flight.V > DIVERGED_MPS)
+    n = max(1, int(np.argmax(gone))) if gone.any() else len(flight.t)   # the samples before any divergence
+    fl = Flight(**{**flight.__dict__, **{k: getattr(flight, k)[:n] for k in
+                                         ("t", "x", "y", "h", "V", "alpha", "beta", "phi", "theta", "psi",
+                                          "controls", "tracking_error")}}) if n < len(flight.t) else flight
+    above = fl.h - terrain.elevation(fl.x, fl.y)
+    outside = clearance.outside_zone(fl.x, fl.y)
+    events, exceed = [], []                                             # (time [s], what happened then)
+
+    def first(mask, what):
+        if np.any(mask):
+            t = float(fl.t[int(np.argmax(mask))])
+            events.append((t, what.format(t=t)))
+
+    alpha, phi = np.nan_to_num(fl.alpha), np.abs(np.nan_to_num(fl.phi))
+    if alpha.max() > alpha_max:
+        exceed.append(f"alpha {np.rad2deg(alpha.max()):.1f} deg > {np.rad2deg(alpha_max):.1f} deg")
+        first(alpha > alpha_max, f"limits exceeded: alpha > {np.rad2deg(alpha_max):.1f} deg from t = {{t:.1f}} s "
+                                 f"(largest {np.rad2deg(alpha.max()):.1f} deg)")
+    if phi.max() > phi_max:
+        exceed.append(f"|phi| {np.rad2deg(phi.max()):.1f} deg > {np.rad2deg(phi_max):.0f} deg")
+        first(phi > phi_max, f"limits exceeded: |phi| > {np.rad2deg(phi_max):.0f} deg from t = {{t:.1f}} s "
+                             f"(largest {np.rad2deg(phi.max()):.1f} deg)")
     for j, name in enumerate(("elevator", "aileron", "rudder", "throttle")):
         lo, hi = travel[name]
-        c = flight.controls[:, j]
+        c = fl.controls[:, j] if np.ndim(fl.controls) == 2 else np.zeros(0)
         if np.any(c < lo - 1e-6) or np.any(c > hi + 1e-6):
             exceed.append(f"{name} outside its travel")
-    finite = bool(np.all(np.isfinite(flight.h)))
+            first((c < lo - 1e-6) | (c > hi + 1e-6), f"limits exceeded: {name} outside its travel from t = {{t:.1f}} s")
     min_cl = float(above[outside].min()) if outside.any() else None
+    if min_cl is not None and min_cl < clearance.h_cl - 1.0:
+        first(outside & (above < clearance.h_cl - 1.0), f"terrain clearance flown {min_cl:.0f} m < "
+                                                         f"{clearance.h_cl:.1f} m outside the approach zone "
+                                                         "(below it from t = {t:.1f} s)")
+    first(above < -1.0, "the simulated aircraft hit the terrain at t = {t:.1f} s")
+    if n < len(flight.t):
+        events.append((float(flight.t[n]), f"the simulation diverged at t = {float(flight.t[n]):.1f} s "
+                                           "(loss of control)"))
+    events.sort(key=lambda e: e[0])
     verdict = "flyable"
-    if not finite:
-        verdict = "the simulation diverged (loss of control)"
-    elif min_cl is not None and min_cl < clearance.h_cl - 1.0:
-        verdict = f"terrain clearance flown {min_cl:.0f} m < {clearance.h_cl:.1f} m outside the approach zone"
-    elif float(above.min()) < -1.0:
-        verdict = "the simulated aircraft hit the terrain"
-    elif exceed:
-        verdict = "limits exceeded: " + "; ".join(exceed)
+    if events:
+        verdict = "; then ".join(w for _, w in events)
     return {"sim_min_clearance_m": min_cl, "sim_min_height_above_terrain_m": float(np.nanmin(above)),
-            "sim_max_tracking_error_m": float(np.nanmax(flight.tracking_error)),
-            "sim_final_position_error_m": float(flight.tracking_error[-1]),
-            "sim_max_alpha_deg": float(np.rad2deg(np.nanmax(flight.alpha))),
-            "sim_max_phi_deg": float(np.rad2deg(np.nanmax(np.abs(flight.phi)))),
+            "sim_max_tracking_error_m": float(np.nanmax(fl.tracking_error)),
+            "sim_final_position_error_m": float(flight.tracking_error[-1]) if n == len(flight.t) else None,
+            "sim_max_alpha_deg": float(np.rad2deg(alpha.max())), "sim_max_phi_deg": float(np.rad2deg(phi.max())),
+            "sim_diverged_at_s": float(flight.t[n]) if n < len(flight.t) else None,
             "sim_limit_exceedances": exceed, "sim_s": flight.sim_s, "verdict": verdict}

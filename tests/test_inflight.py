@@ -190,3 +190,29 @@ def test_flight_ends_where_it_meets_the_ground(gtm):
     assert "terrain" in assess(fl, ter, Clearance(0.0, (0.0, 0.0), 1000.0), gtm)["verdict"]
     whole = flight_from_samples(S, None, (0.0, 0.0, 0.0), None, None)          # control: no terrain given
     assert whole.t[-1] == pytest.approx(k - 1.0)
+
+
+def test_an_unsafe_verdict_names_the_first_thing_that_went_wrong_and_when(gtm):
+    """A departure (bank past the limit at 50 s) that ends in a diverged integration (airspeed past
+    the speed of sound at 60 s, positions absurd) is reported as the departure, when it began,
+    then the divergence; no figure is taken from the diverged part. The negative control is a
+    flight that first flies too low: its verdict begins with the clearance."""
+    from planner.simulate import Flight, assess
+    from planner.terrain import Clearance, GaussianTerrain
+
+    t = np.arange(0.0, 80.0, 0.5)
+    n = len(t)
+    phi = np.where(t >= 50.0, np.deg2rad(40.0 + (t - 50.0) * 10), 0.0)
+    V = np.where(t >= 60.0, 1e6, 50.0)
+    h = np.where(t >= 60.0, -1e20, 3000.0 - 10 * t)
+    fl = Flight(t=t, x=50.0 * t, y=np.zeros(n), h=h, V=V, alpha=np.full(n, 0.05), beta=np.zeros(n), phi=phi,
+                theta=np.zeros(n), psi=np.zeros(n), controls=np.tile([0.0, 0.0, 0.0, 0.5], (n, 1)),
+                tracking_error=np.where(t >= 60.0, 1e25, 10.0), sim_s=0.0)
+    ter, cl = GaussianTerrain((), base=0.0), Clearance(600.0, (1e6, 0.0), 1000.0)
+    a = assess(fl, ter, cl, gtm)
+    assert a["verdict"].startswith("limits exceeded: |phi| > 30 deg from t = 50.0 s")
+    assert a["verdict"].endswith("then the simulation diverged at t = 60.0 s (loss of control)")
+    assert a["sim_diverged_at_s"] == 60.0 and a["sim_max_tracking_error_m"] == 10.0
+    assert a["sim_min_clearance_m"] == pytest.approx(3000.0 - 10 * 59.5)          # before the divergence
+    low = Flight(**{**fl.__dict__, "h": np.where(t >= 20.0, 500.0, h)})             # control: too low first
+    assert assess(low, ter, cl, gtm)["verdict"].startswith("terrain clearance flown 500 m < 600.0 m")
