@@ -1,7 +1,9 @@
 """Neural envelope estimator (paper §II.B): one small network per boundary point.
 
 Network k maps (h, gamma, failure degree) to boundary point k's (V, psidot); network K (one
-more) maps them to the slice's normalised area, which says whether the slice exists. All
+more) maps them to the slice's normalised area, which says whether the slice exists. A failure
+with no degree to interpolate (NASA's damage cases) is answered instead by a table of its database
+slices with the same interface (:class:`envelope.slices.SliceTable`, ``slices.npz``). All
 K + 1 networks are packed with a leading network axis (tanh MLPs, 3 -> H -> H -> 2) so that
 they train and evaluate together. Inputs and outputs are normalised to [-1, 1] from the
 database's ranges. Inference needs numpy only; :meth:`Estimator.casadi` builds the same
@@ -64,7 +66,8 @@ def shipped_path(control_reserve: float, kind: str = "rudder", aircraft: str = "
     for d, (k, r) in found.items():
         if k == kind and abs(r - control_reserve) < 1e-9:
             return d
-    have = ", ".join(f"{k} jams at control reserve {r:g} ({d.name})" for d, (k, r) in found.items()) or "none"
+    have = ", ".join(f"{k} {'cases' if k == 'damage' else 'jams'} at control reserve {r:g} ({d.name})"
+                     for d, (k, r) in found.items()) or "none"
     raise EstimatorError(f"no shipped estimator covers {kind} failures of the {aircraft} with a control reserve of "
                          f"{control_reserve:g}; shipped: {have} (for the {aircraft}). Plan one of those ([failure] kind, [planner] control_reserve), or "
                          "train one with `python -m envelope.train` on a database of that failure kind and reserve "
@@ -112,13 +115,24 @@ class Estimator:
         d = self.meta["train_degrees_deg"]
         return float(min(d)), float(max(d))
 
+    @property
+    def is_table(self) -> bool:
+        """Whether it is a slice table (:mod:`envelope.slices`): its degrees are the only ones it answers."""
+        return self.meta.get("type") == "slices"
+
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Estimator":
-        """Load ``weights.npz`` + ``meta.json`` from a directory (default: the shipped one)."""
+        """Load ``weights.npz`` (or a slice table's ``slices.npz``) + ``meta.json`` from a directory
+        (default: the shipped one)."""
+        from envelope import slices
+
         path = Path(path) if path is not None else default_path()
         try:
-            with np.load(path / "weights.npz") as z:
-                w = Weights(*(z[k] for k in ("W1", "b1", "W2", "b2", "W3", "b3")))
+            if (path / slices.FILE).is_file():
+                w = slices.load(path)
+            else:
+                with np.load(path / "weights.npz") as z:
+                    w = Weights(*(z[k] for k in ("W1", "b1", "W2", "b2", "W3", "b3")))
             meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
         except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
             raise EstimatorError(f"cannot load an estimator from {path}: {exc}; train one with "
@@ -138,6 +152,9 @@ class Estimator:
             raise EstimatorError(f"{path}/meta.json lacks key(s) {missing}; retrain with `python -m envelope.train`")
         try:
             K, H = int(m["K"]), int(m["hidden"])
+            if self.is_table:
+                self._check_table(path)
+                return
             n = w.W1.shape[0]
             shapes_ok = (w.W1.shape == (n, 3, H) and w.b1.shape == (n, H) and w.W2.shape == (n, H, H)
                          and w.b2.shape == (n, H) and w.W3.shape == (n, H, 2) and w.b3.shape == (n, 2))
@@ -156,6 +173,19 @@ class Estimator:
             raise EstimatorError(f"{path}/meta.json: input or output ranges are malformed")
         if not all(np.all(np.isfinite(a)) for a in (w.W1, w.b1, w.W2, w.b2, w.W3, w.b3)):
             raise EstimatorError(f"{path}/weights.npz holds NaN or infinite weights")
+
+    def _check_table(self, path) -> None:
+        from envelope.slices import SliceTable
+
+        m, t = self.meta, self.weights
+        if not isinstance(t, SliceTable):
+            raise EstimatorError(f"{path}/meta.json describes a slice table, but {path} holds network weights")
+        shape = (len(m["train_degrees_deg"]), len(m["h"]), len(m["gamma"]), int(m["K"]) + 1, 2)
+        if t.y.shape != shape or (len(t.degree), len(t.h), len(t.gamma)) != shape[:3]:
+            raise EstimatorError(f"{path}: slices.npz holds {t.y.shape}, meta.json describes {shape}; the two "
+                                 "files come from different builds")
+        if not np.all(np.isfinite(t.y)):
+            raise EstimatorError(f"{path}/slices.npz holds NaN or infinite values")
 
     @property
     def kind(self) -> str:
@@ -188,7 +218,8 @@ class Estimator:
         """Refuse a failure this estimator was not trained for (its kind, or a degree outside
         the trained range), naming what it covers."""
         lo, hi = self.degree_range
-        covered = f"{self.kind} jams of {-hi if self.mirrors else lo:g} .. {hi:g} deg"
+        covered = (f"{self.kind} cases " + ", ".join(f"{d:g}" for d in self.meta["train_degrees_deg"])
+                   if self.is_table else f"{self.kind} jams of {-hi if self.mirrors else lo:g} .. {hi:g} deg")
         if kind != self.kind:
             raise EstimatorError(f"this estimator does not cover {kind} failures: it covers {covered} only; "
                                  f"plan a {self.kind} failure, or train an estimator on a {kind} database")
@@ -208,6 +239,10 @@ class Estimator:
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
+        if self.is_table:
+            from envelope import slices
+
+            return slices.save(self, path)
         path.mkdir(parents=True, exist_ok=True)
         w = self.weights
         np.savez(path / "weights.npz", W1=w.W1, b1=w.b1, W2=w.W2, b2=w.b2, W3=w.W3, b3=w.b3)
@@ -237,6 +272,13 @@ class Estimator:
         if not np.all(np.isfinite(degree)):
             raise EstimatorError("failure degree is NaN or infinite; give the jam angle in degrees")
         lo, hi = self.degree_range
+        if self.is_table:       # no degree between the table's: another case is another aircraft
+            table = np.asarray(self.meta["train_degrees_deg"], float)
+            off = ~np.isclose(np.ravel(degree)[:, None], table[None, :], atol=1e-9).any(axis=1)
+            if off.any():
+                raise EstimatorError(f"{self.kind} {np.ravel(degree)[off][0]:g} is not one of the cases the table "
+                                     f"holds ({', '.join(f'{d:g}' for d in table)})")
+            return
         degree = np.abs(degree) if self.mirrors else degree
         if not allow_extrapolation and (np.min(degree) < lo - 1e-9 or np.max(degree) > hi + 1e-9):
             raise EstimatorError(f"failure degree {np.ravel(degree)[0]:g} deg is outside the trained range "
@@ -293,6 +335,9 @@ class Estimator:
         """A CasADi Function (h, gamma, degree) -> (V (K,), psidot (K,), area): the same networks."""
         import casadi as ca
 
+        if self.is_table:
+            raise EstimatorError("a slice table has no CasADi form; the planner uses its envelope's slices "
+                                 "(planner.envelope_constraint)")
         hs, gs, ds = ca.SX.sym("h"), ca.SX.sym("gamma"), ca.SX.sym("degree")
         xs = ca.vertcat(hs, gs, ds)
         lo, hi = np.array(self.meta["input_lo"]), np.array(self.meta["input_hi"])

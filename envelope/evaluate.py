@@ -64,33 +64,53 @@ def slice_pairs(est: Estimator, b: store.Boundaries, X: np.ndarray) -> list[tupl
     return pairs
 
 
+def evaluate_slices(est: Estimator, b: store.Boundaries, X: np.ndarray) -> dict:
+    """Metrics of ``est`` over the database slices X (n, 3) = (h [m], gamma [rad], degree [deg])."""
+    ious, errs, errmax, outside, est_area, true_area, kept = [], [], [], 0.0, 0.0, 0.0, 0.0
+    for t_xy, e_xy in slice_pairs(est, b, X):
+        m = slice_metrics(t_xy, e_xy)
+        if not (t_xy is None and e_xy is None):
+            ious.append(m["iou"])
+        if t_xy is not None and e_xy is not None:
+            ext = np.ptp(t_xy, axis=0).max()
+            d = np.linalg.norm(t_xy - e_xy, axis=1) / max(ext, 1e-9)
+            errs.append(d.mean())
+            errmax.append(d.max())
+        outside += m["outside"]
+        est_area += m["est_area"]
+        true_area += m["true_area"]
+        kept += m["inside_true"]
+    return {"median_iou": float(np.median(ious)) if ious else 1.0, "min_iou": float(min(ious, default=1.0)),
+            "mean_point_error": float(np.mean(errs)) if errs else 0.0,
+            "max_point_error": float(max(errmax, default=0.0)),
+            "false_safe_area": outside / est_area if est_area else 0.0,
+            "true_area_covered": kept / true_area if true_area else 1.0}
+
+
 def evaluate_degree(est: Estimator, b: store.Boundaries, fi: int, conservative: Estimator | None = None) -> dict:
     """Metrics of one failure (database index fi) over all its (h, gamma) slices."""
     H, G = np.meshgrid(b.h, b.gamma, indexing="ij")
     X = np.column_stack([H.ravel(), G.ravel(), np.full(H.size, float(b.failure_degree_deg[fi]))])
-    out = {}
-    for mode, e in (("plain", est), ("conservative", conservative)):
-        if e is None:
-            continue
-        ious, errs, errmax, outside, est_area, true_area, kept = [], [], [], 0.0, 0.0, 0.0, 0.0
-        for t_xy, e_xy in slice_pairs(e, b, X):
-            m = slice_metrics(t_xy, e_xy)
-            if not (t_xy is None and e_xy is None):
-                ious.append(m["iou"])
-            if t_xy is not None and e_xy is not None:
-                ext = np.ptp(t_xy, axis=0).max()
-                d = np.linalg.norm(t_xy - e_xy, axis=1) / max(ext, 1e-9)
-                errs.append(d.mean())
-                errmax.append(d.max())
-            outside += m["outside"]
-            est_area += m["est_area"]
-            true_area += m["true_area"]
-            kept += m["inside_true"]
-        out[mode] = {"median_iou": float(np.median(ious)) if ious else 1.0, "min_iou": float(min(ious, default=1.0)),
-                     "mean_point_error": float(np.mean(errs)) if errs else 0.0,
-                     "max_point_error": float(max(errmax, default=0.0)),
-                     "false_safe_area": outside / est_area if est_area else 0.0,
-                     "true_area_covered": kept / true_area if true_area else 1.0}
+    return {mode: evaluate_slices(e, b, X) for mode, e in (("plain", est), ("conservative", conservative))
+            if e is not None}
+
+
+def summarise(plain: list[dict], cons: list[dict] | None = None) -> dict:
+    """Metrics of several groups of slices (:func:`evaluate_slices`) as one: the median of the
+    medians, the least IoU, the mean false-safe area; with ``cons``, the conservative mode's."""
+    if cons is None:
+        return {"median_iou": float(np.median([p["median_iou"] for p in plain])),
+                "min_iou": float(min(p["min_iou"] for p in plain)),
+                "mean_point_error": float(np.mean([p["mean_point_error"] for p in plain])),
+                "max_point_error": float(max(p["max_point_error"] for p in plain)),
+                "false_safe_area": float(np.mean([p["false_safe_area"] for p in plain])),
+                "true_area_covered": float(np.mean([p["true_area_covered"] for p in plain]))}
+    out = summarise(plain)
+    c = summarise(cons)
+    out.update(false_safe_area_max=float(max(p["false_safe_area"] for p in plain)),
+               false_safe_area_conservative=c["false_safe_area"],
+               area_given_up_conservative=out["true_area_covered"] - c["true_area_covered"])
+    del out["mean_point_error"], out["max_point_error"], out["true_area_covered"]
     return out
 
 
@@ -100,21 +120,9 @@ def evaluate(est: Estimator, b: store.Boundaries, degrees: list[float]) -> dict:
     for d in degrees:
         fi = int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0])
         per[f"{d:g}"] = evaluate_degree(est, b, fi, cons)
-    plain = [v["plain"] for v in per.values()]
-    cmode = [v["conservative"] for v in per.values()]
-    plain_cover = float(np.mean([p["true_area_covered"] for p in plain]))
-    cons_cover = float(np.mean([c["true_area_covered"] for c in cmode]))
-    return {
-        "held_out_degrees": degrees,
-        "median_iou": float(np.median([p["median_iou"] for p in plain])),
-        "min_iou": float(min(p["min_iou"] for p in plain)),
-        "false_safe_area": float(np.mean([p["false_safe_area"] for p in plain])),
-        "false_safe_area_max": float(max(p["false_safe_area"] for p in plain)),
-        "false_safe_area_conservative": float(np.mean([c["false_safe_area"] for c in cmode])),
-        "area_given_up_conservative": plain_cover - cons_cover,
-        "conservative_margin": cons.margin,
-        "per_degree": per,
-    }
+    return {"held_out_degrees": degrees,
+            **summarise([v["plain"] for v in per.values()], [v["conservative"] for v in per.values()]),
+            "conservative_margin": cons.margin, "per_degree": per}
 
 
 def _figure(est: Estimator, b: store.Boundaries, degrees: list[float], out: Path) -> Path:

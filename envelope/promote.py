@@ -22,15 +22,31 @@ from pathlib import Path
 
 from models.exit_codes import ExitCode
 
-FILES = ("weights.npz", "meta.json")     # an estimator directory
+LAYOUTS = (("weights.npz", "meta.json"), ("slices.npz", "meta.json"))   # an estimator directory: networks,
+                                                                         # or a slice table (envelope.slices)
+
+
+def _layout(path: Path) -> tuple[str, ...] | None:
+    """The files of the estimator directory ``path``, None if it is not one."""
+    return next((lay for lay in LAYOUTS if all((path / f).is_file() for f in lay)), None)
+
+
+def _is_estimator_dir(path: Path) -> bool:
+    """Holds one estimator's files and nothing else."""
+    names = {p.name for p in path.iterdir()}
+    return any(names <= set(lay) for lay in LAYOUTS)
 
 
 def _described(path: Path) -> str:
     m = json.loads((path / "meta.json").read_text(encoding="utf-8"))
-    return (f"{m.get('aircraft', 'gtm')} {m.get('kind', 'rudder')} jams, control reserve "
-            f"{float(m.get('control_reserve', 0.0)):g}, conservative margin "
-            f"{float(m.get('conservative_margin', 0.0)):.4f}, validation loss {float(m.get('val_loss', 'nan')):.3g}, "
-            f"held out {m.get('held_out_degrees_deg')} deg (their metrics: python -m envelope.evaluate)")
+    what = (f"{m.get('aircraft', 'gtm')} {m.get('kind', 'rudder')} failures, control reserve "
+            f"{float(m.get('control_reserve', 0.0)):g}, conservative margin {float(m.get('conservative_margin', 0.0)):.4f}")
+    if m.get("type") == "slices":
+        h = m.get("held_out_metrics", {})
+        return (f"{what}, a slice table of cases {m.get('train_degrees_deg')}; held-out slices: median IoU "
+                f"{float(h.get('median_iou', 'nan')):.4f}, false-safe {float(h.get('false_safe_area', 'nan')):.4f}")
+    return (f"{what}, validation loss {float(m.get('val_loss', 'nan')):.3g}, held out {m.get('held_out_degrees_deg')} "
+            "deg (their metrics: python -m envelope.evaluate)")
 
 
 def promote(source: Path, name: str, root: Path) -> Path:
@@ -41,21 +57,21 @@ def promote(source: Path, name: str, root: Path) -> Path:
     source = Path(source)
     if not name or "/" in name or name.startswith("."):
         raise EstimatorError(f"--as {name!r}: give a plain directory name such as 'reserved'")
-    missing = [f for f in FILES if not (source / f).is_file()]
-    if missing:
-        raise EstimatorError(f"{source} is not an estimator directory (missing {', '.join(missing)}): "
-                             "train one with `make estimator` or `python -m envelope.train`")
+    files = _layout(source)
+    if files is None:
+        raise EstimatorError(f"{source} is not an estimator directory (it needs meta.json and weights.npz, or "
+                             "slices.npz): train one with `make estimator` or `python -m envelope.train`")
     Estimator.load(source)                        # refuses weights and metadata that disagree
     target = root / name
     if target.resolve() == source.resolve():
         raise EstimatorError(f"{source} is already the shipped estimator {name!r}")
-    if target.exists() and (not target.is_dir() or not set(p.name for p in target.iterdir()) <= set(FILES)):
-        # only an estimator directory (weights.npz, meta.json and nothing else) is ever replaced
-        raise EstimatorError(f"{target} exists and is not an estimator directory (it holds more than "
-                             f"{' and '.join(FILES)}): nothing there is deleted; choose another --as name")
+    if target.exists() and (not target.is_dir() or not _is_estimator_dir(target)):
+        # only an estimator directory (meta.json and weights.npz or slices.npz, nothing else) is ever replaced
+        raise EstimatorError(f"{target} exists and is not an estimator directory (it holds more than meta.json "
+                             "and weights.npz or slices.npz): nothing there is deleted; choose another --as name")
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.new.", dir=root))
     try:
-        for f in FILES:
+        for f in files:
             shutil.copy2(source / f, tmp / f)
         Estimator.load(tmp)                       # the copy, as it will be shipped
         swap_in(tmp, target)

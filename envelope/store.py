@@ -132,7 +132,10 @@ def write(out: Path, cfg, results: list[dict]) -> dict:
         ds.attrs.update(units="1", long_name="failure as models.failures text ('none' = unimpaired)")
         ds.dims[0].attach_scale(scales["failure"])
         deg = np.array([Failure.parse(lb).degree_deg for lb in cfg.failures])
-        var("failure_degree_deg", deg, ("failure",), "degree", "jam angle; NaN for the unimpaired aircraft")
+        if getattr(cfg, "kind", "rudder") == "damage":          # NASA's case numbers (SPEC §11), not angles
+            var("failure_degree_deg", deg, ("failure",), "1", "damage case number; NaN for the unimpaired aircraft")
+        else:
+            var("failure_degree_deg", deg, ("failure",), "degree", "jam angle; NaN for the unimpaired aircraft")
         x8, g = stack("x8"), stack("g")
         for name, j, units in STATE_VARS[1:]:
             var(name, x8[..., j], DIMS5, units, name)

@@ -28,8 +28,10 @@ LOO_EPOCHS = 0.3      # leave-one-out calibration models get this fraction of th
 
 
 def failure_kind(b: store.Boundaries) -> str:
-    """The one jammed-surface kind of a database's failures (``rudder-jam:10`` -> ``rudder``)."""
-    kinds = {label.split("-jam:")[0] for label in b.failure_label if "-jam:" in label}
+    """The one failure kind of a database's failures (``rudder-jam:10`` -> ``rudder``; NASA's
+    ``damage:2`` -> ``damage``)."""
+    kinds = {label.split("-jam:")[0] if "-jam:" in label else label.split(":")[0]
+             for label in b.failure_label if label != "none"}
     if len(kinds) != 1:
         raise ValueError(f"an estimator learns one failure kind; the database holds {sorted(kinds) or 'none'}")
     return kinds.pop()

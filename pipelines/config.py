@@ -5,6 +5,10 @@
     degrees_deg = {start = 0, stop = 25, step = 2.5}    # or a list
     unimpaired = true                    # also the unimpaired aircraft ("none")
 
+    [failure]                            # or: NASA's damage cases (SPEC §11), a discrete axis
+    kind = "damage"
+    cases = [1, 2, 3, 4, 5, 6]           # the failure degree of case K is K (models.failures)
+
     [grid]                               # each axis: a list, or {start, stop, step} (stop included)
     h_m = [0, 1000, 3048]
     gamma_deg = {start = -5, stop = 5, step = 1}
@@ -39,7 +43,7 @@ from models.failures import Failure, FailureError
 from models.limits import CONTROL_RESERVE
 from models.units import DEG
 
-SECTIONS = {"failure": {"kind", "degrees_deg", "unimpaired"},
+SECTIONS = {"failure": {"kind", "degrees_deg", "cases", "unimpaired"},
             "grid": {"h_m", "gamma_deg", "psidot_degps", "V_mps"},
             "boundary": {"K", "refine_steps", "control_reserve"}, "solver": {"jit"}, "aircraft": {"name"}}
 
@@ -76,12 +80,29 @@ def _axis(spec, name: str) -> tuple[float, ...]:
     return tuple(float(np.round(v, 10)) for v in values)
 
 
+def _degrees(kind: str, f: dict) -> tuple[float, ...]:
+    """The failure axis: jam angles (``degrees_deg``), or NASA's damage cases (``cases``, whole
+    numbers; a damage case's failure degree is its number, :attr:`models.failures.Failure.degree_deg`)."""
+    if kind == "damage":
+        if "degrees_deg" in f:
+            raise ConfigError("[failure] kind = \"damage\" takes cases = [1, ...] (NASA's case numbers), not degrees_deg")
+        cases = f.get("cases", [])
+        if not isinstance(cases, list) or not all(isinstance(c, int) and not isinstance(c, bool) for c in cases):
+            raise ConfigError(f"failure.cases: give a list of whole case numbers, got {cases!r}")
+        if len(set(cases)) != len(cases):
+            raise ConfigError(f"failure.cases: each case once, got {cases}")
+        return tuple(float(c) for c in sorted(cases))
+    if "cases" in f:
+        raise ConfigError(f"failure.cases is for kind = \"damage\"; a {kind} jam takes degrees_deg")
+    return _axis(f["degrees_deg"], "failure.degrees_deg") if f.get("degrees_deg") else ()
+
+
 @dataclass(frozen=True)
 class DatabaseConfig:
     """Resolved grid (inputs' units: m, deg, deg/s, m/s) and options."""
 
     kind: str
-    degrees_deg: tuple[float, ...]
+    degrees_deg: tuple[float, ...]      # jam angles; for kind "damage", the case numbers
     unimpaired: bool
     h_m: tuple[float, ...]
     gamma_deg: tuple[float, ...]
@@ -108,8 +129,8 @@ class DatabaseConfig:
         name = V.text("aircraft", "name", a.get("name", "gtm"), E)
         if name not in AIRCRAFT:
             raise E(f"[aircraft] name = {name!r}: this project models {', '.join(AIRCRAFT)}")
-        cfg = cls(kind=V.text("failure", "kind", f.get("kind", "rudder"), E),
-                  degrees_deg=_axis(f["degrees_deg"], "failure.degrees_deg") if f.get("degrees_deg") else (),
+        kind = V.text("failure", "kind", f.get("kind", "rudder"), E)
+        cfg = cls(kind=kind, degrees_deg=_degrees(kind, f),
                   unimpaired=V.boolean("failure", "unimpaired", f.get("unimpaired", True), E),
                   h_m=_axis(g["h_m"], "grid.h_m"), gamma_deg=_axis(g["gamma_deg"], "grid.gamma_deg"),
                   psidot_degps=_axis(g["psidot_degps"], "grid.psidot_degps"), V_mps=_axis(g["V_mps"], "grid.V_mps"),
@@ -144,7 +165,7 @@ class DatabaseConfig:
 
     def validate(self) -> None:
         if not self.degrees_deg and not self.unimpaired:
-            raise ConfigError("no failure to sweep: give [failure] degrees_deg or unimpaired = true")
+            raise ConfigError("no failure to sweep: give [failure] degrees_deg (damage: cases) or unimpaired = true")
         try:
             self.failures  # every label parses, every jam within travel
         except FailureError as exc:
@@ -166,8 +187,11 @@ class DatabaseConfig:
     def failures(self) -> tuple[str, ...]:
         """Failure labels: 'none' first (when asked for), then each jam degree."""
         cat = failure_catalogue(self.aircraft)
-        labels = (["none"] if self.unimpaired else []) + [Failure.jam(self.kind, d, cat).label
-                                                          for d in self.degrees_deg]
+        if self.kind == "damage":
+            failed = [Failure.damage(int(d), cat).label for d in self.degrees_deg]
+        else:
+            failed = [Failure.jam(self.kind, d, cat).label for d in self.degrees_deg]
+        labels = (["none"] if self.unimpaired else []) + failed
         return tuple(labels)
 
     @property

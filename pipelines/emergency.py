@@ -59,7 +59,6 @@ def _run(args) -> int:
     from envelope.trim import Trimmer
     from models.aircraft import AircraftDataError
     from models.aircraft import load as load_aircraft
-    from models.failures import Failure
     from models.outputs import OutputError, check_output_dir, publish_dir
     from planner.inflight import check_commanded, fly_from_failure
     from planner.ocp import running_cost
@@ -82,8 +81,7 @@ def _run(args) -> int:
             if not args.plain_envelope:
                 est = est.conservative()
             aircraft = load_aircraft(sc.aircraft)
-            trimmer = Trimmer(aircraft, Failure.jam(sc.failure_kind, sc.planned_degree_deg, aircraft.failures),
-                              jit=False)
+            trimmer = Trimmer(aircraft, sc.failure(planned=True), jit=False)
         said("load")
     except (ScenarioError, EstimatorError, AircraftDataError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)

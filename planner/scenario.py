@@ -3,7 +3,8 @@
 Positions are in the frame of :mod:`planner.frame`: x north, y east [m], heading clockwise from
 north, or in WGS-84 latitude and longitude (:mod:`planner.geo`). Sections: ``[origin]`` lat_deg,
 lon_deg (the local frame's geographic origin: default a geographic DEM's centre, else 0 N 0 E);
-``[failure]`` kind, degree_deg; ``[start]`` x_m, y_m (or lat_deg, lon_deg), h_m, heading_deg,
+``[failure]`` kind, degree_deg (a jam), or kind = "damage" and case (NASA's case K = 1..6,
+SPEC §11); ``[start]`` x_m, y_m (or lat_deg, lon_deg), h_m, heading_deg,
 V_mps; ``[runway]`` x_m, y_m (or lat_deg, lon_deg), h_m (threshold elevation), optional
 heading_deg (the landing direction; true heading where the position is geographic), name; or
 ``[[runways]]``, several candidate runways of the same keys (the main job ranks them,
@@ -34,6 +35,7 @@ from pathlib import Path
 
 from models import values as V
 from models.aircraft import AIRCRAFT, failure_catalogue
+from models.failures import Failure, FailureError
 from models.units import DEG
 from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
 from planner.geo import Origin
@@ -54,6 +56,18 @@ V_MAX_MPS = 350.0                       # beyond any airliner's speed; the envel
 
 class ScenarioError(ValueError):
     """A malformed or contradictory scenario: says which key and why."""
+
+
+def _failure_degree(kind: str, f: dict) -> float:
+    """``[failure]``'s degree: the jam angle ``degree_deg`` [deg], or a damage ``case`` number."""
+    E = ScenarioError
+    if kind == "damage":
+        if "degree_deg" in f or "case" not in f:
+            raise E("[failure] kind = \"damage\" takes case = K (NASA's damage case, SPEC §11), not degree_deg")
+        return float(V.integer("failure", "case", f["case"], E, 1, 99))
+    if "case" in f or "degree_deg" not in f:
+        raise E(f"[failure] a {kind} jam takes degree_deg (the jam angle); case is for kind = \"damage\"")
+    return V.number("failure", "degree_deg", f["degree_deg"], E)
 
 
 @dataclass(frozen=True)
@@ -105,9 +119,18 @@ class Scenario:
     def planned_degree_deg(self) -> float:
         return self.failure_degree_deg + self.estimate_error_deg
 
+    def failure(self, planned: bool = False) -> Failure:
+        """The failure the aircraft has (``planned``: the one the planner plans for, degree +
+        ``estimate_error_deg``): a jam of ``failure_kind``, or NASA's damage case (its degree is its
+        number, :attr:`models.failures.Failure.degree_deg`)."""
+        cat = failure_catalogue(self.aircraft)
+        if self.failure_kind == "damage":
+            return Failure.damage(int(self.failure_degree_deg), cat)
+        return Failure.jam(self.failure_kind, self.planned_degree_deg if planned else self.failure_degree_deg, cat)
+
     @property
     def failure_label(self) -> str:
-        return f"{self.failure_kind}-jam:{self.failure_degree_deg:g}"
+        return self.failure().label
 
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":
@@ -135,8 +158,7 @@ class Scenario:
     def from_dict(cls, d: dict, default_name: str = "scenario") -> "Scenario":
         E = ScenarioError
         V.table("", d, SECTIONS, E, required=("failure", "start", "terrain"))
-        f = V.table("failure", d["failure"], ("kind", "degree_deg", "estimate_error_deg"), E,
-                    required=("degree_deg",))
+        f = V.table("failure", d["failure"], ("kind", "degree_deg", "case", "estimate_error_deg"), E)
         s = V.table("start", d["start"], ("x_m", "y_m", "lat_deg", "lon_deg", "h_m", "heading_deg", "V_mps",
                                           "gamma_deg", "turn_rate_degps"), E, required=("h_m",))
         wd = V.table("wind", d.get("wind", {}), ("speed_mps", "from_deg", "shear_mps_per_km"), E)
@@ -275,8 +297,8 @@ class Scenario:
                                         5000.0),
                                V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1))
         turb = Turbulence(turb.level, flight.seed, turb.scaling)
-        sc = cls(name, V.text("failure", "kind", f.get("kind", "rudder"), E),
-                 V.number("failure", "degree_deg", f["degree_deg"], E), start, V0, runway, terrain, clearance, opts,
+        kind = V.text("failure", "kind", f.get("kind", "rudder"), E)
+        sc = cls(name, kind, _failure_degree(kind, f), start, V0, runway, terrain, clearance, opts,
                  V.number("start", "gamma_deg", s.get("gamma_deg", 0.0), E, -10.0, 10.0) * DEG,
                  V.number("start", "turn_rate_degps", s.get("turn_rate_degps", 0.0), E, -10.0, 10.0) * DEG,
                  V.number("failure", "estimate_error_deg", f.get("estimate_error_deg", 0.0), E, -10.0, 10.0),
@@ -286,17 +308,12 @@ class Scenario:
         return sc
 
     def validate(self) -> None:
-        from models.failures import Failure, FailureError
-
-        if self.failure_kind == "damage":
-            from envelope.estimator import shipped
-
-            have = ", ".join(sorted({f"{k} jams" for k, _ in shipped(self.aircraft).values()}))
-            raise ScenarioError("[failure] kind = \"damage\": NASA's damage cases are trimmable (python -m "
-                                "pipelines.trim --failure damage:K) but no envelope database or estimator covers "
-                                f"them yet; the shipped estimators cover {have}")
+        if self.failure_kind == "damage" and self.estimate_error_deg:
+            raise ScenarioError("[failure] estimate_error_deg is a jam angle's error; a damage case is planned as "
+                                "it is (drop the key, or plan another case)")
         try:
-            Failure.jam(self.failure_kind, self.failure_degree_deg, failure_catalogue(self.aircraft))
+            self.failure()
+            self.failure(planned=True)
         except FailureError as exc:
             raise ScenarioError(f"[failure] {exc}") from None
         if isinstance(self.terrain, GridTerrain) and self.terrain.outside == "refuse":

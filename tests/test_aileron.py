@@ -67,10 +67,14 @@ def test_inside_the_estimate_the_aircraft_trims_with_its_reserve(aileron, trimme
     assert np.allclose(np.rad2deg(b.g[:-1, 1]), 10.0)     # the aileron stays at its jam in every trim
 
 
-def test_damage_cases_are_refused_naming_what_is_covered():
-    from planner.scenario import Scenario, ScenarioError
+def test_a_one_sided_jam_is_refused_naming_what_is_covered():
+    """No shipped estimator learned a one-sided aileron jam: the scenario is refused with the list
+    of what is shipped (damage cases are covered now: tests/test_damage.py)."""
+    from planner.plan import load_estimator
+    from planner.scenario import Scenario
     from tests.test_planner import MINI
 
-    with pytest.raises(ScenarioError, match=r"damage cases are trimmable.*cover aileron jams, rudder jams"):
-        Scenario.from_dict({**MINI, "failure": {"kind": "damage", "degree_deg": 2.0}})
-    Scenario.from_dict({**MINI, "failure": {"kind": "aileron", "degree_deg": 2.0}})       # control: accepted
+    with pytest.raises(EstimatorError, match=r"no shipped estimator covers aileron-left failures.*shipped: "
+                                             r"aileron jams at control reserve 0.15"):
+        load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-left", "degree_deg": 2.0}}))
+    load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron", "degree_deg": 2.0}}))   # control

@@ -1,0 +1,171 @@
+"""NASA's damage cases end to end (issue 13 item 3): the database's discrete failure axis, the
+slice-table estimator (checked against an analytic family of slices and against real trims of
+the damaged aircraft where the table interpolates), the scenario, and the refusals that name
+what is covered."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envelope import slices, store
+from envelope.estimator import Estimator, EstimatorError, shipped_path
+from models.limits import CONTROL_RESERVE
+from models.units import DEG
+
+H = np.array([0.0, 1000.0, 3000.0])
+G = np.deg2rad([-4.0, -2.0, 0.0, 2.0])
+K = 64
+
+
+def _ellipses(centre, degrees=(1.0, 2.0), empty=()) -> store.Boundaries:
+    """A database of elliptic slices whose centre is ``centre(h, gamma, degree)`` -> (V, psidot);
+    ``empty``: (failure index, h index, gamma index) slices with no envelope."""
+    t = 2 * np.pi * np.arange(K) / K
+    shape = (len(degrees) + 1, len(H), len(G))
+    V, P = np.zeros(shape + (K,)), np.zeros(shape + (K,))
+    for f, d in enumerate((np.nan,) + tuple(degrees)):
+        for i, h in enumerate(H):
+            for j, g in enumerate(G):
+                cV, cP = centre(h, g, 0.0 if np.isnan(d) else d)
+                V[f, i, j], P[f, i, j] = cV + 12 * np.cos(t), cP + 0.1 * np.sin(t)
+    flags, area = np.zeros(shape, np.int8), np.full(shape, np.pi * 12 * 0.1)
+    for idx in empty:
+        flags[idx], area[idx] = 1, 0.0
+        V[idx], P[idx] = np.nan, np.nan
+    labels = ("none",) + tuple(f"damage:{d:g}" for d in degrees)
+    return store.Boundaries(labels, np.array((np.nan,) + tuple(degrees)), H, G, np.linspace(26, 100, 38),
+                            np.linspace(-16, 12, 57) * DEG, V, P, flags, area, "synthetic", "reserved", 0.15)
+
+
+def _affine(h, g, d):
+    return 50 + 0.004 * h + 80 * g + 3 * d, 0.02 * d - 0.5 * g + 1e-5 * h
+
+
+def _curved(h, g, d):
+    return 50 + 4e-6 * (h - 1500) ** 2 + 3 * d, 400 * g**2
+
+
+def test_a_table_interpolates_an_affine_family_exactly_between_its_slices():
+    """Between database slices the table's boundary is the bilinear interpolation of theirs:
+    exact for a family of slices that moves affinely with h and gamma (the analytic truth), at
+    the slices themselves and between them; case 2 is its own slice, never a blend with case 1."""
+    est = slices.table(_ellipses(_affine))
+    t = 2 * np.pi * np.arange(K) / K
+    for h, g, d in ((1000.0, -2 * DEG, 1.0), (400.0, -3.1 * DEG, 1.0), (2200.0, 1.3 * DEG, 2.0)):
+        V, P, ok = est.boundary(h, g, d)
+        cV, cP = _affine(h, g, d)
+        assert bool(ok[0])
+        np.testing.assert_allclose(V[0], cV + 12 * np.cos(t), atol=1e-4)
+        np.testing.assert_allclose(P[0], cP + 0.1 * np.sin(t), atol=1e-6)
+    # negative control: a family curved in h and gamma is not reproduced between its slices
+    curved = slices.table(_ellipses(_curved))
+    V, P, _ = curved.boundary(2000.0, -1 * DEG, 1.0)
+    cV, cP = _curved(2000.0, -1 * DEG, 1.0)
+    assert np.abs(V[0] - (cV + 12 * np.cos(t))).max() > 0.5
+
+
+def test_a_cell_next_to_an_empty_slice_is_empty_and_a_case_between_cases_is_refused():
+    est = slices.table(_ellipses(_affine, empty=[(1, 1, 1)]))        # case 1, h = 1000 m, gamma = -2 deg
+    _, _, ok = est.boundary(np.array([500.0, 500.0, 2000.0, 500.0]), np.array([-3, -1, -3, 1]) * DEG, 1.0)
+    np.testing.assert_array_equal(ok, [False, False, False, True])   # the four cells about it; one that is not
+    assert est.boundary(500.0, -3 * DEG, 2.0)[2][0]                  # control: case 2 has that slice
+    with pytest.raises(EstimatorError, match=r"damage 1.5 is not one of the cases the table holds \(1, 2\)"):
+        est.boundary(500.0, -3 * DEG, 1.5)
+    with pytest.raises(EstimatorError, match="does not cover rudder failures: it covers damage cases 1, 2"):
+        est.check_covers("rudder", 1.0)
+
+
+def test_a_saved_table_loads_as_it_was_and_a_mismatched_one_is_refused(tmp_path):
+    import json
+
+    est = slices.table(_ellipses(_affine))
+    est.save(tmp_path / "t")
+    back = Estimator.load(tmp_path / "t")
+    assert back.is_table and back.kind == "damage"
+    X = (700.0, -0.7 * DEG, 2.0)
+    np.testing.assert_allclose(back.boundary(*X)[0], est.boundary(*X)[0], atol=1e-3)
+    meta = json.loads((tmp_path / "t" / "meta.json").read_text())
+    meta["h"] = meta["h"][:-1]                                         # metadata of another table
+    (tmp_path / "t" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(EstimatorError, match="come from different builds"):
+        Estimator.load(tmp_path / "t")
+
+
+def test_the_shipped_table_met_the_held_out_targets():
+    """The shipped damage table's held-out metrics (slices it did not see, at twice its spacing:
+    envelope.slices.held_out_pairs) meet the rudder estimator's targets."""
+    est = Estimator.load(shipped_path(CONTROL_RESERVE, "damage"))
+    m = est.meta["held_out_metrics"]
+    assert est.is_table and est.meta["train_degrees_deg"] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert m["median_iou"] >= 0.97 and m["false_safe_area"] <= 0.02 and m["false_safe_area_conservative"] <= 0.005
+
+
+@pytest.mark.parametrize("case", [2, 4])
+def test_inside_the_table_between_its_slices_the_damaged_aircraft_trims(case, trimmer):
+    """At 3500 m and -2.5 deg, between the database's slices, manoeuvres well inside the shipped
+    table's envelope of damage case ``case`` trim for that damaged aircraft as members of the
+    reserved MFE (the trims are the truth: none of them is in the database); a manoeuvre far
+    outside (fast, in a tight left turn) does not."""
+    from envelope.membership import in_mfe
+    from envelope.reserve import keeps_reserve
+
+    est = Estimator.load(shipped_path(CONTROL_RESERVE, "damage"))
+    h, g = 3500.0, -2.5 * DEG
+    bV, bP, ok = est.boundary(h, g, float(case))
+    assert bool(ok[0])
+    cV, cP = bV[0].mean(), bP[0].mean()
+    V, P = cV + 0.6 * (bV[0] - cV)[::8], cP + 0.6 * (bP[0] - cP)[::8]
+    tr = trimmer(f"damage:{case}")
+    b = tr.trim_points(np.full(V.size + 1, h), np.r_[V, 95.0], np.full(V.size + 1, g), np.r_[P, -15 * DEG])
+    member = in_mfe(b.status, b.stable, b.controllable)
+    kept = keeps_reserve(b.g, tr.structure.free_groups, CONTROL_RESERVE, tr.aircraft.flown_travel)
+    assert (member & kept)[:-1].all()
+    assert not (member[-1] and kept[-1])
+
+
+def test_a_damage_scenario_plans_its_case_and_an_uncovered_one_is_refused_naming_what_is():
+    from planner.plan import load_estimator
+    from planner.scenario import Scenario, ScenarioError
+    from tests.test_planner import MINI
+
+    sc = Scenario.from_dict({**MINI, "failure": {"kind": "damage", "case": 2}})
+    assert sc.failure_label == "damage:2" and sc.failure().zero_gain == ("RUDU", "RUDL")
+    assert load_estimator(sc).is_table
+    assert Scenario.load("scenarios/damage.toml").failure_label == "damage:1"
+    for failure, why in (({"kind": "damage", "degree_deg": 2.0}, "takes case = K"),
+                         ({"kind": "damage", "case": 7}, "unknown damage case 7; cases are 1..6"),
+                         ({"kind": "damage", "case": 2, "estimate_error_deg": 1.0}, "a damage case is planned as"),
+                         ({"kind": "rudder", "case": 2}, "a rudder jam takes degree_deg")):
+        with pytest.raises(ScenarioError, match=why):
+            Scenario.from_dict({**MINI, "failure": failure})
+    plain = Scenario.from_dict({**MINI, "failure": {"kind": "damage", "case": 2}, "planner": {"control_reserve": 0.0}})
+    with pytest.raises(EstimatorError, match=r"no shipped estimator covers damage failures.*shipped: .*damage cases at control reserve 0.15 \(damage-reserved\)"):
+        load_estimator(plain)
+
+
+def test_the_database_config_takes_damage_cases():
+    from pipelines.config import ConfigError, DatabaseConfig
+
+    grid = {"h_m": [1000], "gamma_deg": [0], "psidot_degps": [-1, 1], "V_mps": [40, 60]}
+    cfg = DatabaseConfig.from_dict({"failure": {"kind": "damage", "cases": [2, 1]}, "grid": grid})
+    assert cfg.failures == ("none", "damage:1", "damage:2")
+    for failure, why in (({"kind": "damage", "degrees_deg": [1, 2]}, "takes cases"),
+                         ({"kind": "damage", "cases": [1.5]}, "whole case numbers"),
+                         ({"kind": "damage", "cases": [1, 1]}, "each case once"),
+                         ({"kind": "damage", "cases": [7]}, "unknown damage case 7"),
+                         ({"kind": "rudder", "cases": [1]}, "is for kind")):
+        with pytest.raises(ConfigError, match=why):
+            DatabaseConfig.from_dict({"failure": failure, "grid": grid})
+
+
+def test_promote_ships_a_slice_table(tmp_path):
+    import shutil
+
+    from envelope import promote
+
+    root = tmp_path / "estimator_data"
+    shutil.copytree(shipped_path(0.0), root / "damage-reserved")        # a network directory of that name
+    assert promote.main([str(shipped_path(CONTROL_RESERVE, "damage")), "--as", "damage-reserved",
+                         "--root", str(root)]) == 0
+    assert Estimator.load(root / "damage-reserved").is_table
+    assert sorted(p.name for p in (root / "damage-reserved").iterdir()) == ["meta.json", "slices.npz"]
