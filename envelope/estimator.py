@@ -186,6 +186,9 @@ class Estimator:
                                  "files come from different builds")
         if not np.all(np.isfinite(t.y)):
             raise EstimatorError(f"{path}/slices.npz holds NaN or infinite values")
+        if t.discrete != (self.kind == "damage"):
+            raise EstimatorError(f"{path}: a table of {self.kind} failures must be "
+                                 f"{'discrete' if self.kind == 'damage' else 'interpolated in the degree'}")
 
     @property
     def kind(self) -> str:
@@ -219,7 +222,8 @@ class Estimator:
         the trained range), naming what it covers."""
         lo, hi = self.degree_range
         covered = (f"{self.kind} cases " + ", ".join(f"{d:g}" for d in self.meta["train_degrees_deg"])
-                   if self.is_table else f"{self.kind} jams of {-hi if self.mirrors else lo:g} .. {hi:g} deg")
+                   if self.is_table and self.weights.discrete else
+                   f"{self.kind} jams of {-hi if self.mirrors else lo:g} .. {hi:g} deg")
         if kind != self.kind:
             raise EstimatorError(f"this estimator does not cover {kind} failures: it covers {covered} only; "
                                  f"plan a {self.kind} failure, or train an estimator on a {kind} database")
@@ -272,7 +276,7 @@ class Estimator:
         if not np.all(np.isfinite(degree)):
             raise EstimatorError("failure degree is NaN or infinite; give the jam angle in degrees")
         lo, hi = self.degree_range
-        if self.is_table:       # no degree between the table's: another case is another aircraft
+        if self.is_table and self.weights.discrete:   # no degree between the cases: another case is another aircraft
             table = np.asarray(self.meta["train_degrees_deg"], float)
             off = ~np.isclose(np.ravel(degree)[:, None], table[None, :], atol=1e-9).any(axis=1)
             if off.any():

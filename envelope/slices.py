@@ -1,4 +1,4 @@
-"""The envelope of a discrete failure looked up from its database slices (issue 13 item 3).
+"""The envelope looked up from the database's slices (issue 13 item 3): a table, not networks.
 
 NASA's damage cases (SPEC §11) are six different aircraft, not degrees of one failure: there is
 nothing between case 2 and case 3 for a network to interpolate. Their envelope is therefore the
@@ -7,13 +7,19 @@ point, of the boundaries of the four database slices around it (point k means th
 every slice, :mod:`envelope.boundary`), at exactly one of the cases. A slice exists only where
 every slice it interpolates exists (an empty neighbour makes the cell empty: conservative).
 
+For a jam (a continuous degree) the same table is trilinear, in the degree too: the baseline the
+networks of :mod:`envelope.train` are measured against (``--hold-out``: the same held-out degrees,
+:mod:`envelope.evaluate`), and the estimator of a kind no network has learned.
+
 The table answers the estimator's interface (:class:`envelope.estimator.Estimator` with a
 :class:`SliceTable` for weights), so the planner, the margins and the membership tests use it
-unchanged. Its held-out metrics are measured on database slices it did not see: tables built on
-every other flight-path angle (and, separately, every other altitude) predict the slices in
-between, twice the shipped spacing; the conservative margin is calibrated on the same pairs.
+unchanged. Held-out metrics: for damage cases, database slices the table did not see (tables built
+on every other flight-path angle, and separately every other altitude, predict the slices in
+between, at twice the shipped spacing); for jams, held-out degrees. The conservative margin is
+calibrated on slices the table did not see (for jams: leave-one-degree-out), never on the held-out ones.
 
     python -m envelope.slices --mfe-db data/mfe-damage.h5 --out envelope/estimator_data/damage-reserved
+    python -m envelope.slices --mfe-db data/mfe-aileron.h5 --hold-out 2.5,7.5,12.5,17.5 --out DIR
 """
 from __future__ import annotations
 
@@ -44,18 +50,26 @@ class SliceTable:
     gamma: np.ndarray
     degree: np.ndarray
     y: np.ndarray
+    discrete: bool = True       # damage cases: exactly one of the degrees; jams: linear between them
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """x (m, 3) normalised (h, gamma, degree) -> (K + 1, m, 2), the interface of
-        :meth:`envelope.estimator.Weights.forward`; the degree is the nearest of the table's
-        (the estimator has refused any other)."""
+        :meth:`envelope.estimator.Weights.forward`. A discrete table answers the nearest of its
+        degrees (the estimator has refused any other), a jam's interpolates between its two."""
         x = np.atleast_2d(np.asarray(x, float))
-        d = np.argmin(np.abs(x[:, 2:3] - self.degree[None, :]), axis=1)
+        if self.discrete:
+            d = np.argmin(np.abs(x[:, 2:3] - self.degree[None, :]), axis=1)
+            degrees = [(d, np.ones(len(x)))]
+        else:
+            d0, d1, wd = _bracket(self.degree, x[:, 2])
+            degrees = [(d0, 1 - wd), (d1, wd)]
         (i0, i1, wh), (j0, j1, wg) = (_bracket(ax, x[:, c]) for c, ax in ((0, self.h), (1, self.gamma)))
-        corners = [(i0, j0, (1 - wh) * (1 - wg)), (i1, j0, wh * (1 - wg)), (i0, j1, (1 - wh) * wg), (i1, j1, wh * wg)]
+        corners = [(d, i, j, wd * w) for d, wd in degrees
+                   for i, j, w in ((i0, j0, (1 - wh) * (1 - wg)), (i1, j0, wh * (1 - wg)), (i0, j1, (1 - wh) * wg),
+                                   (i1, j1, wh * wg))]
         out = np.zeros((x.shape[0], self.y.shape[3], 2))
         area = np.full(x.shape[0], np.inf)
-        for i, j, w in corners:
+        for d, i, j, w in corners:
             yc = self.y[d, i, j]                                       # (m, K + 1, 2)
             out += w[:, None, None] * yc
             area = np.where(w > 1e-12, np.minimum(area, yc[:, -1, 0]), area)
@@ -74,15 +88,24 @@ def _bracket(axis: np.ndarray, v: np.ndarray):
     return i, i + 1, (v - axis[i]) / (axis[i + 1] - axis[i])
 
 
-def table(b: store.Boundaries, ih=None, ig=None) -> Estimator:
-    """The slice-table estimator of every failure of ``b`` but the unimpaired one, on the
-    altitudes ``ih`` and flight-path angles ``ig`` (indices; default: all)."""
+def failure_degrees(b: store.Boundaries) -> list[float]:
+    """Every failure degree of ``b`` (the unimpaired aircraft has none)."""
+    return [round(float(d), 6) for d in b.failure_degree_deg if np.isfinite(d)]
+
+
+def table(b: store.Boundaries, ih=None, ig=None, degrees=None) -> Estimator:
+    """The slice-table estimator of the failures ``degrees`` of ``b`` (default: all but the
+    unimpaired aircraft), on the altitudes ``ih`` and flight-path angles ``ig`` (indices; default: all)."""
+    from envelope.train import failure_kind
+
+    kind = failure_kind(b)
     ih = np.arange(len(b.h)) if ih is None else np.asarray(ih)
     ig = np.arange(len(b.gamma)) if ig is None else np.asarray(ig)
-    fi = np.flatnonzero(np.isfinite(b.failure_degree_deg))
-    degrees = [float(b.failure_degree_deg[i]) for i in fi]
-    if not degrees:
-        raise ValueError("the database holds no failure but the unimpaired aircraft")
+    degrees = sorted(failure_degrees(b) if degrees is None else degrees)
+    if len(degrees) < (1 if kind == "damage" else 2):
+        raise ValueError(f"a table of {kind} failures needs {'a failure' if kind == 'damage' else 'two degrees'} "
+                         f"besides the unimpaired aircraft; have {degrees}")
+    fi = np.array([int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0]) for d in degrees])
     h, g = b.h[ih], b.gamma[ig]
     lo = np.array([b.h.min(), b.gamma.min(), min(degrees)])
     hi = np.array([b.h.max(), b.gamma.max(), max(degrees)])
@@ -96,19 +119,17 @@ def table(b: store.Boundaries, ih=None, ig=None) -> Estimator:
     A = np.where(empty, 0.0, b.area[sel] / (np.ptp(b.V_axis) * np.ptp(b.psidot_axis)))
     y = np.concatenate([np.stack([yV, yP], -1), np.stack([2 * A - 1, np.zeros_like(A)], -1)[..., None, :]], -2)
     norm = [2 * (a - lo[c]) / (hi[c] - lo[c]) - 1 for c, a in enumerate((h, g, np.array(degrees)))]
-    from envelope.train import failure_kind
-
-    meta = {"K": int(b.V.shape[-1]), "hidden": 0, "type": "slices", "aircraft": b.aircraft, "kind": failure_kind(b),
+    meta = {"K": int(b.V.shape[-1]), "hidden": 0, "type": "slices", "aircraft": b.aircraft, "kind": kind,
             "input_lo": lo.tolist(), "input_hi": hi.tolist(), "V_range": vr, "psidot_range": pr,
             "h": h.tolist(), "gamma": g.tolist(), "train_degrees_deg": degrees, "held_out_degrees_deg": [],
             "db_sha256": b.sha256, "envelope": b.envelope, "control_reserve": b.control_reserve}
-    return Estimator(SliceTable(*norm, y.astype(np.float32)), meta)
+    return Estimator(SliceTable(*norm, y.astype(np.float32), kind == "damage"), meta)
 
 
 def held_out_pairs(b: store.Boundaries) -> list[tuple[Estimator, np.ndarray]]:
     """(table, the slices it did not see (n, 3) [h m, gamma rad, degree deg]) pairs: every other
     flight-path angle, and every other altitude, predicted from their neighbours."""
-    degrees = b.failure_degree_deg[np.isfinite(b.failure_degree_deg)]
+    degrees = np.array(failure_degrees(b))
     pairs = []
     for axis, n in ((1, len(b.gamma)), (0, len(b.h))):
         kept, left = np.arange(0, n, 2), np.arange(1, n - 1, 2)       # interior slices between two kept ones
@@ -122,6 +143,17 @@ def held_out_pairs(b: store.Boundaries) -> list[tuple[Estimator, np.ndarray]]:
     return pairs
 
 
+def leave_one_degree_out(b: store.Boundaries, train: list[float], n: int = 4) -> list[tuple[Estimator, np.ndarray]]:
+    """(table without degree d, every slice of d) for up to ``n`` interior degrees d of ``train``:
+    the jam table's calibration pairs, as :func:`envelope.train.train`'s."""
+    interior = train[1:-1]
+    picks = sorted({interior[i] for i in np.linspace(0, len(interior) - 1, min(n, len(interior))).round().astype(int)}) \
+        if interior else []
+    H, G = np.meshgrid(b.h, b.gamma, indexing="ij")
+    return [(table(b, degrees=[x for x in train if x != d]),
+             np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)])) for d in picks]
+
+
 def held_out_metrics(b: store.Boundaries, margin: float) -> dict:
     """The held-out metrics (:func:`envelope.evaluate.evaluate_slices`) of the pairs of
     :func:`held_out_pairs`, plain and with ``margin``, over all of them and per failure."""
@@ -131,7 +163,7 @@ def held_out_metrics(b: store.Boundaries, margin: float) -> dict:
     out = {"held_out": "every other flight-path angle and every other altitude, from tables without them "
                        "(twice the shipped spacing)"}
     per = {}
-    for d in b.failure_degree_deg[np.isfinite(b.failure_degree_deg)]:
+    for d in failure_degrees(b):
         per[f"{d:g}"] = {mode: summarise([evaluate_slices(e.conservative(m), b, X[np.isclose(X[:, 2], d)])
                                           for e, X in pairs])
                          for mode, m in (("plain", 0.0), ("conservative", margin))}
@@ -140,31 +172,52 @@ def held_out_metrics(b: store.Boundaries, margin: float) -> dict:
     return out
 
 
-def build(b: store.Boundaries, bound: float = BOUND) -> Estimator:
-    """The shipped table of ``b`` with its conservative margin calibrated on the held-out pairs
-    (:func:`envelope.train.calibrate_margin`) and their metrics in its metadata."""
-    from envelope.train import calibrate_margin
+def build(b: store.Boundaries, bound: float = BOUND, hold_out=()) -> Estimator:
+    """The table of ``b`` with its conservative margin calibrated on slices it did not see
+    (:func:`envelope.train.calibrate_margin`) and its held-out metrics in its metadata. Damage
+    cases: all cases, held-out slices (:func:`held_out_pairs`). Jams: every degree but
+    ``hold_out``, calibrated leave-one-degree-out, measured on the held-out degrees
+    (:func:`envelope.evaluate.evaluate`, as a network is)."""
+    from envelope.evaluate import evaluate
+    from envelope.train import calibrate_margin, failure_kind
 
     t0 = time.perf_counter()
-    margin = calibrate_margin(held_out_pairs(b), b, bound)
-    est = table(b)
-    est.meta.update(conservative_margin=margin, conservative_calibration=(
-        f"held-out slices (every other gamma, every other h) below {bound:g} false-safe area"),
-        held_out_metrics=held_out_metrics(b, margin), build_time_s=time.perf_counter() - t0)
+    if failure_kind(b) == "damage":
+        if hold_out:
+            raise ValueError("damage cases are not interpolated, so none is held out: their held-out metrics are "
+                             "of slices (drop --hold-out)")
+        margin = calibrate_margin(held_out_pairs(b), b, bound)
+        est = table(b)
+        est.meta.update(conservative_margin=margin, conservative_calibration=(
+            f"held-out slices (every other gamma, every other h) below {bound:g} false-safe area"),
+            held_out_metrics=held_out_metrics(b, margin))
+    else:
+        held = [d for d in failure_degrees(b) if any(np.isclose(d, x) for x in hold_out)]
+        if len(held) != len(hold_out):
+            raise ValueError(f"held-out degrees {list(hold_out)} are not all in the database "
+                             f"({failure_degrees(b)})")
+        train = [d for d in failure_degrees(b) if d not in held]
+        margin = calibrate_margin(leave_one_degree_out(b, train), b, bound)
+        est = table(b, degrees=train)
+        est.meta.update(held_out_degrees_deg=held, conservative_margin=margin, conservative_calibration=(
+            f"leave-one-degree-out tables below {bound:g} false-safe area"))
+        if held:
+            est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b, held).items() if k != "per_degree"}
+    est.meta["build_time_s"] = time.perf_counter() - t0
     return est
 
 
 def save(est: Estimator, path: Path) -> None:
     t = est.weights
     path.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path / FILE, h=t.h, gamma=t.gamma, degree=t.degree, y=t.y)
+    np.savez_compressed(path / FILE, h=t.h, gamma=t.gamma, degree=t.degree, y=t.y, discrete=t.discrete)
     (path / "meta.json").write_text(json.dumps(est.meta, indent=1, sort_keys=True))
 
 
 def load(path: Path) -> SliceTable:
     try:
         with np.load(path / FILE) as z:
-            return SliceTable(*(np.asarray(z[k], float) for k in ("h", "gamma", "degree")), np.asarray(z["y"], float))
+            return SliceTable(*(np.asarray(z[k], float) for k in ("h", "gamma", "degree", "y")), bool(z["discrete"]))
     except (OSError, KeyError, ValueError) as exc:
         raise EstimatorError(f"cannot load a slice table from {path}: {exc}; rebuild it with "
                              "`python -m envelope.slices`") from None
@@ -177,7 +230,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--envelope", choices=sorted(store.BOUNDARY_PREFIXES), default="reserved",
                     help="the plain MFE, or the one that keeps the database's control reserve (default)")
     ap.add_argument("--false-safe-bound", type=float, default=BOUND)
+    ap.add_argument("--hold-out", default="", help="jams: comma-separated degrees left out of the table and measured "
+                                                   "(as envelope.train's); damage cases: none")
     args = ap.parse_args(argv)
+    try:
+        hold_out = tuple(float(x) for x in args.hold_out.split(",") if x.strip())
+    except ValueError:
+        ap.error(f"--hold-out must be comma-separated degrees, got {args.hold_out!r}")
     if args.out.exists() and any(args.out.iterdir()):
         print(f"error: {args.out} is not empty; write to a new directory and promote it "
               "(python -m envelope.promote)", file=sys.stderr)
@@ -187,14 +246,16 @@ def main(argv: list[str] | None = None) -> int:
         if problems:
             raise ValueError(f"{args.mfe_db} is not a sound MFE database: {'; '.join(problems)}")
         b = store.read_boundaries(args.mfe_db, args.envelope)
-        est = build(b, args.false_safe_bound)
+        est = build(b, args.false_safe_bound, hold_out)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     save(est, args.out)
-    m = est.meta["held_out_metrics"]
     print(f"slice table of {est.kind} failures {est.meta['train_degrees_deg']} ({args.envelope} envelope) -> {args.out}")
-    print(f"held out: median_iou={m['median_iou']:.4f} min_iou={m['min_iou']:.4f} "
+    m = est.meta.get("held_out_metrics")
+    if m is None:
+        return 0
+    print(f"held out ({est.meta['held_out_degrees_deg'] or 'slices'}): median_iou={m['median_iou']:.4f} min_iou={m['min_iou']:.4f} "
           f"false_safe_area={m['false_safe_area']:.4f} false_safe_area_conservative="
           f"{m['false_safe_area_conservative']:.4f} area_given_up_conservative={m['area_given_up_conservative']:.4f} "
           f"conservative_margin={est.meta['conservative_margin']:g}")

@@ -17,7 +17,7 @@ G = np.deg2rad([-4.0, -2.0, 0.0, 2.0])
 K = 64
 
 
-def _ellipses(centre, degrees=(1.0, 2.0), empty=()) -> store.Boundaries:
+def _ellipses(centre, degrees=(1.0, 2.0), empty=(), kind="damage") -> store.Boundaries:
     """A database of elliptic slices whose centre is ``centre(h, gamma, degree)`` -> (V, psidot);
     ``empty``: (failure index, h index, gamma index) slices with no envelope."""
     t = 2 * np.pi * np.arange(K) / K
@@ -32,7 +32,7 @@ def _ellipses(centre, degrees=(1.0, 2.0), empty=()) -> store.Boundaries:
     for idx in empty:
         flags[idx], area[idx] = 1, 0.0
         V[idx], P[idx] = np.nan, np.nan
-    labels = ("none",) + tuple(f"damage:{d:g}" for d in degrees)
+    labels = ("none",) + tuple(f"damage:{d:g}" if kind == "damage" else f"{kind}-jam:{d:g}" for d in degrees)
     return store.Boundaries(labels, np.array((np.nan,) + tuple(degrees)), H, G, np.linspace(26, 100, 38),
                             np.linspace(-16, 12, 57) * DEG, V, P, flags, area, "synthetic", "reserved", 0.15)
 
@@ -62,6 +62,42 @@ def test_a_table_interpolates_an_affine_family_exactly_between_its_slices():
     V, P, _ = curved.boundary(2000.0, -1 * DEG, 1.0)
     cV, cP = _curved(2000.0, -1 * DEG, 1.0)
     assert np.abs(V[0] - (cV + 12 * np.cos(t))).max() > 0.5
+
+
+def test_a_jam_table_interpolates_in_the_degree_too_and_mirrors_a_negative_jam():
+    """For a jam the table is trilinear: exact for the affine family at a degree between the
+    table's; a negative rudder jam is answered as the mirror image of the positive one (psidot
+    negated, the points reversed); a jam beyond the table's degrees is refused. The negative
+    control: the damage table answers no degree between its cases."""
+    est = slices.table(_ellipses(_affine, degrees=(0.0, 5.0, 10.0), kind="rudder"))
+    assert not est.weights.discrete and est.mirrors
+    t = 2 * np.pi * np.arange(K) / K
+    V, P, ok = est.boundary(1800.0, -1.7 * DEG, 6.5)
+    cV, cP = _affine(1800.0, -1.7 * DEG, 6.5)
+    np.testing.assert_allclose(V[0], cV + 12 * np.cos(t), atol=1e-4)
+    np.testing.assert_allclose(P[0], cP + 0.1 * np.sin(t), atol=1e-6)
+    Vm, Pm, okm = est.boundary(1800.0, -1.7 * DEG, -6.5)
+    np.testing.assert_allclose(Vm[0], V[0, ::-1])
+    np.testing.assert_allclose(Pm[0], -P[0, ::-1])
+    with pytest.raises(EstimatorError, match="outside the trained range"):
+        est.boundary(1800.0, -1.7 * DEG, 12.0)
+    with pytest.raises(EstimatorError, match="not one of the cases"):
+        slices.table(_ellipses(_affine, degrees=(1.0, 2.0))).boundary(1800.0, 0.0, 1.5)
+
+
+def test_a_jam_table_is_measured_on_degrees_it_never_held():
+    """``build`` leaves the held-out degrees out of the table and measures them as a network's
+    (envelope.evaluate); for the affine family the interpolation is exact, so they score 1. A damage
+    table has no degree to hold out and says so."""
+    b = _ellipses(_affine, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder")
+    est = slices.build(b, hold_out=(2.0,))
+    assert est.meta["train_degrees_deg"] == [0.0, 1.0, 3.0, 4.0] and est.meta["held_out_degrees_deg"] == [2.0]
+    assert est.meta["held_out_metrics"]["median_iou"] > 0.99
+    assert est.meta["held_out_metrics"]["false_safe_area"] < 0.01
+    with pytest.raises(ValueError, match="not all in the database"):
+        slices.build(b, hold_out=(2.5,))
+    with pytest.raises(ValueError, match="none is held out"):
+        slices.build(_ellipses(_affine), hold_out=(1.0,))
 
 
 def test_a_cell_next_to_an_empty_slice_is_empty_and_a_case_between_cases_is_refused():
