@@ -40,11 +40,12 @@ estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-f16.h5 data/mfe-damage.h5
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --envelope reserved --out data/estimators/reserved
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator data/estimators/plain --figure out/figures
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator data/estimators/reserved
-	$(BIN)/python -m envelope.train --mfe-db data/mfe-aileron.h5 --envelope reserved --hold-out 2.5,7.5,12.5,17.5 --out data/estimators/aileron-reserved
+	$(BIN)/python -m envelope.slices --mfe-db data/mfe-aileron.h5 --envelope reserved --hold-out 2.5,7.5,12.5,17.5 --out data/estimators/aileron-reserved
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-aileron.h5 --estimator data/estimators/aileron-reserved
+	$(BIN)/python -m envelope.train --mfe-db data/mfe-aileron.h5 --envelope reserved --hold-out 2.5,7.5,12.5,17.5 --out data/estimators/aileron-network
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-aileron.h5 --estimator data/estimators/aileron-network
 	$(BIN)/python -m envelope.train --mfe-db data/mfe-f16.h5 --hold-out 7.5,12.5 --out data/estimators/f16-plain
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-f16.h5 --estimator data/estimators/f16-plain
-	rm -rf data/estimators/damage-reserved     # regenerated: a table of the database, no training
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-damage.h5 --envelope reserved --out data/estimators/damage-reserved
 
 # the explicit step: each trained estimator checked and swapped in as the shipped one of its name

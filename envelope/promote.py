@@ -31,7 +31,7 @@ def _layout(path: Path) -> tuple[str, ...] | None:
     return next((lay for lay in LAYOUTS if all((path / f).is_file() for f in lay)), None)
 
 
-def _is_estimator_dir(path: Path) -> bool:
+def is_estimator_dir(path: Path) -> bool:
     """Holds one estimator's files and nothing else."""
     names = {p.name for p in path.iterdir()}
     return any(names <= set(lay) for lay in LAYOUTS)
@@ -65,7 +65,7 @@ def promote(source: Path, name: str, root: Path) -> Path:
     target = root / name
     if target.resolve() == source.resolve():
         raise EstimatorError(f"{source} is already the shipped estimator {name!r}")
-    if target.exists() and (not target.is_dir() or not _is_estimator_dir(target)):
+    if target.exists() and (not target.is_dir() or not is_estimator_dir(target)):
         # only an estimator directory (meta.json and weights.npz or slices.npz, nothing else) is ever replaced
         raise EstimatorError(f"{target} exists and is not an estimator directory (it holds more than meta.json "
                              "and weights.npz or slices.npz): nothing there is deleted; choose another --as name")

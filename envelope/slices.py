@@ -214,6 +214,23 @@ def save(est: Estimator, path: Path) -> None:
     (path / "meta.json").write_text(json.dumps(est.meta, indent=1, sort_keys=True))
 
 
+def _replace(est: Estimator, out: Path) -> None:
+    """Write ``est`` beside ``out`` and swap it in (an earlier estimator there is replaced whole)."""
+    import shutil
+    import tempfile
+
+    from models.outputs import swap_in
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.new.", dir=out.parent))
+    try:
+        save(est, tmp)
+        swap_in(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
 def load(path: Path) -> SliceTable:
     try:
         with np.load(path / FILE) as z:
@@ -237,9 +254,11 @@ def main(argv: list[str] | None = None) -> int:
         hold_out = tuple(float(x) for x in args.hold_out.split(",") if x.strip())
     except ValueError:
         ap.error(f"--hold-out must be comma-separated degrees, got {args.hold_out!r}")
-    if args.out.exists() and any(args.out.iterdir()):
-        print(f"error: {args.out} is not empty; write to a new directory and promote it "
-              "(python -m envelope.promote)", file=sys.stderr)
+    from envelope.promote import is_estimator_dir
+
+    if args.out.exists() and not (args.out.is_dir() and is_estimator_dir(args.out)):
+        print(f"error: {args.out} exists and is not an estimator directory (meta.json and weights.npz or "
+              "slices.npz, nothing else): nothing there is deleted; choose another --out", file=sys.stderr)
         return ExitCode.BAD_INPUT
     try:
         problems = store.check(args.mfe_db)
@@ -250,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
-    save(est, args.out)
+    _replace(est, args.out)
     print(f"slice table of {est.kind} failures {est.meta['train_degrees_deg']} ({args.envelope} envelope) -> {args.out}")
     m = est.meta.get("held_out_metrics")
     if m is None:

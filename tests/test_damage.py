@@ -205,3 +205,20 @@ def test_promote_ships_a_slice_table(tmp_path):
                          "--root", str(root)]) == 0
     assert Estimator.load(root / "damage-reserved").is_table
     assert sorted(p.name for p in (root / "damage-reserved").iterdir()) == ["meta.json", "slices.npz"]
+
+
+def test_the_table_command_replaces_its_own_output_and_nothing_else(smoke_db, tmp_path, capsys):
+    """``python -m envelope.slices`` writes a table of a real database (the smoke one, rudder jams
+    0, 10, 20 deg, 10 held out) and may write it again over its own output; a directory holding
+    anything else is refused and left as it was."""
+    out = tmp_path / "table"
+    args = ["--mfe-db", str(smoke_db), "--hold-out", "10", "--out", str(out)]
+    assert slices.main(args) == 0 and slices.main(args) == 0                   # again: replaced
+    est = Estimator.load(out)
+    assert est.is_table and est.meta["held_out_degrees_deg"] == [10.0] and est.meta["train_degrees_deg"] == [0.0, 20.0]
+    assert "held out ([10.0])" in capsys.readouterr().out
+    users = tmp_path / "mine"
+    users.mkdir()
+    (users / "notes.txt").write_text("the user's")
+    assert slices.main(["--mfe-db", str(smoke_db), "--out", str(users)]) == 1
+    assert "nothing there is deleted" in capsys.readouterr().err and (users / "notes.txt").read_text() == "the user's"
