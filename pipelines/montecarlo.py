@@ -241,8 +241,9 @@ def run_case(scenario: dict) -> dict:
         res = fly_from_failure(sc, est.conservative(), load_aircraft(sc.aircraft))
         s = res.summary
         worst = None
-        if res.flight is not None and res.verdict == "unsafe":
-            i = int(np.nanargmax(res.flight.tracking_error))
+        if res.flight is not None and res.verdict == "unsafe":   # where it first went wrong (else where it ended)
+            t0 = s.get("sim_first_event_s")
+            i = len(res.flight.t) - 1 if t0 is None else int(np.searchsorted(res.flight.t, t0))
             worst = (float(res.flight.x[i]), float(res.flight.y[i]))
         td = s.get("sim_touchdown_error_m") or {}
         row.update(verdict_class=res.verdict, reason=res.reason,
@@ -398,7 +399,7 @@ def figures(df, out: Path) -> list[Path]:
         ax.scatter(sel.start_y_m / 1e3, sel.start_x_m / 1e3, s=14, color=color, label=f"start, {c}")
     if "worst_x_m" in df:
         bad = df[df.worst_x_m.notna()]
-        ax.scatter(bad.worst_y_m / 1e3, bad.worst_x_m / 1e3, marker="x", color="C3", label="unsafe: worst tracking")
+        ax.scatter(bad.worst_y_m / 1e3, bad.worst_x_m / 1e3, marker="x", color="C3", label="unsafe: where it first went wrong")
     ax.plot(0, 0, "ks", label="runway")
     ax.set(xlabel="east of the runway [km]", ylabel="north of the runway [km]", aspect="equal",
            title="where the cases started, and where unsafe ones went wrong")

@@ -58,6 +58,7 @@ ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled tri
 GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
 N_TURB = 8
 CHUNK = 50                                       # RK4 steps per compiled call
+TAU_MIN_STEPS = 1.0                              # the gust filters' shortest time constant, in steps
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,7 +169,12 @@ class ClosedLoop:
         # --- Dryden gusts (body axes), unit-intensity noise: u: K/(1+tau s), K = s sqrt(2L/V);
         # v, w: K (1 + sqrt3 tau s)/(1 + tau s)^2, K = s sqrt(L/V); p, q, r: MIL-F-8785C forms
         Vg = ca.fmax(V, 10.0)
-        tu, tv, tw = Lu / Vg, Lv / Vg, Lw / Vg
+        # a gust filter faster than the step is neither resolved nor stable under RK4 (|lambda dt| >
+        # 2.8): near the ground the Froude-scaled L_w = h n reaches 0.17 m, tau 3 ms. Its time
+        # constants are floored at the step, which keeps each gust's variance (the Dryden forms'
+        # sigma does not depend on tau) and cuts only what the step cannot carry
+        tau_min = TAU_MIN_STEPS * dt
+        tu, tv, tw = (ca.fmax(L / Vg, tau_min) for L in (Lu, Lv, Lw))
         ug = tz[0]
         vg = sv * ca.sqrt(tv) * (tz[1] + math.sqrt(3) * tv * tz[2])
         wg = sw * ca.sqrt(tw) * (tz[3] + math.sqrt(3) * tw * tz[4])

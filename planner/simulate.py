@@ -192,4 +192,5 @@ def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
             "sim_final_position_error_m": float(flight.tracking_error[-1]) if n == len(flight.t) else None,
             "sim_max_alpha_deg": float(np.rad2deg(alpha.max())), "sim_max_phi_deg": float(np.rad2deg(phi.max())),
             "sim_diverged_at_s": float(flight.t[n]) if n < len(flight.t) else None,
+            "sim_first_event_s": events[0][0] if events else None,
             "sim_limit_exceedances": exceed, "sim_s": flight.sim_s, "verdict": verdict}

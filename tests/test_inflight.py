@@ -132,6 +132,34 @@ def test_turbulence_has_its_specified_intensity(hold_flight):
     assert np.all(calm[:, -(N_TURB + N_INT)] == 0.0)                                 # control: no turbulence, no gust
 
 
+@pytest.mark.parametrize("floor", [1.0, 0.0])
+def test_turbulence_near_the_ground_stays_physical(gtm, monkeypatch, floor):
+    """3 m above the ground the Froude-scaled Dryden w filter has L_w = 10 ft x 0.055 (its 10 ft
+    floor), a 3 ms time constant: under RK4 at 20 ms it blew up, and touchdowns in turbulence
+    were judged stalled (alpha 32 deg in the last 0.2 s of a flight that was fine; the windy
+    campaign's cases 3, 7 and 10). With the filters' time constants floored at the step the
+    aircraft flies on at its trim, its gusts of the specified size. The negative control is the
+    floor removed (``floor`` 0): the same flight diverges."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    monkeypatch.setattr("planner.closedloop.TAU_MIN_STEPS", floor)
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(50.0, 0.0, 0.0, 20.0, 0.0), State(0.0, 0.0, 3.0, 0.0), 0.0, 40.0, Wind())
+    loop = ClosedLoop(gtm, "rudder-jam:10", Wind(), Turbulence("moderate", 1))
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    st = loop.trimmed_state(0.0, 0.0, 0.0, 3.0, 0.0, x8, g)
+    with np.errstate(all="ignore"):
+        out = loop.fly(st, Schedule.from_histories(tr, hist), 10.0, np.random.default_rng(1))
+        V = np.linalg.norm(out[:, 1:4], axis=1)
+    calm = bool(np.all(np.isfinite(V)) and np.all(np.abs(V - 50.0) < 5.0))
+    assert calm == (floor > 0)
+
+
 def test_dynamic_scaling_of_the_turbulence(gtm):
     """Froude similarity for the 5.5 % model: intensities times sqrt(0.055), lengths times 0.055;
     a full-size aircraft (the F-16) meets the specification's turbulence."""
