@@ -122,14 +122,17 @@ def inside(limit: float, by_deg: float) -> float:
 
 
 class ClosedLoop:
-    """One flown aircraft: ``failure`` (the true one), ``wind``, ``turbulence``, ``dispersion``."""
+    """One flown aircraft: ``failure`` (the true one), ``wind``, ``turbulence``, ``dispersion``;
+    ``terrain`` (optional) gives the turbulence its height above the ground (MIL-F-8785C's
+    low-altitude model is of the height above ground level; without it, the altitude)."""
 
     def __init__(self, aircraft, failure, wind: Wind = Wind(), turbulence: Turbulence = Turbulence(),
-                 dispersion: Dispersion = Dispersion(), dt: float = 0.02):
+                 dispersion: Dispersion = Dispersion(), dt: float = 0.02, terrain=None):
         from models.failures import Failure
 
         f = Failure.parse(failure, aircraft.failures) if isinstance(failure, str) else failure
         self.failure, self.wind, self.turbulence, self.dispersion, self.dt = f, wind, turbulence, dispersion, dt
+        self.terrain = terrain
         self.structure = s = Structure.of(f, aircraft.layout)
         self.model = aircraft.with_damage(f.damage_case)
         self.inputs = [COMMANDS.index(c) for c in s.inputs]
@@ -323,7 +326,7 @@ class ClosedLoop:
             j = min(i + 1, len(ts) - 1)
             t_next = ts[j] if j > i else t_end
             seg_end = min(t_end, max(t_next, state.t + dt))
-            P = self.parameters(schedule, i, j, state.X[8])
+            P = self.parameters(schedule, i, j, self.height_above_ground(state.X))
             n = max(int(round((seg_end - state.t) / dt)), 1)
             X, t = state.X, state.t
             while n > 0:
@@ -343,6 +346,16 @@ class ClosedLoop:
                     return np.vstack(out)
             state.X, state.t = X, t
         return np.vstack(out) if out else np.zeros((0, 1 + self.n_x))
+
+    def height_above_ground(self, X) -> float:
+        """[m] the turbulence's height: above the terrain beneath (outside a DEM, or without
+        terrain: the altitude)."""
+        if self.terrain is None or not np.all(np.isfinite(X[[8, 12, 13]])):
+            return float(X[8])
+        try:
+            return float(X[8] - float(np.asarray(self.terrain.elevation(X[12], X[13])).ravel()[0]))
+        except ValueError:                       # beyond a DEM: no ground known there
+            return float(X[8])
 
     def airspeed(self, X) -> np.ndarray:
         return np.linalg.norm(np.atleast_2d(X)[:, 0:3], axis=1)

@@ -146,7 +146,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     rng = np.random.default_rng(fo.seed)
     true_failure, plan_failure = sc.failure(), sc.failure(planned=True)
     trimmer = trimmer or Trimmer(aircraft, plan_failure, jit=False)
-    loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion)
+    loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion, terrain=sc.terrain)
     summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,
                "estimate_error_deg": sc.estimate_error_deg, "wind": sc.wind.as_dict(),
                "turbulence": sc.turbulence.as_dict(), "dispersion": sc.dispersion.as_dict(),

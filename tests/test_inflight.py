@@ -160,6 +160,22 @@ def test_turbulence_near_the_ground_stays_physical(gtm, monkeypatch, floor):
     assert calm == (floor > 0)
 
 
+def test_turbulence_takes_its_height_above_the_ground(gtm):
+    """MIL-F-8785C's low-altitude forms are of the height above ground level: at 3000 m over a
+    2900 m plateau the loop's turbulence is that of 100 m (L_w = 100 m, full scale), not of 3000 m.
+    Negative control: the loop without terrain takes the altitude."""
+    from planner.closedloop import ClosedLoop
+    from planner.terrain import GaussianTerrain
+
+    X = np.zeros(40)
+    X[8], X[12], X[13] = 3000.0, 100.0, -50.0
+    over = ClosedLoop(gtm, "rudder-jam:10", Wind(), Turbulence("moderate", scaling="none"),
+                      terrain=GaussianTerrain((), base=2900.0))
+    assert over.height_above_ground(X) == pytest.approx(100.0)
+    assert over.turbulence.parameters(over.height_above_ground(X), 1.0)[5] == pytest.approx(100.0)
+    assert ClosedLoop(gtm, "rudder-jam:10").height_above_ground(X) == 3000.0
+
+
 def test_dynamic_scaling_of_the_turbulence(gtm):
     """Froude similarity for the 5.5 % model: intensities times sqrt(0.055), lengths times 0.055;
     a full-size aircraft (the F-16) meets the specification's turbulence."""
