@@ -312,9 +312,10 @@ class OCP:
                      + 10 * (X[2, n] - P["target_h"]) ** 2) / 1e6
             J = J + P["w_position"] * dist2 + P["w_heading"] * (1 - ca.cos(X[3, n] - P["target_psi"]))
         self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
+        self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
+                        "ipopt.max_wall_time": self.max_wall_s}
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
-                                                 "g": rows.g(), "p": p},
-                                {**IPOPT, **(IPOPT_RETRY if retry else {}), "ipopt.max_wall_time": self.max_wall_s})
+                                                 "g": rows.g(), "p": p}, self.options)
         self.lbg, self.ubg = rows.bounds()
 
     def state_index(self, node: int, i: int) -> int:

@@ -13,7 +13,9 @@ role                terminal cost   transitions   clearance buffer   budget
 ==================  ==============  ============  =================  =========
 
 * ``ONE_PIECE``: the reference optimum of ``python -m planner --mode one-piece``, checked
-  densely but not flown as planned; the transition limits make IPOPT crawl on its fine meshes.
+  densely but not flown as planned. In the reserved envelope IPOPT crawls on its fine meshes with its
+  default regularisation decay, so it is solved with the slow decay from the first try
+  (``slow_decay``; measured in docs/planner.md).
 * ``FLOWN_ONE_PIECE``: the one-piece plan that the main job flies (``--one-piece``).
 * ``GUIDE``: the coarse whole-path plan that the segments follow (:mod:`planner.guide`).
 * ``SEGMENT``: one real-time piece, its end free and pulled toward the guide by the terminal
@@ -49,6 +51,9 @@ class Role:
                              # constrained, and a free end unless the solve fixes it
     flown: bool              # flown as it comes: transition limits and the segment clearance buffer
     budget: str              # its entry in WALL_S
+    slow_decay: bool = False  # solved from the first try with the retry's slow regularisation decay
+                              # (planner.ocp.IPOPT_RETRY): the reference one-piece meshes, where IPOPT
+                              # otherwise corrects its Hessian's inertia many times per iteration
 
     @property
     def max_wall_s(self) -> float:
@@ -59,7 +64,7 @@ class Role:
         return SEGMENT_BUFFER_M if self.flown else CLEARANCE_BUFFER_M
 
 
-ONE_PIECE = Role("one-piece", terminal_cost=False, flown=False, budget="one-piece")
+ONE_PIECE = Role("one-piece", terminal_cost=False, flown=False, budget="one-piece", slow_decay=True)
 FLOWN_ONE_PIECE = Role("flown one-piece", terminal_cost=False, flown=True, budget="one-piece")
 GUIDE = Role("guide", terminal_cost=False, flown=True, budget="guide")
 SEGMENT = Role("segment", terminal_cost=True, flown=True, budget="segment")

@@ -29,7 +29,8 @@ def test_the_parameters_are_filled_in_the_nlps_order():
 
 def test_each_role_builds_the_rows_its_table_says(problem):
     """Transition rows on the flown roles only, end-clearance rows on the terminal-cost roles
-    only, the role's deadline and clearance buffer; the blocks tile the rows in order."""
+    only, the role's deadline, clearance buffer and regularisation decay (the reference one-piece
+    plan's alone is slow); the blocks tile the rows in order."""
     from planner.collocation import Mesh
     from planner.ocp import OCP
     from planner.roles import APPROACH, FLOWN_ONE_PIECE, GUIDE, ONE_PIECE, SEGMENT, WALL_S
@@ -38,6 +39,7 @@ def test_each_role_builds_the_rows_its_table_says(problem):
     mesh = Mesh.uniform(2, 4)
     n = mesh.n_nodes
     seen = {}
+    assert [r.name for r in (ONE_PIECE, FLOWN_ONE_PIECE, GUIDE, SEGMENT, APPROACH) if r.slow_decay] == ["one-piece"]
     for role in (ONE_PIECE, FLOWN_ONE_PIECE, GUIDE, SEGMENT, APPROACH):
         ocp = OCP(prob, mesh, role)
         rows = ocp.rows
@@ -49,6 +51,7 @@ def test_each_role_builds_the_rows_its_table_says(problem):
         assert n_trans == (2 * 3 * (n - 1) if role.flown else 0)
         assert ("end clearance" in rows) == role.terminal_cost
         assert ocp.max_wall_s == WALL_S[role.budget]
+        assert ocp.options.get("ipopt.perturb_dec_fact") == (0.9 if role.slow_decay else None)
         seen[role.name] = ocp
     # the buffer: at the same point, a flown role's clearance rows are 25 m (scaled by 1/100) stricter
     from planner.ocp import SCALE_T, SCALE_U, SCALE_X
