@@ -94,6 +94,17 @@ def _join(parts):
     return Histories(**out, retrim_s=sum(h.retrim_s for h in parts))
 
 
+def _predicted(state, sched, full, t: float) -> np.ndarray:
+    """The flown state predicted to time ``t``: the flown position and track carried along the plan
+    (``sched``, its histories ``full``), and the plan's manoeuvre there: (x, y, h, psi, V, gamma, psidot)."""
+    now_pos = np.array([state.X[12], state.X[13], state.X[8]])
+    dp = sched.position(t)[0] - sched.position(state.t)[0]
+    i_end = int(np.clip(np.searchsorted(full.t, t), 0, len(full.t) - 1))
+    dpsi = float(np.interp(t, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
+    return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi,
+                 full.V[i_end], full.gamma[i_end], full.psidot[i_end]]
+
+
 def _flown_track(X) -> float:
     from models.eom import dcm_body_from_ned
 
@@ -316,14 +327,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         if not np.all(np.isfinite(state.X)):
             break
         t_target = t_plan + budget if early else t_end
-        # predicted flown state at the switch: the flown state carried along the plan
-        now_pos = np.array([state.X[12], state.X[13], state.X[8]])
-        dp = sched.position(t_target)[0] - sched.position(state.t)[0]
-        psi_now = _flown_track(state.X)
-        i_end = int(np.clip(np.searchsorted(full.t, t_target), 0, len(full.t) - 1))
-        dpsi = float(np.interp(t_target, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
-        pred = np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], psi_now + dpsi,
-                     full.V[i_end], full.gamma[i_end], full.psidot[i_end]]
+        pred = _predicted(state, sched, full, t_target)
         t_wall = time.perf_counter()
         try:
             seg = gen.send(pred)
@@ -335,20 +339,25 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 recoveries, replans = recoveries + 1, replans + 1
                 summary["recoveries"] = recoveries
                 now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
+                t_target = state.t + fo.hold_s
                 try:
                     hold2 = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
                                         sc.runway, horizon_s=max(60.0, 4 * fo.hold_s), wind=sc.wind)
                 except NoHold as exc2:
+                    # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
+                    # current plan (its steady tail beyond), and plan anew from along it
                     failed += f"; no hold to recover in: {exc2}"
-                    break
-                hh = _helix_histories(trimmer, hold2, now, state.t, 4 * fo.hold_s + TAIL_S, sc.wind)
-                sched = Schedule.from_histories(trimmer, hh)
-                planned_parts.append(hh)
-                t_target = state.t + fo.hold_s
-                pred = np.r_[hold2.state_at(now, [fo.hold_s], sc.wind)[0], hold2.u]
+                    pred = _predicted(state, sched, full, t_target)
+                else:
+                    hh = _helix_histories(trimmer, hold2, now, state.t, 4 * fo.hold_s + TAIL_S, sc.wind)
+                    sched = Schedule.from_histories(trimmer, hh)
+                    full = hh
+                    planned_parts.append(hh)
+                    pred = np.r_[hold2.state_at(now, [fo.hold_s], sc.wind)[0], hold2.u]
                 t_wall = time.perf_counter()
                 try:
-                    gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, hold2.V, u0=hold2.u)
+                    gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, float(pred[4]),
+                                                                u0=pred[4:7])
                     seg = next(gen)
                 except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
                     failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
@@ -372,6 +381,7 @@ def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols,
             envelope, mode) -> PlanResult:
     """Fly on (a refusal keeps the current command for a minute: what happens to the aircraft
     then is part of the record), assess, and assemble the result."""
+    t_refused = state.t
     if klass is not None:
         samples.append(loop.fly(state, sched, state.t + 60.0, rng))
     S = np.vstack([s for s in samples if len(s)])
@@ -388,11 +398,21 @@ def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols,
     summary.update(a, replans=replans, segments=len(segs),
                    segment_planning_s=[s.planning_s for s in segs], segment_late_s=[s.late_s for s in segs],
                    segment_prediction_error_m=[s.prediction_error_m for s in segs])
-    if klass is None:
-        klass = FLOWN_SAFELY if a["verdict"] == "flyable" else UNSAFE
-        reason = a["verdict"] if klass == UNSAFE else _criteria_met(a, sc.clearance, loop.model)
+    klass, reason = verdict_of(klass, reason, a, t_refused, lambda: _criteria_met(a, sc.clearance, loop.model))
     return PlanResult(sc.name, mode, klass, reason, summary, histories=planned, flight=flight, segments=segs,
                       solutions=sols, envelope=envelope)
+
+
+def verdict_of(klass, reason, a: dict, t_refused: float, criteria) -> tuple[str, str]:
+    """The flight's class and reason from its assessment ``a`` (:func:`assess_flight`): flown
+    safely (``criteria()`` lists the margins) or unsafe; a refusal (``klass``) stays one, unless
+    the aircraft had already flown unsafely before it was refused (at ``t_refused``): then it is
+    unsafe, with the refusal after."""
+    if klass is None:
+        return (FLOWN_SAFELY, criteria()) if a["verdict"] == "flyable" else (UNSAFE, a["verdict"])
+    if a["sim_first_event_s"] is not None and a["sim_first_event_s"] < t_refused:
+        return UNSAFE, f"{a['verdict']}; and later {reason}"
+    return klass, reason
 
 
 def _criteria_met(a: dict, clearance, aircraft) -> str:

@@ -260,3 +260,74 @@ def test_an_unsafe_verdict_names_the_first_thing_that_went_wrong_and_when(gtm):
     assert a["sim_min_clearance_m"] == pytest.approx(3000.0 - 10 * 59.5)          # before the divergence
     low = Flight(**{**fl.__dict__, "h": np.where(t >= 20.0, 500.0, h)})             # control: too low first
     assert assess(low, ter, cl, gtm)["verdict"].startswith("terrain clearance flown 500 m < 600.0 m")
+
+
+def test_a_refusal_after_the_aircraft_flew_unsafely_is_unsafe():
+    """An in-flight refusal is an honest answer only if the flight had been safe until then: a
+    flight that went below its clearance at 1293 s and was refused at 1303 s is unsafe (the windy
+    campaign's case 1). Controls: refused before anything went wrong stays a refusal; no refusal
+    and nothing wrong is flown safely."""
+    from planner.inflight import verdict_of
+    from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE
+
+    low = {"verdict": "terrain clearance flown 582 m < 609.6 m outside the approach zone (below it from t = "
+                      "1293.5 s)", "sim_first_event_s": 1293.5}
+    klass, why = verdict_of(NO_SAFE_TRAJECTORY, "no safe trajectory: in flight, segment 30", low, 1303.0, str)
+    assert klass == UNSAFE and why.startswith("terrain clearance") and why.endswith("segment 30")
+    assert verdict_of(NO_SAFE_TRAJECTORY, "refused", low, 1200.0, str) == (NO_SAFE_TRAJECTORY, "refused")
+    fine = {"verdict": "flyable", "sim_first_event_s": None}
+    assert verdict_of(None, None, fine, 2000.0, lambda: "margins") == (FLOWN_SAFELY, "margins")
+    assert verdict_of(None, None, low, 2000.0, str) == (UNSAFE, low["verdict"])
+
+
+def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_current_plan(gtm, monkeypatch):
+    """Low near the terrain no steady manoeuvre may be safe to hold for a minute (the windy
+    campaign's case 1 at 985 m): a segment that fails there is re-planned from along the plan
+    being flown (its steady tail beyond), instead of giving up. The second segment of this flight
+    is made to fail and every hold after the first is refused: the flight recovers once and goes
+    on to the runway. Negative control: with the recovery's own plans failing too, it is refused,
+    naming what it tried."""
+    import planner.inflight as inflight
+    from envelope.estimator import Estimator
+    from planner.hold import NoHold
+    from planner.piecewise import Piecewise
+    from planner.refusal import NoSafeTrajectory
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    real_stream, real_hold = Piecewise.stream, inflight.choose_hold
+    calls = {"stream": 0, "hold": 0}
+
+    def stream(self, *a, **k):
+        calls["stream"] += 1
+        gen = real_stream(self, *a, **k)
+        if calls["stream"] > 1 and not fail_again:          # the recovery's stream: the real one
+            return gen
+
+        def flaky(first: bool):
+            if first:
+                yield next(gen)
+                raise NoSafeTrajectory("segment 2 failed (made to fail by the test)")
+            raise NoSafeTrajectory("the recovery's plan failed (made to fail by the test)")
+            yield
+        return flaky(calls["stream"] == 1)
+
+    def hold(*a, **k):
+        calls["hold"] += 1
+        if calls["hold"] > 1:
+            raise NoHold("refused by the test")
+        return real_hold(*a, **k)
+
+    monkeypatch.setattr(Piecewise, "stream", stream)
+    monkeypatch.setattr(inflight, "choose_hold", hold)
+    sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
+    est = Estimator.load().conservative()
+    fail_again = False
+    res = inflight.fly_from_failure(sc, est, gtm)
+    assert res.summary["recoveries"] == 1 and calls["hold"] == 2
+    assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
+    calls.update(stream=0, hold=0)
+    fail_again = True
+    bad = inflight.fly_from_failure(sc, est, gtm)
+    assert bad.verdict == "no safe trajectory" and "no hold to recover in: refused by the test" in bad.reason
+    assert "recovery 2: the recovery's plan failed" in bad.reason
