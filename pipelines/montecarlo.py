@@ -242,8 +242,8 @@ def run_case(scenario: dict) -> dict:
         s = res.summary
         worst = None
         if res.flight is not None and res.verdict == "unsafe":   # where it first went wrong (else where it ended)
-            t0 = s.get("sim_first_event_s")
-            i = len(res.flight.t) - 1 if t0 is None else int(np.searchsorted(res.flight.t, t0))
+            t_event = s.get("sim_first_event_s")
+            i = len(res.flight.t) - 1 if t_event is None else int(np.searchsorted(res.flight.t, t_event))
             worst = (float(res.flight.x[i]), float(res.flight.y[i]))
         td = s.get("sim_touchdown_error_m") or {}
         row.update(verdict_class=res.verdict, reason=res.reason,

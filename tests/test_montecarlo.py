@@ -178,3 +178,32 @@ def test_figures_survive_a_diverged_flight(tmp_path, vals):
                        "start_x_m": [0.0] * n, "start_y_m": [0.0] * n, "sim_min_clearance_m": vals,
                        "sim_max_tracking_error_m": vals, "worst_x_m": [np.nan] * n, "worst_y_m": [np.nan] * n})
     assert all(p.is_file() for p in mc.figures(df, tmp_path))
+
+
+def test_an_unsafe_case_is_placed_where_it_first_went_wrong(monkeypatch):
+    """The row of an unsafe case (its flight stubbed: a clearance lost at 30 s at x = 1500 m, the
+    worst tracking error later at x = 3000 m) records where it first went wrong, and its own wall
+    time (the case CI found: an unsafe row ended in a TypeError). Control: with no event time, the
+    place is where the flight ended."""
+    import numpy as np
+
+    import planner.inflight
+    from planner.result import PlanResult
+    from planner.simulate import Flight
+
+    t = np.arange(0.0, 61.0)
+    n = len(t)
+    fl = Flight(t=t, x=50.0 * t, y=np.zeros(n), h=np.full(n, 500.0), V=np.full(n, 50.0), alpha=np.zeros(n),
+                beta=np.zeros(n), phi=np.zeros(n), theta=np.zeros(n), psi=np.zeros(n), controls=np.zeros((n, 4)),
+                tracking_error=np.where(t == 60.0, 900.0, 10.0), sim_s=0.0)
+    first = {"sim_first_event_s": 30.0}
+
+    def fly(sc, est, aircraft, *a, **k):
+        return PlanResult(sc.name, "piecewise", "unsafe", "terrain clearance flown ...", dict(first), flight=fl)
+
+    monkeypatch.setattr(planner.inflight, "fly_from_failure", fly)
+    camp = mc.Campaign.from_dict(__import__("tomllib").loads(SMALL))
+    row = mc.run_case(camp.scenario(0))
+    assert row["verdict_class"] == "unsafe" and row["worst_x_m"] == 1500.0 and 0.0 <= row["wall_s"] < 60.0
+    first["sim_first_event_s"] = None
+    assert mc.run_case(camp.scenario(0))["worst_x_m"] == 3000.0
