@@ -26,7 +26,7 @@ bench:
 	$(BIN)/python benchmarks/bench_planner.py
 	$(BIN)/python benchmarks/bench_realtime.py
 
-database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-f16.h5 data/mfe-damage.h5
+database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-f16.h5 data/mfe-damage.h5
 
 data/mfe.h5: configs/database.toml
 	$(BIN)/python -m pipelines.database --config configs/database.toml --out $@ --resume
@@ -35,7 +35,7 @@ data/mfe-%.h5: configs/database-%.toml
 	$(BIN)/python -m pipelines.database --config $< --out $@ --resume
 
 # trained and evaluated into data/estimators/; nothing shipped changes until `make promote-estimators`
-estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-f16.h5 data/mfe-damage.h5
+estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-f16.h5 data/mfe-damage.h5
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --out data/estimators/plain
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --envelope reserved --out data/estimators/reserved
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator data/estimators/plain --figure out/figures
@@ -47,10 +47,11 @@ estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-f16.h5 data/mfe-damage.h5
 	$(BIN)/python -m envelope.train --mfe-db data/mfe-f16.h5 --hold-out 7.5,12.5 --out data/estimators/f16-plain
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-f16.h5 --estimator data/estimators/f16-plain
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-damage.h5 --envelope reserved --out data/estimators/damage-reserved
+	$(BIN)/python -m envelope.slices --mfe-db data/mfe-aileron-left.h5 --envelope reserved --hold-out=-17.5,-12.5,-7.5,-2.5,2.5,7.5,12.5,17.5 --out data/estimators/aileron-left-reserved
 
 # the explicit step: each trained estimator checked and swapped in as the shipped one of its name
 promote-estimators:
-	for e in plain reserved aileron-reserved f16-plain damage-reserved; do $(BIN)/python -m envelope.promote data/estimators/$$e --as $$e || exit 1; done
+	for e in plain reserved aileron-reserved aileron-left-reserved f16-plain damage-reserved; do $(BIN)/python -m envelope.promote data/estimators/$$e --as $$e || exit 1; done
 
 plan: setup
 	$(BIN)/python -m pipelines.emergency --scenario scenarios/paper.toml --out out/paper

@@ -143,12 +143,12 @@ def held_out_pairs(b: store.Boundaries) -> list[tuple[Estimator, np.ndarray]]:
     return pairs
 
 
-def leave_one_degree_out(b: store.Boundaries, train: list[float], n: int = 4) -> list[tuple[Estimator, np.ndarray]]:
-    """(table without degree d, every slice of d) for up to ``n`` interior degrees d of ``train``:
-    the jam table's calibration pairs, as :func:`envelope.train.train`'s."""
-    interior = train[1:-1]
-    picks = sorted({interior[i] for i in np.linspace(0, len(interior) - 1, min(n, len(interior))).round().astype(int)}) \
-        if interior else []
+def leave_one_degree_out(b: store.Boundaries, train: list[float]) -> list[tuple[Estimator, np.ndarray]]:
+    """(table without degree d, every slice of d) for every interior degree d of ``train``: the
+    jam table's calibration pairs. :func:`envelope.train.train` can afford four (a network each);
+    a table is cheap, and four missed the left aileron's 16.25 deg, where the envelope changes fast
+    (37 % false-safe left out; the four picked needed no margin at all)."""
+    picks = train[1:-1]
     H, G = np.meshgrid(b.h, b.gamma, indexing="ij")
     return [(table(b, degrees=[x for x in train if x != d]),
              np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)])) for d in picks]

@@ -27,7 +27,7 @@ def test_the_scenario_kind_picks_the_estimator(aileron, tmp_path):
     assert load_estimator(Scenario.load("scenarios/paper.toml")).kind == "rudder"      # control
     with pytest.raises(EstimatorError, match="does not cover aileron failures"):
         Estimator.load(shipped_path(CONTROL_RESERVE)).check_covers("aileron", 10.0)
-    with pytest.raises(EstimatorError, match="shipped: aileron jams at control reserve 0.15"):
+    with pytest.raises(EstimatorError, match="shipped: .*aileron jams at control reserve 0.15"):
         shipped_path(CONTROL_RESERVE, "elevator")
     with pytest.raises(EstimatorError, match="no shipped estimator covers elevator failures"):
         load_estimator(Scenario.load("scenarios/elevator.toml"))         # refused, naming what is shipped
@@ -67,14 +67,42 @@ def test_inside_the_estimate_the_aircraft_trims_with_its_reserve(aileron, trimme
     assert np.allclose(np.rad2deg(b.g[:-1, 1]), 10.0)     # the aileron stays at its jam in every trim
 
 
-def test_a_one_sided_jam_is_refused_naming_what_is_covered():
-    """No shipped estimator learned a one-sided aileron jam: the scenario is refused with the list
-    of what is shipped (damage cases are covered now: tests/test_damage.py)."""
+def test_a_one_sided_jam_has_its_own_table_and_the_other_side_is_refused():
+    """The left aileron alone jammed has its own shipped table, of both signs (a one-sided jam is not
+    its own mirror image: the mirror of a left jam is a right one). The right aileron alone is not
+    covered: refused, naming what is shipped."""
     from planner.plan import load_estimator
     from planner.scenario import Scenario
     from tests.test_planner import MINI
 
-    with pytest.raises(EstimatorError, match=r"no shipped estimator covers aileron-left failures.*shipped: "
-                                             r"aileron jams at control reserve 0.15"):
-        load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-left", "degree_deg": 2.0}}))
-    load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron", "degree_deg": 2.0}}))   # control
+    left = load_estimator(Scenario.load("scenarios/aileron-left.toml"))
+    assert left.kind == "aileron-left" and left.is_table and not left.mirrors
+    assert left.degree_range == (-20.0, 20.0)
+    V, P, ok = left.boundary(3000.0, -2 * DEG, 6.9)
+    Vm, Pm, okm = left.boundary(3000.0, -2 * DEG, -6.9)
+    assert bool(ok[0]) and bool(okm[0])
+    assert not np.allclose(Pm[0], -P[0, ::-1], atol=0.002)     # answered from its own slices, not mirrored
+    with pytest.raises(EstimatorError, match=r"no shipped estimator covers aileron-right failures.*shipped: "
+                                             r".*aileron-left jams at control reserve 0.15"):
+        load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-right", "degree_deg": 2.0}}))
+
+
+def test_inside_the_one_sided_table_between_its_jams_the_aircraft_trims(trimmer):
+    """At a jam between the table's (6.9 deg, between 6.25 and 7.5) and at 3500 m, -2.5 deg, between
+    its slices, manoeuvres well inside the conservative envelope trim for the aircraft with its left
+    aileron jammed there as reserved-MFE members; a manoeuvre far outside does not."""
+    from envelope.membership import in_mfe
+    from envelope.reserve import keeps_reserve
+
+    est = Estimator.load(shipped_path(CONTROL_RESERVE, "aileron-left")).conservative()
+    h, g = 3500.0, -2.5 * DEG
+    bV, bP, ok = est.boundary(h, g, 6.9)
+    assert bool(ok[0])
+    cV, cP = bV[0].mean(), bP[0].mean()
+    V, P = cV + 0.6 * (bV[0] - cV)[::8], cP + 0.6 * (bP[0] - cP)[::8]
+    tr = trimmer("aileron-left-jam:6.9")
+    b = tr.trim_points(np.full(V.size + 1, h), np.r_[V, 95.0], np.full(V.size + 1, g), np.r_[P, -15 * DEG])
+    member = in_mfe(b.status, b.stable, b.controllable)
+    kept = keeps_reserve(b.g, tr.structure.free_groups, CONTROL_RESERVE, tr.aircraft.flown_travel)
+    assert (member & kept)[:-1].all()
+    assert not (member[-1] and kept[-1])
