@@ -32,9 +32,10 @@ def _layout(path: Path) -> tuple[str, ...] | None:
 
 
 def is_estimator_dir(path: Path) -> bool:
-    """Holds one estimator's files and nothing else."""
+    """Empty, or holding exactly one estimator's files and nothing else: the only directories a
+    command of this project replaces (a lone meta.json may be the user's own, and is kept)."""
     names = {p.name for p in path.iterdir()}
-    return any(names <= set(lay) for lay in LAYOUTS)
+    return not names or any(names == set(lay) for lay in LAYOUTS)
 
 
 def _described(path: Path) -> str:

@@ -222,3 +222,7 @@ def test_the_table_command_replaces_its_own_output_and_nothing_else(smoke_db, tm
     (users / "notes.txt").write_text("the user's")
     assert slices.main(["--mfe-db", str(smoke_db), "--out", str(users)]) == 1
     assert "nothing there is deleted" in capsys.readouterr().err and (users / "notes.txt").read_text() == "the user's"
+    (users / "notes.txt").unlink()                     # the test's own file
+    (users / "meta.json").write_text("{}")             # a lone meta.json: not an estimator, kept too
+    assert slices.main(["--mfe-db", str(smoke_db), "--out", str(users)]) == 1
+    assert (users / "meta.json").read_text() == "{}"
