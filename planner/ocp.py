@@ -195,7 +195,7 @@ def violation(w, g, lbx, ubx, lbg, ubg) -> float:
                      np.max(np.maximum(lbx - w, 0.0), initial=0.0), np.max(np.maximum(w - ubx, 0.0), initial=0.0)))
 
 
-PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0")
+PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0", "clearance_buffer")
 
 
 @dataclass(frozen=True)
@@ -212,9 +212,11 @@ class Target:
     w_position: float = 0.0
     w_heading: float = 0.0
 
-    def parameters(self, t0: float) -> np.ndarray:
-        """The NLP's parameter vector, in the order of :data:`PARAMETERS`."""
-        return np.array([self.x, self.y, self.h, self.psi, self.w_position, self.w_heading, t0], float)
+    def parameters(self, t0: float, clearance_buffer_m: float) -> np.ndarray:
+        """The NLP's parameter vector, in the order of :data:`PARAMETERS`: the target's, the plan
+        clock ``t0`` [s] at the start and the clearance buffer [m] kept at the nodes."""
+        return np.array([self.x, self.y, self.h, self.psi, self.w_position, self.w_heading, t0, clearance_buffer_m],
+                        float)
 
 
 class Rows:
@@ -279,7 +281,7 @@ class OCP:
             # the buffer tapers in the approach zone as the required clearance does (a constant
             # one would hold the aircraft above the threshold until the last node)
             taper = cl.required_expr(X[0, k], X[1, k]) / cl.h_cl if cl.h_cl > 0 else 1.0
-            return [(c - role.clearance_buffer_m * taper) / 100.0
+            return [(c - P["clearance_buffer"] * taper) / 100.0
                     for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], cl)]
 
         # the fixed start (and a fixed end at the runway) is checked by the scenario; a free end is constrained
@@ -353,10 +355,12 @@ class OCP:
         return lbx, ubx
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], target: Target | None = None,
-              heading: float | None = None, t0: float = 0.0, end_fixed: bool = False) -> Solution:
+              heading: float | None = None, t0: float = 0.0, end_fixed: bool = False,
+              clearance_buffer_m: float | None = None) -> Solution:
         """Solve from a guess (states (n+1, 4), controls (n, 3), tf) toward ``target`` (default:
         none); ``heading``: the landing heading, imposed; ``end_fixed`` drops the end clearance
-        rows of a final state fixed at the runway (checked by the scenario)."""
+        rows of a final state fixed at the runway (checked by the scenario); ``clearance_buffer_m``:
+        kept above the required clearance at the nodes (default: the role's)."""
         X0, U0, tf0 = guess
         x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
                              [tf0 / SCALE_T]])
@@ -372,7 +376,8 @@ class OCP:
             lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
             x0[i] = lbx[i]
         t = time.perf_counter()
-        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=target.parameters(t0))
+        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=target.parameters(t0, self.role.clearance_buffer_m if clearance_buffer_m is None
+                                                       else clearance_buffer_m))
         solve_s = time.perf_counter() - t
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()

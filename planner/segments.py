@@ -12,12 +12,12 @@ finest) passes the dense check between its nodes.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from planner.collocation import Mesh
-from planner.dense import bad_intervals
+from planner.dense import CLEARANCE_TOL_M, bad_intervals, clearance_margin
 from planner.ocp import OCP, Problem, Runway, Solution, Target
 from planner.roles import APPROACH, SEGMENT, Role
 
@@ -35,6 +35,11 @@ END_BELOW, END_ABOVE = 0.5, 0.1  # a segment ends from END_BELOW drops below the
 APPROACH_INTERVAL_S = 50.0       # approach mesh: one interval per 50 s of the approach (manoeuvres ~10 s apart) ...
 APPROACH_INTERVALS = (2, 12)     # ... at least 2 (a turn and a levelling), at most 12 (a solve within its deadline)
 APPROACH_REFINE = 1.5            # the approach's fallback mesh: 1.5 times as many intervals
+# The finest mesh's path must clear the terrain between its nodes too. Where it cuts, that NLP is
+# solved again, warm, with its clearance buffer (an NLP parameter) raised by the deficit and
+# REPAIR_PAD_M, up to REPAIRS times; a path that still cuts is a failed piece, never a flown one.
+REPAIRS = 2
+REPAIR_PAD_M = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,20 +121,45 @@ class Piece:
 
     def plan(self, leg: Leg) -> Solution:
         """The leg on each NLP in turn until one solves and (but for the last) its dense path
-        clears the terrain and stays in the estimated envelope. The last solution is returned,
-        successful or not. A solve stopped by its deadline without a usable iterate never seeds
-        the next (:attr:`planner.ocp.Solution.timed_out_failed`)."""
+        clears the terrain and stays in the estimated envelope. The last NLP's path must clear
+        the terrain too: where it cuts, it is repaired (:meth:`_clear`). The last solution is
+        returned, successful or not. A solve stopped by its deadline without a usable iterate
+        never seeds the next (:attr:`planner.ocp.Solution.timed_out_failed`)."""
         chain = self.intervals(leg)
         sol = None
         for i, k in enumerate(chain):
             ocp = self.ocp(k)
             lbx, ubx = self.bounds(ocp, leg)
-            sol = ocp.solve(lbx, ubx, leg.guess_on(ocp, None if sol is None or sol.timed_out_failed else sol),
-                            target=self.target(leg), t0=leg.t0,
-                            heading=leg.runway.heading if leg.final else None, end_fixed=leg.final)
-            if sol.success and (i == len(chain) - 1 or not bad_intervals(self.problem, sol).size):
-                break
+            sol = self._solve(ocp, lbx, ubx, leg, None if sol is None or sol.timed_out_failed else sol)
+            if sol.success and not bad_intervals(self.problem, sol).size:
+                return sol
+            if sol.success and i == len(chain) - 1:
+                return self._clear(ocp, lbx, ubx, leg, sol)
         return sol
+
+    def _solve(self, ocp: OCP, lbx, ubx, leg: Leg, previous: Solution | None, buffer_m: float | None = None):
+        return ocp.solve(lbx, ubx, leg.guess_on(ocp, previous), target=self.target(leg), t0=leg.t0,
+                         heading=leg.runway.heading if leg.final else None, end_fixed=leg.final,
+                         clearance_buffer_m=buffer_m)
+
+    def _clear(self, ocp: OCP, lbx, ubx, leg: Leg, sol: Solution) -> Solution:
+        """``sol`` (the last NLP's) if its dense path clears the terrain; otherwise re-solved, warm,
+        with the clearance buffer raised by the deficit (:data:`REPAIRS`); still cutting: failed."""
+        buffer = self.role.clearance_buffer_m
+        for attempt in range(REPAIRS + 1):
+            deficit = -float(clearance_margin(self.problem, sol.dense()[1]).min())
+            if deficit <= CLEARANCE_TOL_M:
+                return sol
+            if attempt == REPAIRS:
+                break
+            buffer += deficit + REPAIR_PAD_M
+            nxt = self._solve(ocp, lbx, ubx, leg, sol, buffer)
+            if not nxt.success:
+                return replace(nxt, status=f"{nxt.status} (its clearance buffer raised to {buffer:.0f} m, since "
+                                           f"its path cut {deficit:.0f} m below the clearance between nodes)")
+            sol = nxt
+        return replace(sol, success=False, status=f"the path cuts {deficit:.0f} m below the terrain clearance "
+                                                  f"between its nodes, its buffer raised {REPAIRS} times")
 
 
 class Segments(Piece):

@@ -21,10 +21,11 @@ def problem():
 def test_the_parameters_are_filled_in_the_nlps_order():
     from planner.ocp import PARAMETERS, Target
 
-    p = Target(1.0, 2.0, 3.0, 4.0, 5.0, 6.0).parameters(7.0)
+    p = Target(1.0, 2.0, 3.0, 4.0, 5.0, 6.0).parameters(7.0, 8.0)
+    assert len(p) == len(PARAMETERS)
     assert dict(zip(PARAMETERS, p)) == {"target_x": 1.0, "target_y": 2.0, "target_h": 3.0, "target_psi": 4.0,
-                                        "w_position": 5.0, "w_heading": 6.0, "t0": 7.0}
-    assert not Target().parameters(0.0)[:6].any()             # no target: no terminal cost
+                                        "w_position": 5.0, "w_heading": 6.0, "t0": 7.0, "clearance_buffer": 8.0}
+    assert not Target().parameters(0.0, 30.0)[:6].any()       # no target: no terminal cost
 
 
 def test_each_role_builds_the_rows_its_table_says(problem):
@@ -61,7 +62,8 @@ def test_each_role_builds_the_rows_its_table_says(problem):
 
     def clearance_rows(name):
         o = seen[name]
-        g = np.asarray(o.solver.get_function("nlp_g")(x, np.zeros(7))).ravel()
+        p = np.r_[np.zeros(7), o.role.clearance_buffer_m]      # each role's buffer, filled by OCP.solve
+        g = np.asarray(o.solver.get_function("nlp_g")(x, p)).ravel()
         return g[o.rows["clearance"]]
 
     assert np.allclose(clearance_rows("one-piece") - clearance_rows("guide"), 0.25, atol=1e-3)   # taper ~1 here
@@ -98,4 +100,8 @@ def test_an_approach_drops_its_end_clearance_rows_a_segment_keeps_them(problem):
         rest = np.ones(len(lbg), bool)
         rest[end] = False
         assert np.array_equal(lbg[rest], ocp.lbg[rest])
+    assert np.asarray(captured["p"]).ravel()[-1] == APPROACH.clearance_buffer_m   # the role's buffer by default
+    with pytest.raises(StopIteration):
+        ocp.solve(lbx, ubx, guess, clearance_buffer_m=75.0)
+    assert np.asarray(captured["p"]).ravel()[-1] == 75.0
     assert isinstance(real, ca.Function)
