@@ -195,7 +195,7 @@ def violation(w, g, lbx, ubx, lbg, ubg) -> float:
                      np.max(np.maximum(lbx - w, 0.0), initial=0.0), np.max(np.maximum(w - ubx, 0.0), initial=0.0)))
 
 
-PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0", "clearance_buffer")
+PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0", "extra_buffer")
 
 
 @dataclass(frozen=True)
@@ -212,10 +212,11 @@ class Target:
     w_position: float = 0.0
     w_heading: float = 0.0
 
-    def parameters(self, t0: float, clearance_buffer_m: float) -> np.ndarray:
+    def parameters(self, t0: float, extra_buffer_m: float = 0.0) -> np.ndarray:
         """The NLP's parameter vector, in the order of :data:`PARAMETERS`: the target's, the plan
-        clock ``t0`` [s] at the start and the clearance buffer [m] kept at the nodes."""
-        return np.array([self.x, self.y, self.h, self.psi, self.w_position, self.w_heading, t0, clearance_buffer_m],
+        clock ``t0`` [s] at the start and the clearance buffer [m] kept at the nodes on top of the
+        role's."""
+        return np.array([self.x, self.y, self.h, self.psi, self.w_position, self.w_heading, t0, extra_buffer_m],
                         float)
 
 
@@ -281,7 +282,9 @@ class OCP:
             # the buffer tapers in the approach zone as the required clearance does (a constant
             # one would hold the aircraft above the threshold until the last node)
             taper = cl.required_expr(X[0, k], X[1, k]) / cl.h_cl if cl.h_cl > 0 else 1.0
-            return [(c - P["clearance_buffer"] * taper) / 100.0
+            # the role's buffer a constant, a repair's extra buffer a parameter (0: the values, and so
+            # IPOPT's iterates, are those of the constant alone, bit for bit)
+            return [(c - role.clearance_buffer_m * taper - P["extra_buffer"] * taper) / 100.0
                     for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], cl)]
 
         # the fixed start (and a fixed end at the runway) is checked by the scenario; a free end is constrained
@@ -356,11 +359,11 @@ class OCP:
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], target: Target | None = None,
               heading: float | None = None, t0: float = 0.0, end_fixed: bool = False,
-              clearance_buffer_m: float | None = None) -> Solution:
+              extra_buffer_m: float = 0.0) -> Solution:
         """Solve from a guess (states (n+1, 4), controls (n, 3), tf) toward ``target`` (default:
         none); ``heading``: the landing heading, imposed; ``end_fixed`` drops the end clearance
-        rows of a final state fixed at the runway (checked by the scenario); ``clearance_buffer_m``:
-        kept above the required clearance at the nodes (default: the role's)."""
+        rows of a final state fixed at the runway (checked by the scenario); ``extra_buffer_m``:
+        kept above the required clearance at the nodes on top of the role's buffer."""
         X0, U0, tf0 = guess
         x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
                              [tf0 / SCALE_T]])
@@ -376,8 +379,7 @@ class OCP:
             lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
             x0[i] = lbx[i]
         t = time.perf_counter()
-        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=target.parameters(t0, self.role.clearance_buffer_m if clearance_buffer_m is None
-                                                       else clearance_buffer_m))
+        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=target.parameters(t0, extra_buffer_m))
         solve_s = time.perf_counter() - t
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()

@@ -137,25 +137,25 @@ class Piece:
                 return self._clear(ocp, lbx, ubx, leg, sol)
         return sol
 
-    def _solve(self, ocp: OCP, lbx, ubx, leg: Leg, previous: Solution | None, buffer_m: float | None = None):
+    def _solve(self, ocp: OCP, lbx, ubx, leg: Leg, previous: Solution | None, extra_buffer_m: float = 0.0):
         return ocp.solve(lbx, ubx, leg.guess_on(ocp, previous), target=self.target(leg), t0=leg.t0,
                          heading=leg.runway.heading if leg.final else None, end_fixed=leg.final,
-                         clearance_buffer_m=buffer_m)
+                         extra_buffer_m=extra_buffer_m)
 
     def _clear(self, ocp: OCP, lbx, ubx, leg: Leg, sol: Solution) -> Solution:
         """``sol`` (the last NLP's) if its dense path clears the terrain; otherwise re-solved, warm,
         with the clearance buffer raised by the deficit (:data:`REPAIRS`); still cutting: failed."""
-        buffer = self.role.clearance_buffer_m
+        extra = 0.0
         for attempt in range(REPAIRS + 1):
             deficit = -float(clearance_margin(self.problem, sol.dense()[1]).min())
             if deficit <= CLEARANCE_TOL_M:
                 return sol
             if attempt == REPAIRS:
                 break
-            buffer += deficit + REPAIR_PAD_M
-            nxt = self._solve(ocp, lbx, ubx, leg, sol, buffer)
+            extra += deficit + REPAIR_PAD_M
+            nxt = self._solve(ocp, lbx, ubx, leg, sol, extra)
             if not nxt.success:
-                return replace(nxt, status=f"{nxt.status} (its clearance buffer raised to {buffer:.0f} m, since "
+                return replace(nxt, status=f"{nxt.status} (its clearance buffer raised by {extra:.0f} m, since "
                                            f"its path cut {deficit:.0f} m below the clearance between nodes)")
             sol = nxt
         return replace(sol, success=False, status=f"the path cuts {deficit:.0f} m below the terrain clearance "
