@@ -195,7 +195,7 @@ def violation(w, g, lbx, ubx, lbg, ubg) -> float:
                      np.max(np.maximum(lbx - w, 0.0), initial=0.0), np.max(np.maximum(w - ubx, 0.0), initial=0.0)))
 
 
-PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0", "extra_buffer")
+PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0")
 
 
 @dataclass(frozen=True)
@@ -212,12 +212,9 @@ class Target:
     w_position: float = 0.0
     w_heading: float = 0.0
 
-    def parameters(self, t0: float, extra_buffer_m: float = 0.0) -> np.ndarray:
-        """The NLP's parameter vector, in the order of :data:`PARAMETERS`: the target's, the plan
-        clock ``t0`` [s] at the start and the clearance buffer [m] kept at the nodes on top of the
-        role's."""
-        return np.array([self.x, self.y, self.h, self.psi, self.w_position, self.w_heading, t0, extra_buffer_m],
-                        float)
+    def parameters(self, t0: float) -> np.ndarray:
+        """The NLP's parameter vector, in the order of :data:`PARAMETERS`."""
+        return np.array([self.x, self.y, self.h, self.psi, self.w_position, self.w_heading, t0], float)
 
 
 class Rows:
@@ -253,9 +250,11 @@ class OCP:
     U (3, n), column by column, then tf; parameters: :data:`PARAMETERS`."""
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
-                 retry: bool = False):
+                 retry: bool = False, repair_points: int = 0):
         """``max_wall_s``: the solve's wall-clock budget (default: the role's); ``retry``: IPOPT's
-        options for the retry of a failed solve (:data:`IPOPT_RETRY`)."""
+        options for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this
+        many extra clearance constraints, each at a point between the nodes that a solve names
+        (:meth:`solve`'s ``repair``; unnamed ones are inert)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
         n = mesh.n_nodes
         self.n = n
@@ -264,6 +263,7 @@ class OCP:
         Ts = ca.SX.sym("tf")
         p = ca.SX.sym("p", len(PARAMETERS))
         P = dict(zip(PARAMETERS, ca.vertsplit(p)))
+        pr = ca.SX.sym("repair", repair_points * (n + 1))   # each point's weights on the n + 1 states
         X = ca.diag(ca.DM(SCALE_X)) @ Xs
         U = ca.diag(ca.DM(SCALE_U)) @ Us
         tf = Ts * SCALE_T
@@ -278,19 +278,27 @@ class OCP:
         env, ter, cl = problem.envelope, problem.terrain, problem.clearance
         rows.add("envelope", [env.expr(X[2, k], U[0, k], U[1, k], U[2, k]) for k in range(n)], 0.0, np.inf)
 
-        def clearance(k: int) -> list:
+        def clearance_at(x, y, h) -> list:
             # the buffer tapers in the approach zone as the required clearance does (a constant
             # one would hold the aircraft above the threshold until the last node)
-            taper = cl.required_expr(X[0, k], X[1, k]) / cl.h_cl if cl.h_cl > 0 else 1.0
-            # the role's buffer a constant, a repair's extra buffer a parameter (0: the values, and so
-            # IPOPT's iterates, are those of the constant alone, bit for bit)
-            return [(c - role.clearance_buffer_m * taper - P["extra_buffer"] * taper) / 100.0
-                    for c in ter.clearance_exprs(X[0, k], X[1, k], X[2, k], cl)]
+            taper = cl.required_expr(x, y) / cl.h_cl if cl.h_cl > 0 else 1.0
+            return [(c - role.clearance_buffer_m * taper) / 100.0 for c in ter.clearance_exprs(x, y, h, cl)]
+
+        def clearance(k: int) -> list:
+            return clearance_at(X[0, k], X[1, k], X[2, k])
 
         # the fixed start (and a fixed end at the runway) is checked by the scenario; a free end is constrained
         rows.add("clearance", [c for k in range(1, n) for c in clearance(k)], 0.0, np.inf)
         if role.terminal_cost:
             rows.add("end clearance", clearance(n), 0.0, np.inf)
+        # repair points: the state polynomial at a point between the nodes is linear in the nodes'
+        # states (its Lagrange weights, parameters), so its clearance is a row like a node's
+        self.repair_points = repair_points
+        if repair_points:
+            at = X @ ca.reshape(pr, n + 1, repair_points)                      # 4 x points
+            per = [clearance_at(at[0, j], at[1, j], at[2, j]) for j in range(repair_points)]
+            self.rows_per_point = len(per[0])
+            rows.add("repair clearance", [c for pt in per for c in pt], -np.inf, np.inf)
         # transitions between consecutive manoeuvres no faster than an aircraft can fly them:
         # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf), on every flown role
         dtau = np.diff(mesh.tau)
@@ -320,7 +328,7 @@ class OCP:
         self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
                         "ipopt.max_wall_time": self.max_wall_s}
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
-                                                 "g": rows.g(), "p": p}, self.options)
+                                                 "g": rows.g(), "p": ca.vertcat(p, pr)}, self.options)
         self.lbg, self.ubg = rows.bounds()
 
     def state_index(self, node: int, i: int) -> int:
@@ -359,11 +367,12 @@ class OCP:
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], target: Target | None = None,
               heading: float | None = None, t0: float = 0.0, end_fixed: bool = False,
-              extra_buffer_m: float = 0.0) -> Solution:
+              repair: np.ndarray | None = None) -> Solution:
         """Solve from a guess (states (n+1, 4), controls (n, 3), tf) toward ``target`` (default:
         none); ``heading``: the landing heading, imposed; ``end_fixed`` drops the end clearance
-        rows of a final state fixed at the runway (checked by the scenario); ``extra_buffer_m``:
-        kept above the required clearance at the nodes on top of the role's buffer."""
+        rows of a final state fixed at the runway (checked by the scenario); ``repair``: the
+        Lagrange weights (m, n+1) of m <= ``repair_points`` points whose clearance is constrained
+        (:meth:`planner.collocation.Mesh.interpolate_states` of the identity)."""
         X0, U0, tf0 = guess
         x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
                              [tf0 / SCALE_T]])
@@ -372,6 +381,14 @@ class OCP:
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
         if end_fixed and "end clearance" in self.rows:
             lbg[self.rows["end clearance"]] = -np.inf
+        weights = np.zeros((self.repair_points, self.n + 1))
+        if repair is not None and len(repair):
+            repair = np.atleast_2d(np.asarray(repair, float))
+            if len(repair) > self.repair_points or repair.shape[1] != self.n + 1:
+                raise ValueError(f"{repair.shape} repair weights for {self.repair_points} points of {self.n + 1} states")
+            weights[: len(repair)] = repair
+            first = self.rows["repair clearance"].start
+            lbg[first: first + len(repair) * self.rows_per_point] = 0.0
         if heading is not None:       # the final heading, a bound (see final_heading)
             target = replace(target, psi=heading)
             i = self.state_index(self.n, 3)
@@ -379,7 +396,7 @@ class OCP:
             lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
             x0[i] = lbx[i]
         t = time.perf_counter()
-        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=target.parameters(t0, extra_buffer_m))
+        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()

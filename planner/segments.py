@@ -35,11 +35,12 @@ END_BELOW, END_ABOVE = 0.5, 0.1  # a segment ends from END_BELOW drops below the
 APPROACH_INTERVAL_S = 50.0       # approach mesh: one interval per 50 s of the approach (manoeuvres ~10 s apart) ...
 APPROACH_INTERVALS = (2, 12)     # ... at least 2 (a turn and a levelling), at most 12 (a solve within its deadline)
 APPROACH_REFINE = 1.5            # the approach's fallback mesh: 1.5 times as many intervals
-# The finest mesh's path must clear the terrain between its nodes too. Where it cuts, that NLP is
-# solved again, warm, with its clearance buffer (an NLP parameter) raised by the deficit and
-# REPAIR_PAD_M, up to REPAIRS times; a path that still cuts is a failed piece, never a flown one.
-REPAIRS = 2
-REPAIR_PAD_M = 20.0
+# The finest mesh's path must clear the terrain between its nodes too. Where it cuts, the leg is
+# solved again, warm, on that mesh's repair NLP (built when first needed), with the clearance of
+# the worst point of each cutting interval constrained as a node's is; up to REPAIRS times, with
+# REPAIR_POINTS points in all. A path that still cuts is a failed piece, never a flown one.
+REPAIRS = 3
+REPAIR_POINTS = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +97,7 @@ class Piece:
     def __init__(self, problem: Problem, nodes: int):
         self.problem, self.nodes = problem, nodes
         self._ocps: dict[int, OCP] = {}
+        self._repairs: dict[Mesh, OCP] = {}
 
     def ocp(self, intervals: int) -> OCP:
         """The NLP on ``intervals`` intervals, built when first asked for."""
@@ -122,7 +124,7 @@ class Piece:
     def plan(self, leg: Leg) -> Solution:
         """The leg on each NLP in turn until one solves and (but for the last) its dense path
         clears the terrain and stays in the estimated envelope. The last NLP's path must clear
-        the terrain too: where it cuts, it is repaired (:meth:`_clear`). The last solution is
+        the terrain too: where it cuts between nodes, it is repaired (:meth:`_clear`). The last solution is
         returned, successful or not. A solve stopped by its deadline without a usable iterate
         never seeds the next (:attr:`planner.ocp.Solution.timed_out_failed`)."""
         chain = self.intervals(leg)
@@ -137,29 +139,45 @@ class Piece:
                 return self._clear(ocp, lbx, ubx, leg, sol)
         return sol
 
-    def _solve(self, ocp: OCP, lbx, ubx, leg: Leg, previous: Solution | None, extra_buffer_m: float = 0.0):
+    def _solve(self, ocp: OCP, lbx, ubx, leg: Leg, previous: Solution | None, repair=None) -> Solution:
         return ocp.solve(lbx, ubx, leg.guess_on(ocp, previous), target=self.target(leg), t0=leg.t0,
-                         heading=leg.runway.heading if leg.final else None, end_fixed=leg.final,
-                         extra_buffer_m=extra_buffer_m)
+                         heading=leg.runway.heading if leg.final else None, end_fixed=leg.final, repair=repair)
+
+    def repair_ocp(self, ocp: OCP) -> OCP:
+        """``ocp``'s twin with :data:`REPAIR_POINTS` repair points (:class:`planner.ocp.OCP`), built
+        when first asked for (mid-flight: its build counts in the piece's planning time)."""
+        if ocp.mesh not in self._repairs:
+            self._repairs[ocp.mesh] = OCP(self.problem, ocp.mesh, self.role, repair_points=REPAIR_POINTS)
+        return self._repairs[ocp.mesh]
 
     def _clear(self, ocp: OCP, lbx, ubx, leg: Leg, sol: Solution) -> Solution:
-        """``sol`` (the last NLP's) if its dense path clears the terrain; otherwise re-solved, warm,
-        with the clearance buffer raised by the deficit (:data:`REPAIRS`); still cutting: failed."""
-        extra = 0.0
+        """``sol`` (the finest NLP's) if its dense path clears the terrain; otherwise solved again
+        with the worst cutting points constrained (:data:`REPAIRS`); still cutting: failed."""
+        taus: list[float] = []
         for attempt in range(REPAIRS + 1):
-            deficit = -float(clearance_margin(self.problem, sol.dense()[1]).min())
+            t, X, _ = sol.dense()
+            margin = clearance_margin(self.problem, X)
+            deficit = -float(margin.min())
             if deficit <= CLEARANCE_TOL_M:
                 return sol
-            if attempt == REPAIRS:
+            if attempt == REPAIRS or len(taus) >= REPAIR_POINTS:
                 break
-            extra += deficit + REPAIR_PAD_M
-            nxt = self._solve(ocp, lbx, ubx, leg, sol, extra)
+            tau = sol.tau_of(t)
+            interval = sol.mesh.interval_of(tau)
+            worst = []                        # the deepest point of each cutting interval, deepest first
+            for i in np.unique(interval[margin < -CLEARANCE_TOL_M]):
+                j = np.flatnonzero(interval == i)
+                k = j[np.argmin(margin[j])]
+                worst.append((margin[k], tau[k]))
+            taus += [w for _, w in sorted(worst)][: REPAIR_POINTS - len(taus)]
+            weights = ocp.mesh.interpolate_states(np.eye(ocp.n + 1), np.array(taus))
+            nxt = self._solve(self.repair_ocp(ocp), lbx, ubx, leg, sol, weights)
             if not nxt.success:
-                return replace(nxt, status=f"{nxt.status} (its clearance buffer raised by {extra:.0f} m, since "
-                                           f"its path cut {deficit:.0f} m below the clearance between nodes)")
+                return replace(nxt, status=f"{nxt.status} (repairing a path that cut {deficit:.0f} m below the "
+                                           "terrain clearance between its nodes)")
             sol = nxt
         return replace(sol, success=False, status=f"the path cuts {deficit:.0f} m below the terrain clearance "
-                                                  f"between its nodes, its buffer raised {REPAIRS} times")
+                                                  f"between its nodes after {attempt} repairs")
 
 
 class Segments(Piece):

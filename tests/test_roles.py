@@ -21,11 +21,10 @@ def problem():
 def test_the_parameters_are_filled_in_the_nlps_order():
     from planner.ocp import PARAMETERS, Target
 
-    p = Target(1.0, 2.0, 3.0, 4.0, 5.0, 6.0).parameters(7.0, 8.0)
-    assert len(p) == len(PARAMETERS)
+    p = Target(1.0, 2.0, 3.0, 4.0, 5.0, 6.0).parameters(7.0)
     assert dict(zip(PARAMETERS, p)) == {"target_x": 1.0, "target_y": 2.0, "target_h": 3.0, "target_psi": 4.0,
-                                        "w_position": 5.0, "w_heading": 6.0, "t0": 7.0, "extra_buffer": 8.0}
-    assert not Target().parameters(0.0)[:6].any()       # no target: no terminal cost
+                                        "w_position": 5.0, "w_heading": 6.0, "t0": 7.0}
+    assert not Target().parameters(0.0)[:6].any()             # no target: no terminal cost
 
 
 def test_each_role_builds_the_rows_its_table_says(problem):
@@ -60,15 +59,13 @@ def test_each_role_builds_the_rows_its_table_says(problem):
     X = np.tile([0.0, 0.0, 2500.0, 0.0], (n + 1, 1))     # at the start, far outside the approach zone
     x = np.r_[(X / SCALE_X).ravel(), (np.tile([55.0, -0.05, 0.0], (n, 1)) / SCALE_U).ravel(), 300.0 / SCALE_T]
 
-    def clearance_rows(name, extra_buffer_m=0.0):
+    def clearance_rows(name):
         o = seen[name]
-        g = np.asarray(o.solver.get_function("nlp_g")(x, np.r_[np.zeros(7), extra_buffer_m])).ravel()
+        g = np.asarray(o.solver.get_function("nlp_g")(x, np.zeros(7))).ravel()
         return g[o.rows["clearance"]]
 
     assert np.allclose(clearance_rows("one-piece") - clearance_rows("guide"), 0.25, atol=1e-3)   # taper ~1 here
     assert np.allclose(clearance_rows("guide"), clearance_rows("segment"))
-    # a repair's extra buffer (a parameter) is kept on top of the role's
-    assert np.allclose(clearance_rows("segment") - clearance_rows("segment", 50.0), 0.5, atol=1e-3)
 
 
 def test_an_approach_drops_its_end_clearance_rows_a_segment_keeps_them(problem):
@@ -101,8 +98,4 @@ def test_an_approach_drops_its_end_clearance_rows_a_segment_keeps_them(problem):
         rest = np.ones(len(lbg), bool)
         rest[end] = False
         assert np.array_equal(lbg[rest], ocp.lbg[rest])
-    assert np.asarray(captured["p"]).ravel()[-1] == 0.0        # no extra clearance buffer unless asked
-    with pytest.raises(StopIteration):
-        ocp.solve(lbx, ubx, guess, extra_buffer_m=75.0)
-    assert np.asarray(captured["p"]).ravel()[-1] == 75.0
     assert isinstance(real, ca.Function)

@@ -1,0 +1,101 @@
+"""A real-time piece is flown only where its whole path clears the terrain, between its nodes
+too (planner.segments.Piece.plan): the finest mesh's path, which nothing checked before, cut
+78 m below the clearance in a Monte Carlo case (case 17 of configs/montecarlo.toml, flown 357 m
+above the hills where 610 m were required)."""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from tests.test_planner import MINI
+
+
+def finest(problem, options):
+    """The segments' pieces, tried on their finest NLP only (where the chain ends)."""
+    from planner.segments import SEGMENT_INTERVALS, Segments
+
+    seg = Segments(problem, options.segment_nodes, options.segment_drop_m)
+    seg.intervals = lambda leg: SEGMENT_INTERVALS[-1:]
+    return seg
+
+
+@pytest.fixture(scope="module")
+def hidden_peak():
+    """The first leg of MINI, its finest segment solved, and the same problem with a narrow peak
+    put under the middle of that path's longest node interval, where no node sees it."""
+    from envelope.estimator import Estimator
+    from planner.dense import clearance_margin
+    from planner.piecewise import Piecewise, Progress
+    from planner.plan import problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.from_dict(MINI)
+    est = Estimator.load().conservative()
+    problem = problem_for(sc, est)[0]
+    pw = Piecewise(problem, sc.options)
+    guide = pw.guide.solve(sc.start, sc.runway, sc.V0)
+    leg = pw.leg(guide, Progress(sc.start.array(), 0.0, 0.0, None), sc.runway)
+    assert not leg.final
+    sol = finest(problem, sc.options).plan(leg)
+    assert sol.success
+    t = sol.t
+    k = int(np.argmax(np.diff(t)))
+    mid = sol.states_at([0.5 * (t[k] + t[k + 1])])[0]
+    top = mid[2] - sc.clearance.h_cl + 80.0           # the dense path 80 m below the clearance there
+    d = copy.deepcopy(MINI)
+    d["terrain"]["peaks"].append({"x_m": float(mid[0]), "y_m": float(mid[1]), "height_m": float(top),
+                                  "sx_m": 60.0, "sy_m": 60.0})
+    sc2 = Scenario.from_dict(d)
+    problem2 = problem_for(sc2, est)[0]
+    assert clearance_margin(problem2, sol.X).min() > 0          # no node sees the peak ...
+    assert clearance_margin(problem2, sol.dense()[1]).min() < -50  # ... the path between them cuts it
+    return problem2, sc2, leg, sol
+
+
+def test_a_finest_segment_that_cuts_between_its_nodes_is_repaired(hidden_peak):
+    from planner.dense import CLEARANCE_TOL_M, clearance_margin
+    from planner.segments import SEGMENT_INTERVALS
+
+    problem, sc, leg, cutting = hidden_peak
+    seg = finest(problem, sc.options)
+    ocp = seg.ocp(SEGMENT_INTERVALS[-1])
+    lbx, ubx = seg.bounds(ocp, leg)
+    # the negative control: from the cutting path, IPOPT alone calls it a success (no node sees
+    # the peak), and it cuts: what was flown before
+    raw = seg._solve(ocp, lbx, ubx, leg, cutting)
+    assert raw.success and -clearance_margin(problem, raw.dense()[1]).min() > 50.0
+    sol = seg._clear(ocp, lbx, ubx, leg, raw)
+    assert sol.success, sol.status
+    assert clearance_margin(problem, sol.dense()[1]).min() >= -CLEARANCE_TOL_M
+
+
+def test_a_cut_that_no_repair_removes_is_a_failed_piece(hidden_peak, monkeypatch):
+    """With no repairs allowed, the cutting path is returned as failed, saying why (the stream
+    then tries a fresh guide and, in flight, a hold): never a success."""
+    import planner.segments as segments
+
+    problem, sc, leg, cutting = hidden_peak
+    monkeypatch.setattr(segments, "REPAIRS", 0)
+    seg = finest(problem, sc.options)
+    ocp = seg.ocp(segments.SEGMENT_INTERVALS[-1])
+    lbx, ubx = seg.bounds(ocp, leg)
+    sol = seg._clear(ocp, lbx, ubx, leg, seg._solve(ocp, lbx, ubx, leg, cutting))
+    assert not sol.success
+    assert "below the terrain clearance between its nodes after 0 repairs" in sol.status
+
+
+def test_the_finest_mesh_is_always_checked(hidden_peak, monkeypatch):
+    """Piece.plan hands the finest NLP's successful solution to the repair (before, it was
+    returned unchecked)."""
+    import planner.segments as segments
+
+    problem, sc, leg, _ = hidden_peak
+    seen = []
+    real = segments.Piece._clear
+    monkeypatch.setattr(segments.Piece, "_clear", lambda self, *a: seen.append(a[-1]) or real(self, *a))
+    monkeypatch.setattr(segments, "bad_intervals", lambda problem, sol: np.array([0]))   # every mesh "fails"
+    sol = segments.Segments(problem, sc.options.segment_nodes, sc.options.segment_drop_m).plan(leg)
+    assert len(seen) == 1 and len(seen[0].mesh.breaks) - 1 == segments.SEGMENT_INTERVALS[-1]
+    assert sol.success
