@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models.units import DEG
-from planner.ocp import Runway, State
+from planner.ocp import Runway, State, helix
 
 DV = 2.0                    # [m/s]   neighbours that must be members too
 DPSIDOT = 0.5 * DEG         # [rad/s]
@@ -58,21 +58,9 @@ class Hold:
 
     def state_at(self, start: State, t, wind=None) -> np.ndarray:
         """(north, east, h, psi) along the steady helix from ``start`` after t seconds (plus
-        the wind's drift when one is given)."""
+        the wind's drift when one is given; :func:`planner.ocp.helix`)."""
         t = np.atleast_1d(np.asarray(t, float))
-        psi = start.psi + self.psidot * t
-        Vh = self.V * np.cos(self.gamma)
-        if abs(self.psidot) > 1e-9:
-            n = start.x + Vh / self.psidot * (np.sin(psi) - np.sin(start.psi))
-            e = start.y - Vh / self.psidot * (np.cos(psi) - np.cos(start.psi))
-        else:
-            n = start.x + Vh * np.cos(start.psi) * t
-            e = start.y + Vh * np.sin(start.psi) * t
-        h = start.h + self.V * np.sin(self.gamma) * t
-        if wind is not None and not wind.calm:
-            w = wind.ned(start.h)
-            n, e = n + w[0] * t, e + w[1] * t
-        return np.column_stack([n, e, h, psi])
+        return np.column_stack(helix(start.array(), self.u, t, wind))
 
 
 def _grid(envelope, h: float, gammas) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -38,6 +38,7 @@ from planner.piecewise import Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
 from planner.retrim import retrim
+from planner.roles import SAFE_TAIL_S
 from planner.simulate import Flight, flight_from_samples
 from planner.sites import rank_runways
 
@@ -189,7 +190,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     try:
         nearest = min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
         hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,
-                           horizon_s=max(60.0, 4 * lead), wind=sc.wind)
+                           horizon_s=max(SAFE_TAIL_S, 4 * lead), wind=sc.wind)
     except NoHold as exc:
         r = sc.options.control_reserve
         why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
@@ -342,7 +343,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 t_target = state.t + fo.hold_s
                 try:
                     hold2 = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
-                                        sc.runway, horizon_s=max(60.0, 4 * fo.hold_s), wind=sc.wind)
+                                        sc.runway, horizon_s=max(SAFE_TAIL_S, 4 * fo.hold_s), wind=sc.wind)
                 except NoHold as exc2:
                     # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
                     # current plan (its steady tail beyond), and plan anew from along it

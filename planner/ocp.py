@@ -39,6 +39,7 @@ UDOT_MAX = (0.5, 0.5 * DEG, 0.5 * DEG)
 FEASIBLE_TOL = 1e-4           # largest violation of a scaled constraint or bound of a usable iterate
 DEADLINE_STATUS = "Maximum_WallTime_Exceeded"
 TF_MAX_S = 1e5                # the final time's upper bound: 28 h, beyond any descent
+TAIL_POINTS = 6               # a role's safe tail is checked at this many points along it (10 s apart on 60 s)
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
          "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
          "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}
@@ -176,6 +177,32 @@ def dynamics(X, U, wind=None):
     return [xd, yd, V * sin(g), r]
 
 
+def helix(X, U, t, wind=None) -> list:
+    """Where the steady manoeuvre U (V, gamma, psidot) flown from the state X (x, y, h, psi)
+    takes the aircraft in t seconds: eqs. 27-30 integrated in closed form (CasADi or numpy), the
+    wind's drift at X's altitude added. The turn's sin(b)/b and (1 - cos b)/b (b = psidot t) are
+    taken by their series near b = 0, where the closed form divides by zero."""
+    V, g, r = U[0], U[1], U[2]
+    symbolic = isinstance(V, (ca.SX, ca.MX)) or isinstance(X[0], (ca.SX, ca.MX))
+    sin, cos = (ca.sin, ca.cos) if symbolic else (np.sin, np.cos)
+    b = r * t
+    if symbolic:
+        small = ca.fabs(b) < 1e-4
+        bs = ca.if_else(small, 1.0, b)            # no 0/0 in the branch not taken
+        S, C = ca.if_else(small, 1 - b**2 / 6, sin(bs) / bs), ca.if_else(small, b / 2, (1 - cos(bs)) / bs)
+    else:
+        small = np.abs(b) < 1e-4
+        bs = np.where(small, 1.0, b)
+        S, C = np.where(small, 1 - b**2 / 6, np.sin(bs) / bs), np.where(small, b / 2, (1 - np.cos(bs)) / bs)
+    d = V * cos(g) * t
+    x = X[0] + d * (cos(X[3]) * S - sin(X[3]) * C)
+    y = X[1] + d * (sin(X[3]) * S + cos(X[3]) * C)
+    if wind is not None and not wind.calm:
+        wn, we = wind.expr(X[2]) if symbolic else wind.ned(X[2])
+        x, y = x + wn * t, y + we * t
+    return [x, y, X[2] + V * sin(g) * t, X[3] + b]
+
+
 def final_heading(heading: float, psi_guess: float) -> float:
     """The landing heading as the (unwrapped) final heading state nearest the guess's: heading +
     2 pi k. A bound, not sin(psi_f - heading) = 0 with cos >= 0: that pair has a stationary point
@@ -291,6 +318,12 @@ class OCP:
         rows.add("clearance", [c for k in range(1, n) for c in clearance(k)], 0.0, np.inf)
         if role.terminal_cost:
             rows.add("end clearance", clearance(n), 0.0, np.inf)
+        # the safe tail: the last manoeuvre, held on from the free end (as it is flown should the
+        # next plan be late, or none come), clears the terrain for the role's tail
+        if role.safe_tail_s > 0:
+            tail = [helix([X[i, n] for i in range(4)], [U[j, n - 1] for j in range(3)], t, problem.wind)
+                    for t in np.linspace(0, role.safe_tail_s, TAIL_POINTS + 1)[1:]]
+            rows.add("safe tail", [c for pt in tail for c in clearance_at(*pt[:3])], 0.0, np.inf)
         # repair points: the state polynomial at a point between the nodes is linear in the nodes'
         # states (its Lagrange weights, parameters), so its clearance is a row like a node's
         self.repair_points = repair_points

@@ -2,15 +2,15 @@
 
 Every NLP of the planner is an :class:`planner.ocp.OCP` on one mesh, built for one role:
 
-==================  ==============  ============  =================  =========
-role                terminal cost   transitions   clearance buffer   budget
-==================  ==============  ============  =================  =========
-``ONE_PIECE``       no (end fixed)  no            5 m                120 s
-``FLOWN_ONE_PIECE`` no (end fixed)  limited       30 m               120 s
-``GUIDE``           no (end fixed)  limited       30 m               10 s
-``SEGMENT``         yes (free end)  limited       30 m               3 s
-``APPROACH``        yes (weights 0) limited       30 m               6 s
-==================  ==============  ============  =================  =========
+==================  ==============  ============  =================  =========  =========
+role                terminal cost   transitions   clearance buffer   safe tail  budget
+==================  ==============  ============  =================  =========  =========
+``ONE_PIECE``       no (end fixed)  no            5 m                none       120 s
+``FLOWN_ONE_PIECE`` no (end fixed)  limited       30 m               none       120 s
+``GUIDE``           no (end fixed)  limited       30 m               none       10 s
+``SEGMENT``         yes (free end)  limited       30 m               60 s       3 s
+``APPROACH``        yes (weights 0) limited       30 m               none       6 s
+==================  ==============  ============  =================  =========  =========
 
 * ``ONE_PIECE``: the reference optimum of ``python -m planner --mode one-piece``, checked
   densely but not flown as planned. In the reserved envelope IPOPT crawls on its fine meshes with its
@@ -19,7 +19,10 @@ role                terminal cost   transitions   clearance buffer   budget
 * ``FLOWN_ONE_PIECE``: the one-piece plan that the main job flies (``--one-piece``).
 * ``GUIDE``: the coarse whole-path plan that the segments follow (:mod:`planner.guide`).
 * ``SEGMENT``: one real-time piece, its end free and pulled toward the guide by the terminal
-  cost (:mod:`planner.segments`).
+  cost (:mod:`planner.segments`). Its *safe tail*: the last manoeuvre, held on from the end for
+  60 s (as the aircraft flies it should the next segment be late, or fail), clears the terrain
+  (:func:`planner.ocp.helix`). Without it a segment could end cornered on a hill's flank, where
+  no next segment and no hold clears the hill (case 17 of the windy campaign).
 * ``APPROACH``: the last piece, to the threshold: the segments' NLP with its end fixed at the
   runway and the terminal weights zero.
 
@@ -30,6 +33,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+SAFE_TAIL_S = 60.0           # a segment's last manoeuvre clears the terrain this long beyond its end: the hold's
+                             # horizon (planner.hold), so that every segment ends where a hold exists
 CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
 SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are flown: plus the tracking error
                              # of the 6-DoF aircraft (a few metres to tens); 30 m on the one-piece meshes
@@ -54,6 +59,7 @@ class Role:
     slow_decay: bool = False  # solved from the first try with the retry's slow regularisation decay
                               # (planner.ocp.IPOPT_RETRY): the reference one-piece meshes, where IPOPT
                               # otherwise corrects its Hessian's inertia many times per iteration
+    safe_tail_s: float = 0.0  # the last manoeuvre, held on from a free end, clears the terrain this long [s]
 
     @property
     def max_wall_s(self) -> float:
@@ -67,5 +73,5 @@ class Role:
 ONE_PIECE = Role("one-piece", terminal_cost=False, flown=False, budget="one-piece", slow_decay=True)
 FLOWN_ONE_PIECE = Role("flown one-piece", terminal_cost=False, flown=True, budget="one-piece")
 GUIDE = Role("guide", terminal_cost=False, flown=True, budget="guide")
-SEGMENT = Role("segment", terminal_cost=True, flown=True, budget="segment")
+SEGMENT = Role("segment", terminal_cost=True, flown=True, budget="segment", safe_tail_s=SAFE_TAIL_S)
 APPROACH = Role("approach", terminal_cost=True, flown=True, budget="approach")

@@ -50,6 +50,7 @@ def test_each_role_builds_the_rows_its_table_says(problem):
         n_trans = rows["transitions"].stop - rows["transitions"].start
         assert n_trans == (2 * 3 * (n - 1) if role.flown else 0)
         assert ("end clearance" in rows) == role.terminal_cost
+        assert ("safe tail" in rows) == (role is SEGMENT) == (role.safe_tail_s > 0)
         assert ocp.max_wall_s == WALL_S[role.budget]
         assert ocp.options.get("ipopt.perturb_dec_fact") == (0.9 if role.slow_decay else None)
         seen[role.name] = ocp
@@ -99,3 +100,25 @@ def test_an_approach_drops_its_end_clearance_rows_a_segment_keeps_them(problem):
         rest[end] = False
         assert np.array_equal(lbg[rest], ocp.lbg[rest])
     assert isinstance(real, ca.Function)
+
+
+def test_a_segment_may_not_end_heading_into_a_hill_it_cannot_clear(problem):
+    """The safe tail's rows (role SEGMENT): the same end state at 1500 m, 3 km short of MINI's
+    3000 m peak, heading at it (north) and away from it (south), holding 55 m/s level: the first
+    tail runs into the hill within 60 s and violates its rows, the second clears them."""
+    from planner.collocation import Mesh
+    from planner.ocp import OCP, SCALE_T, SCALE_U, SCALE_X
+    from planner.roles import SEGMENT
+
+    _, prob = problem
+    ocp = OCP(prob, Mesh.uniform(1, 5), SEGMENT)
+    n = ocp.n
+    g = ocp.solver.get_function("nlp_g")
+
+    def tail_rows(heading):
+        X = np.tile([3000.0, 3000.0, 1500.0, heading], (n + 1, 1))
+        x = np.r_[(X / SCALE_X).ravel(), (np.tile([55.0, 0.0, 0.0], (n, 1)) / SCALE_U).ravel(), 300.0 / SCALE_T]
+        return np.asarray(g(x, np.zeros(7))).ravel()[ocp.rows["safe tail"]]
+
+    assert tail_rows(0.0).min() < 0          # toward the peak at (6000, 3000)
+    assert tail_rows(np.pi).min() > 0        # away from it

@@ -43,7 +43,7 @@ def hidden_peak():
     t = sol.t
     k = int(np.argmax(np.diff(t)))
     mid = sol.states_at([0.5 * (t[k] + t[k + 1])])[0]
-    top = mid[2] - sc.clearance.h_cl + 80.0           # the dense path 80 m below the clearance there
+    top = mid[2] - sc.clearance.h_cl + 150.0          # the dense path 150 m below the clearance there
     d = copy.deepcopy(MINI)
     d["terrain"]["peaks"].append({"x_m": float(mid[0]), "y_m": float(mid[1]), "height_m": float(top),
                                   "sx_m": 60.0, "sy_m": 60.0})
@@ -99,3 +99,31 @@ def test_the_finest_mesh_is_always_checked(hidden_peak, monkeypatch):
     sol = segments.Segments(problem, sc.options.segment_nodes, sc.options.segment_drop_m).plan(leg)
     assert len(seen) == 1 and len(seen[0].mesh.breaks) - 1 == segments.SEGMENT_INTERVALS[-1]
     assert sol.success
+
+
+@pytest.mark.parametrize("psidot_degps", [0.0, 3.0, -9.0, 1e-5])
+def test_the_helix_is_the_dynamics_integrated(psidot_degps):
+    """planner.ocp.helix (the safe tail's and the hold's path) against eqs. 27-30 integrated by
+    RK4 in small steps, in a wind; its CasADi form gives the same numbers. Negative control: the
+    helix without the wind misses by the wind's drift."""
+    import casadi as ca
+
+    from planner.disturbances import Wind
+    from planner.ocp import dynamics, helix
+
+    wind = Wind(8.0, 250.0)
+    X0, U = np.array([100.0, -200.0, 2000.0, 0.7]), np.array([55.0, np.deg2rad(-3.0), np.deg2rad(psidot_degps)])
+    X, dt = X0.copy(), 0.05
+    for _ in range(int(60 / dt)):
+        k1 = np.array(dynamics(X, U, wind))
+        k2 = np.array(dynamics(X + dt / 2 * k1, U, wind))
+        k3 = np.array(dynamics(X + dt / 2 * k2, U, wind))
+        k4 = np.array(dynamics(X + dt * k3, U, wind))
+        X = X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    wind_at_start = Wind(8.0, 250.0)           # no shear: the drift at X0's altitude is the drift throughout
+    got = np.array(helix(X0, U, 60.0, wind_at_start))
+    assert np.allclose(got, X, atol=1e-3)
+    assert np.hypot(*(np.array(helix(X0, U, 60.0))[:2] - X[:2])) == pytest.approx(8.0 * 60, rel=1e-6)
+    xs, us = ca.SX.sym("x", 4), ca.SX.sym("u", 3)
+    f = ca.Function("helix", [xs, us], [ca.vertcat(*helix(ca.vertsplit(xs), ca.vertsplit(us), 60.0, wind))])
+    assert np.allclose(np.array(f(X0, U)).ravel(), got, atol=1e-9)
