@@ -42,6 +42,9 @@ def default_path() -> Path:
 
 MIRRORED_KINDS = ("rudder", "aileron")   # jams whose -d is the left-right mirror image of +d (the pair of
                                          # ailerons: AILR = +d, AILL = -d mirrors to AILR = -d, AILL = +d)
+# Kinds answered by the mirror image of another kind's estimator: the right aileron jammed at d
+# (TE down positive, as the left) is the left one jammed at d seen in a mirror, psidot negated.
+MIRROR_IMAGES = {"aileron-right": "aileron-left"}
 
 
 def shipped(aircraft: str = "gtm") -> dict[Path, tuple[str, float]]:
@@ -72,6 +75,14 @@ def shipped_path(control_reserve: float, kind: str = "rudder", aircraft: str = "
                          f"{control_reserve:g}; shipped: {have} (for the {aircraft}). Plan one of those ([failure] kind, [planner] control_reserve), or "
                          "train one with `python -m envelope.train` on a database of that failure kind and reserve "
                          "and pass it with --estimator")
+
+
+def load_shipped(control_reserve: float, kind: str = "rudder", aircraft: str = "gtm") -> "Estimator":
+    """The shipped estimator of ``kind`` (:func:`shipped_path`), or, for a kind of
+    :data:`MIRROR_IMAGES`, the mirror image of its twin's."""
+    if kind in MIRROR_IMAGES:
+        return Estimator.load(shipped_path(control_reserve, MIRROR_IMAGES[kind], aircraft)).mirror(kind)
+    return Estimator.load(shipped_path(control_reserve, kind, aircraft))
 
 
 @dataclass(frozen=True, eq=False)
@@ -252,6 +263,19 @@ class Estimator:
         np.savez(path / "weights.npz", W1=w.W1, b1=w.b1, W2=w.W2, b2=w.b2, W3=w.W3, b3=w.b3)
         (path / "meta.json").write_text(json.dumps(self.meta, indent=1, sort_keys=True))
 
+    @property
+    def mirror_of(self) -> str | None:
+        """The kind whose estimator this one mirrors (:meth:`mirror`), or None."""
+        return self.meta.get("mirror_of")
+
+    def mirror(self, kind: str) -> "Estimator":
+        """This estimator as the mirror image answering ``kind`` (:data:`MIRROR_IMAGES`): every
+        boundary with psidot negated (and its points reversed, so that the polygon keeps its
+        orientation)."""
+        if MIRROR_IMAGES.get(kind) != self.kind or self.mirror_of is not None:
+            raise EstimatorError(f"a {self.kind} estimator is not the mirror image of {kind} failures")
+        return Estimator(self.weights, {**self.meta, "kind": kind, "mirror_of": self.kind}, self.margin)
+
     def conservative(self, margin: float | None = None) -> "Estimator":
         """The same estimator with every boundary point moved inward along its normal by
         ``margin`` (in coordinates normalised by the database's V and psidot ranges; default:
@@ -299,6 +323,10 @@ class Estimator:
         to small terms (SPEC §4: the CG slightly left, Ixy; §5: forced-oscillation tables not
         zero at zero rate): ``tests/test_symmetry.py`` measures them against real trims of -d."""
         h, gamma, degree = np.broadcast_arrays(*(np.asarray(a, float) for a in (h, gamma, degree)))
+        if self.mirror_of is not None:
+            twin = Estimator(self.weights, {**self.meta, "kind": self.mirror_of, "mirror_of": None}, self.margin)
+            V, P, ok = twin.boundary(h, gamma, degree, allow_extrapolation)
+            return V[:, ::-1], -P[:, ::-1], ok
         if self.mirrors and np.any(degree < 0):
             neg = (degree < 0).ravel()[:, None]
             V, P, ok = self.boundary(h, gamma, np.abs(degree), allow_extrapolation)
@@ -339,9 +367,9 @@ class Estimator:
         """A CasADi Function (h, gamma, degree) -> (V (K,), psidot (K,), area): the same networks."""
         import casadi as ca
 
-        if self.is_table:
-            raise EstimatorError("a slice table has no CasADi form; the planner uses its envelope's slices "
-                                 "(planner.envelope_constraint)")
+        if self.is_table or self.mirror_of is not None:
+            raise EstimatorError("a slice table or a mirror image has no CasADi form; the planner uses its "
+                                 "envelope's slices (planner.envelope_constraint)")
         hs, gs, ds = ca.SX.sym("h"), ca.SX.sym("gamma"), ca.SX.sym("degree")
         xs = ca.vertcat(hs, gs, ds)
         lo, hi = np.array(self.meta["input_lo"]), np.array(self.meta["input_hi"])

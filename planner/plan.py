@@ -28,10 +28,10 @@ PAPER_TABLE2 = {"one_piece_planning_s": 844.0, "segment_planning_s": 1.2, "retri
 def load_estimator(sc: Scenario, path=None) -> Estimator:
     """The estimator of ``path``, or the shipped one that learned the envelope of the scenario's
     failure kind with its ``[planner] control_reserve``; checked against the scenario (:func:`check_scenario`)."""
-    from envelope.estimator import shipped_path
+    from envelope.estimator import load_shipped
 
-    est = Estimator.load(path if path is not None else shipped_path(sc.options.control_reserve, sc.failure_kind,
-                                                                   sc.aircraft))
+    est = (Estimator.load(path) if path is not None
+           else load_shipped(sc.options.control_reserve, sc.failure_kind, sc.aircraft))
     check_scenario(sc, est)
     return est
 

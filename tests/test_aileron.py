@@ -67,42 +67,57 @@ def test_inside_the_estimate_the_aircraft_trims_with_its_reserve(aileron, trimme
     assert np.allclose(np.rad2deg(b.g[:-1, 1]), 10.0)     # the aileron stays at its jam in every trim
 
 
-def test_a_one_sided_jam_has_its_own_table_and_the_other_side_is_refused():
+def test_a_one_sided_jam_has_its_own_table_and_the_other_side_is_its_mirror_image():
     """The left aileron alone jammed has its own shipped table, of both signs (a one-sided jam is not
-    its own mirror image: the mirror of a left jam is a right one). The right aileron alone is not
-    covered: refused, naming what is shipped."""
+    its own mirror image: the mirror of a left jam is a right one). The right aileron alone is
+    answered by that mirror: the left table at the same jam, psidot negated."""
     from planner.plan import load_estimator
     from planner.scenario import Scenario
     from tests.test_planner import MINI
 
     left = load_estimator(Scenario.load("scenarios/aileron-left.toml"))
-    assert left.kind == "aileron-left" and left.is_table and not left.mirrors
+    assert left.kind == "aileron-left" and left.is_table and not left.mirrors and left.mirror_of is None
     assert left.degree_range == (-20.0, 20.0)
     V, P, ok = left.boundary(3000.0, -2 * DEG, 6.9)
     Vm, Pm, okm = left.boundary(3000.0, -2 * DEG, -6.9)
     assert bool(ok[0]) and bool(okm[0])
     assert not np.allclose(Pm[0], -P[0, ::-1], atol=0.002)     # answered from its own slices, not mirrored
-    with pytest.raises(EstimatorError, match=r"no shipped estimator covers aileron-right failures.*shipped: "
-                                             r".*aileron-left jams at control reserve 0.15"):
-        load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-right", "degree_deg": 2.0}}))
+    right = load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-right", "degree_deg": 6.9}}))
+    assert right.kind == "aileron-right" and right.mirror_of == "aileron-left"
+    Vr, Pr, okr = right.conservative().boundary(3000.0, -2 * DEG, 6.9)
+    Vl, Pl, _ = left.conservative().boundary(3000.0, -2 * DEG, 6.9)
+    np.testing.assert_allclose(Vr[0], Vl[0, ::-1])
+    np.testing.assert_allclose(Pr[0], -Pl[0, ::-1])
+    with pytest.raises(EstimatorError, match="not the mirror image"):
+        left.mirror("aileron")
+    with pytest.raises(EstimatorError, match="does not cover aileron-left failures"):
+        right.check_covers("aileron-left", 6.9)
 
 
-def test_inside_the_one_sided_table_between_its_jams_the_aircraft_trims(trimmer):
-    """At a jam between the table's (6.9 deg, between 6.25 and 7.5) and at 3500 m, -2.5 deg, between
-    its slices, manoeuvres well inside the conservative envelope trim for the aircraft with its left
-    aileron jammed there as reserved-MFE members; a manoeuvre far outside does not."""
+def test_the_right_aileron_trims_inside_the_mirrored_table(trimmer):
+    """The mirror image tested against real trims of the right aileron jammed at 6.9 deg (between
+    the table's jams) at 3500 m, -2.5 deg (between its slices): manoeuvres well inside the mirrored
+    conservative envelope trim as reserved-MFE members. Negative controls: a manoeuvre far outside
+    does not; the same manoeuvres with the right aileron jammed at 18 deg, where the table has no
+    reserved envelope, do not. (The one-sided jam's envelope is nearly its own mirror image: at
+    6.9 deg the left and right tables differ by 5 of 2210 points of a 1 m/s x 0.25 deg/s grid.)"""
+    from envelope.estimator import load_shipped
     from envelope.membership import in_mfe
     from envelope.reserve import keeps_reserve
 
-    est = Estimator.load(shipped_path(CONTROL_RESERVE, "aileron-left")).conservative()
+    right = load_shipped(CONTROL_RESERVE, "aileron-right").conservative()
     h, g = 3500.0, -2.5 * DEG
-    bV, bP, ok = est.boundary(h, g, 6.9)
-    assert bool(ok[0])
+    bV, bP, ok = right.boundary(h, g, 6.9)
+    assert bool(ok[0]) and not right.boundary(h, g, 18.0)[2][0]
     cV, cP = bV[0].mean(), bP[0].mean()
     V, P = cV + 0.6 * (bV[0] - cV)[::8], cP + 0.6 * (bP[0] - cP)[::8]
-    tr = trimmer("aileron-left-jam:6.9")
-    b = tr.trim_points(np.full(V.size + 1, h), np.r_[V, 95.0], np.full(V.size + 1, g), np.r_[P, -15 * DEG])
-    member = in_mfe(b.status, b.stable, b.controllable)
-    kept = keeps_reserve(b.g, tr.structure.free_groups, CONTROL_RESERVE, tr.aircraft.flown_travel)
-    assert (member & kept)[:-1].all()
-    assert not (member[-1] and kept[-1])
+
+    def good(failure, V, P):
+        tr = trimmer(failure)
+        b = tr.trim_points(np.full(V.size, h), V, np.full(V.size, g), P)
+        return in_mfe(b.status, b.stable, b.controllable) & keeps_reserve(b.g, tr.structure.free_groups,
+                                                                          CONTROL_RESERVE, tr.aircraft.flown_travel)
+
+    inside = good("aileron-right-jam:6.9", np.r_[V, 95.0], np.r_[P, 15 * DEG])
+    assert inside[:-1].all() and not inside[-1]
+    assert not good("aileron-right-jam:18", V, P).all()
