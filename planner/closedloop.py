@@ -53,8 +53,6 @@ CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections
 N_INT = 3
 PHI_REF_INSIDE_DEG = 4.0          # bank reference clamp, this far inside the aircraft's bank limit (GTM: 26 deg)
 ALPHA_PROTECT_INSIDE_DEG = 1.5    # alpha protection's lowest onset, this far below its alpha limit (GTM: 9 deg)
-PHI_PROTECT_INSIDE_DEG = 3.0      # bank protection's onset, this far inside the aircraft's bank limit (GTM: 27 deg)
-K_PHI = 3.0                       # bank protection's gain on the excess [rad/rad]: the bank reference is pushed back
 K_ALPHA = 6.0                                    # alpha protection's gain on the excess [rad/rad]
 ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
 GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
@@ -214,10 +212,6 @@ class ClosedLoop:
         phi_ref_max = inside(lim["phi"][1], PHI_REF_INSIDE_DEG)
         alpha_protect = inside(lim["alpha"][1], ALPHA_PROTECT_INSIDE_DEG)
         r_[6] = ca.fmin(ca.fmax(r_[6], -phi_ref_max), phi_ref_max)
-        # bank protection (as the alpha's below): a gust that rolls the aircraft past the onset
-        # pushes the bank reference back by K_PHI times the excess
-        phi_protect = inside(lim["phi"][1], PHI_PROTECT_INSIDE_DEG)
-        r_[6] = r_[6] - K_PHI * (ca.fmax(phi - phi_protect, 0.0) - ca.fmax(-phi - phi_protect, 0.0))
         over = ca.fmax(alpha - ca.fmax(alpha_protect, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
         r_[1] = r_[1] - K_ALPHA * over
         r_[7] = r_[7] - K_ALPHA * over

@@ -102,37 +102,3 @@ def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(gtm):
     with pytest.raises(ValueError, match="nothing to fly"):
         Schedule.from_histories(tr, dataclasses.replace(hist, alpha=np.full_like(bad_alpha, np.nan)))
 
-
-def test_bank_protection_acts_past_its_onset_only(gtm, monkeypatch):
-    """Bank protection (planner.closedloop.K_PHI): past the onset, 3 deg inside the bank limit
-    (GTM: 27 deg), the bank reference is pushed back, so the aileron is commanded as for a larger
-    bank error; below it the command is exactly the unprotected one (the negative control: the
-    law changes nothing in ordinary flight). In moderate turbulence two Monte Carlo cases flew
-    31.3 and 31.7 deg with the bank reference clamped at 26 deg; with it, 27.5 and 28.8 deg."""
-    import planner.closedloop as cl
-    from envelope.trim import Trimmer
-    from planner.closedloop import ClosedLoop, Schedule
-    from planner.disturbances import Wind
-    from planner.hold import Hold
-    from planner.inflight import _helix_histories
-    from planner.ocp import State
-
-    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
-    hist = _helix_histories(tr, Hold(55.0, -2 * DEG, 6 * DEG, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0,
-                            Wind())
-    sched = Schedule.from_histories(tr, hist)
-    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
-    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
-
-    def aileron_rate(loop, phi_deg):
-        X = loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8[:6] + [phi_deg * DEG, x8[7]], g).X
-        P = loop.parameters(sched, 0, 1, 3000.0)
-        return float(np.array(loop.xdot(X, 0.0, P, np.zeros(4))).ravel()[15])     # the aileron servo
-
-    protected = ClosedLoop(gtm, "rudder-jam:10")
-    monkeypatch.setattr(cl, "K_PHI", 0.0)                 # compiled in at construction
-    plain = ClosedLoop(gtm, "rudder-jam:10")
-    assert aileron_rate(protected, 25.0) == aileron_rate(plain, 25.0)
-    more_bank = aileron_rate(plain, 29.5) - aileron_rate(plain, 28.5)
-    push = aileron_rate(protected, 28.5) - aileron_rate(plain, 28.5)
-    assert abs(push) > 0.1 * abs(more_bank) > 0 and np.sign(push) == np.sign(more_bank)
