@@ -35,10 +35,10 @@ END_BELOW, END_ABOVE = 0.5, 0.1  # a segment ends from END_BELOW drops below the
 APPROACH_INTERVAL_S = 50.0       # approach mesh: one interval per 50 s of the approach (manoeuvres ~10 s apart) ...
 APPROACH_INTERVALS = (2, 12)     # ... at least 2 (a turn and a levelling), at most 12 (a solve within its deadline)
 APPROACH_REFINE = 1.5            # the approach's fallback mesh: 1.5 times as many intervals
-# The finest mesh's path must clear the terrain between its nodes too. Where it cuts, the leg is
-# solved again, warm, on that mesh's repair NLP (built when first needed), with the clearance of
-# the worst point of each cutting interval constrained as a node's is; up to REPAIRS times, with
-# REPAIR_POINTS points in all. A path that still cuts is a failed piece, never a flown one.
+# A piece's path must keep the clearance and its role's buffer between its nodes too, as at them.
+# Where the finest mesh's does not, the leg is solved again, warm, on that mesh's repair NLP (built
+# when first needed), with the worst point of each such interval constrained as a node is; up to
+# REPAIRS times, with REPAIR_POINTS points in all. A path still below is a failed piece, never a flown one.
 REPAIRS = 3
 REPAIR_POINTS = 4
 
@@ -133,7 +133,7 @@ class Piece:
             ocp = self.ocp(k)
             lbx, ubx = self.bounds(ocp, leg)
             sol = self._solve(ocp, lbx, ubx, leg, None if sol is None or sol.timed_out_failed else sol)
-            if sol.success and not bad_intervals(self.problem, sol).size:
+            if sol.success and not bad_intervals(self.problem, sol).size and self._deficit(sol)[0] <= CLEARANCE_TOL_M:
                 return sol
             if sol.success and i == len(chain) - 1:
                 return self._clear(ocp, lbx, ubx, leg, sol)
@@ -150,14 +150,22 @@ class Piece:
             self._repairs[ocp.mesh] = OCP(self.problem, ocp.mesh, self.role, repair_points=REPAIR_POINTS)
         return self._repairs[ocp.mesh]
 
+    def _deficit(self, sol: Solution) -> tuple[float, np.ndarray, np.ndarray]:
+        """How far [m] ``sol``'s dense path comes below the required clearance plus the role's
+        buffer (tapered as the NLP's, :class:`planner.ocp.OCP`), and the dense times and margins.
+        The buffer is for the tracking error, which does not care whether a node is near."""
+        t, X, _ = sol.dense()
+        cl = self.problem.clearance
+        taper = cl.required(X[:, 0], X[:, 1]) / cl.h_cl if cl.h_cl > 0 else 1.0
+        margin = clearance_margin(self.problem, X) - self.role.clearance_buffer_m * taper
+        return -float(margin.min()), t, margin
+
     def _clear(self, ocp: OCP, lbx, ubx, leg: Leg, sol: Solution) -> Solution:
-        """``sol`` (the finest NLP's) if its dense path clears the terrain; otherwise solved again
-        with the worst cutting points constrained (:data:`REPAIRS`); still cutting: failed."""
+        """``sol`` (the finest NLP's) if its dense path keeps the clearance and its buffer;
+        otherwise solved again with the worst points constrained (:data:`REPAIRS`); still below: failed."""
         taus: list[float] = []
         for attempt in range(REPAIRS + 1):
-            t, X, _ = sol.dense()
-            margin = clearance_margin(self.problem, X)
-            deficit = -float(margin.min())
+            deficit, t, margin = self._deficit(sol)
             if deficit <= CLEARANCE_TOL_M:
                 return sol
             if attempt == REPAIRS or len(taus) >= REPAIR_POINTS:
@@ -173,11 +181,11 @@ class Piece:
             weights = ocp.mesh.interpolate_states(np.eye(ocp.n + 1), np.array(taus))
             nxt = self._solve(self.repair_ocp(ocp), lbx, ubx, leg, sol, weights)
             if not nxt.success:
-                return replace(nxt, status=f"{nxt.status} (repairing a path that cut {deficit:.0f} m below the "
-                                           "terrain clearance between its nodes)")
+                return replace(nxt, status=f"{nxt.status} (repairing a path that came {deficit:.0f} m below the "
+                                           "terrain clearance and its buffer between its nodes)")
             sol = nxt
-        return replace(sol, success=False, status=f"the path cuts {deficit:.0f} m below the terrain clearance "
-                                                  f"between its nodes after {attempt} repairs")
+        return replace(sol, success=False, status=f"the path comes {deficit:.0f} m below the terrain clearance and "
+                                                  f"its buffer between its nodes after {attempt} repairs")
 
 
 class Segments(Piece):

@@ -68,7 +68,8 @@ def test_a_finest_segment_that_cuts_between_its_nodes_is_repaired(hidden_peak):
     assert raw.success and -clearance_margin(problem, raw.dense()[1]).min() > 50.0
     sol = seg._clear(ocp, lbx, ubx, leg, raw)
     assert sol.success, sol.status
-    assert clearance_margin(problem, sol.dense()[1]).min() >= -CLEARANCE_TOL_M
+    # the clearance and the buffer kept between the nodes too (far from the approach zone: no taper)
+    assert clearance_margin(problem, sol.dense()[1]).min() >= seg.role.clearance_buffer_m - CLEARANCE_TOL_M
 
 
 def test_a_cut_that_no_repair_removes_is_a_failed_piece(hidden_peak, monkeypatch):
@@ -83,7 +84,7 @@ def test_a_cut_that_no_repair_removes_is_a_failed_piece(hidden_peak, monkeypatch
     lbx, ubx = seg.bounds(ocp, leg)
     sol = seg._clear(ocp, lbx, ubx, leg, seg._solve(ocp, lbx, ubx, leg, cutting))
     assert not sol.success
-    assert "below the terrain clearance between its nodes after 0 repairs" in sol.status
+    assert "below the terrain clearance and its buffer between its nodes after 0 repairs" in sol.status
 
 
 def test_the_finest_mesh_is_always_checked(hidden_peak, monkeypatch):
