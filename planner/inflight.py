@@ -32,6 +32,7 @@ import numpy as np
 from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from planner.closedloop import ClosedLoop, Schedule
+from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold
 from planner.ocp import State
 from planner.piecewise import Piecewise
@@ -422,7 +423,8 @@ def _criteria_met(a: dict, clearance, aircraft) -> str:
     cl = a["sim_min_clearance_m"]
     return (f"touchdown {td['along']:+.0f} m along and {td['lateral']:+.0f} m across the threshold (limits "
             f"{TOUCHDOWN_ALONG_M:.0f} m, {TOUCHDOWN_LATERAL_M:.0f} m); least clearance flown outside the approach "
-            + ("zone -" if cl is None else f"zone {cl:.0f} m (required {clearance.h_cl:.0f} m)")
+            + ("zone -" if cl is None else f"zone {cl:.1f} m (required {clearance.h_cl:.1f} m, to "
+                                           f"{CLEARANCE_TOL_M:g} m)")
             + f"; largest alpha {a['sim_max_alpha_deg']:.1f} deg (limit "
             f"{np.rad2deg(aircraft.trim_limits['alpha'][1]):.1f}), largest bank {a['sim_max_phi_deg']:.1f} deg "
             f"(limit {np.rad2deg(aircraft.trim_limits['phi'][1]):.0f}); every control within its travel")

@@ -30,6 +30,7 @@ from scipy.linalg import solve_continuous_are
 from envelope.trim import COMMANDS, Trimmer
 from models import eom
 from planner.closedloop import Q_SCALE, R_SCALE, ClosedLoop, Schedule
+from planner.dense import CLEARANCE_TOL_M
 
 
 @dataclass(frozen=True)
@@ -175,10 +176,10 @@ def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
             exceed.append(f"{name} outside its travel")
             first((c < lo - 1e-6) | (c > hi + 1e-6), f"limits exceeded: {name} outside its travel from t = {{t:.1f}} s")
     min_cl = float(above[outside].min()) if outside.any() else None
-    if min_cl is not None and min_cl < clearance.h_cl - 1.0:
-        first(outside & (above < clearance.h_cl - 1.0), f"terrain clearance flown {min_cl:.0f} m < "
-                                                         f"{clearance.h_cl:.1f} m outside the approach zone "
-                                                         "(below it from t = {t:.1f} s)")
+    if min_cl is not None and min_cl < clearance.h_cl - CLEARANCE_TOL_M:
+        first(outside & (above < clearance.h_cl - CLEARANCE_TOL_M), f"terrain clearance flown {min_cl:.0f} m < "
+                                                                    f"{clearance.h_cl:.1f} m outside the approach zone "
+                                                                    "(below it from t = {t:.1f} s)")
     first(above < -1.0, "the simulated aircraft hit the terrain at t = {t:.1f} s")
     if n < len(flight.t):
         events.append((float(flight.t[n]), f"the simulation diverged at t = {float(flight.t[n]):.1f} s "
