@@ -84,6 +84,7 @@ def test_a_one_sided_jam_has_its_own_table_and_the_other_side_is_its_mirror_imag
     assert not np.allclose(Pm[0], -P[0, ::-1], atol=0.002)     # answered from its own slices, not mirrored
     right = load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-right", "degree_deg": 6.9}}))
     assert right.kind == "aileron-right" and right.mirror_of == "aileron-left"
+    assert load_estimator(Scenario.load("scenarios/aileron-right.toml")).mirror_of == "aileron-left"
     Vr, Pr, okr = right.conservative().boundary(3000.0, -2 * DEG, 6.9)
     Vl, Pl, _ = left.conservative().boundary(3000.0, -2 * DEG, 6.9)
     np.testing.assert_allclose(Vr[0], Vl[0, ::-1])
