@@ -128,3 +128,29 @@ def test_the_helix_is_the_dynamics_integrated(psidot_degps):
     xs, us = ca.SX.sym("x", 4), ca.SX.sym("u", 3)
     f = ca.Function("helix", [xs, us], [ca.vertcat(*helix(ca.vertsplit(xs), ca.vertsplit(us), 60.0, wind))])
     assert np.allclose(np.array(f(X0, U)).ravel(), got, atol=1e-9)
+
+
+def test_a_piece_need_not_be_above_its_buffer_before_its_first_free_node(hidden_peak):
+    """In flight a piece starts where the aircraft is, which may be inside the 30 m buffer: before
+    the first free node the path need only be no lower than its start; from it on, the buffer
+    holds (far from the runway, over flat ground, 300 m of clearance required). Negative
+    controls: lower than the start before the first node, or inside the buffer after it."""
+    from planner.segments import Segments
+
+    problem, sc, _, _ = hidden_peak
+    seg = Segments(problem, sc.options.segment_nodes, sc.options.segment_drop_m)
+
+    class Path:                        # a solution's node times and dense path, and nothing else
+        t = np.array([0.0, 10.0, 20.0])
+
+        def __init__(self, h):
+            self.h = np.asarray(h, float)
+
+        def dense(self):
+            n = len(self.h)
+            return np.linspace(0, 20, n), np.column_stack([np.full(n, -30e3), np.full(n, -30e3), self.h,
+                                                           np.zeros(n)]), None
+
+    assert seg._deficit(Path([310, 312, 335, 331, 340]))[0] <= 0.0      # starts 10 m into the buffer
+    assert seg._deficit(Path([310, 305, 335, 331, 340]))[0] == pytest.approx(5.0)
+    assert seg._deficit(Path([310, 312, 335, 320, 340]))[0] == pytest.approx(10.0)
