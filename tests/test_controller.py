@@ -101,4 +101,3 @@ def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(gtm):
     assert len(s.t) == len(good.t) - 1 and hist.t[5] not in s.t
     with pytest.raises(ValueError, match="nothing to fly"):
         Schedule.from_histories(tr, dataclasses.replace(hist, alpha=np.full_like(bad_alpha, np.nan)))
-
