@@ -7,8 +7,10 @@ the plan clock, the manoeuvre it flies then) along the guide's stretch ``t_guide
 (:func:`end_window`), its end free and pulled toward the guide's point there by the terminal
 cost; the approach ends exactly at the runway threshold (on the landing heading, if the runway
 has one). Each piece tries its NLPs coarse to fine (:meth:`Piece.plan`): the first from the
-guide's stretch, each later one from the previous solution, until one solves and (but for the
-finest) passes the dense check between its nodes.
+guide's stretch, each later one from the previous solution, until one solves and passes the
+dense check between its nodes: the terrain with the role's clearance buffer, and (but for the
+finest) the estimated envelope. The finest NLP's path is repaired where it comes below the buffer,
+and fails if it stays there (:meth:`Piece._clear`).
 """
 from __future__ import annotations
 
@@ -122,10 +124,10 @@ class Piece:
                           u0=leg.u0, u0_dt=FIRST_CONTROL_SPAN * d * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2, **end)
 
     def plan(self, leg: Leg) -> Solution:
-        """The leg on each NLP in turn until one solves and (but for the last) its dense path
-        clears the terrain and stays in the estimated envelope. The last NLP's path must clear
-        the terrain too: where it cuts between nodes, it is repaired (:meth:`_clear`). The last solution is
-        returned, successful or not. A solve stopped by its deadline without a usable iterate
+        """The leg on each NLP in turn until one solves and its dense path keeps the clearance
+        and the role's buffer (:meth:`_deficit`) and stays in the estimated envelope. The last
+        NLP's path is repaired where it comes below the buffer (:meth:`_clear`); its envelope is
+        left to the plan's verification. The last solution is returned, successful or not. A solve stopped by its deadline without a usable iterate
         never seeds the next (:attr:`planner.ocp.Solution.timed_out_failed`)."""
         chain = self.intervals(leg)
         sol = None
