@@ -98,13 +98,16 @@ def _join(parts):
 
 def _predicted(state, sched, full, t: float) -> np.ndarray:
     """The flown state predicted to time ``t``: the flown position and track carried along the plan
-    (``sched``, its histories ``full``), and the plan's manoeuvre there: (x, y, h, psi, V, gamma, psidot)."""
+    (``sched``, its histories ``full``), and the manoeuvre the plan commands then: (x, y, h, psi, V,
+    gamma, psidot). Between two nodes that is their manoeuvres interpolated in time, as the controller
+    flies them (:class:`planner.closedloop.Schedule`); the next node's manoeuvre, taken here before,
+    made an early replan start up to a whole node interval's change away from what was flown (the
+    0-deg jam of the sweep: 51 m/s planned from 39 flown, the aircraft 60 m low after it)."""
     now_pos = np.array([state.X[12], state.X[13], state.X[8]])
     dp = sched.position(t)[0] - sched.position(state.t)[0]
-    i_end = int(np.clip(np.searchsorted(full.t, t), 0, len(full.t) - 1))
     dpsi = float(np.interp(t, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
-    return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi,
-                 full.V[i_end], full.gamma[i_end], full.psidot[i_end]]
+    u = [float(np.interp(t, full.t, np.asarray(v, float))) for v in (full.V, full.gamma, full.psidot)]
+    return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi, u]
 
 
 def _flown_track(X) -> float:

@@ -331,3 +331,28 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     bad = inflight.fly_from_failure(sc, est, gtm)
     assert bad.verdict == "no safe trajectory" and "no hold to recover in: refused by the test" in bad.reason
     assert "recovery 2: the recovery's plan failed" in bad.reason
+
+
+def test_a_replan_between_nodes_starts_from_the_manoeuvre_flown_then():
+    """An early replan starts between two nodes of the plan being flown. The controller flies the
+    two nodes' manoeuvres interpolated in time (planner.closedloop.Schedule), so the prediction
+    carries that manoeuvre to the next plan. Negative control: the next node's manoeuvre, which
+    the prediction took before, is 15 m/s away a quarter of the way into this interval (the 0-deg
+    jam of the sweep began a segment at 51 m/s while flying 39 and flew 60 m low after it)."""
+    from types import SimpleNamespace
+
+    from planner.closedloop import FlownState
+    from planner.inflight import _predicted
+
+    full = SimpleNamespace(t=np.array([0.0, 20.0, 40.0]), V=np.array([40.0, 60.0, 60.0]),
+                           gamma=np.array([0.0, -4.0, -4.0]) * DEG, psidot=np.array([0.0, 2.0, 2.0]) * DEG,
+                           psi=np.zeros(3))
+    sched = SimpleNamespace(position=lambda t: np.zeros((np.size(t), 3)))
+    X = np.zeros(22)
+    X[0] = 40.0                                        # body-axis u: flying north, wings level
+    state = FlownState(0.0, X)
+    V, gamma, psidot = _predicted(state, sched, full, 5.0)[4:7]
+    assert V == pytest.approx(45.0) and gamma == pytest.approx(-1 * DEG) and psidot == pytest.approx(0.5 * DEG)
+    assert abs(V - full.V[1]) > 10.0                   # the next node's manoeuvre is not the one flown
+    assert _predicted(state, sched, full, 20.0)[4] == pytest.approx(60.0)   # at a node, its own
+    assert _predicted(state, sched, full, 90.0)[4] == pytest.approx(60.0)   # beyond the end, the last
