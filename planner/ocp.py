@@ -33,8 +33,8 @@ from planner.terrain import Clearance, Terrain
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
 SCALE_T = 1e3
-# manoeuvre transitions: m/s^2, rad/s, rad/s^2 -- the planner's ceiling; the roll and pitch authority
-# the impaired aircraft has left may lower the last two (planner.transitions.rate_limits)
+# manoeuvre transitions: m/s^2, rad/s, rad/s^2 -- the planner's ceiling; the thrust, pitch and roll
+# authority the impaired aircraft has left may lower each (planner.transitions.rate_limits)
 UDOT_MAX = (0.5, 0.5 * DEG, 0.5 * DEG)
 FEASIBLE_TOL = 1e-4           # largest violation of a scaled constraint or bound of a usable iterate
 DEADLINE_STATUS = "Maximum_WallTime_Exceeded"

@@ -24,8 +24,12 @@ gamma_dot_max of a steady pull-up: alpha_dot = Z_a alpha + q = 0 with q = gamma_
 d_alpha = gamma_dot / |Z_a|, held by d_elevator = |M_a / M_de| d_alpha, so that the elevator
 travel left allows gamma_dot_max = travel |M_de / M_a| |Z_a| (Z_a = A[alpha, alpha],
 M_a = A[q, alpha], M_de = B[q, elevator]); both over the weakest decile of the planning
-envelope's manoeuvres at the start altitude. Also reported, not imposed: the turn-rate
-acceleration below which no bank reversal could be a swap (SWAP_DEG / SWAP_S of bank rate over
+envelope's manoeuvres at the start altitude. So is the speed rate: SHARE x the along-path
+acceleration that the throttle's travel left to its nearer stop gives at the trim, |X_dT| x
+travel (X_dT = B[V, throttle]). A planned change of airspeed is flown on thrust at the
+manoeuvre's flight-path angle; one faster than the thrust left can give is flown by trading
+height (0.5 m/s^2 at constant gamma is the energy of 2.9 deg of flight-path angle). Also
+reported, not imposed: the turn-rate acceleration below which no bank reversal could be a swap (SWAP_DEG / SWAP_S of bank rate over
 the steepest decile of dphi/dpsidot). Imposed on ``paper.toml`` (0.29 deg/s^2 against the 0.5
 ceiling) it made the guide fail and re-solve mid-flight for up to 20 s and the flight depart:
 the swap rule is a check, the roll authority the limit.
@@ -99,6 +103,7 @@ def roll_authority(trimmer, hist) -> tuple[np.ndarray, np.ndarray]:
 class RateLimits:
     """The transition limits the remaining authority allows, and those the planner uses."""
 
+    speed_rate: float             # [m/s^2] derived from the throttle's travel left (the thrust to change speed)
     gamma_rate: float             # [rad/s] derived from the elevator authority (a steady pull-up)
     psidot_rate: float            # [rad/s^2] derived from the roll authority
     swap_rate: float              # [rad/s^2] the fastest turn-rate change that surely makes no bank swap (reported)
@@ -106,7 +111,8 @@ class RateLimits:
     manoeuvres: int               # how many of the envelope's manoeuvres they were derived from
 
     def as_dict(self) -> dict:
-        return {"derived_gamma_rate_degps": float(np.rad2deg(self.gamma_rate)),
+        return {"derived_V_rate_mps2": float(self.speed_rate),
+                "derived_gamma_rate_degps": float(np.rad2deg(self.gamma_rate)),
                 "derived_psidot_rate_degps2": float(np.rad2deg(self.psidot_rate)),
                 "no_swap_psidot_rate_degps2": float(np.rad2deg(self.swap_rate)),
                 "used_V_rate_mps2": float(self.used[0]), "used_gamma_rate_degps": float(np.rad2deg(self.used[1])),
@@ -122,14 +128,14 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
     lim = envelope.limits()
     ih = int(np.argmin(np.abs(envelope.h - h)))
     if not np.isfinite(lim["V_min"][ih]).any():          # no manoeuvre at this altitude
-        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
+        return RateLimits(np.inf, np.inf, np.inf, np.inf, tuple(ceiling), 0)
     v0, v1 = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
     p0, p1 = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
     V, P = (a.ravel() for a in np.meshgrid(np.linspace(v0, v1, 7), np.linspace(p0, p1, 13)))
     ok = envelope.contains(h, V, gamma, P)
     V, P, n = V[ok], P[ok], int(ok.sum())
     if not n:
-        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
+        return RateLimits(np.inf, np.inf, np.inf, np.inf, tuple(ceiling), 0)
     d = 0.5 * DEG
     X = np.zeros((3 * n, 4))
     X[:, 2] = h
@@ -138,7 +144,7 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
     A, B = linearise(trimmer, hist)
     conv = np.isfinite(hist.phi[:n]) & np.isfinite(hist.phi[n:2 * n]) & np.isfinite(hist.phi[2 * n:])
     if not conv.any():
-        return RateLimits(np.inf, np.inf, np.inf, tuple(ceiling), 0)
+        return RateLimits(np.inf, np.inf, np.inf, np.inf, tuple(ceiling), 0)
     roll = roll_surface(trimmer)
     flown = trimmer.aircraft.flown_travel
     p_avail = np.minimum(*_authority(A[:n], B[:n], np.asarray(getattr(hist, roll))[:n], roll, 3, flown))
@@ -150,12 +156,17 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
 
     M_a, M_de, Z_a = A[:n, 4, 1], B[:n, 4, COMMANDS.index(pitch)], A[:n, 1, 1]
     gdot_avail = travel * np.abs(M_de) / np.maximum(np.abs(M_a), 1e-6) * np.abs(Z_a)
+    thr = np.asarray(hist.throttle[:n])
+    t_lo, t_hi = flown["throttle"]
+    accel = np.abs(B[:n, 0, COMMANDS.index("throttle")]) * np.minimum(np.maximum(t_hi - thr, 0.0),
+                                                                      np.maximum(thr - t_lo, 0.0))
     dphi = np.abs(hist.phi[2 * n:] - hist.phi[n:2 * n]) / (2 * d)
     psidot_rate = float(np.percentile((SHARE * p_avail / np.maximum(dphi, 1e-3))[conv], DECILE))
     gamma_rate = float(np.percentile((SHARE * gdot_avail)[conv], DECILE))
+    speed_rate = float(np.percentile((SHARE * accel)[conv], DECILE))
     swap_rate = float(SWAP_DEG * DEG / SWAP_S / max(np.percentile(dphi[conv], 100 - DECILE), 1e-3))
-    used = (ceiling[0], min(ceiling[1], gamma_rate), min(ceiling[2], psidot_rate))
-    return RateLimits(gamma_rate, psidot_rate, swap_rate, used, int(conv.sum()))
+    used = (min(ceiling[0], speed_rate), min(ceiling[1], gamma_rate), min(ceiling[2], psidot_rate))
+    return RateLimits(speed_rate, gamma_rate, psidot_rate, swap_rate, used, int(conv.sum()))
 
 
 def check_transitions(trimmer, hist) -> TransitionCheck:

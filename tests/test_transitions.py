@@ -45,7 +45,10 @@ def test_roll_authority_shrinks_with_the_aileron_left(trimmer):
 
 def test_rate_limits_come_from_the_authority_left(trimmer):
     """The turn-rate acceleration the roll authority allows falls as the jam grows (more
-    aileron spent holding it); the OCP gets the smaller of it and the planner's ceiling."""
+    aileron spent holding it); the OCP gets the smaller of it and the planner's ceiling. The
+    speed rate is the thrust's: half the acceleration the throttle left to its nearer stop gives
+    (0.1-1 m/s^2). The plain envelope has trims near a throttle stop, with little left; the
+    reserved one keeps 15 % of the travel on every trim, and so allows a faster change."""
     from envelope.estimator import Estimator, shipped_path
     from planner.ocp import UDOT_MAX
     from planner.transitions import rate_limits
@@ -55,9 +58,13 @@ def test_rate_limits_come_from_the_authority_left(trimmer):
     r20 = rate_limits(trimmer("rudder-jam:20"), plain.envelope(20.0), 3000.0, UDOT_MAX)
     assert r10.manoeuvres > 10 and r20.manoeuvres > 10
     assert 0 < r20.psidot_rate < 0.5 * r10.psidot_rate
-    assert r10.used[:2] == UDOT_MAX[:2] and r10.gamma_rate > UDOT_MAX[1]     # pitch authority to spare
+    assert r10.used[1] == UDOT_MAX[1] and r10.gamma_rate > UDOT_MAX[1]       # pitch authority to spare
+    assert 0.1 < r10.speed_rate < 1.0 and r10.used[0] == min(UDOT_MAX[0], r10.speed_rate)
+    reserved = rate_limits(trimmer("rudder-jam:10"), Estimator.load().envelope(10.0), 3000.0, UDOT_MAX)
+    assert reserved.speed_rate > 1.5 * r10.speed_rate
     assert r10.used[2] == min(UDOT_MAX[2], r10.psidot_rate)
     assert 0 < r10.swap_rate < r10.psidot_rate                   # reported: the rate that surely makes no swap
     loose = rate_limits(trimmer("rudder-jam:20"), plain.envelope(20.0), 3000.0, (1.0, 10.0, 10.0))
-    assert loose.used[1] == r20.gamma_rate                                    # control: a loose ceiling
+    assert loose.used[0] == r20.speed_rate                                    # control: a loose ceiling
+    assert loose.used[1] == r20.gamma_rate
     assert loose.used[2] == r20.psidot_rate
