@@ -222,6 +222,22 @@ def violation(w, g, lbx, ubx, lbg, ubg) -> float:
                      np.max(np.maximum(lbx - w, 0.0), initial=0.0), np.max(np.maximum(w - ubx, 0.0), initial=0.0)))
 
 
+def worst_rows(blocks: dict, g, lbg, ubg, w=None, lbx=None, ubx=None) -> tuple[str, float]:
+    """The named block of constraint rows (or the variable bounds) that the iterate violates most,
+    and by how much (scaled): what an engineer needs to act on a failed solve, beyond its total."""
+    g = np.asarray(g, float)
+    over = np.maximum(np.maximum(lbg - g, 0.0), np.maximum(g - ubg, 0.0))
+    over = np.where(np.isfinite(g), over, np.inf)
+    worst = max(((name, float(np.max(over[sl], initial=0.0))) for name, sl in blocks.items()),
+                key=lambda kv: kv[1], default=("none", 0.0))
+    if w is not None:
+        w = np.asarray(w, float)
+        b = float(np.max(np.maximum(np.maximum(lbx - w, 0.0), np.maximum(w - ubx, 0.0)), initial=0.0))
+        if b > worst[1]:
+            worst = ("variable bounds", b)
+    return worst
+
+
 PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0")
 
 
@@ -434,11 +450,17 @@ class OCP:
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()
         success, status = bool(st["success"]), str(st["return_status"])
+        g = np.array(r["g"]).ravel()
+        if not success:                     # which constraints the last iterate violates most
+            worst, most = worst_rows(self.rows, g, lbg, ubg, w, lbx, ubx)
+            where = f", most in the {worst} rows" if worst != "variable bounds" else ", most in the variable bounds"
         if status == DEADLINE_STATUS:       # the budget is spent: its last iterate, if feasible, is the answer
-            viol = violation(w, np.array(r["g"]).ravel(), lbx, ubx, lbg, ubg)
+            viol = violation(w, g, lbx, ubx, lbg, ubg)
             success = viol <= FEASIBLE_TOL
-            status = (f"deadline of {self.max_wall_s:g} s: " + ("feasible iterate kept" if success else
-                                                                 f"no feasible iterate (violation {viol:.1e})"))
+            status = f"deadline of {self.max_wall_s:g} s: " + ("feasible iterate kept" if success else
+                                                               f"no feasible iterate (violation {viol:.1e}{where})")
+        elif not success and most > FEASIBLE_TOL:
+            status = f"{status} (last iterate: violation {most:.1e}{where})"
         n = self.n
         X = (w[: 4 * (n + 1)].reshape(n + 1, 4) * SCALE_X)
         U = (w[4 * (n + 1): 4 * (n + 1) + 3 * n].reshape(n, 3) * SCALE_U)

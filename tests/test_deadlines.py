@@ -32,6 +32,7 @@ def test_a_solve_past_its_deadline_is_not_a_success(paper):
     late = MeshSolver(problem, GUIDE, 4, max_wall_s=1e-6)
     sol, _ = late.solve_mesh(late.mesh(20), sc.start, sc.runway, guess)
     assert not sol.success and sol.status.startswith("deadline of 1e-06 s: no feasible iterate")
+    assert "most in the defects rows" in sol.status            # the guess's kinks: what to act on
     on_time = MeshSolver(problem, GUIDE, 4)                     # control: the role's budget solves it
     sol, _ = on_time.solve_mesh(on_time.mesh(20), sc.start, sc.runway, guess)
     assert sol.success and sol.status == "Solve_Succeeded"
@@ -203,3 +204,20 @@ def test_without_the_retry_options_case_19_has_no_guide(gtm, monkeypatch):
     monkeypatch.setattr(ocp, "IPOPT_RETRY", {})
     with pytest.raises(NoSafeTrajectory):
         Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
+
+
+def test_a_failed_solve_names_the_constraints_it_violates_most():
+    """A failed solve says which block of rows its last iterate violates most, and by how much
+    (scaled), beyond the total: an engineer can tell a guess that IPOPT could not make consistent
+    (defects) from terrain it could not clear (clearance) or an envelope it could not reach.
+    Negative control: a feasible iterate names no violated block."""
+    from planner.ocp import worst_rows
+
+    blocks = {"defects": slice(0, 2), "clearance": slice(2, 4)}
+    lbg, ubg = np.array([0.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, np.inf, np.inf])
+    assert worst_rows(blocks, [1e-3, -0.2, 0.5, -3.0], lbg, ubg) == ("clearance", 3.0)
+    assert worst_rows(blocks, [0.4, 0.0, 0.5, 2.0], lbg, ubg) == ("defects", 0.4)
+    w, lbx, ubx = np.array([2.0]), np.array([0.0]), np.array([1.0])
+    assert worst_rows(blocks, [0.4, 0.0, 0.5, 2.0], lbg, ubg, w, lbx, ubx) == ("variable bounds", 1.0)
+    name, most = worst_rows(blocks, [0.0, 0.0, 0.5, 2.0], lbg, ubg)     # control: feasible
+    assert most == 0.0
