@@ -338,7 +338,9 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             seg = gen.send(pred)
         except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
             # recovery: fly a fresh hold from where the aircraft is and plan anew from it
-            failed = f"in flight, segment {k + 1}: {bare_reason(exc)}"
+            # a refusal of the stream names its segment (by its index in this flight); anything else does not
+            failed = (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
+                      else f"in flight, segment {k + 1}: {bare_reason(exc)}")
             seg = None
             while seg is None and recoveries < MAX_RECOVERIES:
                 recoveries, replans = recoveries + 1, replans + 1
@@ -362,7 +364,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 t_wall = time.perf_counter()
                 try:
                     gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, float(pred[4]),
-                                                                u0=pred[4:7])
+                                                                u0=pred[4:7], first_index=k + 1)
                     seg = next(gen)
                 except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
                     failed += f"; recovery {recoveries}: {bare_reason(exc2)}"

@@ -105,7 +105,7 @@ class Piecewise:
         return (self.approach if leg.final else self.segments).plan(leg)
 
     def stream(self, start: State, runway: Runway, V0: float, guide: Solution | None = None,
-               u0: np.ndarray | None = None) -> Iterator[Segment]:
+               u0: np.ndarray | None = None, first_index: int = 0) -> Iterator[Segment]:
         """Segments in flight order, from ``start`` at about ``V0`` [m/s] (the guide's first guess).
 
         In flight, the consumer sends the state the aircraft is predicted to have at the switch
@@ -113,10 +113,11 @@ class Piecewise:
         psidot): the next segment starts there instead of at the planned end. ``u0`` is the
         manoeuvre flown at the start (the hold): the first segment begins near it. A segment
         that fails is tried once more along a fresh guide from its start; failing again, the
-        stream raises :class:`NoSafeTrajectory`."""
+        stream raises :class:`NoSafeTrajectory`, naming the segment by its index in the flight
+        (``first_index``: that of the stream's first segment, where a flight plans anew)."""
         t_start = time.perf_counter()
         guide = guide or self.guide.solve(start, runway, V0)
-        at = Progress(start.array(), 0.0, 0.0, None if u0 is None else np.asarray(u0, float))
+        at = Progress(start.array(), 0.0, 0.0, None if u0 is None else np.asarray(u0, float), first_index)
         # the guide and the segment NLPs' construction count toward the first segment
         first_plan = time.perf_counter() - t_start + self.build_s
         while True:
@@ -133,7 +134,7 @@ class Piecewise:
                 sol = self._solve(leg)
                 if not sol.success:
                     raise NoSafeTrajectory(f"no safe trajectory: segment {at.index} failed ({sol.status})")
-            plan_s = time.perf_counter() - t0 + (first_plan if at.index == 0 else 0.0)
+            plan_s = time.perf_counter() - t0 + (first_plan if at.index == first_index else 0.0)
             flown = yield Segment(at.index, sol, plan_s, sol.tf - sol.t0, leg.final, running_cost(self.problem, sol))
             if leg.final:
                 return

@@ -331,6 +331,9 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     bad = inflight.fly_from_failure(sc, est, gtm)
     assert bad.verdict == "no safe trajectory" and "no hold to recover in: refused by the test" in bad.reason
     assert "recovery 2: the recovery's plan failed" in bad.reason
+    # the stream's refusal names its segment once, by its index in the flight (not "in flight,
+    # segment 1: segment 2 failed", two counts that disagreed after a recovery)
+    assert "in flight: segment 2 failed (made to fail by the test)" in bad.reason
 
 
 def test_a_replan_between_nodes_starts_from_the_manoeuvre_flown_then():
