@@ -27,7 +27,7 @@ import numpy as np
 from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
-from planner.roles import Role
+from planner.roles import WALL_GUARD, Role
 from planner.terrain import Clearance, Terrain
 
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
@@ -38,6 +38,7 @@ SCALE_T = 1e3
 UDOT_MAX = (0.5, 0.5 * DEG, 0.5 * DEG)
 FEASIBLE_TOL = 1e-4           # largest violation of a scaled constraint or bound of a usable iterate
 DEADLINE_STATUS = "Maximum_WallTime_Exceeded"
+ITERATIONS_STATUS = "Maximum_Iterations_Exceeded"
 TF_MAX_S = 1e5                # the final time's upper bound: 28 h, beyond any descent
 TAIL_POINTS = 6               # a role's safe tail is checked at this many points along it (10 s apart on 60 s)
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
@@ -107,6 +108,8 @@ class Problem:
     speed_floor: object = None   # planner.speed_floor.SpeedFloor: a stall margin on the airspeed bound
     udot_max: tuple = UDOT_MAX   # transition rate limits (V, gamma, psidot) [m/s^2, rad/s, rad/s^2]
     rate_limits: object = None   # planner.transitions.RateLimits they came from (None: the ceiling as given)
+    iteration_budgets: bool = False  # each solve's budget in IPOPT iterations (planner.roles.ITERATIONS), the
+                                     # wall clock only a guard: a fixed-latency run plans alike on any machine
 
 
 @dataclass(frozen=True)
@@ -294,7 +297,8 @@ class OCP:
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
                  retry: bool = False, repair_points: int = 0):
-        """``max_wall_s``: the solve's wall-clock budget (default: the role's); ``retry``: IPOPT's
+        """``max_wall_s``: the solve's wall-clock budget (default: the role's, or with the problem's
+        iteration budgets its role's iterations and :data:`planner.roles.WALL_GUARD` times that); ``retry``: IPOPT's
         options for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this
         many extra clearance constraints, each at a point between the nodes that a solve names
         (:meth:`solve`'s ``repair``; unnamed ones are inert)."""
@@ -373,9 +377,12 @@ class OCP:
             dist2 = ((X[0, n] - P["target_x"]) ** 2 + (X[1, n] - P["target_y"]) ** 2
                      + 10 * (X[2, n] - P["target_h"]) ** 2) / 1e6
             J = J + P["w_position"] * dist2 + P["w_heading"] * (1 - ca.cos(X[3, n] - P["target_psi"]))
-        self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
+        # with iteration budgets the role's wall-clock budget only guards a hang (a budget given here stands)
+        guard = WALL_GUARD if problem.iteration_budgets and max_wall_s is None else 1.0
+        self.max_wall_s = guard * float(role.max_wall_s if max_wall_s is None else max_wall_s)
+        self.max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
         self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
-                        "ipopt.max_wall_time": self.max_wall_s}
+                        "ipopt.max_iter": self.max_iter, "ipopt.max_wall_time": self.max_wall_s}
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
                                                  "g": rows.g(), "p": ca.vertcat(p, pr)}, self.options)
         self.lbg, self.ubg = rows.bounds()
@@ -454,11 +461,14 @@ class OCP:
         if not success:                     # which constraints the last iterate violates most
             worst, most = worst_rows(self.rows, g, lbg, ubg, w, lbx, ubx)
             where = f", most in the {worst} rows" if worst != "variable bounds" else ", most in the variable bounds"
-        if status == DEADLINE_STATUS:       # the budget is spent: its last iterate, if feasible, is the answer
+        spent = (f"deadline of {self.max_wall_s:g} s" if status == DEADLINE_STATUS else
+                 f"iteration budget of {self.max_iter}" if status == ITERATIONS_STATUS and self.problem.iteration_budgets
+                 else None)
+        if spent:                           # the budget is spent: its last iterate, if feasible, is the answer
             viol = violation(w, g, lbx, ubx, lbg, ubg)
             success = viol <= FEASIBLE_TOL
-            status = f"deadline of {self.max_wall_s:g} s: " + ("feasible iterate kept" if success else
-                                                               f"no feasible iterate (violation {viol:.1e}{where})")
+            status = f"{spent}: " + ("feasible iterate kept" if success else
+                                     f"no feasible iterate (violation {viol:.1e}{where})")
         elif not success and most > FEASIBLE_TOL:
             status = f"{status} (last iterate: violation {most:.1e}{where})"
         n = self.n

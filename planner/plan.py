@@ -77,8 +77,10 @@ def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer |
         floor = SpeedFloor.compute(trimmer, env.h, ec.V_bounds, np.deg2rad(sc.options.trim_alpha_margin_deg))
     if trimmer is not None:                  # transitions no faster than the authority left allows
         rates = rate_limits(trimmer, env, sc.start.h, UDOT_MAX)
+    # a fixed planning latency makes a run reproducible: its solves' budgets are then iterations
     return (Problem(sc.terrain, sc.clearance, ec, wind=sc.wind, speed_floor=floor,
-                    udot_max=rates.used if rates else UDOT_MAX, rate_limits=rates), env, time.perf_counter() - t)
+                    udot_max=rates.used if rates else UDOT_MAX, rate_limits=rates,
+                    iteration_budgets=sc.flight.planning_latency_s is not None), env, time.perf_counter() - t)
 
 
 def _plan(sc: Scenario, mode: str, problem: Problem):

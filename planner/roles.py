@@ -45,6 +45,15 @@ SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are fl
 # is several times that, so that only a lost solve (a hang in the restoration phase) meets it.
 # The one table of budgets: a role names its entry (tests lower them here).
 WALL_S = {"segment": 3.0, "approach": 6.0, "guide": 10.0, "one-piece": 120.0}
+# The same budgets in IPOPT iterations, for reproducible runs (a fixed planning latency,
+# planner.ocp.Problem.iteration_budgets). Where a wall-clock deadline stops IPOPT depends on the
+# machine's speed and load: with it, the sweep's fixed-latency -10 deg flight landed 40 m past the
+# threshold run alone and 218 m past it (unsafe) run beside a second flight. Measured in that flight
+# on the developers' 2-core machine: a segment iteration takes 1.5 ms (median; 8.6 ms at most), a
+# guide's 3.3 ms (9 ms); successful segments took at most 313 iterations, failed ones up to 784, and
+# guides at most 645. The wall-clock budget stays, WALL_GUARD times the role's, against a hang.
+ITERATIONS = {"segment": 600, "approach": 1500, "guide": 2500, "one-piece": 3000}
+WALL_GUARD = 4.0
 
 
 @dataclass(frozen=True)
@@ -55,7 +64,7 @@ class Role:
     terminal_cost: bool      # a terminal cost toward a target (NLP parameters), the last state's clearance
                              # constrained, and a free end unless the solve fixes it
     flown: bool              # flown as it comes: transition limits and the segment clearance buffer
-    budget: str              # its entry in WALL_S
+    budget: str              # its entry in WALL_S and ITERATIONS
     slow_decay: bool = False  # solved from the first try with the retry's slow regularisation decay
                               # (planner.ocp.IPOPT_RETRY): the reference one-piece meshes, where IPOPT
                               # otherwise corrects its Hessian's inertia many times per iteration
@@ -64,6 +73,10 @@ class Role:
     @property
     def max_wall_s(self) -> float:
         return WALL_S[self.budget]
+
+    @property
+    def max_iter(self) -> int:
+        return ITERATIONS[self.budget]
 
     @property
     def clearance_buffer_m(self) -> float:

@@ -4,6 +4,7 @@ is feasible; a guide that fails tries its fallback guesses; a flight whose plann
 failing holds a steady manoeuvre and says why, never an exception or a hang."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,9 @@ def paper(gtm):
 
     sc = Scenario.load(ROOT / "scenarios" / "paper.toml")
     problem, _, _ = problem_for(sc, load_estimator(sc).conservative())
-    return sc, problem
+    assert problem.iteration_budgets                 # paper.toml fixes its planning latency
+    # the wall-clock budgets of a measured-latency run, which these tests lower
+    return sc, dataclasses.replace(problem, iteration_budgets=False)
 
 
 def test_a_solve_past_its_deadline_is_not_a_success(paper):
@@ -71,22 +74,27 @@ def test_guide_falls_back_to_its_other_guesses_and_names_them(paper, monkeypatch
     assert all(n in msg for n in names) and "deadline of 1e-06 s" in msg
 
 
-def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, monkeypatch):
-    """All budgets at a microsecond: the co-simulation answers 'no safe trajectory' with the
-    deadlines as its reason, and the aircraft has flown its hold meanwhile (no exception)."""
-    import dataclasses
-
+@pytest.mark.parametrize("latency_s", [None, 3.0])
+def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, monkeypatch, latency_s):
+    """All budgets spent at once (a microsecond of wall clock for a measured planning latency;
+    one iteration for a fixed latency, whose budgets are iterations): the co-simulation answers
+    'no safe trajectory' with the budgets as its reason, and the aircraft has flown its hold
+    meanwhile (no exception)."""
     import planner.roles as roles
     from planner.inflight import fly_from_failure
     from planner.plan import load_estimator
 
     sc, _ = paper
-    sc = dataclasses.replace(sc, flight=dataclasses.replace(sc.flight, planning_latency_s=3.0))
+    sc = dataclasses.replace(sc, flight=dataclasses.replace(sc.flight, planning_latency_s=latency_s))
     for role in roles.WALL_S:
-        monkeypatch.setitem(roles.WALL_S, role, 1e-6)
+        if latency_s is None:
+            monkeypatch.setitem(roles.WALL_S, role, 1e-6)
+        else:
+            monkeypatch.setitem(roles.ITERATIONS, role, 1)
     res = fly_from_failure(sc, load_estimator(sc).conservative(), gtm)
     assert res.verdict == "no safe trajectory"
-    assert "deadline of 1e-06 s" in res.reason and "spiral" in res.reason
+    spent = "deadline of 1e-06 s" if latency_s is None else "iteration budget of 1:"
+    assert spent in res.reason and "spiral" in res.reason
     assert res.flight is not None and res.flight.t[-1] > 30.0     # it held a manoeuvre meanwhile
     assert np.ptp(res.flight.phi) < np.deg2rad(40)                # under control
 
@@ -221,3 +229,31 @@ def test_a_failed_solve_names_the_constraints_it_violates_most():
     assert worst_rows(blocks, [0.4, 0.0, 0.5, 2.0], lbg, ubg, w, lbx, ubx) == ("variable bounds", 1.0)
     name, most = worst_rows(blocks, [0.0, 0.0, 0.5, 2.0], lbg, ubg)     # control: feasible
     assert most == 0.0
+
+
+def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch):
+    """With a fixed planning latency (a reproducible run) each solve's budget is its role's IPOPT
+    iterations (planner.roles.ITERATIONS), and the wall clock only guards a hang at WALL_GUARD times
+    the role's seconds: where a wall-clock deadline stops IPOPT depends on the machine's load (the
+    sweep's -10 deg jam: +40 m alone, +218 m beside another flight). A solve that spends its
+    iterations keeps its last iterate only if feasible, as at a deadline. Negative control: the
+    same budget does not bind a measured-latency run, whose budget is the wall clock."""
+    import planner.roles as roles
+    from planner.continuation import MeshSolver
+    from planner.guess import first_guess
+    from planner.roles import GUIDE
+
+    sc, measured = paper
+    fixed = dataclasses.replace(measured, iteration_budgets=True)
+    guess = first_guess(fixed, sc.start, sc.runway, sc.V0)
+    for cap, kept in ((1, False), (5, True)):        # infeasible after one iteration; feasible after five
+        monkeypatch.setitem(roles.ITERATIONS, "guide", cap)
+        ms = MeshSolver(fixed, GUIDE, 4)
+        sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
+        assert sol.iterations == cap and sol.success == kept
+        assert sol.status.startswith(f"iteration budget of {cap}: "
+                                     + ("feasible iterate kept" if kept else "no feasible iterate"))
+    assert ms.ocp(ms.mesh(20))[0].max_wall_s == roles.WALL_GUARD * roles.WALL_S["guide"]
+    ms = MeshSolver(measured, GUIDE, 4)                         # control: the wall clock's budget
+    sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
+    assert sol.success and sol.iterations > 5
