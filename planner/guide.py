@@ -13,7 +13,7 @@ import numpy as np
 from planner.continuation import MeshSolver
 from planner.guess import MIN_TURN_RATE, envelope_turn, first_guess
 from planner.ocp import Problem, Runway, Solution, State
-from planner.refusal import NoSafeTrajectory
+from planner.refusal import NoSafeTrajectory, envelope_at
 from planner.roles import GUIDE, Role
 
 NODES = 20              # the guide's mesh: a few seconds of IPOPT at most, and a loop resolved
@@ -65,7 +65,8 @@ class Guide:
             tried.append(f"{name} ({sol.status})")
         if not sol.success:
             raise NoSafeTrajectory("no safe trajectory: no descent to the runway within the estimated envelope and "
-                                   "the terrain clearance was found from " + "; ".join(tried))
+                                   "the terrain clearance was found from " + "; ".join(tried)
+                                   + f" ({envelope_at(self.problem.envelope.envelope, start.h)})")
         # segments that follow a guide cutting a hill get cornered on the slope: split its cutting
         # intervals (the segments themselves are checked against the envelope between their nodes)
         return ms.refine(sol, start, runway, self.refine_rounds, envelope=False)

@@ -72,6 +72,7 @@ def test_guide_falls_back_to_its_other_guesses_and_names_them(paper, monkeypatch
         pw.guide.solve(sc.start, sc.runway, sc.V0)
     msg = str(exc.value)
     assert all(n in msg for n in names) and "deadline of 1e-06 s" in msg
+    assert "(the estimated envelope at 6000 m holds flight-path angles -5 to +" in msg     # what it had
 
 
 @pytest.mark.parametrize("latency_s", [None, 3.0])
@@ -257,3 +258,23 @@ def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch
     ms = MeshSolver(measured, GUIDE, 4)                         # control: the wall clock's budget
     sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
     assert sol.success and sol.iterations > 5
+
+
+def test_a_refusal_says_what_the_envelope_holds_where_it_was_refused():
+    """A guide's refusal names what the estimated envelope holds at the altitude it planned
+    from (planner.refusal.envelope_at): the physical part of the answer. A 15-deg jam at 6000 m
+    holds only descents (of 1-5 deg; 3-5 in the planning envelope, with its margins), a -15 deg jam the same
+    turning the other way (the mirror image); lower down both hold climbs too. Negative control:
+    a 25-deg jam, which keeps no manoeuvre with the reserve, says so."""
+    from envelope.estimator import Estimator
+    from planner.refusal import envelope_at
+
+    est = Estimator.load()
+    high = envelope_at(est.envelope(15.0), 6000.0)
+    assert "at 6000 m holds flight-path angles -5 to -1 deg" in high and "never straight" not in high
+    lo, hi = (float(s) for s in high.split("turning ")[1].split(" deg/s")[0].split(" to "))
+    assert hi - lo > 5.0 and lo < 0 < hi
+    mirror = envelope_at(est.envelope(-15.0), 6000.0)
+    assert f"turning {-hi:+.1f} to {-lo:+.1f} deg/s" in mirror
+    assert "flight-path angles -5 to +5 deg" in envelope_at(est.envelope(15.0), 1000.0)
+    assert envelope_at(est.envelope(25.0), 6000.0) == "the estimated envelope has no manoeuvre at 6000 m"
