@@ -24,7 +24,7 @@ import numpy as np
 from planner.guide import Guide
 from planner.ocp import Problem, Runway, Solution, State, running_cost
 from planner.options import PlannerOptions
-from planner.refusal import NoSafeTrajectory
+from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.segments import Approach, Leg, Segments
 
 MAX_SEGMENT_S = 150.0     # a segment follows at most this long a stretch of the guide (level stretches split)
@@ -127,8 +127,12 @@ class Piecewise:
             if not sol.success:
                 # recovery: a fresh guide from where the aircraft is now, at the speed it flies
                 V_now = at.u[0] if at.u is not None else guide.controls_at([at.t_guide])[0, 0]
-                guide = self.guide.solve(State(*at.state), runway,
-                                         float(np.clip(V_now, *self.problem.envelope.V_bounds)))
+                try:
+                    guide = self.guide.solve(State(*at.state), runway,
+                                             float(np.clip(V_now, *self.problem.envelope.V_bounds)))
+                except NoSafeTrajectory as exc:
+                    raise NoSafeTrajectory(f"no safe trajectory: segment {at.index} failed ({sol.status}), and "
+                                           f"the fresh guide from its start: {bare_reason(exc)}") from exc
                 at = replace(at, t_guide=0.0)
                 leg = self.leg(guide, at, runway)
                 sol = self._solve(leg)

@@ -154,3 +154,42 @@ def test_a_piece_need_not_be_above_its_buffer_before_its_first_free_node(hidden_
     assert seg._deficit(Path([310, 312, 335, 331, 340]))[0] <= 0.0      # starts 10 m into the buffer
     assert seg._deficit(Path([310, 305, 335, 331, 340]))[0] == pytest.approx(5.0)
     assert seg._deficit(Path([310, 312, 335, 320, 340]))[0] == pytest.approx(10.0)
+
+
+def test_a_segment_whose_fresh_guide_fails_is_refused_naming_the_segment(monkeypatch):
+    """A segment that fails is tried once more along a fresh guide from its start; where that
+    guide is refused too, the refusal names the segment and says why both failed (the windy
+    campaign's case 21 read "in flight: no descent to the runway ...", no segment named).
+    Negative control: the stream's first guide, refused, is refused as the guide's own answer."""
+    from dataclasses import replace
+
+    from envelope.estimator import Estimator
+    from planner.guide import Guide
+    from planner.piecewise import Piecewise
+    from planner.plan import problem_for
+    from planner.refusal import NoSafeTrajectory
+    from planner.scenario import Scenario
+    from planner.segments import Segments
+
+    sc = Scenario.from_dict(MINI)
+    pw = Piecewise(problem_for(sc, Estimator.load().conservative())[0], sc.options)
+    real_guide, real_plan = Guide.solve, Segments.plan
+    calls = []
+
+    def guide(self, *a, **k):
+        calls.append(1)
+        if len(calls) > 1:
+            raise NoSafeTrajectory("no safe trajectory: refused by the test")
+        return real_guide(self, *a, **k)
+
+    monkeypatch.setattr(Guide, "solve", guide)
+    monkeypatch.setattr(Segments, "plan",
+                        lambda self, leg: replace(real_plan(self, leg), success=False, status="failed by the test"))
+    with pytest.raises(NoSafeTrajectory) as exc:
+        next(pw.stream(sc.start, sc.runway, sc.V0, first_index=7))
+    assert str(exc.value) == ("no safe trajectory: segment 7 failed (failed by the test), and the fresh guide "
+                              "from its start: refused by the test")
+    calls[:] = [1]                                       # control: the stream's first guide refused
+    with pytest.raises(NoSafeTrajectory) as exc:
+        next(pw.stream(sc.start, sc.runway, sc.V0))
+    assert str(exc.value) == "no safe trajectory: refused by the test"
