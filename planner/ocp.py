@@ -297,9 +297,9 @@ class OCP:
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
                  retry: bool = False, repair_points: int = 0):
-        """``max_wall_s``: the solve's wall-clock budget (default: the role's, or with the problem's
-        iteration budgets its role's iterations and :data:`planner.roles.WALL_GUARD` times that); ``retry``: IPOPT's
-        options for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this
+        """``max_wall_s``: the solve's wall-clock budget (default: the role's seconds; with the
+        problem's iteration budgets the role's iterations bound the solve, and the wall clock guards
+        it at :data:`planner.roles.WALL_GUARD` times the role's seconds); ``retry``: IPOPT's options for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this
         many extra clearance constraints, each at a point between the nodes that a solve names
         (:meth:`solve`'s ``repair``; unnamed ones are inert)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
