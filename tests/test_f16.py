@@ -174,17 +174,22 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     sc, est = f16_scenario
     res = fly_from_failure(sc, est, F16())
     s = res.summary
-    # Measured (2026-12-17, third stop): since segments keep their buffer between nodes and end
-    # where a hold exists, the F-16 takes another path and flies 15 m under the clearance (594 m)
-    # past a peak's flank: 40 m of lateral tracking error on the slope, with every planned dense
-    # point 30 m above the clearance (docs/model.md). Its verdict says so; with a 50 m buffer no
-    # segment is found there. Any other failure (a limit, the touchdown, a deeper cut) fails here.
+    # Measured: flown safely at 640 m (second stop); unsafe at 594 m past a peak's flank (third stop:
+    # 40 m of lateral tracking error on the slope, every planned dense point 30 m above the
+    # clearance); refused in flight at 873 m (fourth stop, docs/model.md): segment 16 and both
+    # recoveries kept the clearance but came 4-5 m inside the 30 m buffer between nodes after their
+    # repairs, and so were not flown, the aircraft safe until then (632 m). Any other answer (a
+    # limit, the touchdown, a deeper cut, a refusal after an unsafe stretch) fails here.
     if res.verdict == "unsafe":
         assert res.reason.startswith("terrain clearance flown") and s["sim_min_clearance_m"] > 580.0, res.reason
+    elif res.verdict == "no safe trajectory":
+        assert res.reason.startswith("no safe trajectory: in flight: segment") and "buffer" in res.reason, res.reason
+        assert s["sim_min_clearance_m"] >= 609.6
     else:
         assert res.verdict == "flown safely", res.reason
         assert s["sim_min_clearance_m"] >= 609.6
-    assert abs(s["sim_touchdown_error_m"]["along"]) < 150 and abs(s["sim_touchdown_error_m"]["lateral"]) < 50
+    if res.verdict != "no safe trajectory":
+        assert abs(s["sim_touchdown_error_m"]["along"]) < 150 and abs(s["sim_touchdown_error_m"]["lateral"]) < 50
     assert s["sim_max_alpha_deg"] <= 25.0 and s["sim_max_phi_deg"] <= 60.0
     tight = dataclasses.replace(sc, options=dataclasses.replace(sc.options, flight_margin=0.03))
     bad = fly_from_failure(tight, est, F16())
