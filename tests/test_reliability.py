@@ -467,7 +467,7 @@ def longer_cfg(tmp_path_factory):
     d = tmp_path_factory.mktemp("longer2")
     cfg = d / "longer.toml"
     cfg.write_text((ROOT / "configs" / "smoke.toml").read_text().replace(
-        "h_m = [0, 3048]", "h_m = [0, 1000, 2000, 3048, 4000, 5000, 6000]"))
+        "h_m = [0, 3048]", "h_m = [0, 500, 1000, 1500, 2000, 2500, 3048, 3500, 4000, 4500, 5000, 5500, 6000]"))
     return cfg
 
 
