@@ -467,7 +467,7 @@ def longer_cfg(tmp_path_factory):
     d = tmp_path_factory.mktemp("longer2")
     cfg = d / "longer.toml"
     cfg.write_text((ROOT / "configs" / "smoke.toml").read_text().replace(
-        "h_m = [0, 3048]", "h_m = [0, 500, 1000, 1500, 2000, 2500, 3048, 3500, 4000, 4500, 5000, 5500, 6000]"))
+        "h_m = [0, 3048]", "h_m = [0, 1000, 2000, 3048, 4000, 5000, 6000]"))
     return cfg
 
 
@@ -479,9 +479,12 @@ def test_two_worker_build_interrupts_cleanly(gtm, longer_cfg, tmp_path, sig):
 
     out = tmp_path / "mfe.h5"
     parts = tmp_path / "mfe.h5.parts"
+    # Ctrl-C as a terminal delivers it: to a build that has SIGINT's default action, whatever the
+    # test runner inherited (a shell's background job has SIGINT ignored, and so would its child:
+    # the build then finished and exited 0, in a CI run started in the background)
     p = subprocess.Popen([sys.executable, "-m", "pipelines.database", "--config", str(longer_cfg), "--out", str(out),
                           "--workers", "2", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, cwd=ROOT)
+                         text=True, cwd=ROOT, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 180
     while time.time() < deadline and not list(parts.glob("slab-*.npz")):
         time.sleep(0.05)
