@@ -299,9 +299,10 @@ class OCP:
                  retry: bool = False, repair_points: int = 0):
         """``max_wall_s``: the solve's wall-clock budget (default: the role's seconds; with the
         problem's iteration budgets the role's iterations bound the solve, and the wall clock guards
-        it at :data:`planner.roles.WALL_GUARD` times the role's seconds); ``retry``: IPOPT's options for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this
-        many extra clearance constraints, each at a point between the nodes that a solve names
-        (:meth:`solve`'s ``repair``; unnamed ones are inert)."""
+        it at :data:`planner.roles.WALL_GUARD` times the role's seconds); ``retry``: IPOPT's options
+        for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this many extra
+        clearance constraints, each at a point between the nodes that a solve names (:meth:`solve`'s
+        ``repair``; unnamed ones are inert)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
         n = mesh.n_nodes
         self.n = n
@@ -460,10 +461,10 @@ class OCP:
         g = np.array(r["g"]).ravel()
         if not success:                     # which constraints the last iterate violates most
             worst, most = worst_rows(self.rows, g, lbg, ubg, w, lbx, ubx)
-            where = f", most in the {worst} rows" if worst != "variable bounds" else ", most in the variable bounds"
+            where = f", most in the {worst}" + ("" if worst == "variable bounds" else " rows")
+        capped = status == ITERATIONS_STATUS and self.problem.iteration_budgets
         spent = (f"deadline of {self.max_wall_s:g} s" if status == DEADLINE_STATUS else
-                 f"iteration budget of {self.max_iter}" if status == ITERATIONS_STATUS and self.problem.iteration_budgets
-                 else None)
+                 f"iteration budget of {self.max_iter}" if capped else None)
         if spent:                           # the budget is spent: its last iterate, if feasible, is the answer
             viol = violation(w, g, lbx, ubx, lbg, ubg)
             success = viol <= FEASIBLE_TOL

@@ -29,8 +29,8 @@ acceleration that the throttle's travel left to its nearer stop gives at the tri
 travel (X_dT = B[V, throttle]). A planned change of airspeed is flown on thrust at the
 manoeuvre's flight-path angle; one faster than the thrust left can give is flown by trading
 height (0.5 m/s^2 at constant gamma is the energy of 2.9 deg of flight-path angle). Also
-reported, not imposed: the turn-rate acceleration below which no bank reversal could be a swap (SWAP_DEG / SWAP_S of bank rate over
-the steepest decile of dphi/dpsidot). Imposed on ``paper.toml`` (0.29 deg/s^2 against the 0.5
+reported, not imposed: the turn-rate acceleration below which no bank reversal could be a swap
+(SWAP_DEG / SWAP_S of bank rate over the steepest decile of dphi/dpsidot). Imposed on ``paper.toml`` (0.29 deg/s^2 against the 0.5
 ceiling) it made the guide fail and re-solve mid-flight for up to 20 s and the flight depart:
 the swap rule is a check, the roll authority the limit.
 """
