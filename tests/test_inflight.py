@@ -284,9 +284,9 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     """Low near the terrain no steady manoeuvre may be safe to hold for a minute (the windy
     campaign's case 1 at 985 m): a segment that fails there is re-planned from along the plan
     being flown (its steady tail beyond), instead of giving up. The second segment of this flight
-    is made to fail and the hold to recover in is refused: the flight recovers from along its plan
-    and flies on. Negative control: with the recovery's own plans failing too, and
-    every later hold refused, it is refused, naming what it tried."""
+    is made to fail and every hold after the first is refused: the flight recovers once and goes
+    on to the runway. Negative control: with the recovery's own plans failing too, it is refused,
+    naming what it tried."""
     import planner.inflight as inflight
     from envelope.estimator import Estimator
     from planner.hold import NoHold
@@ -312,9 +312,9 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
             yield
         return flaky(calls["stream"] == 1)
 
-    def hold(*a, **k):           # the recovery's hold refused (every hold after the first, in the control)
+    def hold(*a, **k):
         calls["hold"] += 1
-        if calls["hold"] == 2 or (fail_again and calls["hold"] > 1):
+        if calls["hold"] > 1:
             raise NoHold("refused by the test")
         return real_hold(*a, **k)
 
@@ -324,12 +324,8 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     est = Estimator.load().conservative()
     fail_again = False
     res = inflight.fly_from_failure(sc, est, gtm)
-    assert res.summary["recoveries"] >= 1 and calls["hold"] >= 2
-    # recovered from the failure made here and flew on: with this stop's envelope the recovered
-    # flight meets a real failure later, at segment 12 (its path 3 m inside the clearance buffer
-    # between nodes after its repairs), which it cannot recover from either (flown without the
-    # test's failure, the same world is flown safely)
-    assert "segment 2 failed (made to fail" not in res.reason and res.summary["segments"] > 2, res.reason
+    assert res.summary["recoveries"] == 1 and calls["hold"] == 2
+    assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
     calls.update(stream=0, hold=0)
     fail_again = True
     bad = inflight.fly_from_failure(sc, est, gtm)
