@@ -163,7 +163,7 @@ def ray_radius(u: np.ndarray, w: np.ndarray, theta: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (a[None, :, 0] * e[None, :, 1] - a[None, :, 1] * e[None, :, 0]) / den   # cross(a, e) / cross(d, e)
         sgm = (a[None, :, 0] * d[:, None, 1] - a[None, :, 1] * d[:, None, 0]) / den  # cross(a, d) / cross(d, e)
-    hit = (np.abs(den) > 1e-15) & (sgm >= -1e-9) & (sgm <= 1.0 + 1e-9) & (t > 0.0)   # a vertex: both edges
+    hit = (np.abs(den) > 1e-15) & (sgm >= 0.0) & (sgm < 1.0) & (t > 0.0)
     r = np.where(hit, t, np.inf).min(axis=1)
     return np.where(np.isfinite(r), r, 0.0)
 

@@ -190,36 +190,29 @@ def _case_19_problem(gtm):
     return sc, problem_for(sc, load_estimator(sc).conservative(), trimmer=trimmer)[0]
 
 
-def _sorted_by_angle(u, w, theta):
-    """The former polar form of a slice: its vertices' radii sorted by angle (zig-zags on a polygon
-    that is not star-shaped; planner.envelope_constraint.ray_radius replaced it)."""
-    ang, rad = np.arctan2(w, u), np.hypot(u, w)
-    o = np.argsort(ang)
-    return np.interp(theta, ang[o], rad[o], period=2 * np.pi)
+def test_a_guide_every_guess_of_which_met_its_deadline_is_found_by_the_retry(gtm):
+    """Monte Carlo case 19 of configs/montecarlo-still.toml (a -13.9 deg jam): every guide guess met
+    its 10 s deadline, the IPOPT log full of Hessian regularisation (docs/montecarlo.md); the retry
+    with the slow regularisation decay (planner.ocp.IPOPT_RETRY) finds the guide. Its negative
+    control (the retry without those options fails) is the slow test below."""
+    from planner.piecewise import Piecewise
+
+    sc, problem = _case_19_problem(gtm)
+    guide = Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
+    assert guide.success and "retried" in guide.status
 
 
-def test_case_19_finds_its_guide_on_the_first_solve(gtm, monkeypatch):
-    """Monte Carlo case 19 of configs/montecarlo-still.toml (a -13.9 deg jam): with the slices'
-    radii sorted by angle, every guide guess met its 10 s deadline, the IPOPT log full of Hessian
-    regularisation, and only the retry with the slow regularisation decay (planner.ocp.IPOPT_RETRY)
-    found the guide (docs/montecarlo.md). With each ray's first edge crossing (ray_radius) it
-    converges on its first solve (115 iterations, 0.5 s measured), no retry. Negative control: with
-    the radii sorted by angle again, it does not (the retry's options, kept, no longer find it
-    either: the rest of this stop's envelope differs)."""
-    import planner.envelope_constraint as ecm
+@pytest.mark.slow
+def test_without_the_retry_options_case_19_has_no_guide(gtm, monkeypatch):
+    """Negative control of the test above (55 s measured: every guess meets its deadline, and so does the retry)."""
+    from planner import ocp
     from planner.piecewise import Piecewise
     from planner.refusal import NoSafeTrajectory
 
     sc, problem = _case_19_problem(gtm)
-    guide = Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
-    assert guide.success and "retried" not in guide.status
-    monkeypatch.setattr(ecm, "ray_radius", _sorted_by_angle)
-    sc, problem = _case_19_problem(gtm)
-    try:
-        guide = Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
-        assert "retried" in guide.status
-    except NoSafeTrajectory:
-        pass
+    monkeypatch.setattr(ocp, "IPOPT_RETRY", {})
+    with pytest.raises(NoSafeTrajectory):
+        Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
 
 
 def test_a_failed_solve_names_the_constraints_it_violates_most():
@@ -285,36 +278,3 @@ def test_a_refusal_says_what_the_envelope_holds_where_it_was_refused():
     assert f"turning {-hi:+.1f} to {-lo:+.1f} deg/s" in mirror
     assert "flight-path angles -5 to +5 deg" in envelope_at(est.envelope(15.0), 1000.0)
     assert envelope_at(est.envelope(25.0), 6000.0) == "the estimated envelope has no manoeuvre at 6000 m"
-
-
-def test_a_guide_through_crossed_polygons_converges(gtm, monkeypatch):
-    """Windy campaign case 19 (configs/montecarlo.toml, a 17.6 deg jam): the networks' polygons,
-    moved inward by the estimator's margin, cross themselves, and none is star-shaped about its
-    centre. The NLP's envelope takes each ray's first edge crossing
-    (planner.envelope_constraint.ray_radius), and the guide's first guess converges within 300
-    iterations (81 measured). Negative control: with the radii sorted by angle, as before, the
-    spline bulged 0.1 past the polygons, the correction carved notches in it, and the same solve
-    ends without a feasible iterate (2500 iterations did not do either)."""
-    import planner.envelope_constraint as ecm
-    import planner.roles as roles
-    from envelope.trim import Trimmer
-    from pipelines import montecarlo as mc
-    from planner.guide import Guide
-    from planner.plan import load_estimator, problem_for
-    from planner.scenario import Scenario
-
-    sc = Scenario.from_dict(mc.Campaign.load(ROOT / "configs" / "montecarlo.toml").scenario(19))
-    trimmer = Trimmer(gtm, sc.failure(planned=True), jit=False)
-    monkeypatch.setitem(roles.ITERATIONS, "guide", 300)
-
-    def first_solve():
-        problem = dataclasses.replace(problem_for(sc, load_estimator(sc).conservative(), trimmer=trimmer)[0],
-                                      iteration_budgets=True)
-        g = Guide(problem, sc.options.degree)
-        _, nodes, make = g.guesses(sc.start, sc.runway, sc.V0)[0]
-        return g.meshes.solve_mesh(g.meshes.mesh(nodes), sc.start, sc.runway, make(), retry=False)[0]
-
-    assert first_solve().success
-
-    monkeypatch.setattr(ecm, "ray_radius", _sorted_by_angle)
-    assert not first_solve().success

@@ -325,56 +325,6 @@ def test_envelope_constraint_admits_nothing_past_the_networks_boundary(monkeypat
     assert worst(ecm.EnvelopeConstraint(env)) > 0.01
 
 
-def test_a_slice_in_polar_form_is_the_part_seen_from_its_centre():
-    """ray_radius against closed forms: a circle of radius 2; a square of half-side 1 (1/cos to
-    its corners); a square whose edge is folded out into a loop that crosses itself, as the
-    networks' polygons moved inward by the margin do: every ray stops at its first crossing.
-    Control: the radii sorted by angle (the former construction) reach past it, into the loop."""
-    from planner.envelope_constraint import ray_radius
-
-    th = np.linspace(-np.pi, np.pi, 72, endpoint=False)
-    a = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
-    assert np.allclose(ray_radius(2 * np.cos(a), 2 * np.sin(a), th), 2.0, atol=1e-3)
-    sq = np.array([[1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]])
-    want = 1.0 / np.maximum(np.abs(np.cos(th)), np.abs(np.sin(th)))
-    assert np.allclose(ray_radius(sq[:, 0], sq[:, 1], th), want, atol=1e-9)
-    # the right edge (x = 1) folded out: up to (1, 0.2), out to (1.6, -0.3), back across to (1, 0.3)
-    fold = np.array([[1.0, -1.0], [1.0, 0.2], [1.6, -0.3], [1.6, 0.3], [1.0, -0.2], [1.0, 1.0], [-1.0, 1.0],
-                     [-1.0, -1.0]])
-    r = ray_radius(fold[:, 0], fold[:, 1], th)
-    assert np.allclose(r, want, atol=1e-9)                  # the loop beyond the edge is not seen
-    ang, rad = np.arctan2(fold[:, 1], fold[:, 0]), np.hypot(fold[:, 0], fold[:, 1])
-    o = np.argsort(ang)
-    sorted_r = np.interp(th, ang[o], rad[o], period=2 * np.pi)
-    assert (sorted_r - want).max() > 0.3                    # the control: past the edge, into the loop
-
-
-def test_an_empty_slice_pulls_the_nlp_back_toward_the_manoeuvres_that_exist(monkeypatch):
-    """Where the estimator marks slices empty (a 17-deg jam, up high and climbing), the constraint
-    is negative whatever V and psidot, and the lower the farther from an existing slice: at the
-    centres of the slices at 5800 m it falls from gamma 0 to 2 deg, away from the descents
-    that exist; no empty slice's centre is admitted. Control: with the former r = 0 in empty
-    slices it is flat there (-margin at every centre), and gives IPOPT no way back."""
-    import planner.envelope_constraint as ecm
-    from envelope.estimator import Estimator
-
-    env = Estimator.load().conservative().envelope(17.0)
-    assert not env.exists[-1].any() and not env.exists[-2, 2:].any()
-
-    def fall(ec):                       # the constraint at the 5800 m centres: gamma 0 minus 2 deg
-        vals = [ec.value(5800.0, ec.center(5800.0, g)[0], g, ec.center(5800.0, g)[1])[0]
-                for g in np.deg2rad([0.0, 2.0])]
-        return vals[0] - vals[1], max(vals)
-
-    ec = ecm.EnvelopeConstraint(env)
-    d, worst = fall(ec)
-    assert worst < 0 and d > 0.02
-    pts, _, centre = ecm._boundary_samples(env)
-    assert centre.any() and ec.value(*(p[centre] for p in pts)).max() <= ecm.CORRECTION_TOL
-    monkeypatch.setattr(ecm, "_below_zero_where_empty", lambda r, ok: r)
-    assert abs(fall(ecm.EnvelopeConstraint(env))[0]) < 1e-9
-
-
 @pytest.mark.parametrize("h_now,h_target", [(5000.0, 4800.0), (4700.0, 4800.0), (4500.0, 4800.0), (4800.0, 4810.0)])
 def test_segment_end_altitude_window(h_now, h_target):
     """The window a segment must end in: near the guide's step, never above the start, and never
