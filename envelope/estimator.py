@@ -277,9 +277,9 @@ class Estimator:
         return Estimator(self.weights, {**self.meta, "kind": kind, "mirror_of": self.kind}, self.margin)
 
     def conservative(self, margin: float | None = None) -> "Estimator":
-        """The same estimator with every boundary point moved inward along its normal by
-        ``margin`` (in coordinates normalised by the database's V and psidot ranges; default:
-        the margin calibrated at training time). A slice thinner than twice the margin vanishes."""
+        """The same estimator with every boundary eroded by ``margin`` (:func:`erode`; in
+        coordinates normalised by the database's V and psidot ranges; default: the margin
+        calibrated at training time). A slice thinner than twice the margin vanishes."""
         m = self.meta.get("conservative_margin", 0.0) if margin is None else margin
         return Estimator(self.weights, self.meta, float(m))
 
@@ -343,14 +343,9 @@ class Estimator:
         exists = area > EMPTY_AREA
         if self.margin:
             sV, sP = (v1 - v0), (p1 - p0)
-            u, w = V / sV, P / sP
-            tu, tw = np.roll(u, -1, 1) - np.roll(u, 1, 1), np.roll(w, -1, 1) - np.roll(w, 1, 1)
-            nrm = np.hypot(tu, tw) + 1e-12
-            u2, w2 = u - self.margin * tw / nrm, w + self.margin * tu / nrm   # inward normal (CCW)
-            a0 = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1)
-            a1 = 0.5 * (u2 * np.roll(w2, -1, 1) - np.roll(u2, -1, 1) * w2).sum(1)
-            exists &= (a1 > 0) & (a1 < a0)
-            V, P = u2 * sV, w2 * sP
+            u, w, kept = erode(V / sV, P / sP, self.margin)
+            exists &= kept
+            V, P = u * sV, w * sP
         return V, P, exists
 
     def envelope(self, degree: float, allow_extrapolation: bool = False) -> "Envelope":
@@ -367,9 +362,9 @@ class Estimator:
         """A CasADi Function (h, gamma, degree) -> (V (K,), psidot (K,), area): the same networks."""
         import casadi as ca
 
-        if self.is_table or self.mirror_of is not None:
-            raise EstimatorError("a slice table or a mirror image has no CasADi form; the planner uses its "
-                                 "envelope's slices (planner.envelope_constraint)")
+        if self.is_table or self.mirror_of is not None or self.margin:
+            raise EstimatorError("a slice table, a mirror image or a conservative (eroded) boundary has no "
+                                 "CasADi form; the planner uses its envelope's slices (planner.envelope_constraint)")
         hs, gs, ds = ca.SX.sym("h"), ca.SX.sym("gamma"), ca.SX.sym("degree")
         xs = ca.vertcat(hs, gs, ds)
         lo, hi = np.array(self.meta["input_lo"]), np.array(self.meta["input_hi"])
@@ -384,15 +379,69 @@ class Estimator:
         (v0, v1), (p0, p1) = self.meta["V_range"], self.meta["psidot_range"]
         V = ca.vertcat(*[v0 + (o[0] + 1) * (v1 - v0) / 2 for o in outs[: self.K]])
         P = ca.vertcat(*[p0 + (o[1] + 1) * (p1 - p0) / 2 for o in outs[: self.K]])
-        if self.margin:
-            u, w = V / (v1 - v0), P / (p1 - p0)
-            nxt, prv = list(range(1, self.K)) + [0], [self.K - 1] + list(range(self.K - 1))
-            tu, tw = u[nxt] - u[prv], w[nxt] - w[prv]
-            nrm = ca.sqrt(tu**2 + tw**2) + 1e-12
-            V, P = (u - self.margin * tw / nrm) * (v1 - v0), (w + self.margin * tu / nrm) * (p1 - p0)
         area = (outs[self.K][0] + 1) / 2
         return ca.Function("envelope_boundary", [hs, gs, ds], [V, P, area], ["h", "gamma", "degree"],
                            ["V", "psidot", "area"])
+
+
+def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
+    """Polygons (m, K) of normalised coordinates, counter-clockwise -> the same polygons eroded by
+    ``margin``, each again K points (m, K) counter-clockwise, and whether anything is left (m,)
+    bool (not where the input runs clockwise: the networks turned it inside out).
+
+    The erosion is the set of points of the polygon at least ``margin`` from its boundary (its
+    Minkowski difference with a disc), computed by GEOS (vectorised by shapely) to 1 % of the margin. Where it splits, the
+    largest part is kept; its exterior ring is resampled at K points evenly spaced in arc length,
+    the first the point nearest the input's first vertex (the edges between them are its chords,
+    as the networks' own K points are of theirs). Moving each vertex inward along its
+    normal instead (this function's predecessor) folds the polygon back on itself at noisy
+    vertices and tight corners: loops that cross the polygon, whose insides an even-odd test
+    counts as inside the envelope (every slice at a 16-18 deg rudder jam; tests/test_estimator.py).
+    The eroded polygon is inside the input, and at convex corners smaller than the normal shift,
+    so a margin calibrated with the shift is no less conservative eroded."""
+    import shapely
+
+    m, K = u.shape
+    xy = np.stack([u, w], axis=-1)
+    ccw = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1) > 0
+    polys = shapely.make_valid(shapely.polygons(np.concatenate([xy, xy[:, :1]], axis=1)))
+    # the polygon less the band of the margin about its boundary. GEOS draws the band's arcs as
+    # chords, quad_segs per quarter circle, their vertices on the arc: the band is margin / cos(half
+    # a chord's angle) wide, so that the chords keep the margin. GEOS simplifies the line it buffers
+    # first (by a fraction of the width): measured, the points kept at least 0.994 of the margin.
+    # (A negative buffer of the polygon, five times faster, simplifies it too, and then can keep
+    # inside a narrow notch of the polygon.)
+    band = shapely.buffer(shapely.boundary(polys), float(margin) / np.cos(np.pi / (4 * quad_segs)),
+                          quad_segs=quad_segs)
+    eroded = shapely.difference(polys, band)
+    parts, owner = shapely.get_parts(eroded, return_index=True)
+    parts_area = shapely.area(parts)
+    best = np.full(m, -1)
+    order = np.lexsort((parts_area, owner))            # by owner, then area: the last of each owner is its largest
+    best[owner[order]] = order
+    kept = (best >= 0) & ccw
+    kept[kept] &= (shapely.get_type_id(parts[best[kept]]) == 3) & (parts_area[best[kept]] > 0)
+    out = np.repeat(xy.mean(axis=1, keepdims=True), K, axis=1)   # an empty slice: its vertices' mean
+    if kept.any():
+        ring = shapely.get_exterior_ring(parts[best[kept]])
+        flip = ~shapely.is_ccw(ring)
+        ring[flip] = shapely.reverse(ring[flip])
+        c, ix = shapely.get_coordinates(ring, return_index=True)     # closed rings, flat
+        seg = np.hypot(*np.diff(c, axis=0).T) * (ix[1:] == ix[:-1])      # 0 across two rings
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        first = np.searchsorted(ix, np.arange(len(ring)))
+        arc -= arc[first][ix]                                            # arc length along each ring
+        L = shapely.length(ring)
+        s0 = shapely.line_locate_point(ring, shapely.points(xy[kept, 0]))
+        s = (s0[:, None] + L[:, None] * np.arange(K)[None, :] / K) % L[:, None]
+        span = 4.0 * (L.max() + 1.0)                                     # rings side by side on one axis
+        key = arc + span * ix
+        j = np.clip(np.searchsorted(key, (s + span * np.arange(len(ring))[:, None]).ravel(), side="right") - 1,
+                    0, len(key) - 2)
+        f = np.clip(((s.ravel() + span * np.repeat(np.arange(len(ring)), K)) - key[j])
+                    / np.maximum(key[j + 1] - key[j], 1e-300), 0.0, 1.0)
+        out[kept] = (c[j] + f[:, None] * (c[j + 1] - c[j])).reshape(-1, K, 2)
+    return out[..., 0], out[..., 1], kept
 
 
 def _inside(V, P, bV, bP) -> np.ndarray:
@@ -426,8 +475,10 @@ class Envelope:
         if not all(np.all(np.isfinite(a)) for a in (h, V, gamma, psidot)):
             raise EstimatorError("manoeuvre contains NaN or infinity")
         shape = h.shape
-        bV, bP, ok = self.estimator.boundary(h.ravel(), gamma.ravel(), np.full(h.size, self.degree), True)
-        inside = _inside(V.ravel(), psidot.ravel(), bV, bP) & ok
+        hg, at = np.unique(np.column_stack([h.ravel(), gamma.ravel()]), axis=0, return_inverse=True)
+        bV, bP, ok = self.estimator.boundary(hg[:, 0], hg[:, 1], np.full(len(hg), self.degree), True)
+        at = at.ravel()                                  # each (h, gamma) slice evaluated (and eroded) once
+        inside = _inside(V.ravel(), psidot.ravel(), bV[at], bP[at]) & ok[at]
         inside &= (h.ravel() >= self.h[0]) & (h.ravel() <= self.h[-1])
         inside &= (gamma.ravel() >= self.gamma[0] - 1e-12) & (gamma.ravel() <= self.gamma[-1] + 1e-12)
         return inside.reshape(shape)

@@ -190,29 +190,46 @@ def _case_19_problem(gtm):
     return sc, problem_for(sc, load_estimator(sc).conservative(), trimmer=trimmer)[0]
 
 
-def test_a_guide_every_guess_of_which_met_its_deadline_is_found_by_the_retry(gtm):
-    """Monte Carlo case 19 of configs/montecarlo-still.toml (a -13.9 deg jam): every guide guess met
-    its 10 s deadline, the IPOPT log full of Hessian regularisation (docs/montecarlo.md); the retry
-    with the slow regularisation decay (planner.ocp.IPOPT_RETRY) finds the guide. Its negative
-    control (the retry without those options fails) is the slow test below."""
+def test_case_19_finds_its_guide_on_the_first_solve(gtm):
+    """Monte Carlo case 19 of configs/montecarlo-still.toml (a -13.9 deg jam). With the estimator's
+    margin applied by shifting each boundary point along its normal, its slices folded back on
+    themselves, the NLP's envelope zig-zagged, and every guide guess met its 10 s deadline, the IPOPT
+    log full of Hessian regularisation; once only the retry found the guide, and on later
+    dependency versions nothing did (docs/montecarlo.md). With the slices eroded
+    (envelope.estimator.erode) the first guess converges on its first solve (2 s measured), within
+    its iteration budget, so that the test does not depend on the machine's speed. Negative control:
+    the slow test below."""
     from planner.piecewise import Piecewise
 
     sc, problem = _case_19_problem(gtm)
+    problem = dataclasses.replace(problem, iteration_budgets=True)
     guide = Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
-    assert guide.success and "retried" in guide.status
+    assert guide.success and "retried" not in guide.status
 
 
 @pytest.mark.slow
-def test_without_the_retry_options_case_19_has_no_guide(gtm, monkeypatch):
-    """Negative control of the test above (55 s measured: every guess meets its deadline, and so does the retry)."""
-    from planner import ocp
+def test_with_the_normal_shift_case_19_has_no_guide_on_its_first_solve(gtm, monkeypatch):
+    """Negative control of the test above (216 s measured): with the former normal shift as the
+    estimator's conservative boundary, the guide is refused, or found only by a retry."""
+    import envelope.estimator as estimator
     from planner.piecewise import Piecewise
     from planner.refusal import NoSafeTrajectory
+    from tests.test_estimator import _normal_shift
 
+    def shifted(u, w, margin):
+        u2, w2 = _normal_shift(u, w, margin)
+        a0 = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1)
+        a1 = 0.5 * (u2 * np.roll(w2, -1, 1) - np.roll(u2, -1, 1) * w2).sum(1)
+        return u2, w2, (a1 > 0) & (a1 < a0)
+
+    monkeypatch.setattr(estimator, "erode", shifted)
     sc, problem = _case_19_problem(gtm)
-    monkeypatch.setattr(ocp, "IPOPT_RETRY", {})
-    with pytest.raises(NoSafeTrajectory):
-        Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
+    problem = dataclasses.replace(problem, iteration_budgets=True)
+    try:
+        guide = Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
+        assert "retried" in guide.status
+    except NoSafeTrajectory:
+        pass
 
 
 def test_a_failed_solve_names_the_constraints_it_violates_most():

@@ -2,8 +2,12 @@
 numpy = torch = CasADi, and bad input."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from envelope import store
 from envelope.estimator import Estimator, EstimatorError, default_path
@@ -62,9 +66,8 @@ def test_save_load_round_trip(tiny, tmp_path):
     assert again.meta == est.meta
 
 
-@pytest.mark.parametrize("margin", [0.0, 0.05])
-def test_casadi_equals_numpy(tiny, margin):
-    est = Estimator.load(tiny).conservative(margin)
+def test_casadi_equals_numpy(tiny):
+    est = Estimator.load(tiny)
     f = est.casadi()
     rng = np.random.default_rng(1)
     for h, g, d in zip(rng.uniform(0, 3048, 5), rng.uniform(-0.09, 0, 5), rng.uniform(0, 20, 5)):
@@ -72,6 +75,87 @@ def test_casadi_equals_numpy(tiny, margin):
         Vc, Pc, _ = f(h, g, d)
         np.testing.assert_allclose(np.array(Vc).ravel(), V[0], atol=1e-9)
         np.testing.assert_allclose(np.array(Pc).ravel(), P[0], atol=1e-9)
+    with pytest.raises(EstimatorError, match="eroded"):     # an erosion has no smooth closed form
+        est.conservative(0.05).casadi()
+
+
+def _normal_shift(u, w, margin):
+    """The former conservative boundary (control): each vertex moved inward along its normal."""
+    tu, tw = np.roll(u, -1, 1) - np.roll(u, 1, 1), np.roll(w, -1, 1) - np.roll(w, 1, 1)
+    nrm = np.hypot(tu, tw) + 1e-12
+    return u - margin * tw / nrm, w + margin * tu / nrm
+
+
+def _polygons(u, w):
+    import shapely
+
+    return shapely.polygons(np.stack([u, w], axis=-1))
+
+
+def test_erosion_against_closed_forms():
+    """A circle of radius 1 eroded by 0.1 is the circle of radius 0.9; the unit square, the square
+    [0.1, 0.9]^2; a slice thinner than twice the margin vanishes (to its vertices' mean); the
+    output runs counter-clockwise; a clockwise (inside-out) polygon is not an envelope."""
+    from envelope.estimator import erode
+
+    th = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    u, w, ok = erode(np.outer([1.0, 0.05], np.cos(th)), np.outer([1.0, 0.05], np.sin(th)), 0.1)
+    assert ok.tolist() == [True, False]
+    np.testing.assert_allclose(np.hypot(u[0], w[0]), 0.9, atol=2e-3)   # the 64-gon's chords
+    np.testing.assert_allclose([u[1], w[1]], 0.0, atol=1e-12)
+    sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    t = np.linspace(0, 4, 40, endpoint=False)
+    i = t.astype(int)
+    p = sq[i] + (sq[(i + 1) % 4] - sq[i]) * (t - i)[:, None]
+    u, w, ok = erode(p[None, :, 0], p[None, :, 1], 0.1)
+    assert ok[0] and (u.min(), u.max(), w.min(), w.max()) == pytest.approx((0.1, 0.9, 0.1, 0.9), abs=0.001)
+    assert 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum() > 0
+    assert not erode(p[None, ::-1, 0], p[None, ::-1, 1], 0.1)[2][0]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.01, 0.15), st.floats(0.0, 0.3))
+def test_an_eroded_polygon_is_simple_inside_and_keeps_its_distance(seed, margin, noise):
+    """Any star-shaped noisy polygon (networks' boundaries are: tests/test_boundary.py): its erosion
+    is a simple polygon whose vertices lie inside it, at least the margin (to 1 %) from its boundary.
+    Negative control: the former shift along the vertex normals crosses itself on noisy vertices."""
+    import shapely
+
+    from envelope.estimator import erode
+
+    rng = np.random.default_rng(seed)
+    th = np.sort(rng.uniform(0, 2 * np.pi, 48))
+    r = 0.5 * (1 + noise * rng.uniform(-1, 1, th.size))
+    u, w = (r * np.cos(th))[None], (0.3 * r * np.sin(th))[None]
+    eu, ew, ok = erode(u, w, margin)
+    if not ok[0]:
+        return
+    raw, out = _polygons(u, w)[0], _polygons(eu, ew)[0]
+    assert shapely.is_valid(out)
+    vertices = shapely.points(eu[0], ew[0])       # on the eroded ring; the edges between them are chords
+    assert shapely.covers(raw, vertices).all()
+    assert shapely.distance(vertices, raw.exterior).min() >= 0.99 * margin     # GEOS: to 1 %
+
+
+def test_the_conservative_envelope_is_simple_where_the_normal_shift_folded():
+    """The shipped estimator at a 16 deg rudder jam, moved in by its margin plus the flight margin:
+    every slice eroded is a simple polygon inside the networks' own, so that the even-odd
+    membership test (Envelope.contains) and the NLP's polar form see one region. Negative control:
+    the former normal shift folded most of the same slices back on themselves (all 35-68 slices
+    of a 16-18 deg jam had loops), and contains() counted the loops' insides in the envelope."""
+    import shapely
+
+    est = Estimator.load(Path(__file__).resolve().parents[1] / "envelope" / "estimator_data" / "reserved")
+    m = est.meta["conservative_margin"] + 0.03
+    raw, cons = est.envelope(16.0), est.conservative(m).envelope(16.0)
+    (v0, v1), (p0, p1) = est.meta["V_range"], est.meta["psidot_range"]
+    ok = cons.exists
+    u, w = raw.V[ok] / (v1 - v0), raw.psidot[ok] / (p1 - p0)
+    assert ok.sum() >= 30 and (ok <= raw.exists).all()
+    eroded = _polygons(cons.V[ok] / (v1 - v0), cons.psidot[ok] / (p1 - p0))
+    assert shapely.is_valid(eroded).all()
+    assert shapely.covers(shapely.buffer(_polygons(u, w), 1e-9), eroded).all()
+    assert shapely.is_valid(_polygons(*_normal_shift(u, w, m))).mean() < 0.5
 
 
 def test_envelope_contains(tiny):

@@ -37,7 +37,8 @@ def test_candidates_are_planned_from_one_state_and_ranked(gtm, tmp_path):
     from envelope.trim import Trimmer
     from planner.plan import load_estimator, problem_for
     from planner.scenario import Scenario
-    from planner.sites import rank_runways, table_text
+    from planner.ocp import running_cost
+    from planner.sites import margins, rank_runways, table_text
 
     text = open("scenarios/paper.toml").read()
     i = text.index("[runway]")
@@ -70,8 +71,13 @@ def test_candidates_are_planned_from_one_state_and_ranked(gtm, tmp_path):
     planner, guide = ranking.plans[best.name]
     assert planner.problem.clearance.runway_xy == (best.runway.x, best.runway.y)
     assert np.hypot(guide.X[-1, 0] - best.runway.x, guide.X[-1, 1] - best.runway.y) < 1.0
-    costs = {r.name: r.cost for r in ranking.table}
-    assert costs["paper"] != pytest.approx(costs["short"], rel=1e-3)
+    for r in ranking.table:                 # each row is its own plan's: cost and margins
+        planner_r, sol_r = ranking.plans[r.name]
+        assert r.cost == pytest.approx(running_cost(planner_r.problem, sol_r), rel=1e-9)
+        assert (r.min_clearance_margin_m, r.min_envelope_margin) == pytest.approx(margins(planner_r.problem, sol_r),
+                                                                                 rel=1e-9)
+    ends = [ranking.plans[n][1].X[-1, :2] for n in ("paper", "short")]
+    assert np.hypot(*(ends[0] - ends[1])) > 5e3         # two plans, not one copied (the runways are 10.4 km apart)
     assert "paper" in table_text(ranking) and "short" in table_text(ranking)
 
 
