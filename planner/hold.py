@@ -124,11 +124,16 @@ def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: f
                  f"of the terrain in {horizon_s:.0f} s")
 
 
-def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, wind=None) -> Hold:
+def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, V0: float, wind=None) -> Hold:
     """A steady descending turn from ``start`` that loses ``drop_m`` (module docstring): the
-    steepest descent well inside the envelope at DESCENT_SAMPLES altitudes down the band, turning
-    about as the envelope's centre does (so that it stays near where it is), terrain-clear along
-    its whole helix. Its ``horizon_s`` is the time the descent takes. Raises NoHold."""
+    steepest descent well inside the envelope at DESCENT_SAMPLES altitudes down the band, near the
+    airspeed flown ``V0`` [m/s] and turning about as the envelope's centre does (so that it stays
+    near where it is), terrain-clear along its whole helix. Its ``horizon_s`` is the time the
+    descent takes. Raises NoHold.
+
+    The airspeed term is one degree of descent per 5 m/s: without it, on paper.toml with every
+    plan refused, successive spirals went from 50 to 78 m/s and back, and slowing by 25 m/s in
+    one step took alpha to 11.5 deg, past the 10.5 deg limit (tests/test_deadlines.py)."""
     t0 = time.perf_counter()
     V, G, P = _grid(envelope, start.h, envelope.gamma[envelope.gamma < -1e-9])
     ok = np.ones(len(V), bool)
@@ -139,7 +144,7 @@ def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, wind
         raise NoHold(f"no steady descent stays well inside the estimated envelope from {start.h:.0f} m down to "
                      f"{start.h - drop_m:.0f} m")
     centre = float(np.median(P))
-    score = G / (1 * DEG) + np.abs(P - centre) / (1 * DEG)          # steep first, then near the centre's turn
+    score = G / (1 * DEG) + np.abs(P - centre) / (1 * DEG) + np.abs(V - V0) / 5.0   # steep, the centre's turn, V0
     for i in np.argsort(score):
         hold = Hold(float(V[i]), float(G[i]), float(P[i]), 0.0, 0.0)
         duration = drop_m / (hold.V * np.sin(-hold.gamma))

@@ -272,7 +272,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         samples.append(loop.fly(state, sched, max(t_ready, t_switch, state.t), rng))
         now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
         try:
-            spiral = descent_hold(env, sc.terrain, sc.clearance, now, SPIRAL_DROP_M, sc.wind)
+            spiral = descent_hold(env, sc.terrain, sc.clearance, now, SPIRAL_DROP_M, float(loop.airspeed(state.X)[0]),
+                                  sc.wind)
         except NoHold as exc:
             return refused(f"; and no spiral down: {exc}")
         spirals, replans = spirals + 1, replans + 1

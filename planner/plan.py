@@ -54,8 +54,8 @@ def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
 
 
 def envelope_for(sc: Scenario, estimator: Estimator):
-    """The planning envelope: the estimate for the degree the planner believes, its boundary
-    moved inward by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`)."""
+    """The planning envelope: the estimate for the degree the planner believes, its slices
+    eroded by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`)."""
     check_scenario(sc, estimator)
     m = margins_for(sc, estimator)
     if m.flight:

@@ -359,3 +359,22 @@ def test_a_replan_between_nodes_starts_from_the_manoeuvre_flown_then():
     assert abs(V - full.V[1]) > 10.0                   # the next node's manoeuvre is not the one flown
     assert _predicted(state, sched, full, 20.0)[4] == pytest.approx(60.0)   # at a node, its own
     assert _predicted(state, sched, full, 90.0)[4] == pytest.approx(60.0)   # beyond the end, the last
+
+
+def test_a_spiral_down_keeps_near_the_airspeed_flown():
+    """paper.toml's envelope at 4000 m: the descent hold flown from 50 m/s and the one flown from
+    78 m/s each stay within 10 m/s of it, as steep as the envelope allows there. Negative control:
+    the two differ (the choice ignoring the airspeed flown was one manoeuvre for both, and going
+    from one spiral to the next slowed 25 m/s at once, alpha 11.5 deg past its 10.5 deg limit)."""
+    from planner.hold import descent_hold
+    from planner.ocp import State
+    from planner.plan import envelope_for, load_estimator
+    from planner.scenario import Scenario
+
+    sc = Scenario.load(ROOT / "scenarios" / "paper.toml")
+    env = envelope_for(sc, load_estimator(sc).conservative())
+    start = State(sc.start.x, sc.start.y, 4000.0, sc.start.psi)
+    slow, fast = (descent_hold(env, sc.terrain, sc.clearance, start, 1000.0, V0, sc.wind) for V0 in (50.0, 78.0))
+    assert abs(slow.V - 50.0) <= 10.0 and abs(fast.V - 78.0) <= 10.0
+    assert fast.V - slow.V > 10.0
+    assert slow.gamma < 0 and fast.gamma < 0
