@@ -163,9 +163,10 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     trained on), the planner in flight and the 6-DoF F-16 from the failure, judged by its own
     limits (alpha 25 deg, bank 60 deg), flown with its own actuators (models.f16.model.ACTUATORS):
     within them all, and within the touchdown box (the clearance: see below).
-    Negative control: with the default flight margin (0.03 instead of the scenario's 0.12) the
-    plan rides closer to the envelope's edges and the flight exceeds the F-16's alpha and bank
-    limits (measured: alpha 27.1 deg, bank 60.2 deg)."""
+    Negative control: with no flight margin (0 instead of the scenario's 0.12) the plan rides on
+    the estimate's eroded edges and the flight exceeds the F-16's alpha and bank limits (measured:
+    alpha 28.5 deg, bank 61.8 deg; with the default 0.03, alpha 24.4 deg and bank 59.1 deg, just
+    inside; with the normal-shifted boundary of the fifth stop, 0.03 exceeded them)."""
     import dataclasses
 
     from models.f16.model import F16
@@ -178,7 +179,8 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     # 40 m of lateral tracking error on the slope, every planned dense point 30 m above the
     # clearance); refused in flight at 873 m (fourth stop, docs/model.md): segment 16 and both
     # recoveries kept the clearance but came 4-5 m inside the 30 m buffer between nodes after their
-    # repairs, and so were not flown, the aircraft safe until then (632 m). Any other answer (a
+    # repairs, and so were not flown, the aircraft safe until then (632 m); flown safely at 658 m
+    # with the eroded envelope (sixth stop: alpha 16.8 deg, bank 49.4 deg). Any other answer (a
     # limit, the touchdown, a deeper cut, a refusal after an unsafe stretch) fails here.
     if res.verdict == "unsafe":
         assert res.reason.startswith("terrain clearance flown") and s["sim_min_clearance_m"] > 580.0, res.reason
@@ -191,7 +193,7 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     if res.verdict != "no safe trajectory":
         assert abs(s["sim_touchdown_error_m"]["along"]) < 150 and abs(s["sim_touchdown_error_m"]["lateral"]) < 50
     assert s["sim_max_alpha_deg"] <= 25.0 and s["sim_max_phi_deg"] <= 60.0
-    tight = dataclasses.replace(sc, options=dataclasses.replace(sc.options, flight_margin=0.03))
+    tight = dataclasses.replace(sc, options=dataclasses.replace(sc.options, flight_margin=0.0))
     bad = fly_from_failure(tight, est, F16())
     assert bad.verdict == "unsafe" and "limits exceeded" in bad.reason
 
