@@ -404,7 +404,9 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
     m, K = u.shape
     xy = np.stack([u, w], axis=-1)
     ccw = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1) > 0
-    polys = shapely.make_valid(shapely.polygons(np.concatenate([xy, xy[:, :1]], axis=1)))
+    polys = shapely.polygons(np.concatenate([xy, xy[:, :1]], axis=1))
+    bad = ~shapely.is_valid(polys)                     # a raw polygon that touches itself: its valid parts
+    polys[bad] = shapely.make_valid(polys[bad])
     # the polygon less the band of the margin about its boundary. GEOS draws the band's arcs as
     # chords, quad_segs per quarter circle, their vertices on the arc: the band is margin / cos(half
     # a chord's angle) wide, so that the chords keep the margin. GEOS simplifies the line it buffers

@@ -339,14 +339,15 @@ def _write_row(d: Path, i: int, row: dict) -> None:
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion k/n (95 % by default)."""
+    """Wilson score interval of a binomial proportion k/n (95 % by default). It always holds k/n:
+    at k = n its upper end is 1 exactly (in floating point it came out 1 - 1e-16, below the rate)."""
     if n == 0:
         return (0.0, 1.0)
     p = k / n
     den = 1 + z * z / n
     mid = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, mid - half), min(1.0, mid + half))
+    return (min(p, max(0.0, mid - half)), max(p, min(1.0, mid + half)))
 
 
 def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:

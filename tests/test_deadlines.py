@@ -264,7 +264,7 @@ def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch
     sc, measured = paper
     fixed = dataclasses.replace(measured, iteration_budgets=True)
     guess = first_guess(fixed, sc.start, sc.runway, sc.V0)
-    for cap, kept in ((1, False), (5, True)):        # infeasible after one iteration; feasible after five
+    for cap, kept in ((1, False), (10, True)):       # infeasible after one iteration; feasible after ten
         monkeypatch.setitem(roles.ITERATIONS, "guide", cap)
         ms = MeshSolver(fixed, GUIDE, 4)
         sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)

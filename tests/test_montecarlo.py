@@ -140,7 +140,8 @@ def test_the_planning_latency_flag_makes_another_campaign(tmp_path, capsys):
 def test_wilson_interval():
     lo, hi = mc.wilson(99, 100)
     assert lo == pytest.approx(0.9455, abs=1e-3) and hi == pytest.approx(0.9982, abs=1e-3)
-    assert mc.wilson(0, 4)[0] == 0.0 and mc.wilson(4, 4)[1] == pytest.approx(1.0)
+    assert mc.wilson(0, 4)[0] == 0.0 and mc.wilson(4, 4)[1] == 1.0     # exactly: the interval holds k/n
+    assert all(lo <= k / n <= hi for n in range(1, 60) for k in range(n + 1) for lo, hi in [mc.wilson(k, n)])
 
 
 @pytest.mark.parametrize("text,match", [("[campaign]\ncases = 0\n", r"\[campaign\] cases"),
