@@ -175,7 +175,8 @@ def longer(tables, tmp_path_factory):
     return cfg, ref
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+# SIGTERM's clean stop is also tested on the main job and a two-worker build (tests/test_reliability.py)
+@pytest.mark.parametrize("sig", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_interrupted_build_resumes_identically(longer, tmp_path, sig):
     config, reference = longer
     out = tmp_path / "mfe.h5"

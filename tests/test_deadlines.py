@@ -75,7 +75,7 @@ def test_guide_falls_back_to_its_other_guesses_and_names_them(paper, monkeypatch
     assert "(the estimated envelope at 6000 m holds flight-path angles -5 to +" in msg     # what it had
 
 
-@pytest.mark.parametrize("latency_s", [None, 3.0])
+@pytest.mark.parametrize("latency_s", [pytest.param(None, marks=pytest.mark.slow), 3.0])   # the same flight twice
 def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, monkeypatch, latency_s):
     """All budgets spent at once (a microsecond of wall clock for a measured planning latency;
     one iteration for a fixed latency, whose budgets are iterations): the co-simulation answers

@@ -163,12 +163,11 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     trained on), the planner in flight and the 6-DoF F-16 from the failure, judged by its own
     limits (alpha 25 deg, bank 60 deg), flown with its own actuators (models.f16.model.ACTUATORS):
     within them all, and within the touchdown box (the clearance: see below).
-    Negative control: with no flight margin (0 instead of the scenario's 0.12) the plan rides on
-    the estimate's eroded edges and the flight exceeds the F-16's alpha and bank limits (measured:
-    alpha 28.5 deg, bank 61.8 deg; with the default 0.03, alpha 24.4 deg and bank 59.1 deg, just
-    inside; with the normal-shifted boundary of the fifth stop, 0.03 exceeded them)."""
-    import dataclasses
-
+    Negative control (the slow test below): with no flight margin (0 instead of the scenario's
+    0.12) the plan rides on the estimate's eroded edges and the flight exceeds the F-16's alpha and
+    bank limits (measured: alpha 28.5 deg, bank 61.8 deg; with the default 0.03, alpha 24.4 deg
+    and bank 59.1 deg, just inside; with the normal-shifted boundary of the fifth stop, 0.03
+    exceeded them)."""
     from models.f16.model import F16
     from planner.inflight import fly_from_failure
 
@@ -193,6 +192,17 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     if res.verdict != "no safe trajectory":
         assert abs(s["sim_touchdown_error_m"]["along"]) < 150 and abs(s["sim_touchdown_error_m"]["lateral"]) < 50
     assert s["sim_max_alpha_deg"] <= 25.0 and s["sim_max_phi_deg"] <= 60.0
+
+
+@pytest.mark.slow
+def test_without_a_flight_margin_the_f16_exceeds_its_limits(f16_scenario):
+    """Negative control of the test above (a second flight, 50 s: in the slow set)."""
+    import dataclasses
+
+    from models.f16.model import F16
+    from planner.inflight import fly_from_failure
+
+    sc, est = f16_scenario
     tight = dataclasses.replace(sc, options=dataclasses.replace(sc.options, flight_margin=0.0))
     bad = fly_from_failure(tight, est, F16())
     assert bad.verdict == "unsafe" and "limits exceeded" in bad.reason
