@@ -348,10 +348,13 @@ class Estimator:
             V, P = u * sV, w * sP
         return V, P, exists
 
-    def envelope(self, degree: float, allow_extrapolation: bool = False) -> "Envelope":
-        """The whole envelope of one failure degree on the database's (h, gamma) grid."""
+    def envelope(self, degree: float, allow_extrapolation: bool = False, h=None) -> "Envelope":
+        """The whole envelope of one failure degree on the database's (h, gamma) grid; or at the
+        altitudes ``h`` [m] only (the hold needs one: the first command is not kept waiting for
+        the erosion of every slice)."""
         self._check_degree(np.asarray(degree, float), allow_extrapolation)
-        h, g = np.array(self.meta["h"]), np.array(self.meta["gamma"])
+        h = np.array(self.meta["h"]) if h is None else np.atleast_1d(np.asarray(h, float))
+        g = np.array(self.meta["gamma"])
         H, G = np.meshgrid(h, g, indexing="ij")
         V, P, ok = self.boundary(H.ravel(), G.ravel(), np.full(H.size, float(degree)), True)
         shape = (len(h), len(g), self.K)

@@ -188,21 +188,23 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     # each candidate runway it plans to
     lead = fo.hold_s * len(sc.candidates)
     t_wall = time.perf_counter()
-    env = envelope_for(sc, estimator)
-    env_s = time.perf_counter() - t_wall
+    grid_h = np.asarray(estimator.meta["h"], float)
+    row = envelope_for(sc, estimator, h=grid_h[np.argmin(np.abs(grid_h - sc.start.h))])   # the hold's altitude
     summary["planning_margins"] = margins_for(sc, estimator).as_dict()
     try:
         nearest = min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
-        hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,
+        hold = choose_hold(row, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,
                            horizon_s=max(SAFE_TAIL_S, 4 * lead), wind=sc.wind)
     except NoHold as exc:
         r = sc.options.control_reserve
         why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
                "[planner] control_reserve; 0 plans in the plain MFE)") if r > 0 else ""
         return PlanResult(sc.name, mode, NO_SAFE_TRAJECTORY, f"no safe trajectory: {exc}{why}", summary,
-                          envelope=env)
+                          envelope=envelope_for(sc, estimator))
     first_command_s = time.perf_counter() - t_wall          # measured always: it is milliseconds
     t_wall = time.perf_counter()
+    env = envelope_for(sc, estimator)                       # every slice: charged to the first plan
+    env_s = time.perf_counter() - t_wall
     problem, env, _ = problem_for(sc, estimator, env, trimmer)
     ctx["problem"] = problem
     sc0, problem0 = sc, problem               # the candidates' scenario and problem, before a runway is chosen

@@ -53,14 +53,15 @@ def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
     return PlanningMargins(estimator.margin, sc.options.flight_margin)
 
 
-def envelope_for(sc: Scenario, estimator: Estimator):
+def envelope_for(sc: Scenario, estimator: Estimator, h=None):
     """The planning envelope: the estimate for the degree the planner believes, its slices
-    eroded by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`)."""
+    eroded by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`);
+    on the database's grid, or at the altitudes ``h`` [m] only (Estimator.envelope)."""
     check_scenario(sc, estimator)
     m = margins_for(sc, estimator)
     if m.flight:
         estimator = estimator.conservative(m.boundary)
-    return estimator.envelope(sc.planned_degree_deg)      # the planner knows the estimate, not the truth
+    return estimator.envelope(sc.planned_degree_deg, h=h)   # the planner knows the estimate, not the truth
 
 
 def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None
