@@ -24,6 +24,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import shapely            # imported with the estimator, before any failure: it takes 0.1-0.2 s
 
 DEFAULT_DIR = "reserved"             # package data: envelope/estimator_data/reserved/, the envelope with
                                      # the default control reserve (models.limits); plain/ is the plain MFE
@@ -402,8 +403,6 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
     counts as inside the envelope (every slice at a 16-18 deg rudder jam; tests/test_estimator.py).
     The eroded polygon is inside the input, and at convex corners smaller than the normal shift,
     so a margin calibrated with the shift is no less conservative eroded."""
-    import shapely
-
     m, K = u.shape
     xy = np.stack([u, w], axis=-1)
     ccw = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1) > 0

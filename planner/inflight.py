@@ -53,6 +53,9 @@ SPIRAL_DROP_M = 1000.0       # a spiral down loses this much before the planner 
 MAX_SPIRALS = 5              # ... at most this often
 MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
+FIXED_FIRST_COMMAND_S = 0.5  # a fixed-latency run charges the first command this long (it measures 10-250 ms):
+                             # a measured charge shifted every switch of paper.toml's flight by a few ms, and
+                             # its touchdown from +16 to +33 m (sixth stop); one longer is charged as measured
 
 
 @dataclass
@@ -224,7 +227,9 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     replans, t_switch, segs, sols = 0, lead, [], []
     gen, seg = None, None
     hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
-    t_ready, late_tries, spirals, failures = first_command_s, 0, 0, []
+    fixed = fo.planning_latency_s is not None
+    t_ready = max(first_command_s, FIXED_FIRST_COMMAND_S) if fixed else first_command_s
+    late_tries, spirals, failures = 0, 0, []
     while True:
         pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
         t_wall = time.perf_counter()

@@ -202,13 +202,15 @@ def test_planning_latency_is_flown(gtm):
     d["flight"] = {"planning_latency_s": 12.0, "hold_s": 5.0}
     res = fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
     assert res.summary["replans"] >= 1
-    # the first command (the envelope and the hold, always measured: 0.1-0.2 s) and the first try
-    # are ready at 12 s, after its switch at 5 s; the second plans from 12 + 12 + 5 s ahead, is
-    # ready at 24 s, and its segment begins 5 s later
+    # the first command (charged a fixed 0.5 s in a fixed-latency run, so that its clock repeats)
+    # and the first try are ready at 12.5 s, after its switch at 5 s; the second plans from
+    # 12.5 + 12 + 5 s ahead, is ready at 24.5 s, and its segment begins 5 s later. Negative control
+    # of the fixed charge: the first command's measured time is not it
+    from planner.inflight import FIXED_FIRST_COMMAND_S
+
     assert res.summary["planning_latency_s"] == pytest.approx(12.0)
-    first_command_s = res.summary["time_to_first_command_ms"] / 1e3
-    assert first_command_s < 1.0
-    assert res.summary["time_to_first_segment_s"] == pytest.approx(24.0 + first_command_s, abs=1e-6)
+    assert res.summary["time_to_first_command_ms"] / 1e3 < FIXED_FIRST_COMMAND_S
+    assert res.summary["time_to_first_segment_s"] == pytest.approx(24.0 + FIXED_FIRST_COMMAND_S, abs=1e-9)
     assert res.segments[0].start_s == pytest.approx(res.summary["time_to_first_segment_s"] + 5.0, abs=1e-6)
 
 
