@@ -394,13 +394,14 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
     bool (not where the input runs clockwise: the networks turned it inside out).
 
     The erosion is the set of points of the polygon at least ``margin`` from its boundary (its
-    Minkowski difference with a disc), computed by GEOS (vectorised by shapely) to 1 % of the margin. Where it splits, the
-    largest part is kept; its exterior ring is resampled at K points evenly spaced in arc length,
-    the first the point nearest the input's first vertex (the edges between them are its chords,
-    as the networks' own K points are of theirs). Moving each vertex inward along its
-    normal instead (this function's predecessor) folds the polygon back on itself at noisy
-    vertices and tight corners: loops that cross the polygon, whose insides an even-odd test
-    counts as inside the envelope (every slice at a 16-18 deg rudder jam; tests/test_estimator.py).
+    Minkowski difference with a disc), computed by GEOS (vectorised by shapely) to 1 % of the
+    margin. Where it splits, the largest part is kept; its exterior ring is resampled at K points
+    evenly spaced in arc length, the first the point nearest the input's first vertex (the edges
+    between them are its chords, as the networks' own K points are of theirs). Moving each vertex
+    inward along its normal instead (this function's predecessor) folds the polygon back on
+    itself at noisy vertices and tight corners: loops that cross the polygon, whose insides an
+    even-odd test counts as inside the envelope (most slices at a 16 deg rudder jam;
+    tests/test_estimator.py).
     The eroded polygon is inside the input, and at convex corners smaller than the normal shift,
     so a margin calibrated with the shift is no less conservative eroded."""
     m, K = u.shape
