@@ -431,21 +431,27 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
         ring = shapely.get_exterior_ring(parts[best[kept]])
         flip = ~shapely.is_ccw(ring)
         ring[flip] = shapely.reverse(ring[flip])
+        # each ring on its own row (padded), so that a slice's points depend on that slice alone: on a
+        # shared axis they moved by 1e-12 with the batch, which moved paper.toml's touchdown from +16 to
+        # +33 m once its hold was chosen from one altitude's slices (tests/test_estimator.py)
         c, ix = shapely.get_coordinates(ring, return_index=True)     # closed rings, flat
-        seg = np.hypot(*np.diff(c, axis=0).T) * (ix[1:] == ix[:-1])      # 0 across two rings
-        arc = np.concatenate([[0.0], np.cumsum(seg)])
-        first = np.searchsorted(ix, np.arange(len(ring)))
-        arc -= arc[first][ix]                                            # arc length along each ring
-        L = shapely.length(ring)
+        n = np.bincount(ix, minlength=len(ring))
+        col = np.arange(len(ix)) - np.repeat(np.cumsum(n) - n, n)
+        xy2 = np.zeros((len(ring), n.max(), 2))
+        xy2[ix, col] = c
+        seg = np.hypot(*np.moveaxis(np.diff(xy2, axis=1), 2, 0)) * (np.arange(1, n.max())[None, :] < n[:, None])
+        arc = np.concatenate([np.zeros((len(ring), 1)), np.cumsum(seg, axis=1)], axis=1)   # along each ring
+        L = arc[np.arange(len(ring)), n - 1]
         s0 = shapely.line_locate_point(ring, shapely.points(xy[kept, 0]))
-        s = (s0[:, None] + L[:, None] * np.arange(K)[None, :] / K) % L[:, None]
-        span = 4.0 * (L.max() + 1.0)                                     # rings side by side on one axis
-        key = arc + span * ix
-        j = np.clip(np.searchsorted(key, (s + span * np.arange(len(ring))[:, None]).ravel(), side="right") - 1,
-                    0, len(key) - 2)
-        f = np.clip(((s.ravel() + span * np.repeat(np.arange(len(ring)), K)) - key[j])
-                    / np.maximum(key[j + 1] - key[j], 1e-300), 0.0, 1.0)
-        out[kept] = (c[j] + f[:, None] * (c[j + 1] - c[j])).reshape(-1, K, 2)
+        t = (s0[:, None] + L[:, None] * np.arange(K)[None, :] / K) % L[:, None]
+        valid = np.arange(n.max())[None, :] < (n - 1)[:, None]         # segment starts
+        jj = ((arc[:, None, :] <= t[:, :, None]) & valid[:, None, :]).sum(axis=2) - 1
+        jj = np.clip(jj, 0, (n - 2)[:, None])
+        a0, a1 = np.take_along_axis(arc, jj, 1), np.take_along_axis(arc, jj + 1, 1)
+        f = np.clip((t - a0) / np.maximum(a1 - a0, 1e-300), 0.0, 1.0)[..., None]
+        p0 = np.take_along_axis(xy2, jj[..., None].repeat(2, 2), 1)
+        p1 = np.take_along_axis(xy2, (jj + 1)[..., None].repeat(2, 2), 1)
+        out[kept] = p0 + f * (p1 - p0)
     return out[..., 0], out[..., 1], kept
 
 

@@ -53,9 +53,8 @@ SPIRAL_DROP_M = 1000.0       # a spiral down loses this much before the planner 
 MAX_SPIRALS = 5              # ... at most this often
 MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
-FIXED_FIRST_COMMAND_S = 0.5  # a fixed-latency run charges the first command this long (it measures 10-250 ms):
-                             # a measured charge shifted every switch of paper.toml's flight by a few ms, and
-                             # its touchdown from +16 to +33 m (sixth stop); one longer is charged as measured
+FIXED_FIRST_COMMAND_S = 0.5  # a fixed-latency run charges the first command this long (it measures 10-250 ms),
+                             # so that no measured time enters its clock; one longer is charged as measured
 
 
 @dataclass

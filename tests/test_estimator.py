@@ -231,3 +231,23 @@ def test_promote_swaps_in_a_checked_estimator_and_refuses_a_broken_one(tmp_path,
     assert promote.main([str(trained), "--as", "plain", "--root", str(root)]) == 0      # control: a good one
     assert Estimator.load(root / "plain").control_reserve == pytest.approx(0.15)
     assert sorted(p.name for p in root.iterdir()) == ["plain"]                  # no temporary left behind
+
+
+def test_a_slice_erodes_the_same_in_any_batch():
+    """Each slice's eroded points depend on that slice alone, to the bit: the hold erodes one
+    altitude's slices and the planner all of them. Negative control (seen failing): resampled on an
+    axis shared by the batch, as first written, the points moved by 1e-12 with the batch, and a hold
+    chosen from one altitude differed in its 10th digit, which changed paper.toml's flight (+16 m
+    against +33 m)."""
+    from envelope.estimator import erode
+
+    th = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    rng = np.random.default_rng(3)
+    r = 1 + 0.05 * rng.standard_normal((40, 64))
+    scale = np.linspace(0.2, 30.0, 40)[:, None]              # rings of very different lengths
+    u, w = scale * r * np.cos(th), scale * r * np.sin(th)
+    U, W, ok = erode(u, w, 0.05)
+    for i in (0, 17, 39):
+        ui, wi, oki = erode(u[i:i + 1], w[i:i + 1], 0.05)
+        assert oki[0] == ok[i]
+        assert np.array_equal(ui[0], U[i]) and np.array_equal(wi[0], W[i])
