@@ -128,6 +128,11 @@ class EnvelopeConstraint:
         (out,) = self._value(*(a.ravel()[None, :] for a in (h, V, gamma, psidot)))
         return out.ravel().reshape(h.shape)
 
+    @property
+    def scale(self) -> tuple[float, float]:
+        """The normalising ranges of V [m/s] and psidot [rad/s]: the database's."""
+        return self._scale
+
     def center(self, h, gamma) -> tuple[float, float]:
         hg = ca.vertcat(min(max(h, self._bounds[0]), self._bounds[1]), min(max(gamma, self._bounds[2]), self._bounds[3]))
         return float(self._cV(hg)), float(self._cP(hg))

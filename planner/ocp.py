@@ -110,6 +110,8 @@ class Problem:
     rate_limits: object = None   # planner.transitions.RateLimits they came from (None: the ceiling as given)
     iteration_budgets: bool = False  # each solve's budget in IPOPT iterations (planner.roles.ITERATIONS), the
                                      # wall clock only a guard: a fixed-latency run plans alike on any machine
+    trim_check: object = None    # planner.trimmable.TrimCheck: every flown piece re-trimmed before it is
+                                 # returned, and repaired where a manoeuvre does not trim (None: not checked)
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,7 @@ class Solution:
     status: str
     iterations: int
     solve_s: float
+    trim_cuts: tuple = ()     # planner.trimmable.Cut: the bounds that repaired manoeuvres which did not trim
 
     @property
     def timed_out_failed(self) -> bool:
@@ -420,6 +423,20 @@ class OCP:
                               [max(tf_range[0], t0 + 1.0) / SCALE_T]])
         ubx = np.concatenate([(xhi / SCALE_X[:, None]).ravel(order="F"), (uhi / SCALE_U[:, None]).ravel(order="F"),
                               [tf_range[1] / SCALE_T]])
+        return lbx, ubx
+
+    def cut(self, lbx, ubx, cuts) -> tuple[np.ndarray, np.ndarray]:
+        """The variable bounds with each :class:`planner.trimmable.Cut` applied: its control at
+        its node bounded from below or above (never past the other bound: a cut that cannot be
+        met leaves the node at that bound, and the next re-trim finds it again)."""
+        lbx, ubx = lbx.copy(), ubx.copy()
+        for c in cuts:
+            i = 4 * (self.n + 1) + 3 * c.node + c.control
+            v = c.value / SCALE_U[c.control]
+            if c.lower:
+                lbx[i] = min(max(lbx[i], v), ubx[i])
+            else:
+                ubx[i] = max(min(ubx[i], v), lbx[i])
         return lbx, ubx
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], target: Target | None = None,

@@ -27,14 +27,15 @@ class OnePiece:
 
     def __init__(self, problem: Problem, options: PlannerOptions = PlannerOptions(), role: Role = ONE_PIECE,
                  max_wall_s: float | None = None):
-        self.problem, self.options = problem, options
+        self.problem, self.options, self.role = problem, options, role
         self.meshes = MeshSolver(problem, role, options.degree, max_wall_s)
 
     def solve(self, start: State, runway: Runway, V0: float, refine_rounds: int = REFINE_ROUNDS,
               guess=None) -> tuple[Solution, list[Step]]:
         """The plan from ``start`` to the runway at about ``V0`` [m/s] (the first guess's speed),
         over the options' continuation schedule; raises :class:`NoSafeTrajectory` when the finest
-        solve fails or its dense path still cuts the terrain."""
+        solve fails, its dense path still cuts the terrain, or (a flown plan) one of its manoeuvres
+        does not trim the impaired aircraft (:mod:`planner.trimmable`)."""
         ms = self.meshes
         src = guess if guess is not None else first_guess(self.problem, start, runway, V0)
         steps: list[Step] = []
@@ -48,4 +49,10 @@ class OnePiece:
         if not sol.success or cuts:
             raise NoSafeTrajectory(f"no safe trajectory: IPOPT ended with '{sol.status}' on {sol.mesh.n_nodes} nodes"
                                    + (" and the path still cuts the terrain" if cuts else ""))
+        check = self.problem.trim_check
+        bad = check.untrimmed(sol) if check is not None and self.role.flown else []
+        if bad:      # a flown plan commands only manoeuvres the aircraft can trim (planner.trimmable)
+            raise NoSafeTrajectory(f"no safe trajectory: the one-piece plan commands {len(bad)} manoeuvre(s) the "
+                                   f"impaired aircraft cannot trim (first: {bad[0].describe()}); the piecewise "
+                                   "mode repairs them segment by segment")
         return sol, steps

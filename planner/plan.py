@@ -19,6 +19,7 @@ from planner.scenario import Scenario
 from planner.speed_floor import SpeedFloor
 from planner.terrain import OutsideTerrain
 from planner.transitions import rate_limits
+from planner.trimmable import TrimCheck
 from planner.verify import verify
 
 PAPER_TABLE2 = {"one_piece_planning_s": 844.0, "segment_planning_s": 1.2, "retrim_s_per_manoeuvre": 0.35,
@@ -67,8 +68,9 @@ def envelope_for(sc: Scenario, estimator: Estimator, h=None):
 def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None
                 ) -> tuple[Problem, object, float]:
     """The planner's problem; with the planning ``trimmer``, the stall margin of
-    ``[planner] trim_alpha_margin_deg`` on the airspeed (planner.speed_floor) and the transition
-    limits of the authority left (planner.transitions.rate_limits)."""
+    ``[planner] trim_alpha_margin_deg`` on the airspeed (planner.speed_floor), the transition
+    limits of the authority left (planner.transitions.rate_limits) and the re-trim check of every
+    flown piece (planner.trimmable)."""
     t = time.perf_counter()
     env = env if env is not None else envelope_for(sc, estimator)
     ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None,
@@ -81,7 +83,9 @@ def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer |
     # a fixed planning latency makes a run reproducible: its solves' budgets are then iterations
     return (Problem(sc.terrain, sc.clearance, ec, wind=sc.wind, speed_floor=floor,
                     udot_max=rates.used if rates else UDOT_MAX, rate_limits=rates,
-                    iteration_budgets=sc.flight.planning_latency_s is not None), env, time.perf_counter() - t)
+                    iteration_budgets=sc.flight.planning_latency_s is not None,
+                    trim_check=TrimCheck(trimmer, ec) if trimmer is not None else None), env,
+            time.perf_counter() - t)
 
 
 def _plan(sc: Scenario, mode: str, problem: Problem):

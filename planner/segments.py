@@ -10,7 +10,9 @@ has one). Each piece tries its NLPs coarse to fine (:meth:`Piece.plan`): the fir
 guide's stretch, each later one from the previous solution, until one solves and passes the
 dense check between its nodes: the terrain with the role's clearance buffer, and (but for the
 finest) the estimated envelope. The finest NLP's path is repaired where it comes below the buffer,
-and fails if it stays there (:meth:`Piece._clear`).
+and fails if it stays there (:meth:`Piece._clear`). Last, every manoeuvre of the piece is re-trimmed,
+and a piece with one that does not trim is repaired, or fails (:meth:`Piece._trimmed`,
+:mod:`planner.trimmable`).
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from planner.collocation import Mesh
 from planner.dense import CLEARANCE_TOL_M, bad_intervals, clearance_margin
 from planner.ocp import OCP, Problem, Runway, Solution, Target
 from planner.roles import APPROACH, SEGMENT, Role
+from planner.trimmable import TRIM_REPAIRS
 
 W_POSITION = 50.0      # terminal weight on squared distance to the guide [1/km^2] (altitude counted 10x)
 W_HEADING = 20.0       # terminal weight on 1 - cos(heading error)
@@ -136,10 +139,44 @@ class Piece:
             lbx, ubx = self.bounds(ocp, leg)
             sol = self._solve(ocp, lbx, ubx, leg, None if sol is None or sol.timed_out_failed else sol)
             if sol.success and not bad_intervals(self.problem, sol).size and self._deficit(sol)[0] <= CLEARANCE_TOL_M:
-                return sol
+                return self._trimmed(ocp, lbx, ubx, leg, sol)
             if sol.success and i == len(chain) - 1:
-                return self._clear(ocp, lbx, ubx, leg, sol)
+                sol = self._clear(ocp, lbx, ubx, leg, sol)
+                return self._trimmed(ocp, lbx, ubx, leg, sol) if sol.success else sol
         return sol
+
+    def _trimmed(self, ocp: OCP, lbx, ubx, leg: Leg, sol: Solution) -> Solution:
+        """``sol`` if every manoeuvre trims the impaired aircraft (the problem's
+        :class:`planner.trimmable.TrimCheck`); otherwise solved again, warm, with the cuts that
+        make them trim, and cleared of the terrain again (:meth:`_clear`), up to
+        :data:`planner.trimmable.TRIM_REPAIRS` times; still untrimmed, or without a cut: failed."""
+        check = self.problem.trim_check
+        if check is None:
+            return sol
+        cuts: list = []
+        for attempt in range(TRIM_REPAIRS + 1):
+            bad = check.untrimmed(sol)
+            if not bad:
+                return sol
+            first = bad[0].describe()
+            if attempt == TRIM_REPAIRS:
+                break
+            new = [check.cut(b) for b in bad]
+            if any(c is None for c in new):
+                none = next(b for b, c in zip(bad, new) if c is None)
+                return replace(sol, success=False, status=f"{len(bad)} manoeuvre(s) do not trim the impaired "
+                                                          f"aircraft, and no nearby one does for {none.describe()}")
+            cuts += new
+            lbx, ubx = ocp.cut(lbx, ubx, cuts)
+            nxt = self._solve(ocp, lbx, ubx, leg, sol)
+            if nxt.success:
+                nxt = self._clear(ocp, lbx, ubx, leg, nxt)
+            if not nxt.success:
+                return replace(nxt, status=f"{nxt.status} (repairing {len(bad)} manoeuvre(s) that do not trim "
+                                           f"the impaired aircraft; first: {first})")
+            sol = replace(nxt, trim_cuts=tuple(cuts))
+        return replace(sol, success=False, status=f"{len(bad)} manoeuvre(s) do not trim the impaired aircraft after "
+                                                  f"{TRIM_REPAIRS} repairs (first: {first})")
 
     def _solve(self, ocp: OCP, lbx, ubx, leg: Leg, previous: Solution | None, repair=None) -> Solution:
         return ocp.solve(lbx, ubx, leg.guess_on(ocp, previous), target=self.target(leg), t0=leg.t0,

@@ -181,6 +181,9 @@ def check_transitions(trimmer, hist) -> TransitionCheck:
     need = np.abs(dphi) / np.where(ok, dt, 1.0)
     avail = np.where(dphi >= 0, np.minimum(right[:-1], right[1:]), np.minimum(left[:-1], left[1:]))
     ratio = np.minimum(np.where(ok, need / np.maximum(SHARE * avail, 1e-9), 0.0), RATIO_CAP)
+    # a transition to or from a manoeuvre that did not trim has no bank to check: it is a violation
+    # at the cap (a NaN here once made the worst ratio NaN and hid every other transition's)
+    ratio = np.where(ok & ~np.isfinite(ratio), RATIO_CAP, np.where(np.isfinite(ratio), ratio, 0.0))
     swap = ok & (np.sign(phi[:-1]) != np.sign(phi[1:])) & (np.abs(dphi) > SWAP_DEG * DEG) & (dt < SWAP_S)
     bad = (ratio > 1.0) | swap
     first = float(t[np.flatnonzero(bad)[0]]) if bad.any() else None

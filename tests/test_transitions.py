@@ -68,3 +68,23 @@ def test_rate_limits_come_from_the_authority_left(trimmer):
     assert loose.used[0] == r20.speed_rate                                    # control: a loose ceiling
     assert loose.used[1] == r20.gamma_rate
     assert loose.used[2] == r20.psidot_rate
+
+
+def test_a_transition_into_an_untrimmed_manoeuvre_is_a_violation_not_a_nan(trimmer):
+    """A manoeuvre that does not trim (the left-aileron jam's -5 deg descent at 60.5 m/s, 5775 m:
+    tests/test_trimmable.py) has no bank; the transitions to and from it are violations at the
+    cap, and the others are still measured (a NaN once made the worst ratio NaN)."""
+    from planner.transitions import RATIO_CAP
+
+    tr = trimmer("aileron-left-jam:10")
+    n = 4
+    X = np.column_stack([np.zeros(n), np.zeros(n), np.full(n, 5775.0), np.zeros(n)])
+    U = np.column_stack([np.full(n, 60.5), np.array([-3.0, -3.0, -5.0, -3.0]) * DEG, np.full(n, 1.62 * DEG)])
+    hist = retrim(tr, np.array([0.0, 20.0, 40.0, 60.0]), X, U)
+    assert not np.isfinite(hist.phi[2]) and np.isfinite(hist.phi[:2]).all()
+    c = check_transitions(tr, hist)
+    assert c.worst_ratio == RATIO_CAP and c.violations == 2 and c.first_violation_s == 20.0
+    # control: without the untrimmed manoeuvre nothing is violated
+    U[2, 1] = -3.0 * DEG
+    ok = check_transitions(tr, retrim(tr, np.array([0.0, 20.0, 40.0, 60.0]), X, U))
+    assert ok.violations == 0 and np.isfinite(ok.worst_ratio) and ok.worst_ratio < 1.0

@@ -1,0 +1,146 @@
+"""Every flown manoeuvre trims (planner.trimmable): a piece whose manoeuvre the impaired aircraft
+cannot trim is repaired before it is flown, or fails; it is never flown blind. The independent
+truth is the trim itself, by continuation: the left aileron jammed at +10 deg descends steadily
+at 60.5 m/s and 5775 m no steeper than -4.7 deg (SPEC §7 item 3: the installed thrust is floored
+at zero, and at -4.8 deg it would have to be negative), yet its planning envelope admits -5 deg
+there (measured on scenarios/aileron-left.toml, where such manoeuvres were flown)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from models.units import DEG
+
+H, V, PSIDOT = 5775.0, 60.5, 1.62 * DEG      # a manoeuvre of the aileron-left flight that did not trim
+
+
+@pytest.fixture(scope="module")
+def left(trimmer):
+    """The aileron-left scenario's problem, with its trim check, and its trimmer."""
+    from planner.plan import load_estimator, problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.load("scenarios/aileron-left.toml")
+    tr = trimmer(sc.failure(planned=True).label)
+    problem = problem_for(sc, load_estimator(sc), trimmer=tr)[0]
+    return sc, problem, tr
+
+
+@pytest.fixture(scope="module")
+def guide(left):
+    """The aileron-left flight's guide from the start."""
+    from planner.piecewise import Piecewise
+
+    sc, problem, _ = left
+    return Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
+
+
+def test_continuation_confirms_the_manoeuvre_does_not_trim(left):
+    """The truth the other tests rest on: marching gamma down from a trim at -4 deg, each step
+    warm from the last, converges to -4.7 deg and no further; the planning envelope admits -5 deg."""
+    from envelope.trim import CONVERGED
+
+    _, problem, tr = left
+    guess, last = None, None
+    for g in np.arange(-4.0, -5.01, -0.1):
+        b = tr.trim_points(H, V, g * DEG, PSIDOT, guess=guess, max_iter=200)
+        if b.status[0] == CONVERGED:
+            guess, last = b.z[0][:, None], g
+    assert last == pytest.approx(-4.7)
+    assert problem.envelope.value(H, V, -5 * DEG, PSIDOT)[0] > 0.05          # deep inside the estimate
+
+
+def _solution(gammas_deg):
+    """A hand-made piece at (H, V, PSIDOT), its nodes' flight-path angles given (the re-trim reads
+    each node's altitude and manoeuvre only)."""
+    from planner.collocation import Mesh
+    from planner.ocp import Solution
+
+    mesh = Mesh.uniform(1, len(gammas_deg))
+    g = np.asarray(gammas_deg, float) * DEG
+    t = (mesh.tau_states + 1) * 10.0
+    X = np.column_stack([V * t, np.zeros_like(t), np.full_like(t, H), np.zeros_like(t)])   # the nodes at H
+    U = np.column_stack([np.full(len(g), V), g, np.full(len(g), PSIDOT)])
+    return Solution(mesh, 0.0, float(t[-1]), X, U, 0.0, True, "hand-made", 0, 0.0)
+
+
+def test_the_untrimmable_manoeuvre_is_found_and_cut_toward_level_flight(left):
+    from envelope.membership import in_mfe
+
+    _, problem, tr = left
+    check = problem.trim_check
+    bad = check.untrimmed(_solution([-3.0, -3.0, -5.0, -3.0, -3.0]))
+    assert [b.node for b in bad] == [2] and bad[0].why == "not converged"
+    cut = check.cut(bad[0])
+    assert cut.control == 1 and cut.lower and -4.7 * DEG <= cut.value <= -4.0 * DEG, cut.describe()
+    b = tr.trim_points(H, V, cut.value, PSIDOT)
+    assert in_mfe(b.status, b.stable, b.controllable)[0]                        # the cut manoeuvre trims
+    # negative control: the same descent no steeper than -4 deg has nothing to cut
+    assert check.untrimmed(_solution([-3.0, -3.0, -4.0, -3.0, -3.0])) == []
+
+
+def test_a_cut_bounds_its_control_at_its_node_and_only_there(left):
+    from planner.collocation import Mesh
+    from planner.ocp import OCP, SCALE_U, State
+    from planner.roles import SEGMENT
+    from planner.trimmable import Cut
+
+    _, problem, _ = left
+    ocp = OCP(problem, Mesh.uniform(1, 5), SEGMENT)
+    lbx, ubx = ocp.bounds(State(0.0, 0.0, H, 0.0), None, final_free=True)
+    lo, hi = ocp.cut(lbx, ubx, [Cut(2, 1, True, -4.5 * DEG), Cut(3, 0, False, 58.0)])
+    i, j = 4 * 6 + 3 * 2 + 1, 4 * 6 + 3 * 3 + 0
+    assert lo[i] * SCALE_U[1] == pytest.approx(-4.5 * DEG) and hi[j] * SCALE_U[0] == pytest.approx(58.0)
+    changed = np.flatnonzero((lo != lbx) | (hi != ubx))
+    assert set(changed) == {i, j}
+    # a cut past the other bound leaves the variable at that bound, never an empty box
+    lo2, hi2 = ocp.cut(lbx, ubx, [Cut(2, 1, True, 1.0)])
+    assert lo2[i] == hi2[i] == ubx[i]
+
+
+def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(left, guide):
+    """The aileron-left flight's first segments, planned along one guide with and without the
+    check: without it (the negative control) some segment commands manoeuvres that do not trim;
+    with it every segment's manoeuvres trim, repaired by cuts on gamma."""
+    from planner.piecewise import Piecewise
+
+    sc, problem, _ = left
+
+    def first_segments(p, n=4):
+        gen = Piecewise(p, sc.options).stream(sc.start, sc.runway, sc.V0, guide=guide)
+        return [next(gen).solution for _ in range(n)]
+
+    blind = first_segments(replace(problem, trim_check=None))
+    assert sum(len(problem.trim_check.untrimmed(s)) for s in blind) > 0
+    checked = first_segments(problem)
+    assert all(s.success and problem.trim_check.untrimmed(s) == [] for s in checked)
+    cuts = [c for s in checked for c in s.trim_cuts]
+    assert cuts and all(c.control == 1 and c.lower for c in cuts)
+
+
+def test_a_manoeuvre_that_no_cut_repairs_fails_the_piece_saying_which(left, guide, monkeypatch):
+    """With no repairs allowed the piece fails, naming the manoeuvre (the stream's fallbacks and
+    the flight's recovery hold follow): never a success with an untrimmed manoeuvre."""
+    import planner.segments as segments
+    from planner.piecewise import Piecewise
+    from planner.refusal import NoSafeTrajectory
+
+    sc, problem, _ = left
+    monkeypatch.setattr(segments, "TRIM_REPAIRS", 0)
+    gen = Piecewise(problem, sc.options).stream(sc.start, sc.runway, sc.V0, guide=guide)
+    failed = []
+    original = segments.Piece._trimmed
+
+    def spy(self, *a):
+        out = original(self, *a)
+        if not out.success:
+            failed.append(out.status)
+        return out
+
+    monkeypatch.setattr(segments.Piece, "_trimmed", spy)
+    with pytest.raises(NoSafeTrajectory, match="segment"):
+        for _ in range(6):
+            next(gen)
+    assert failed and "do not trim the impaired aircraft after 0 repairs (first: node" in failed[0]
