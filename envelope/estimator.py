@@ -282,7 +282,13 @@ class Estimator:
         coordinates normalised by the database's V and psidot ranges; default: the margin
         calibrated at training time). A slice thinner than twice the margin vanishes."""
         m = self.meta.get("conservative_margin", 0.0) if margin is None else margin
-        return Estimator(self.weights, self.meta, float(m))
+        number = isinstance(m, (int, float, np.integer, np.floating)) and not isinstance(m, bool)
+        m = float(m) if number else float("nan")
+        if not (np.isfinite(m) and m >= 0.0):      # a negative erosion would grow the envelope: a silent false-safe
+            raise EstimatorError(f"conservative margin {margin if margin is not None else m!r} is not a finite "
+                                 "number >= 0; give the erosion in coordinates normalised by the database's V and "
+                                 "psidot ranges (0: the raw boundary)")
+        return Estimator(self.weights, self.meta, m)
 
     # -- normalisation
     def _x(self, h, gamma, degree) -> np.ndarray:

@@ -186,6 +186,16 @@ def test_bad_input(tiny):
         Estimator.load(tiny.parent / "nowhere")
 
 
+@pytest.mark.parametrize("margin", [-0.01, float("nan"), float("inf"), "0.03"])
+def test_a_negative_or_non_finite_erosion_is_refused(margin):
+    """A negative margin would grow every slice past the networks' boundary (a silent false-safe);
+    NaN or infinity erodes nothing the caller meant. Controls: 0 and a positive margin are taken."""
+    est = Estimator.load()
+    with pytest.raises(EstimatorError, match="is not a finite number >= 0"):
+        est.conservative(margin)
+    assert est.conservative(0.0).margin == 0.0 and est.conservative(0.03).margin == 0.03
+
+
 def test_shipped_default_estimator():
     path = default_path()
     if not (path / "weights.npz").is_file():
