@@ -12,10 +12,13 @@ PER_INTERVAL = 10         # dense points per node interval
 CLEARANCE_TOL_M = 1.0     # a dense point lower than the required clearance by more than this cuts
 
 
-def clearance_margin(problem: Problem, X: np.ndarray) -> np.ndarray:
-    """Height above terrain minus the required clearance [m] at states X (m, 4)."""
+def clearance_margin(problem: Problem, X: np.ndarray, lateral_m=0.0) -> np.ndarray:
+    """Height above terrain minus the required clearance [m] at states X (m, 4); with
+    ``lateral_m``, above the highest terrain within that distance sideways (:mod:`planner.terrain`)."""
     ter, cl = problem.terrain, problem.clearance
-    return X[:, 2] - ter.elevation(X[:, 0], X[:, 1]) - cl.required(X[:, 0], X[:, 1])
+    ground = ter.elevation(X[:, 0], X[:, 1]) if np.all(np.asarray(lateral_m) == 0) else \
+        ter.elevation_within(X[:, 0], X[:, 1], lateral_m)
+    return X[:, 2] - ground - cl.required(X[:, 0], X[:, 1])
 
 
 def cutting_intervals(problem: Problem, sol: Solution, per_interval: int = PER_INTERVAL,

@@ -8,7 +8,7 @@ impaired envelope at the current altitude:
   ``DPSIDOT``) are all members, so that the transient of the failure does not carry the
   aircraft out of it;
 * terrain-clear for ``horizon_s``: the steady helix it flies keeps the required clearance
-  (checked against the terrain at ``SAMPLES`` points);
+  over the highest terrain within the lateral buffer of a flown plan (checked every second);
 * close to the state at the failure (speed, flight-path angle), descending no more than it
   must, and turning toward the runway where the envelope allows, at most ``PSIDOT_PREF``.
 
@@ -31,11 +31,13 @@ import numpy as np
 
 from models.units import DEG
 from planner.ocp import Runway, State, helix
+from planner.roles import LATERAL_BUFFER_M
 
 DV = 2.0                    # [m/s]   neighbours that must be members too
 DPSIDOT = 0.5 * DEG         # [rad/s]
 PSIDOT_PREF = 1.0 * DEG     # [rad/s] turn toward the runway at most this fast while holding
-SAMPLES = 12                # terrain checks along the hold's helix
+SAMPLES = 12                # terrain checks along the hold's helix, at least ...
+CHECK_S = 1.0               # ... one every second
 DESCENT_SAMPLES = 5         # altitudes at which a descent hold must be well inside the envelope
 DESCENT_TERRAIN_SAMPLES = 60
 
@@ -94,13 +96,20 @@ def _well_inside(envelope, h: float, V, G, P) -> np.ndarray:
 
 
 def _clear(hold: "Hold", start: State, duration: float, samples: int, terrain, clearance, wind) -> bool:
-    """The hold's helix keeps the required clearance for ``duration`` (checked at ``samples`` points)."""
-    path = hold.state_at(start, np.linspace(0.0, duration, samples), wind)
+    """The hold's helix keeps the required clearance for ``duration``, over the highest terrain
+    within the flown roles' lateral buffer (:data:`planner.roles.LATERAL_BUFFER_M`, tapered as the
+    clearance is), checked at ``samples`` points and at least every :data:`CHECK_S` seconds (12 points
+    over a minute, 300 m apart, let damage case 4's recovery hold dip 10 m under the clearance
+    between them on a slope of 2.4)."""
+    n = max(samples, int(np.ceil(duration / CHECK_S)) + 1)
+    path = hold.state_at(start, np.linspace(0.0, duration, n), wind)
+    required = clearance.required(path[:, 0], path[:, 1])
+    taper = required / clearance.h_cl if clearance.h_cl > 0 else 1.0
     try:
-        ground = terrain.elevation(path[:, 0], path[:, 1])
+        ground = terrain.elevation_within(path[:, 0], path[:, 1], LATERAL_BUFFER_M * taper)
     except ValueError:                                   # leaves the DEM: not a safe hold
         return False
-    return bool(np.all(path[:, 2] - ground >= clearance.required(path[:, 0], path[:, 1])))
+    return bool(np.all(path[:, 2] - ground >= required))
 
 
 def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: float, runway: Runway,

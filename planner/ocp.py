@@ -333,7 +333,9 @@ class OCP:
             # the buffer tapers in the approach zone as the required clearance does (a constant
             # one would hold the aircraft above the threshold until the last node)
             taper = cl.required_expr(x, y) / cl.h_cl if cl.h_cl > 0 else 1.0
-            return [(c - role.clearance_buffer_m * taper) / 100.0 for c in ter.clearance_exprs(x, y, h, cl)]
+            lateral = role.lateral_buffer_m * taper if role.lateral_buffer_m else 0.0
+            return [(c - role.clearance_buffer_m * taper) / 100.0
+                    for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
 
         def clearance(k: int) -> list:
             return clearance_at(X[0, k], X[1, k], X[2, k])

@@ -27,7 +27,10 @@ role                terminal cost   transitions   clearance buffer   safe tail  
   runway and the terminal weights zero.
 
 Plans that are flown as they come (every role but ``ONE_PIECE``) carry the manoeuvre
-transition limits (:mod:`planner.transitions`) and the larger clearance buffer.
+transition limits (:mod:`planner.transitions`), the larger clearance buffer, and the lateral
+buffer: their clearance is kept over the highest terrain within :data:`LATERAL_BUFFER_M` sideways
+(:mod:`planner.terrain`); every manoeuvre of a flown segment or approach trims the impaired
+aircraft (:mod:`planner.trimmable`).
 """
 from __future__ import annotations
 
@@ -39,6 +42,11 @@ CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, f
 SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are flown: plus the tracking error
                              # of the 6-DoF aircraft (a few metres to tens); 30 m on the one-piece meshes
                              # leads IPOPT astray at 200+ nodes on the paper's terrain
+# The clearance is kept over the highest terrain within this distance sideways of a flown plan, to
+# first order its slope times the distance (planner.terrain): the lateral tracking error. Measured on
+# the damage case 4 flight (the paper's world): 10 m sideways on a slope of 2.4, where the aircraft,
+# 17 m above its plan's required clearance, flew 6 m below it; twice that
+LATERAL_BUFFER_M = 20.0
 # Wall-clock budget of one IPOPT solve, by role [s] (IPOPT's max_wall_time): no planning call
 # runs unbounded. Typical solves on the developers' 2-core machine are 0.05-0.3 s for a segment,
 # 0.2-1 s for the approach, 0.3-2 s for a guide mesh and 1-5 s for a one-piece mesh; each budget
@@ -81,6 +89,11 @@ class Role:
     @property
     def clearance_buffer_m(self) -> float:
         return SEGMENT_BUFFER_M if self.flown else CLEARANCE_BUFFER_M
+
+    @property
+    def lateral_buffer_m(self) -> float:
+        """How far sideways a flown plan keeps clear of the terrain [m] (:mod:`planner.terrain`)."""
+        return LATERAL_BUFFER_M if self.flown else 0.0
 
 
 ONE_PIECE = Role("one-piece", terminal_cost=False, flown=False, budget="one-piece", slow_decay=True)

@@ -191,14 +191,15 @@ class Piece:
 
     def _deficit(self, sol: Solution) -> tuple[float, np.ndarray, np.ndarray]:
         """How far [m] ``sol``'s dense path comes below the required clearance plus the role's
-        buffer (tapered as the NLP's, :class:`planner.ocp.OCP`), and the dense times and margins.
+        buffer, over the highest terrain within its lateral buffer (both tapered as the NLP's,
+        :class:`planner.ocp.OCP`), and the dense times and margins.
         The buffer is for the tracking error, which does not care whether a node is near. Before
         its first free node a piece need only be no lower than its fixed start (in flight, where
         the aircraft is: it may be inside the buffer, and no plan can move it)."""
         t, X, _ = sol.dense()
         cl = self.problem.clearance
         taper = cl.required(X[:, 0], X[:, 1]) / cl.h_cl if cl.h_cl > 0 else 1.0
-        above = clearance_margin(self.problem, X)
+        above = clearance_margin(self.problem, X, self.role.lateral_buffer_m * taper)
         need = self.role.clearance_buffer_m * taper * np.ones_like(above)
         first = t < sol.t[1]
         need[first] = np.minimum(need[first], above[0])

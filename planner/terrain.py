@@ -16,6 +16,12 @@ Clearance (default 2000 ft = 609.6 m) tapers inside the approach zone, a disc of
 R_a (default 10 km) around the runway: the required height above terrain is
 h_cl * min(1, d / R_a) (a smooth minimum), d the horizontal distance to the threshold, so
 that the aircraft can descend to the runway along a path no steeper than h_cl / R_a.
+
+A flown path is kept clear of the highest terrain within a lateral allowance of it too
+(``lateral_m``, :data:`planner.roles.LATERAL_BUFFER_M`): the aircraft tracks its plan to metres
+sideways, and on the flank of a 7000 m Gaussian 2500 m wide (slope 2.4) each metre sideways is
+2.4 m of terrain. To first order that terrain is the elevation plus ``lateral_m`` times the slope
+(for a Gaussian of widths s >= 1 km the second-order term is under 1 m at 25 m).
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 OUTSIDE_POLICIES = ("refuse", "sea-level")
+SLOPE_EPS = 1e-12          # smooths |grad| at a summit (squared slope units; 1e-6 of slope)
 CLEARANCE_M = 609.6
 APPROACH_RADIUS_M = 10_000.0
 
@@ -67,8 +74,13 @@ class Terrain(Protocol):
     def elevation(self, x, y) -> np.ndarray:
         """Terrain elevation [m] at horizontal positions [m] (numpy, vectorised)."""
 
-    def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
-        """Symbolic constraints, each >= 0, for height h above terrain at (x, y)."""
+    def clearance_exprs(self, x, y, h, clearance: Clearance, lateral_m=0.0) -> list:
+        """Symbolic constraints, each >= 0, for height h above terrain at (x, y): above the highest
+        terrain within ``lateral_m`` horizontally (to first order, :data:`SLOPE_EPS`)."""
+
+    def elevation_within(self, x, y, lateral_m=0.0) -> np.ndarray:
+        """The highest terrain within ``lateral_m`` [m] of (x, y), to first order: the elevation
+        plus ``lateral_m`` times the slope (per Gaussian peak, for a Max-Set-of-Gaussians)."""
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
@@ -104,9 +116,24 @@ class GaussianTerrain:
             z = np.maximum(z, self._g(p, x, y))
         return z
 
-    def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
+    def _lifted(self, p: Peak, x, y, lateral_m, exp=np.exp, sqrt=np.sqrt):
+        """Peak ``p`` at (x, y) plus ``lateral_m`` times its slope, |grad g| =
+        2 g sqrt(((x - x_p)/s_x^2)^2 + ((y - y_p)/s_y^2)^2) (smoothed by SLOPE_EPS at the summit)."""
+        g = self._g(p, x, y, exp)
+        grad = 2 * g * sqrt(((x - p.x) / p.sx**2) ** 2 + ((y - p.y) / p.sy**2) ** 2 + SLOPE_EPS)
+        return g + lateral_m * grad
+
+    def elevation_within(self, x, y, lateral_m=0.0) -> np.ndarray:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        z = np.full(np.broadcast(x, y, lateral_m).shape, self.base)
+        for p in self.peaks:
+            z = np.maximum(z, self._lifted(p, x, y, lateral_m))
+        return z
+
+    def clearance_exprs(self, x, y, h, clearance: Clearance, lateral_m=0.0) -> list:
         req = clearance.required_expr(x, y)
-        return [h - self.base - req] + [h - self._g(p, x, y, ca.exp) - req for p in self.peaks]
+        return [h - self.base - req] + [h - self._lifted(p, x, y, lateral_m, ca.exp, ca.sqrt) - req
+                                        for p in self.peaks]
 
     @property
     def extent(self):
@@ -260,14 +287,29 @@ class GridTerrain:
         z = self._np.ev(xc.ravel(), yc.ravel()).reshape(x.shape)
         return np.where(inside, z, 0.0)
 
-    def clearance_exprs(self, x, y, h, clearance: Clearance) -> list:
+    def elevation_within(self, x, y, lateral_m=0.0) -> np.ndarray:
+        z = self.elevation(x, y)
+        if np.all(np.asarray(lateral_m) == 0):
+            return z
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        xc, yc = np.clip(x, self.x[0], self.x[-1]).ravel(), np.clip(y, self.y[0], self.y[-1]).ravel()
+        slope = np.hypot(self._np.ev(xc, yc, dx=1), self._np.ev(xc, yc, dy=1)).reshape(x.shape)
+        return z + np.asarray(lateral_m) * np.where(self.covers(x, y), slope, 0.0)
+
+    def clearance_exprs(self, x, y, h, clearance: Clearance, lateral_m=0.0) -> list:
         # the NLP sees the DEM clamped at its edge (smooth inside); points that leave the DEM are
         # caught by the dense verification (refused) or, with outside = "sea-level", constrained
         # against sea level as well
         xc = ca.fmin(ca.fmax(x, float(self.x[0])), float(self.x[-1]))
         yc = ca.fmin(ca.fmax(y, float(self.y[0])), float(self.y[-1]))
         req = clearance.required_expr(x, y)
-        rows = [h - self._spline(ca.vertcat(xc, yc)) - req]
+        z = self._spline(ca.vertcat(xc, yc))
+        if not (isinstance(lateral_m, (int, float)) and lateral_m == 0):
+            xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+            grad = ca.Function("dem_grad", [xs, ys], [ca.jacobian(self._spline(ca.vertcat(xs, ys)),
+                                                                  ca.vertcat(xs, ys))])(xc, yc)
+            z = z + lateral_m * ca.sqrt(ca.sumsqr(grad) + SLOPE_EPS)
+        rows = [h - z - req]
         return rows + ([h - req] if self.outside == "sea-level" else [])
 
     @property
