@@ -108,8 +108,24 @@ def _predicted(state, sched, full, t: float) -> np.ndarray:
     now_pos = np.array([state.X[12], state.X[13], state.X[8]])
     dp = sched.position(t)[0] - sched.position(state.t)[0]
     dpsi = float(np.interp(t, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
-    u = [float(np.interp(t, full.t, np.asarray(v, float))) for v in (full.V, full.gamma, full.psidot)]
-    return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi, u]
+    return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi, _commanded(full, t)]
+
+
+def _commanded(hist, t: float) -> np.ndarray:
+    """The manoeuvre (V, gamma, psidot) the histories ``hist`` command at time ``t``: their
+    nodes' interpolated in time, as :class:`planner.closedloop.Schedule` flies them."""
+    return np.array([float(np.interp(t, hist.t, np.asarray(v, float))) for v in (hist.V, hist.gamma, hist.psidot)])
+
+
+def _continuous(U: np.ndarray, flying, t_switch: float) -> np.ndarray:
+    """A piece's commanded manoeuvres ``U`` made continuous at its switch ``t_switch``: its first
+    node commands what the histories ``flying`` command there, and its first interval blends that
+    into its second node's. The piece's own first manoeuvre, within udot_max times half its first
+    interval of the one flown (:data:`planner.segments.FIRST_CONTROL_SPAN`), was a step at the
+    switch: 21 of the 22 transitions flagged in paper.toml's flight were such steps, 2-20 ms apart."""
+    U = U.copy()
+    U[0] = _commanded(flying, t_switch)
+    return U
 
 
 def _flown_track(X) -> float:
@@ -306,7 +322,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         offset = t_switch - sol.t0
         t_nodes = np.r_[sol.t_nodes, sol.t[-1]]
         U = np.vstack([sol.U, sol.U[-1:]])
-        hist = retrim(trimmer, t_nodes + offset, sol.X, U)
+        hist = retrim(trimmer, t_nodes + offset, sol.X, _continuous(U, planned_parts[-1], t_switch))
         final = mode == "one-piece" or seg.final
         full = _extend(trimmer, hist, sc.wind)
         sched = Schedule.from_histories(trimmer, full)

@@ -383,3 +383,41 @@ def test_a_spiral_down_keeps_near_the_airspeed_flown():
     assert abs(slow.V - 50.0) <= 10.0 and abs(fast.V - 78.0) <= 10.0
     assert fast.V - slow.V > 10.0
     assert slow.gamma < 0 and fast.gamma < 0
+
+
+def _joins(job_out):
+    """The commanded histories of a flight and the nodes where a new piece begins (a node within
+    50 ms of the one before: the previous piece's last node before the switch, and the new one's first)."""
+    with h5py.File(job_out / "trajectory.h5") as f:
+        p = {k: f[f"planned/{k}"][()] for k in ("t", "V", "gamma", "psidot")}
+    return p, np.flatnonzero(np.diff(p["t"]) < 0.05)
+
+
+def test_the_commanded_manoeuvre_is_continuous_at_every_switch(job_out):
+    """Where a piece takes over, the manoeuvre it commands first is the one commanded there before
+    (planner.inflight._continuous), so the transition check finds no step to a roll rate the aircraft
+    lacks: what it still flags are bank reversals (swaps), none a roll-rate excess."""
+    p, joins = _joins(job_out)
+    assert len(joins) >= 5
+    for i in joins:
+        assert abs(p["V"][i + 1] - p["V"][i]) < 0.05
+        assert abs(p["psidot"][i + 1] - p["psidot"][i]) < 0.01 * DEG
+    s = json.loads((job_out / "summary.json").read_text())
+    assert s["commanded_worst_roll_rate_ratio"] < 1.0
+    assert s["commanded_transition_violations"] == s["commanded_bank_swaps"]
+
+
+@pytest.mark.slow
+def test_negative_control_without_continuity_the_switches_are_steps(tmp_path, monkeypatch):
+    """The same flight with each piece's own first manoeuvre commanded at its switch: steps of the
+    turn rate at the joins, flagged as roll rates hundreds of times what the aircraft has."""
+    import planner.inflight as inflight
+    from pipelines import emergency
+
+    monkeypatch.setattr(inflight, "_continuous", lambda U, flying, t: U)
+    out = tmp_path / "out"
+    assert emergency.main(["--scenario", str(ROOT / "scenarios" / "paper.toml"), "--out", str(out)]) in (0, 3)
+    p, joins = _joins(out)
+    steps = [abs(p["psidot"][i + 1] - p["psidot"][i]) for i in joins]
+    assert max(steps) > 0.3 * DEG
+    assert json.loads((out / "summary.json").read_text())["commanded_worst_roll_rate_ratio"] > 1.0
