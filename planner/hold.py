@@ -10,7 +10,9 @@ impaired envelope at the current altitude:
 * terrain-clear for ``horizon_s``: the steady helix it flies keeps the required clearance
   over the highest terrain within the lateral buffer of a flown plan (checked every second);
 * close to the state at the failure (speed, flight-path angle), descending no more than it
-  must, and turning toward the runway where the envelope allows, at most ``PSIDOT_PREF``.
+  must, and turning toward the runway where the envelope allows, at most ``PSIDOT_PREF``;
+* given the planning trimmer, trimmed by the impaired aircraft where it is flown (the estimate
+  is not the truth: :mod:`planner.trimmable`).
 
 Candidates are a grid over the envelope's box at the envelope's flight-path angles; the
 boundary at the start's altitude is evaluated once per angle and membership is a
@@ -112,9 +114,24 @@ def _clear(hold: "Hold", start: State, duration: float, samples: int, terrain, c
     return bool(np.all(path[:, 2] - ground >= required))
 
 
+def _trims(trimmer, hold: "Hold", altitudes) -> bool:
+    """Whether the hold's manoeuvre trims the impaired aircraft in the MFE at every altitude of
+    ``altitudes`` (always, without a ``trimmer``). The estimate can be wrong well inside its
+    boundary: the left aileron's table admits -5 deg at 55-60 m/s from 5500 to 6000 m, where the
+    installed thrust would have to be negative (tests/test_trimmable.py)."""
+    if trimmer is None:
+        return True
+    from envelope.membership import in_mfe
+
+    h = np.asarray(altitudes, float)
+    b = trimmer.trim_points(h, np.full(h.shape, hold.V), np.full(h.shape, hold.gamma), np.full(h.shape, hold.psidot))
+    return bool(in_mfe(b.status, b.stable, b.controllable).all())
+
+
 def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: float, runway: Runway,
-                horizon_s: float = 60.0, wind=None) -> Hold:
-    """The hold manoeuvre at ``start`` (see the module docstring); raises :class:`NoHold`."""
+                horizon_s: float = 60.0, wind=None, trimmer=None) -> Hold:
+    """The hold manoeuvre at ``start`` (see the module docstring); with the planning ``trimmer``,
+    one that trims at the start's altitude and at the horizon's. Raises :class:`NoHold`."""
     t0 = time.perf_counter()
     V, G, P = _grid(envelope, start.h, envelope.gamma[envelope.gamma <= 1e-9])     # level or descending
     ok = _well_inside(envelope, start.h, V, G, P)
@@ -125,20 +142,26 @@ def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: f
     turn = np.arctan2(np.sin(bearing - start.psi), np.cos(bearing - start.psi))
     pref = np.clip(turn / 60.0, -PSIDOT_PREF, PSIDOT_PREF)            # toward the runway, gently
     score = ((V - V0) / 5.0) ** 2 + ((G - gamma0) / (1 * DEG)) ** 2 + ((P - pref) / (1 * DEG)) ** 2
+    untrimmed = 0
     for i in np.argsort(score):
         hold = Hold(float(V[i]), float(G[i]), float(P[i]), horizon_s, 0.0)
         if _clear(hold, start, horizon_s, SAMPLES, terrain, clearance, wind):
+            if not _trims(trimmer, hold, [start.h, start.h + hold.V * np.sin(hold.gamma) * horizon_s]):
+                untrimmed += 1
+                continue
             return Hold(hold.V, hold.gamma, hold.psidot, horizon_s, 1e3 * (time.perf_counter() - t0))
     raise NoHold(f"every manoeuvre well inside the envelope at {start.h:.0f} m comes within the clearance "
-                 f"of the terrain in {horizon_s:.0f} s")
+                 f"of the terrain in {horizon_s:.0f} s" + (f" or does not trim ({untrimmed} terrain-clear ones "
+                                                           "do not)" if untrimmed else ""))
 
 
-def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, V0: float, wind=None) -> Hold:
+def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, V0: float, wind=None,
+                 trimmer=None) -> Hold:
     """A steady descending turn from ``start`` that loses ``drop_m`` (module docstring): the
     steepest descent well inside the envelope at DESCENT_SAMPLES altitudes down the band, near the
     airspeed flown ``V0`` [m/s] and turning about as the envelope's centre does (so that it stays
-    near where it is), terrain-clear along its whole helix. Its ``horizon_s`` is the time the
-    descent takes. Raises NoHold.
+    near where it is), terrain-clear along its whole helix and, with the planning ``trimmer``,
+    trimmed at those altitudes. Its ``horizon_s`` is the time the descent takes. Raises NoHold.
 
     The airspeed term is one degree of descent per 5 m/s: without it, on paper.toml with every
     plan refused, successive spirals went from 50 to 78 m/s and back, and slowing by 25 m/s in
@@ -154,13 +177,18 @@ def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, V0: 
                      f"{start.h - drop_m:.0f} m")
     centre = float(np.median(P))
     score = G / (1 * DEG) + np.abs(P - centre) / (1 * DEG) + np.abs(V - V0) / 5.0   # steep, the centre's turn, V0
+    untrimmed = 0
     for i in np.argsort(score):
         hold = Hold(float(V[i]), float(G[i]), float(P[i]), 0.0, 0.0)
         duration = drop_m / (hold.V * np.sin(-hold.gamma))
         if _clear(hold, start, duration, DESCENT_TERRAIN_SAMPLES, terrain, clearance, wind):
+            if not _trims(trimmer, hold, np.linspace(start.h, start.h - drop_m, DESCENT_SAMPLES)):
+                untrimmed += 1
+                continue
             return Hold(hold.V, hold.gamma, hold.psidot, float(duration), 1e3 * (time.perf_counter() - t0))
     raise NoHold(f"every steady descent well inside the envelope from {start.h:.0f} m comes within the clearance "
-                 f"of the terrain before it has lost {drop_m:.0f} m")
+                 f"of the terrain before it has lost {drop_m:.0f} m" + (
+                     f" or does not trim ({untrimmed} terrain-clear ones do not)" if untrimmed else ""))
 
 
 def _inside_polygon(x, y, px, py) -> np.ndarray:

@@ -212,7 +212,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     try:
         nearest = min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
         hold = choose_hold(row, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,
-                           horizon_s=max(SAFE_TAIL_S, 4 * lead), wind=sc.wind)
+                           horizon_s=max(SAFE_TAIL_S, 4 * lead), wind=sc.wind, trimmer=trimmer)
     except NoHold as exc:
         r = sc.options.control_reserve
         why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
@@ -295,7 +295,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
         try:
             spiral = descent_hold(env, sc.terrain, sc.clearance, now, SPIRAL_DROP_M, float(loop.airspeed(state.X)[0]),
-                                  sc.wind)
+                                  sc.wind, trimmer)
         except NoHold as exc:
             return refused(f"; and no spiral down: {exc}")
         spirals, replans = spirals + 1, replans + 1
@@ -372,7 +372,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 t_target = state.t + fo.hold_s
                 try:
                     hold2 = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
-                                        sc.runway, horizon_s=max(SAFE_TAIL_S, 4 * fo.hold_s), wind=sc.wind)
+                                        sc.runway, horizon_s=max(SAFE_TAIL_S, 4 * fo.hold_s), wind=sc.wind,
+                                        trimmer=trimmer)
                 except NoHold as exc2:
                     # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
                     # current plan (its steady tail beyond), and plan anew from along it

@@ -144,3 +144,31 @@ def test_a_manoeuvre_that_no_cut_repairs_fails_the_piece_saying_which(left, guid
         for _ in range(6):
             next(gen)
     assert failed and "do not trim the impaired aircraft after 0 repairs (first: node" in failed[0]
+
+
+def test_a_hold_and_a_spiral_are_manoeuvres_the_aircraft_trims(left):
+    """The hold and the spiral down are chosen from the estimate in milliseconds; at 6000 m the
+    left aileron's estimate puts -5 deg at 55-60 m/s well inside (the negative control: chosen
+    without the trimmer, neither trims), so they are chosen among those the aircraft trims."""
+    from envelope.membership import in_mfe
+    from planner.hold import choose_hold, descent_hold
+    from planner.ocp import State
+    from planner.plan import envelope_for, load_estimator
+
+    sc, _, tr = left
+    env = envelope_for(sc, load_estimator(sc))
+    start = State(0.0, 0.0, 6000.0, np.pi / 4)
+
+    def trims(hold, altitudes):
+        h = np.asarray(altitudes, float)
+        b = tr.trim_points(h, np.full(h.shape, hold.V), np.full(h.shape, hold.gamma), np.full(h.shape, hold.psidot))
+        return bool(in_mfe(b.status, b.stable, b.controllable).all())
+
+    blind = choose_hold(env, sc.terrain, sc.clearance, start, 60.0, -5 * DEG, sc.runway, 60.0)
+    assert not trims(blind, [6000.0])
+    hold = choose_hold(env, sc.terrain, sc.clearance, start, 60.0, -5 * DEG, sc.runway, 60.0, trimmer=tr)
+    assert trims(hold, [6000.0, 6000.0 + hold.V * np.sin(hold.gamma) * 60.0])
+    spiral_blind = descent_hold(env, sc.terrain, sc.clearance, start, 1000.0, 60.0)
+    assert not trims(spiral_blind, [6000.0])
+    spiral = descent_hold(env, sc.terrain, sc.clearance, start, 1000.0, 60.0, trimmer=tr)
+    assert trims(spiral, np.linspace(6000.0, 5000.0, 5)) and spiral.gamma < 0
