@@ -45,8 +45,10 @@ SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are fl
 # The clearance is kept over the highest terrain within this distance sideways of a flown plan, to
 # first order its slope times the distance (planner.terrain): the lateral tracking error. Measured on
 # the damage case 4 flight (the paper's world): 10 m sideways on a slope of 2.4, where the aircraft,
-# 17 m above its plan's required clearance, flew 6 m below it; twice that
-LATERAL_BUFFER_M = 20.0
+# 17 m above its plan's required clearance, flew 6 m below it. With 10 m that flight, paper.toml and the
+# F-16 are flown safely (632, 641, 633 m); with 20 m the F-16's segments along a ridge came inside
+# their buffer after their repairs, were refused, and the aircraft flew on its last plan 61 m under
+LATERAL_BUFFER_M = 10.0
 # Wall-clock budget of one IPOPT solve, by role [s] (IPOPT's max_wall_time): no planning call
 # runs unbounded. Typical solves on the developers' 2-core machine are 0.05-0.3 s for a segment,
 # 0.2-1 s for the approach, 0.3-2 s for a guide mesh and 1-5 s for a one-piece mesh; each budget

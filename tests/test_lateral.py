@@ -87,7 +87,7 @@ def test_flown_roles_carry_the_lateral_buffer_and_the_reference_plan_does_not():
 
 def test_a_hold_is_checked_between_its_old_samples_and_over_the_flank():
     """The hold's helix along a flank whose 12 old samples (5 s apart) all cleared, but which dips
-    between them, or within 20 m sideways, is no hold now; moved away from the flank it is."""
+    between them, or within the lateral buffer sideways, is no hold now; higher up it is."""
     from planner.hold import Hold, _clear
     from planner.ocp import State
 
