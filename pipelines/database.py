@@ -183,6 +183,12 @@ def _run_local(all_tasks, todo, parts, bar, workers: int, stop: threading.Event)
             p.terminate()
         for p in procs:
             p.join(timeout=5)
+        # the pool's manager thread closes its wake-up pipe as it notices the dead workers; exiting
+        # before it has (Python 3.11's exit hook then writes to that pipe) printed "OSError: Bad file
+        # descriptor" after the interruption message, in one CI run under load
+        manager = getattr(ex, "_executor_manager_thread", None)
+        if manager is not None:
+            manager.join(timeout=10)
         raise
     ex.shutdown()
 
