@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 OUTSIDE_POLICIES = ("refuse", "sea-level")
+REQUIRED_SMOOTHING = 0.003  # the clearance taper's smoothing (Clearance.required_expr), normalised by R_a
 SLOPE_EPS = 1e-12          # smooths |grad| at a summit (squared slope units; 1e-6 of slope)
 CLEARANCE_M = 609.6
 APPROACH_RADIUS_M = 10_000.0
@@ -57,10 +58,16 @@ class Clearance:
         return self.h_cl * np.minimum(1.0, self.distance(x, y) / self.approach_radius)
 
     def required_expr(self, x, y):
-        """CasADi, smooth: the same with min(a, b) ~ (a + b - sqrt((a - b)^2 + eps^2)) / 2."""
+        """CasADi, smooth, and never below :meth:`required`: min(a, b) ~ (a + b - sqrt((a - b)^2 +
+        eps^2)) / 2 + eps / 2, which lies between min(a, b) and min(a, b) + eps / 2 (at most
+        :data:`REQUIRED_SMOOTHING` / 2 of h_cl, 0.9 m of 2000 ft, above it). Without the eps / 2 it lay
+        up to eps / 2 *below* (6 m with eps 0.02, at the approach zone's edge): a plan's nodes and
+        repair points met it while the dense check, on the exact clearance, found them 5-6 m short,
+        and no repair could close the gap (the F-16's and two Monte Carlo cases' segments "5-6 m
+        below the terrain clearance and its buffer after 3 repairs", refused in flight)."""
         d = ca.sqrt((x - self.runway_xy[0]) ** 2 + (y - self.runway_xy[1]) ** 2 + 1.0)
-        a, b, eps = 1.0, d / self.approach_radius, 0.02
-        return self.h_cl * (a + b - ca.sqrt((a - b) ** 2 + eps**2)) / 2
+        a, b, eps = 1.0, d / self.approach_radius, REQUIRED_SMOOTHING
+        return self.h_cl * ((a + b - ca.sqrt((a - b) ** 2 + eps**2)) / 2 + eps / 2)
 
     def outside_zone(self, x, y) -> np.ndarray:
         return self.distance(x, y) >= self.approach_radius

@@ -100,3 +100,29 @@ def test_a_hold_is_checked_between_its_old_samples_and_over_the_flank():
     start = State(x0, PAPER_PEAK.y - 1800.0, need + 1.0, np.pi / 2)
     assert not _clear(hold, start, 60.0, 12, TERRAIN, cl, None)
     assert _clear(hold, State(start.x, start.y, need + 80.0, start.psi), 60.0, 12, TERRAIN, cl, None)   # control
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.0, 30_000.0), st.floats(0.0, 2 * np.pi))
+def test_the_nlps_clearance_taper_is_never_below_the_checked_one(d, bearing):
+    """The NLP's smooth taper (Clearance.required_expr) lies between the exact required clearance
+    of the dense check and 1 m above it. Negative control (below): the former smoothing, without
+    its eps / 2, lay 6 m below at the approach zone's edge, where repaired segments then stayed
+    '5-6 m below the terrain clearance and its buffer after 3 repairs'."""
+    from planner.terrain import REQUIRED_SMOOTHING
+
+    cl = Clearance(609.6, (1000.0, -2000.0), 10_000.0)
+    x, y = 1000.0 + d * np.cos(bearing), -2000.0 + d * np.sin(bearing)
+    xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+    smooth = float(ca.Function("r", [xs, ys], [cl.required_expr(xs, ys)])(x, y))
+    exact = float(cl.required(x, y))
+    assert exact - 1e-6 <= smooth <= exact + 609.6 * REQUIRED_SMOOTHING / 2 + 0.1
+
+
+def test_the_former_taper_was_below_at_the_zone_edge():
+    """The negative control of the property above, at the zone's edge."""
+    b, eps = 1.0, 0.02
+    assert 609.6 * (1 - (1 + b - np.sqrt((1 - b) ** 2 + eps**2)) / 2) > 6.0
+    cl = Clearance(609.6, (0.0, 0.0), 10_000.0)
+    xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+    assert float(ca.Function("r", [xs, ys], [cl.required_expr(xs, ys)])(10_000.0, 0.0)) >= 609.6 - 1e-6
