@@ -21,7 +21,7 @@ A flown path is kept clear of the highest terrain within a lateral allowance of 
 (``lateral_m``, :data:`planner.roles.LATERAL_BUFFER_M`): the aircraft tracks its plan to metres
 sideways, and on the flank of a 7000 m Gaussian 2500 m wide (slope 2.4) each metre sideways is
 2.4 m of terrain. To first order that terrain is the elevation plus ``lateral_m`` times the slope
-(for a Gaussian of widths s >= 1 km the second-order term is under 1 m at 25 m).
+(the second-order term r^2 |H| / 2, |H| <= 2 A / s^2, is 0.2 m at 10 m on the paper's 7000 m, 2.5 km peak).
 """
 from __future__ import annotations
 

@@ -27,11 +27,13 @@ def _disc_max(ter, x, y, r, n=256):
 @settings(max_examples=60, deadline=None)
 @given(st.floats(0.0, 16_000.0), st.floats(0.0, 16_000.0), st.floats(1.0, 50.0))
 def test_the_lifted_terrain_covers_the_disc_about_each_point(x, y, r):
-    """Within 1 m (the second-order term at 50 m on these 2 km Gaussians), the highest terrain on
-    a disc of radius r is under elevation_within(r); and it is no more than r times the slope above."""
+    """Within the second-order term r^2 |H| / 2 (|H| <= 2 A / s^2 for a Gaussian: 0.7 m at 25 m,
+    2.8 m at 50 m on these peaks), the highest terrain on a disc of radius r is under
+    elevation_within(r); and it is no more than r times the slope above."""
     top = _disc_max(TERRAIN, x, y, r)
     lifted = float(TERRAIN.elevation_within(x, y, r))
-    assert top <= lifted + 1.0
+    curvature = max(2 * p.height / min(p.sx, p.sy) ** 2 for p in TERRAIN.peaks)
+    assert top <= lifted + 0.5 * r**2 * curvature + 1e-6
     z = float(TERRAIN.elevation(x, y))
     assert lifted - z <= r * 2.5 + 1e-9                     # the steepest slope of these peaks is 2.4
 
