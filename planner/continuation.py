@@ -94,9 +94,10 @@ class MeshSolver:
                          first.iterations + sol.iterations, sol.status, sol.cost)
 
     def refine(self, sol: Solution, start: State, runway: Runway, rounds: int, steps: list | None = None,
-               envelope: bool = True) -> Solution:
+               envelope: bool = True, retry: bool = True) -> Solution:
         """Split the mesh intervals whose dense path cuts the terrain (or, with ``envelope``, leaves
-        the envelope) and solve again, up to ``rounds`` times (the last successful solution is kept)."""
+        the envelope) and solve again, up to ``rounds`` times (the last successful solution is kept;
+        ``retry``: a failed refinement is retried, :meth:`solve_mesh`)."""
         for _ in range(rounds):
             bad = bad_intervals(self.problem, sol) if envelope else cutting_intervals(self.problem, sol)
             if not bad.size:
@@ -104,7 +105,7 @@ class MeshSolver:
             breaks = list(sol.mesh.breaks)
             new = sorted(set(breaks) | {0.5 * (breaks[i] + breaks[i + 1]) for i in bad})
             mesh = Mesh(tuple(new), (self.degree,) * (len(new) - 1))
-            nxt, st = self.solve_mesh(mesh, start, runway, sol)
+            nxt, st = self.solve_mesh(mesh, start, runway, sol, retry=retry)
             if steps is not None:
                 steps.append(st)
             if not nxt.success and sol.success:

@@ -68,5 +68,8 @@ class Guide:
                                    "the terrain clearance was found from " + "; ".join(tried)
                                    + f" ({envelope_at(self.problem.envelope.envelope, start.h)})")
         # segments that follow a guide cutting a hill get cornered on the slope: split its cutting
-        # intervals (the segments themselves are checked against the envelope between their nodes)
-        return ms.refine(sol, start, runway, self.refine_rounds, envelope=False)
+        # intervals (the segments themselves are checked against the envelope between their nodes).
+        # A failed refinement keeps the guide it refines, so it is not retried: each retry can cost a
+        # deadline more (Monte Carlo case 19 of configs/montecarlo.toml spent minutes of wall time in
+        # refinements and their retries in flight, and met the campaign's 900 s timeout)
+        return ms.refine(sol, start, runway, self.refine_rounds, envelope=False, retry=False)
