@@ -264,7 +264,12 @@ def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch
     sc, measured = paper
     fixed = dataclasses.replace(measured, iteration_budgets=True)
     guess = first_guess(fixed, sc.start, sc.runway, sc.V0)
-    for cap, kept in ((1, False), (10, True)):       # infeasible after one iteration; feasible after ten
+    ms = MeshSolver(measured, GUIDE, 4)                         # control: the wall clock's budget
+    full, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
+    assert full.success and full.iterations > 5
+    # infeasible after one iteration; feasible one iteration short of convergence (95 iterations
+    # measured; the iterates between are not feasible to 1e-4 on this guide)
+    for cap, kept in ((1, False), (full.iterations - 1, True)):
         monkeypatch.setitem(roles.ITERATIONS, "guide", cap)
         ms = MeshSolver(fixed, GUIDE, 4)
         sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
@@ -272,9 +277,9 @@ def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch
         assert sol.status.startswith(f"iteration budget of {cap}: "
                                      + ("feasible iterate kept" if kept else "no feasible iterate"))
     assert ms.ocp(ms.mesh(20))[0].max_wall_s == roles.WALL_GUARD * roles.WALL_S["guide"]
-    ms = MeshSolver(measured, GUIDE, 4)                         # control: the wall clock's budget
-    sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
-    assert sol.success and sol.iterations > 5
+    ms = MeshSolver(measured, GUIDE, 4)          # control: the same cap does not bind a measured-latency run
+    again, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
+    assert again.success and again.iterations == full.iterations
 
 
 def test_a_refusal_says_what_the_envelope_holds_where_it_was_refused():
