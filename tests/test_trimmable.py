@@ -121,15 +121,15 @@ def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(le
 
 
 def test_a_manoeuvre_that_no_cut_repairs_fails_the_piece_saying_which(left, guide, monkeypatch):
-    """With no repairs allowed the piece fails, naming the manoeuvre (the stream's fallbacks and
-    the flight's recovery hold follow): never a success with an untrimmed manoeuvre."""
+    """With no repairs allowed, a piece with an untrimmed manoeuvre fails, naming it (the stream then
+    tries a fresh guide, and the flight its recovery hold, or the stream refuses): no segment it
+    yields has an untrimmed manoeuvre."""
     import planner.segments as segments
     from planner.piecewise import Piecewise
     from planner.refusal import NoSafeTrajectory
 
     sc, problem, _ = left
     monkeypatch.setattr(segments, "TRIM_REPAIRS", 0)
-    gen = Piecewise(problem, sc.options).stream(sc.start, sc.runway, sc.V0, guide=guide)
     failed = []
     original = segments.Piece._trimmed
 
@@ -140,10 +140,15 @@ def test_a_manoeuvre_that_no_cut_repairs_fails_the_piece_saying_which(left, guid
         return out
 
     monkeypatch.setattr(segments.Piece, "_trimmed", spy)
-    with pytest.raises(NoSafeTrajectory, match="segment"):
+    gen = Piecewise(problem, sc.options).stream(sc.start, sc.runway, sc.V0, guide=guide)
+    flown = []
+    try:
         for _ in range(6):
-            next(gen)
+            flown.append(next(gen).solution)
+    except NoSafeTrajectory as exc:
+        assert "segment" in str(exc)
     assert failed and "do not trim the impaired aircraft after 0 repairs (first: node" in failed[0]
+    assert all(problem.trim_check.untrimmed(s) == [] for s in flown)
 
 
 def test_a_hold_and_a_spiral_are_manoeuvres_the_aircraft_trims(left):
