@@ -180,6 +180,10 @@ class GridTerrain:
                                                           self.z.ravel(order="F")))
         from scipy.interpolate import RectBivariateSpline
         object.__setattr__(self, "_np", RectBivariateSpline(self.x, self.y, self.z, kx=3, ky=3))
+        # the spline's gradient, built once (every node of every NLP's lateral buffer calls it)
+        xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+        object.__setattr__(self, "_gradient", ca.Function(f"{self.name}_grad", [xs, ys], [
+            ca.jacobian(self._spline(ca.vertcat(xs, ys)), ca.vertcat(xs, ys))]))
 
     @classmethod
     def from_lonlat(cls, lon: np.ndarray, lat: np.ndarray, z: np.ndarray, name: str = "dem",
@@ -312,9 +316,7 @@ class GridTerrain:
         req = clearance.required_expr(x, y)
         z = self._spline(ca.vertcat(xc, yc))
         if not (isinstance(lateral_m, (int, float)) and lateral_m == 0):
-            xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
-            grad = ca.Function("dem_grad", [xs, ys], [ca.jacobian(self._spline(ca.vertcat(xs, ys)),
-                                                                  ca.vertcat(xs, ys))])(xc, yc)
+            grad = self._gradient(xc, yc)
             z = z + lateral_m * ca.sqrt(ca.sumsqr(grad) + SLOPE_EPS)
         rows = [h - z - req]
         return rows + ([h - req] if self.outside == "sea-level" else [])
