@@ -92,6 +92,31 @@ class Schedule:
         keep = np.r_[True, np.diff(t) > 1e-9]
         return cls(t[keep], K[keep], x8[keep], g[keep], path[keep])
 
+    def with_path(self, t, states) -> "Schedule":
+        """This schedule with reference points added at times ``t`` (inside its span) whose
+        position and heading are ``states`` (m, 4: north, east, h, heading): a piece's collocation
+        polynomials, the path its dense checks verified. The gains, trim, controls and ground speed
+        there blend linearly from node to node, as the loop flies them anyway; only the position
+        reference is no longer the chord between two nodes (20-40 s apart on a segment of paper.toml,
+        where the chord was up to 130 m off the planned arc and the controller tracked the chord)."""
+        t, states = np.asarray(t, float), np.asarray(states, float)
+        new = (t > self.t[0]) & (t < self.t[-1]) & (np.abs(t[:, None] - self.t[None, :]).min(axis=1) > 1e-6)
+        if not new.any():
+            return self
+        t, states = t[new], states[new]
+        T = np.r_[self.t, t]
+        order = np.argsort(T, kind="stable")
+
+        def blend(A):
+            A2 = A.reshape(len(self.t), -1)
+            extra = np.column_stack([np.interp(t, self.t, A2[:, j]) for j in range(A2.shape[1])])
+            return np.vstack([A2, extra])[order].reshape(len(T), *A.shape[1:])
+
+        psi = np.interp(t, self.t, self.path[:, 3])
+        psi_poly = states[:, 3] + 2 * np.pi * np.round((psi - states[:, 3]) / (2 * np.pi))
+        extra = np.column_stack([states[:, :3], psi_poly, np.interp(t, self.t, self.path[:, 4])])
+        return Schedule(T[order], blend(self.K), blend(self.x8), blend(self.g), np.vstack([self.path, extra])[order])
+
     def rows(self) -> np.ndarray:
         """(m, n_ref) reference rows: K row-major, x8, g, path."""
         return np.hstack([self.K.reshape(len(self.t), -1), self.x8, self.g, self.path])

@@ -31,11 +31,11 @@ import numpy as np
 
 from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
-from planner.closedloop import ClosedLoop, Schedule
+from planner.closedloop import ClosedLoop, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold
-from planner.ocp import State
-from planner.piecewise import Piecewise
+from planner.ocp import State, solves_so_far
+from planner.piecewise import Again, Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
 from planner.retrim import retrim
@@ -45,14 +45,19 @@ from planner.sites import rank_runways
 
 TOUCHDOWN_LATERAL_M = 50.0
 TOUCHDOWN_ALONG_M = 150.0
+PATH_STEP_S = 2.0            # a flown piece's position reference follows its polynomials at this spacing
 HOLD_NODE_S = 5.0            # node spacing of a hold's reference
 TAIL_S = 120.0               # each segment's last manoeuvre is continued this long, should the next be late
 MAX_FIRST_TRIES = 4          # the first plan is retried from further along the hold this often
 H_REFERENCE = (-400.0, 10_900.0)   # [m] reference altitudes kept inside the atmosphere's -500 .. 11000 m
 SPIRAL_DROP_M = 1000.0       # a spiral down loses this much before the planner tries again ...
 MAX_SPIRALS = 5              # ... at most this often
+LATE_TOL_S = 1.0             # a segment ready later than this after its switch (about 50 m flown past its
+                             # start) is planned again from further along ...
+MAX_LATE_REPLANS = 2         # ... at most this often; then it is flown late, from where the aircraft is
 MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
+FIRST_PLAN_SOLVES = 2        # a first plan solves at least a guide and its first segment (fixed latency: its least charge)
 FIXED_FIRST_COMMAND_S = 0.5  # a fixed-latency run charges the first command this long (it measures 10-250 ms),
                              # so that no measured time enters its clock; one longer is charged as measured
 
@@ -62,6 +67,7 @@ class FlownSegment:
     index: int
     start_s: float            # sim clock at which it began to be flown
     planning_s: float         # charged planning time
+    solves: int               # NLPs solved to plan it (every try, retry, fresh guide and trim repair)
     late_s: float             # how much later than planned it could begin
     prediction_error_m: float  # predicted against flown position at its start
 
@@ -86,29 +92,64 @@ def _extend(trimmer, hist, wind):
 
 
 def _join(parts):
-    """Concatenate Histories (later parts win where they overlap in time)."""
+    """Concatenate Histories as flown: each part up to the next one's start, with its values there
+    (interpolated between its nodes, as the controller flies them) as its last node, then the next
+    part from its first node at the same time. A change of command at a switch is a step, at two
+    nodes of the same time, for the transition check to judge (:mod:`planner.transitions`); without
+    the first part's values there, a step hid as a ramp from its last node seconds before."""
     from planner.retrim import Histories
 
-    keep = []
-    for i, h in enumerate(parts):
-        t_next = parts[i + 1].t[0] if i + 1 < len(parts) else np.inf
-        keep.append(np.asarray(h.t) < t_next - 1e-9 if i + 1 < len(parts) else np.ones(len(h.t), bool))
     fields = [f for f in Histories.__dataclass_fields__ if f != "retrim_s"]
-    out = {f: np.concatenate([np.asarray(getattr(h, f))[k] for h, k in zip(parts, keep)]) for f in fields}
-    return Histories(**out, retrim_s=sum(h.retrim_s for h in parts))
+    out = {f: [] for f in fields}
+    for i, h in enumerate(parts):
+        t = np.asarray(h.t, float)
+        if i + 1 == len(parts):
+            for f in fields:
+                out[f].append(np.asarray(getattr(h, f)))
+            continue
+        t_next = float(parts[i + 1].t[0])
+        keep = t < t_next - 1e-9
+        for f in fields:
+            v = np.asarray(getattr(h, f))
+            out[f].append(v[keep])
+            if keep.any():               # the part's values at the switch: a float interpolated, a flag held
+                at = np.interp(t_next, t, v) if v.dtype.kind == "f" else v[keep][-1]
+                out[f].append(np.array([at], v.dtype))
+        if keep.any():
+            out["t"][-1] = np.array([t_next])
+    return Histories(**{f: np.concatenate(v) for f, v in out.items()}, retrim_s=sum(h.retrim_s for h in parts))
 
 
-def _predicted(state, sched, full, t: float) -> np.ndarray:
-    """The flown state predicted to time ``t``: the flown position and track carried along the plan
-    (``sched``, its histories ``full``), and the manoeuvre the plan commands then: (x, y, h, psi, V,
-    gamma, psidot). Between two nodes that is their manoeuvres interpolated in time, as the controller
-    flies them (:class:`planner.closedloop.Schedule`); the next node's manoeuvre, taken here before,
-    made an early replan start up to a whole node interval's change away from what was flown (the
-    0-deg jam of the sweep: 51 m/s planned from 39 flown, the aircraft 60 m low after it)."""
+def _predicted(state, sched, full, t: float, predictor: ClosedLoop | None = None) -> np.ndarray:
+    """The flown state predicted to time ``t``: (x, y, h, psi, V, gamma, psidot), the manoeuvre the
+    one the plan (``sched``, its histories ``full``) commands then. Between two nodes that is their
+    manoeuvres interpolated in time, as the controller flies them
+    (:class:`planner.closedloop.Schedule`); the next node's manoeuvre, taken here before, made an
+    early replan start up to a whole node interval's change away from what was flown (the 0-deg
+    jam of the sweep: 51 m/s planned from 39 flown, the aircraft 60 m low after it).
+
+    The position and track are the planner's own closed loop (``predictor``: the aircraft with the
+    failure it plans for, in the known wind, without turbulence or dispersion, which it does not
+    know) flown from the flown state to ``t`` under the plan. Without one, or where that flight
+    diverges, the flown position and track are carried along the plan: an error from the plan
+    kept as it is, where the tracking controller closes it (the F-16's early replans: predictions
+    up to 650 m wrong, one rotated with the plan's turn; 200 m, one kept fixed in north-east)."""
+    if predictor is not None:
+        ghost = FlownState(state.t, np.array(state.X, float))
+        predictor.fly(ghost, sched, t, np.random.default_rng(0))
+        if np.all(np.isfinite(ghost.X)) and ghost.t >= t - 1e-6:
+            return np.r_[ghost.X[12], ghost.X[13], ghost.X[8], _flown_track(ghost.X), _commanded(full, t)]
     now_pos = np.array([state.X[12], state.X[13], state.X[8]])
     dp = sched.position(t)[0] - sched.position(state.t)[0]
     dpsi = float(np.interp(t, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
     return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi, _commanded(full, t)]
+
+
+def _polynomial_path(sol, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """A flown piece's position and heading every :data:`PATH_STEP_S` along its collocation
+    polynomials, on the flight's clock (``offset`` after the plan's): times (m,), states (m, 4)."""
+    ts = np.arange(sol.t0, sol.tf, PATH_STEP_S)[1:]
+    return ts + offset, sol.states_at(ts)
 
 
 def _commanded(hist, t: float) -> np.ndarray:
@@ -181,15 +222,22 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     true_failure, plan_failure = sc.failure(), sc.failure(planned=True)
     trimmer = trimmer or Trimmer(aircraft, plan_failure, jit=False)
     loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion, terrain=sc.terrain)
+    # the planner's own model of the flight, to predict the state at a switch (see _predicted)
+    predictor = ClosedLoop(aircraft, plan_failure, sc.wind, terrain=sc.terrain)
+    predictor = predictor if predictor.n_x == loop.n_x else None
     summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,
                "estimate_error_deg": sc.estimate_error_deg, "wind": sc.wind.as_dict(),
                "turbulence": sc.turbulence.as_dict(), "dispersion": sc.dispersion.as_dict(),
                "planning_latency_mode": "measured" if fo.planning_latency_s is None else
                f"fixed {fo.planning_latency_s:g} s"}
 
-    def charge(wall_s: float, solves: int = 1) -> float:
-        """The flight time a planning step costs: its wall time, or the fixed latency per solve."""
-        return wall_s if fo.planning_latency_s is None else solves * fo.planning_latency_s
+    def charge(wall_s: float, solves_before: int) -> float:
+        """The flight time a planning step costs: its wall time, or the fixed latency for each NLP
+        it solved since ``solves_before`` (:func:`planner.ocp.solves_so_far`: a guide's continuation
+        meshes, every retry and trim repair; at least one)."""
+        if fo.planning_latency_s is None:
+            return wall_s
+        return max(1, solves_so_far() - solves_before) * fo.planning_latency_s
 
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
     pre = Trimmer(aircraft, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
@@ -202,9 +250,12 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                                jam_now=loop.jam_segments_at(g_pre))
     samples = [np.r_[0.0, state.X][None, :]]
 
-    # 2. the hold, the first command; the first plan starts ``lead`` after the failure: hold_s for
-    # each candidate runway it plans to
-    lead = fo.hold_s * len(sc.candidates)
+    # 2. the hold, the first command; the first plan starts ``lead`` after the failure: ``per`` for
+    # each candidate runway it plans to, hold_s or, where each solve is charged a fixed latency, at
+    # least what a guide and its first segment are charged, after the first command's fixed charge
+    fixed = fo.planning_latency_s is not None
+    per = max(fo.hold_s, FIRST_PLAN_SOLVES * fo.planning_latency_s) if fixed else fo.hold_s
+    lead = per * len(sc.candidates) + (FIXED_FIRST_COMMAND_S if fixed else 0.0)
     t_wall = time.perf_counter()
     grid_h = np.asarray(estimator.meta["h"], float)
     row = envelope_for(sc, estimator, h=grid_h[np.argmin(np.abs(grid_h - sc.start.h))])   # the hold's altitude
@@ -235,6 +286,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     hold_hist = _helix_histories(trimmer, hold, sc.start, 0.0, MAX_FIRST_TRIES * 4 * lead + TAIL_S, sc.wind)
     planned_parts = [hold_hist]
     sched = Schedule.from_histories(trimmer, hold_hist)
+    refs = [sched]                  # the schedules flown, one per planned part: their paths are the reference
 
     # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
     # late is tried again from further along the hold; where none is found, the aircraft spirals
@@ -242,12 +294,11 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     replans, t_switch, segs, sols = 0, lead, [], []
     gen, seg = None, None
     hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
-    fixed = fo.planning_latency_s is not None
     t_ready = max(first_command_s, FIXED_FIRST_COMMAND_S) if fixed else first_command_s
     late_tries, spirals, failures = 0, 0, []
     while True:
         pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
-        t_wall = time.perf_counter()
+        t_wall, n0 = time.perf_counter(), solves_so_far()
         failed = None
         try:
             # every candidate runway planned from the same state, ranked; the best is flown
@@ -265,26 +316,27 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 seg = next(gen)
         except (NoSafeTrajectory, RuntimeError) as exc:
             failed = exc
-        last_charge = charge(constraint_s + time.perf_counter() - t_wall, len(sc0.candidates))
+        last_charge = charge(constraint_s + time.perf_counter() - t_wall, n0)
+        solves = solves_so_far() - n0
         t_ready, constraint_s = t_ready + last_charge, 0.0
         if failed is None and t_ready <= t_switch:
             break
         if failed is None:
             late_tries, replans = late_tries + 1, replans + 1
             if late_tries >= MAX_FIRST_TRIES:
-                return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
                                NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was never ready before the "
                                f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)", rng, env,
                                mode)
             # too late: keep holding, and plan from as much further along as the last plan took
-            t_switch = t_ready + last_charge + fo.hold_s
+            t_switch = t_ready + last_charge + per
             continue
         failures.append(f"{pred[2]:.0f}")
 
         def refused(extra: str = "") -> PlanResult:
             tried = (f"no plan to the runway was found from {', '.join(failures)} m"
                      + (" (spiralling down in between)" if spirals else "") + f"; the last: {bare_reason(failed)}")
-            return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+            return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
                            NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}", rng, env, mode)
 
         if spirals >= MAX_SPIRALS or pred[2] - sc.runway.h < SPIRAL_DROP_M + sc.clearance.h_cl:
@@ -299,10 +351,11 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         except NoHold as exc:
             return refused(f"; and no spiral down: {exc}")
         spirals, replans = spirals + 1, replans + 1
-        hh = _helix_histories(trimmer, spiral, now, state.t, spiral.horizon_s + MAX_FIRST_TRIES * 4 * fo.hold_s
+        hh = _helix_histories(trimmer, spiral, now, state.t, spiral.horizon_s + MAX_FIRST_TRIES * 4 * per
                               + TAIL_S, sc.wind)
         sched = Schedule.from_histories(trimmer, hh)
         planned_parts.append(hh)
+        refs.append(sched)
         hold, hold_origin, hold_t0 = spiral, now, state.t
         t_switch, t_ready, late_tries = state.t + spiral.horizon_s, state.t, 0
     latency = t_ready
@@ -314,7 +367,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
 
     # 4. fly segment after segment, planning each from the flown state predicted to its switch
     budget = last_charge if fo.planning_latency_s is None else fo.planning_latency_s
-    k, used, recoveries = 0, last_charge, 0               # ``used``: the charged planning time of the segment
+    # ``used``: the charged time of the planning call that gave the segment; ``spent``: of all its tries
+    k, used, spent, recoveries = 0, last_charge, last_charge, 0
     summary["recoveries"] = 0
     while True:
         sol = seg if mode == "one-piece" else seg.solution
@@ -325,11 +379,12 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         hist = retrim(trimmer, t_nodes + offset, sol.X, _continuous(U, planned_parts[-1], t_switch))
         final = mode == "one-piece" or seg.final
         full = _extend(trimmer, hist, sc.wind)
-        sched = Schedule.from_histories(trimmer, full)
+        sched = Schedule.from_histories(trimmer, full).with_path(*_polynomial_path(sol, offset))
         start_pos = np.array([state.X[12], state.X[13], state.X[8]])
-        segs.append(FlownSegment(k, t_switch, used, 0.0,
+        segs.append(FlownSegment(k, t_switch, spent, solves, 0.0,
                                  float(np.linalg.norm(start_pos - np.array([sol.X[0, 0], sol.X[0, 1], sol.X[0, 2]])))))
         planned_parts.append(full)
+        refs.append(sched)
         t_end = float(hist.t[-1])
         if progress is not None:
             progress(k, t_switch, t_end)
@@ -355,8 +410,9 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         if not np.all(np.isfinite(state.X)):
             break
         t_target = t_plan + budget if early else t_end
-        pred = _predicted(state, sched, full, t_target)
-        t_wall = time.perf_counter()
+        pred = _predicted(state, sched, full, t_target, predictor)
+        t_wall, n0 = time.perf_counter(), solves_so_far()
+        n_segment = n0
         try:
             seg = gen.send(pred)
         except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
@@ -369,46 +425,66 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 recoveries, replans = recoveries + 1, replans + 1
                 summary["recoveries"] = recoveries
                 now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
-                t_target = state.t + fo.hold_s
+                t_target = state.t + per
                 try:
                     hold2 = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
-                                        sc.runway, horizon_s=max(SAFE_TAIL_S, 4 * fo.hold_s), wind=sc.wind,
+                                        sc.runway, horizon_s=max(SAFE_TAIL_S, 4 * per), wind=sc.wind,
                                         trimmer=trimmer)
                 except NoHold as exc2:
                     # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
                     # current plan (its steady tail beyond), and plan anew from along it
                     failed += f"; no hold to recover in: {exc2}"
-                    pred = _predicted(state, sched, full, t_target)
+                    pred = _predicted(state, sched, full, t_target, predictor)
                 else:
-                    hh = _helix_histories(trimmer, hold2, now, state.t, 4 * fo.hold_s + TAIL_S, sc.wind)
+                    hh = _helix_histories(trimmer, hold2, now, state.t, 4 * per + TAIL_S, sc.wind)
                     sched = Schedule.from_histories(trimmer, hh)
                     full = hh
                     planned_parts.append(hh)
-                    pred = np.r_[hold2.state_at(now, [fo.hold_s], sc.wind)[0], hold2.u]
-                t_wall = time.perf_counter()
+                    refs.append(sched)
+                    pred = np.r_[hold2.state_at(now, [per], sc.wind)[0], hold2.u]
+                t_wall, n0 = time.perf_counter(), solves_so_far()
                 try:
                     gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, float(pred[4]),
                                                                 u0=pred[4:7], first_index=k + 1)
                     seg = next(gen)
                 except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
                     failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
-                    samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall), rng))
+                    samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
             if seg is None:
-                return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans,
+                return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
                                NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}", rng, env, mode)
-        used = charge(time.perf_counter() - t_wall)
-        late = max(0.0, (state.t + used) - t_target)
+        used = charge(time.perf_counter() - t_wall, n0)
+        spent, t_ready = used, state.t + used
+        for _ in range(MAX_LATE_REPLANS):
+            if t_ready - t_target <= LATE_TOL_S:
+                break
+            # ready too late: the aircraft has flown on, along the current plan's steady tail, past
+            # where the segment starts. Plan its leg again from the state predicted further along,
+            # as far ahead as the last try took (a failing try: fly the late segment)
+            samples.append(loop.fly(state, sched, t_ready, rng))
+            replans += 1
+            t_again = t_ready + max(budget, used)
+            t_wall, n0 = time.perf_counter(), solves_so_far()
+            try:
+                again = gen.send(Again(_predicted(state, sched, full, t_again, predictor)))
+            except (NoSafeTrajectory, RuntimeError, StopIteration):
+                failed_s = charge(time.perf_counter() - t_wall, n0)
+                t_ready, spent = state.t + failed_s, spent + failed_s
+                break
+            used = charge(time.perf_counter() - t_wall, n0)
+            seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
+        late, solves = max(0.0, t_ready - t_target), solves_so_far() - n_segment
         samples.append(loop.fly(state, sched, t_target + late, rng))
         t_switch = t_target + late
         k += 1
         segs[-1].late_s = late
-        if fo.planning_latency_s is None:
-            budget = max(budget, 1.5 * used + 0.2)
-    return _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans, None, None, rng, env,
+        # the next plan starts earlier where this one took longer (a fixed latency: as many solves)
+        budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
+    return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, None, None, rng, env,
                    mode)
 
 
-def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols, replans, klass, reason, rng,
+def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass, reason, rng,
             envelope, mode) -> PlanResult:
     """Fly on (a refusal keeps the current command for a minute: what happens to the aircraft
     then is part of the record), assess, and assemble the result."""
@@ -418,16 +494,21 @@ def _finish(loop, state, samples, sched, planned_parts, summary, sc, segs, sols,
     S = np.vstack([s for s in samples if len(s)])
     planned = _join(planned_parts) if len(planned_parts) > 1 else planned_parts[0]
     rw = sc.runway
-    flight = flight_from_samples(S, Schedule(planned.t, np.zeros((len(planned.t), 1, 8)), np.zeros((len(planned.t), 8)),
-                                             np.zeros((len(planned.t), 4)),
-                                             np.column_stack([planned.x, planned.y, planned.h, np.unwrap(planned.psi),
-                                                              planned.V])), (rw.x, rw.y, rw.h), loop,
-                             sc.terrain)
+    # the tracking error is measured against the reference the controller was given: each schedule's
+    # path, a later one from its start on
+    keep = [r.t < refs[i + 1].t[0] - 1e-9 if i + 1 < len(refs) else np.ones(len(r.t), bool) for i, r in enumerate(refs)]
+    t_ref = np.concatenate([r.t[k] for r, k in zip(refs, keep)])
+    path = np.vstack([r.path[k] for r, k in zip(refs, keep)])
+    m = len(t_ref)
+    reference = Schedule(t_ref, np.zeros((m, 1, 8)), np.zeros((m, 8)), np.zeros((m, 4)), path)
+    flight = flight_from_samples(S, reference, (rw.x, rw.y, rw.h), loop, sc.terrain)
     final_track = float(np.arctan2(np.diff(flight.y[-20:]).sum(), np.diff(flight.x[-20:]).sum())) \
         if len(flight.x) > 20 else 0.0
     a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track, loop.model)
     summary.update(a, replans=replans, segments=len(segs),
-                   segment_planning_s=[s.planning_s for s in segs], segment_late_s=[s.late_s for s in segs],
+                   segment_start_s=[s.start_s for s in segs],
+                   segment_planning_s=[s.planning_s for s in segs], segment_solves=[s.solves for s in segs],
+                   segment_late_s=[s.late_s for s in segs],
                    segment_prediction_error_m=[s.prediction_error_m for s in segs])
     klass, reason = verdict_of(klass, reason, a, t_refused, lambda: _criteria_met(a, sc.clearance, loop.model))
     return PlanResult(sc.name, mode, klass, reason, summary, histories=planned, flight=flight, segments=segs,

@@ -244,6 +244,16 @@ def worst_rows(blocks: dict, g, lbg, ubg, w=None, lbx=None, ubx=None) -> tuple[s
     return worst
 
 
+_SOLVES = [0]                 # NLP solves in this process: see solves_so_far
+
+
+def solves_so_far() -> int:
+    """How many NLPs this process has solved (every :meth:`OCP.solve`, a retry and a trim repair
+    included). A fixed-latency flight charges each solve of a planning call
+    (:mod:`planner.inflight`), counted as the difference of two readings."""
+    return _SOLVES[0]
+
+
 PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0")
 
 
@@ -472,6 +482,7 @@ class OCP:
             lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
             x0[i] = lbx[i]
         t = time.perf_counter()
+        _SOLVES[0] += 1
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t
         st = self.solver.stats()

@@ -15,7 +15,10 @@ class PlannerOptions:
     continuation: tuple[int, ...] = (20, 100, 200, 300, 400)   # the one-piece plan's meshes [nodes]
     degree: int = 4                      # LGR nodes per interval of the one-piece and guide meshes
     segment_drop_m: float = 200.0        # altitude a real-time segment loses (planner.segments)
-    segment_nodes: int = 5               # LGR nodes per interval of a segment's mesh
+    segment_nodes: int = 10              # LGR nodes per interval of a segment's mesh (5 left a 150 s segment
+                                         # one quartic per coordinate: its path implied turn rates between the
+                                         # nodes that the manoeuvres at them do not fly, and paper.toml flew
+                                         # up to 3 km off its plan; with 10, 155 m)
     frozen_envelope: bool = False        # the envelope at the start altitude throughout (the paper's)
     trim_alpha_margin_deg: float = 0.0   # > 0: plan no slower than trim alpha = the limit less this
                                          # (planner.speed_floor)

@@ -52,6 +52,15 @@ class Segment:
 
 
 @dataclass(frozen=True, eq=False)
+class Again:
+    """Sent to :meth:`Piecewise.stream` in place of the switch state: the segment it yielded was
+    ready too late to be flown from where it starts. Its leg is planned again from ``state``
+    (x, y, h, psi[, V, gamma, psidot]), the state predicted at a later switch."""
+
+    state: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Progress:
     """Where the stream is: the next segment's start ``state`` (x, y, h, psi), on the plan's
     clock ``t`` [s], at the guide's time ``t_guide`` [s] it aims from, the manoeuvre ``u``
@@ -110,7 +119,8 @@ class Piecewise:
 
         In flight, the consumer sends the state the aircraft is predicted to have at the switch
         (``gen.send((x, y, h, psi))``, the manoeuvre it flies then as a 5th to 7th entry V, gamma,
-        psidot): the next segment starts there instead of at the planned end. ``u0`` is the
+        psidot): the next segment starts there instead of at the planned end; sending
+        :class:`Again` plans the segment just yielded once more, from a later state. ``u0`` is the
         manoeuvre flown at the start (the hold): the first segment begins near it. A segment
         that fails is tried once more along a fresh guide from its start; failing again, the
         stream raises :class:`NoSafeTrajectory`, naming the segment by its index in the flight
@@ -139,7 +149,12 @@ class Piecewise:
                 if not sol.success:
                     raise NoSafeTrajectory(f"no safe trajectory: segment {at.index} failed ({sol.status})")
             plan_s = time.perf_counter() - t0 + (first_plan if at.index == first_index else 0.0)
+            first_plan = 0.0
             flown = yield Segment(at.index, sol, plan_s, sol.tf - sol.t0, leg.final, running_cost(self.problem, sol))
+            if isinstance(flown, Again):         # the same leg, from further along
+                state = np.asarray(flown.state, float)
+                at = replace(at, state=state[:4].copy(), u=state[4:7].copy() if len(state) >= 7 else at.u)
+                continue
             if leg.final:
                 return
             at = at.after(sol, leg.t_guide_end, flown)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from planner.collocation import Mesh
-from planner.dense import CLEARANCE_TOL_M, bad_intervals, clearance_margin
+from planner.dense import CLEARANCE_TOL_M, bad_intervals, clearance_margin, flown_path_mismatch
 from planner.ocp import OCP, Problem, Runway, Solution, Target
 from planner.roles import APPROACH, SEGMENT, Role
 from planner.trimmable import TRIM_REPAIRS
@@ -35,7 +35,11 @@ DURATION_PAD_S = 10.0
 # The first manoeuvre of a piece is within udot_max times half its first node interval (at the
 # guide's pace) of the manoeuvre flown at its start: continuity across the switch.
 FIRST_CONTROL_SPAN = 0.5
-SEGMENT_INTERVALS = (1, 2, 3)   # a segment's meshes, coarse to fine: 1, 2, 3 intervals of segment_nodes
+SEGMENT_INTERVALS = (1, 2, 3)   # a segment's meshes, coarse to fine: 1, 2, 3 intervals of segment_nodes ...
+SEGMENT_INTERVAL_S = 50.0       # ... from one interval per 50 s of its guide stretch (as the approach's)
+# A mesh whose manoeuvres, blended node to node as the controller flies them, fly further than this
+# from its polynomial path (planner.dense.flown_path_mismatch) is refined; the finest is taken as it is
+PATH_TOL_M = 30.0
 END_BELOW, END_ABOVE = 0.5, 0.1  # a segment ends from END_BELOW drops below the guide's step to END_ABOVE above
 APPROACH_INTERVAL_S = 50.0       # approach mesh: one interval per 50 s of the approach (manoeuvres ~10 s apart) ...
 APPROACH_INTERVALS = (2, 12)     # ... at least 2 (a turn and a levelling), at most 12 (a solve within its deadline)
@@ -127,10 +131,12 @@ class Piece:
                           u0=leg.u0, u0_dt=FIRST_CONTROL_SPAN * d * (ocp.mesh.tau[1] - ocp.mesh.tau[0]) / 2, **end)
 
     def plan(self, leg: Leg) -> Solution:
-        """The leg on each NLP in turn until one solves and its dense path keeps the clearance
-        and the role's buffer (:meth:`_deficit`) and stays in the estimated envelope. The last
+        """The leg on each NLP in turn until one solves, its dense path keeps the clearance
+        and the role's buffer (:meth:`_deficit`) and stays in the estimated envelope, and its
+        manoeuvres fly its path (to :data:`PATH_TOL_M`; the finest NLP's as they are). The last
         NLP's path is repaired where it comes below the buffer (:meth:`_clear`); its envelope is
-        left to the plan's verification. The last solution is returned, successful or not. A solve stopped by its deadline without a usable iterate
+        left to the plan's verification. The last solution is returned, successful or not. A solve
+        stopped by its deadline without a usable iterate
         never seeds the next (:attr:`planner.ocp.Solution.timed_out_failed`)."""
         chain = self.intervals(leg)
         sol = None
@@ -138,7 +144,8 @@ class Piece:
             ocp = self.ocp(k)
             lbx, ubx = self.bounds(ocp, leg)
             sol = self._solve(ocp, lbx, ubx, leg, None if sol is None or sol.timed_out_failed else sol)
-            if sol.success and not bad_intervals(self.problem, sol).size and self._deficit(sol)[0] <= CLEARANCE_TOL_M:
+            if sol.success and not bad_intervals(self.problem, sol).size and self._deficit(sol)[0] <= CLEARANCE_TOL_M \
+                    and (i == len(chain) - 1 or flown_path_mismatch(sol, self.problem.wind) <= PATH_TOL_M):
                 return self._trimmed(ocp, lbx, ubx, leg, sol)
             if sol.success and i == len(chain) - 1:
                 sol = self._clear(ocp, lbx, ubx, leg, sol)
@@ -247,7 +254,8 @@ class Segments(Piece):
             self.ocp(k)
 
     def intervals(self, leg: Leg) -> tuple[int, ...]:
-        return SEGMENT_INTERVALS
+        first = int(np.clip(np.ceil(leg.duration / SEGMENT_INTERVAL_S), 1, len(SEGMENT_INTERVALS)))
+        return SEGMENT_INTERVALS[first - 1:]
 
     def bounds(self, ocp: OCP, leg: Leg):
         return self._bounds(ocp, leg, final_h=end_window(self.drop, leg.state[2], leg.aim[2]), final_free=True)

@@ -46,6 +46,9 @@ SHARE = 0.5                 # of the sustainable roll rate a planned transition 
 DECILE = 10                 # the percentile of the envelope's manoeuvres whose authority sets the limits
 SWAP_DEG = 20.0             # a bank reversal larger than this ...
 SWAP_S = 10.0               # ... in less than this is a swap
+STEP_S = 0.1                # a step of the commanded bank is judged as a roll in this long: no faster than the
+                            # roll response flies it (conservative), and 0.1 deg of trim difference between
+                            # two nodes 10 ms apart at a switch no longer reads as a 10 deg/s roll
 RATIO_CAP = 1000.0          # a needed roll where none is left reads as this ratio
 
 
@@ -170,15 +173,17 @@ def rate_limits(trimmer, envelope, h: float, ceiling: tuple, gamma: float = -2 *
 
 
 def check_transitions(trimmer, hist) -> TransitionCheck:
-    """Check every pair of consecutive nodes of the re-trimmed ``hist``."""
+    """Check every pair of consecutive nodes of the re-trimmed ``hist``, a step at a switch (two
+    nodes at one time, :func:`planner.inflight._join`) too."""
     t, phi = np.asarray(hist.t, float), np.asarray(hist.phi, float)
     dt = np.diff(t)
-    ok = dt > 1e-6
+    ok = np.ones(len(dt), bool)
     if not ok.any():
         return TransitionCheck(0, 0, 0, 0.0, None)
     right, left = roll_authority(trimmer, hist)
     dphi = np.diff(phi)
-    need = np.abs(dphi) / np.where(ok, dt, 1.0)
+    # a step of the command (a switch: two nodes at one time) is judged as flown in STEP_S
+    need = np.abs(dphi) / np.maximum(dt, STEP_S)
     avail = np.where(dphi >= 0, np.minimum(right[:-1], right[1:]), np.minimum(left[:-1], left[1:]))
     ratio = np.minimum(np.where(ok, need / np.maximum(SHARE * avail, 1e-9), 0.0), RATIO_CAP)
     # a transition to or from a manoeuvre that did not trim has no bank to check: it is a violation

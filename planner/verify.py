@@ -4,7 +4,8 @@ The solution polynomials are evaluated densely between nodes (``per_interval`` p
 interval); at every dense point: the height above terrain (against the required clearance,
 and the minimum outside the approach zone), membership of (V, gamma, psidot) in the
 estimated envelope (the networks themselves, not the NLP's smooth representation), and
-membership in the true MFE by trimming the impaired aircraft there.
+membership in the true MFE by trimming the impaired aircraft there. It also reports how far the
+plan's manoeuvres, flown node to node as the controller flies them, depart from its path.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import numpy as np
 from envelope.estimator import Envelope
 from envelope.membership import in_mfe
 from envelope.trim import Trimmer
-from planner.dense import CLEARANCE_TOL_M, PER_INTERVAL
+from planner.dense import CLEARANCE_TOL_M, PER_INTERVAL, flown_path_mismatch
 from planner.ocp import Problem, Solution
 
 
@@ -32,6 +33,8 @@ class DenseCheck:
     clearance_violations: int
     envelope_violations: int
     trim_envelope_violations: int | None = None
+    path_mismatch_m: float | None = None   # how far the manoeuvres, flown node to node, depart from the
+                                           # planned path (planner.dense.flown_path_mismatch): reported
 
     @property
     def passed(self) -> bool:
@@ -77,5 +80,6 @@ def verify(problem: Problem, envelope: Envelope, solutions: list[Solution], trim
     if trimmer is not None:
         b = trimmer.trim_points(X[:, 2], U[:, 0], U[:, 1], U[:, 2])
         trim_bad = int((~in_mfe(b.status, b.stable, b.controllable)).sum())
+    mismatch = max(flown_path_mismatch(s, problem.wind, per_interval) for s in solutions)
     return DenseCheck(int(len(t)), float(above[outside].min()) if outside.any() else None, float(above.min()),
-                      int((above < need - CLEARANCE_TOL_M).sum()), int((~inside_est).sum()), trim_bad)
+                      int((above < need - CLEARANCE_TOL_M).sum()), int((~inside_est).sum()), trim_bad, mismatch)

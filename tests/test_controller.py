@@ -101,3 +101,28 @@ def test_a_manoeuvre_without_a_trim_never_reaches_the_controller(gtm):
     assert len(s.t) == len(good.t) - 1 and hist.t[5] not in s.t
     with pytest.raises(ValueError, match="nothing to fly"):
         Schedule.from_histories(tr, dataclasses.replace(hist, alpha=np.full_like(bad_alpha, np.nan)))
+
+
+def test_the_position_reference_follows_the_planned_arc_between_nodes():
+    """Schedule.with_path adds reference points on a piece's polynomials between its nodes: the
+    position there is the arc's, the gains, trim, controls and ground speed blend linearly, and the
+    heading keeps the schedule's unwrapping. Negative control: the chord between two nodes a
+    quarter turn apart on a 500 m circle is 146 m off the arc at its middle."""
+    from planner.closedloop import Schedule
+
+    R = 500.0
+    t = np.array([0.0, 40.0])
+    psi = np.array([0.0, np.pi / 2]) + 4 * np.pi        # unwrapped two turns on
+    arc = lambda a: np.column_stack([R * np.sin(a), R * (1 - np.cos(a))])
+    path = np.column_stack([arc(psi - 4 * np.pi), [1000.0, 900.0], psi, [40.0, 50.0]])
+    K = np.stack([np.zeros((2, 8)), np.ones((2, 8))])
+    s = Schedule(t, K, np.array([np.zeros(8), np.ones(8)]), np.array([np.zeros(4), np.full(4, 2.0)]), path)
+    mid = np.pi / 4
+    d = s.with_path([20.0, 40.0, 55.0], [[*arc(mid)[0], 950.0, mid], [0, 0, 0, 0], [0, 0, 0, 0]])
+    assert len(d.t) == 3 and d.t[1] == 20.0                          # the end and beyond are not added
+    assert np.allclose(d.position(20.0)[0], [*arc(mid)[0], 950.0])
+    assert d.path[1, 3] == pytest.approx(mid + 4 * np.pi) and d.path[1, 4] == pytest.approx(45.0)
+    assert np.allclose(d.K[1], 0.5) and np.allclose(d.x8[1], 0.5) and np.allclose(d.g[1], 1.0)
+    chord = s.position(20.0)[0]                                      # control: the nodes alone
+    assert np.linalg.norm(chord[:2] - arc(mid)[0]) == pytest.approx(R * (1 - np.cos(mid)), rel=1e-6)
+    assert R * (1 - np.cos(mid)) > 140.0

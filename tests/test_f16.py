@@ -179,7 +179,9 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     # clearance); refused in flight at 873 m (fourth stop, docs/model.md): segment 16 and both
     # recoveries kept the clearance but came 4-5 m inside the 30 m buffer between nodes after their
     # repairs, and so were not flown, the aircraft safe until then (632 m); flown safely at 658 m
-    # with the eroded envelope (sixth stop: alpha 16.8 deg, bank 49.4 deg). Any other answer (a
+    # with the eroded envelope (sixth stop: alpha 16.8 deg, bank 49.4 deg); unsafe by 5.6 m (seventh
+    # stop), by 12 m with each solve charged (eighth stop), flown safely at 634 m once the switch state
+    # is predicted by the planner's own closed loop (alpha 15.4 deg). Any other answer (a
     # limit, the touchdown, a deeper cut, a refusal after an unsafe stretch) fails here.
     if res.verdict == "unsafe":
         assert res.reason.startswith("terrain clearance flown") and s["sim_min_clearance_m"] > 580.0, res.reason

@@ -189,29 +189,35 @@ def test_dynamic_scaling_of_the_turbulence(gtm):
     assert Turbulence("moderate").parameters(3000.0, F16().dynamic_scale) == full
 
 
-def test_planning_latency_is_flown(gtm):
+def test_planning_latency_is_flown(gtm, monkeypatch):
     """A planner slower than the hold's horizon makes the aircraft hold longer: the first
-    segment begins later and from further along, counted as a replan."""
+    segment begins later and from further along, counted as a replan. The lead before the first
+    plan is made to expect one solve (FIRST_PLAN_SOLVES = 1), where the plan takes two or more."""
     from envelope.estimator import Estimator
-    from planner.inflight import fly_from_failure
+    import planner.inflight as inflight
     import tomllib
 
     from planner.scenario import Scenario
 
+    monkeypatch.setattr(inflight, "FIRST_PLAN_SOLVES", 1)
     d = tomllib.loads((ROOT / "scenarios" / "paper.toml").read_text())
     d["flight"] = {"planning_latency_s": 12.0, "hold_s": 5.0}
-    res = fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
+    res = inflight.fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
     assert res.summary["replans"] >= 1
-    # the first command (charged a fixed 0.5 s in a fixed-latency run, so that its clock repeats)
-    # and the first try are ready at 12.5 s, after its switch at 5 s; the second plans from
-    # 12.5 + 12 + 5 s ahead, is ready at 24.5 s, and its segment begins 5 s later. Negative control
-    # of the fixed charge: the first command's measured time is not it
-    from planner.inflight import FIXED_FIRST_COMMAND_S
-
-    assert res.summary["planning_latency_s"] == pytest.approx(12.0)
-    assert res.summary["time_to_first_command_ms"] / 1e3 < FIXED_FIRST_COMMAND_S
-    assert res.summary["time_to_first_segment_s"] == pytest.approx(24.0 + FIXED_FIRST_COMMAND_S, abs=1e-9)
-    assert res.segments[0].start_s == pytest.approx(res.summary["time_to_first_segment_s"] + 5.0, abs=1e-6)
+    # each NLP a planning call solves is charged 12 s: the first plan solves the guide and the first
+    # segment at least (negative control: the former charge, 12 s a call, is too small)
+    lead, first = 12.0 + inflight.FIXED_FIRST_COMMAND_S, inflight.FIXED_FIRST_COMMAND_S
+    charge = res.summary["planning_latency_s"]
+    solves = charge / 12.0
+    assert solves >= 2 and solves == pytest.approx(round(solves), abs=1e-9)
+    # the first command (charged a fixed 0.5 s in a fixed-latency run, so that its clock repeats:
+    # not its measured time) and the first try are ready after its switch at 12.5 s; the second
+    # plans from the first try's charge + 12 s further along, is ready after its own charge, and its
+    # segment begins there (both tries solve alike from nearby states)
+    first_try = res.summary["time_to_first_segment_s"] - first - charge
+    assert first + first_try > lead and first_try / 12.0 == pytest.approx(round(first_try / 12.0), abs=1e-9)
+    assert res.summary["time_to_first_command_ms"] / 1e3 < first
+    assert res.segments[0].start_s == pytest.approx(first + 2 * first_try + 12.0, abs=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -386,22 +392,27 @@ def test_a_spiral_down_keeps_near_the_airspeed_flown():
 
 
 def _joins(job_out):
-    """The commanded histories of a flight and the nodes where a new piece begins (a node within
-    50 ms of the one before: the previous piece's last node before the switch, and the new one's first)."""
+    """The commanded histories of a flight and, for every segment after the first, the index of
+    its first node (at its start, ``segment_start_s``)."""
     with h5py.File(job_out / "trajectory.h5") as f:
         p = {k: f[f"planned/{k}"][()] for k in ("t", "V", "gamma", "psidot")}
-    return p, np.flatnonzero(np.diff(p["t"]) < 0.05)
+    starts = json.loads((job_out / "summary.json").read_text())["segment_start_s"][1:]
+    idx = np.searchsorted(p["t"], np.asarray(starts) + 1e-6) - 1     # the last node at the start: the new piece's
+    assert np.allclose(p["t"][idx], starts, atol=1e-6)             # each piece begins with a node at its start
+    return p, idx
 
 
 def test_the_commanded_manoeuvre_is_continuous_at_every_switch(job_out):
     """Where a piece takes over, the manoeuvre it commands first is the one commanded there before
     (planner.inflight._continuous), so the transition check finds no step to a roll rate the aircraft
-    lacks: what it still flags are bank reversals (swaps), none a roll-rate excess."""
-    p, joins = _joins(job_out)
-    assert len(joins) >= 5
-    for i in joins:
-        assert abs(p["V"][i + 1] - p["V"][i]) < 0.05
-        assert abs(p["psidot"][i + 1] - p["psidot"][i]) < 0.01 * DEG
+    lacks: what it still flags are bank reversals (swaps), none a roll-rate excess. The record holds
+    the previous piece's command at each switch beside the new piece's first (planner.inflight._join)."""
+    p, starts = _joins(job_out)
+    assert len(starts) >= 5
+    for i in starts:
+        assert p["t"][i - 1] == pytest.approx(p["t"][i], abs=1e-6)      # the step, if any, at one time
+        assert abs(p["V"][i] - p["V"][i - 1]) < 0.05
+        assert abs(p["psidot"][i] - p["psidot"][i - 1]) < 0.01 * DEG
     s = json.loads((job_out / "summary.json").read_text())
     assert s["commanded_worst_roll_rate_ratio"] < 1.0
     assert s["commanded_transition_violations"] == s["commanded_bank_swaps"]
@@ -417,7 +428,35 @@ def test_negative_control_without_continuity_the_switches_are_steps(tmp_path, mo
     monkeypatch.setattr(inflight, "_continuous", lambda U, flying, t: U)
     out = tmp_path / "out"
     assert emergency.main(["--scenario", str(ROOT / "scenarios" / "paper.toml"), "--out", str(out)]) in (0, 3)
-    p, joins = _joins(out)
-    steps = [abs(p["psidot"][i + 1] - p["psidot"][i]) for i in joins]
+    p, starts = _joins(out)
+    steps = [abs(p["psidot"][i] - p["psidot"][i - 1]) for i in starts]
     assert max(steps) > 0.3 * DEG
     assert json.loads((out / "summary.json").read_text())["commanded_worst_roll_rate_ratio"] > 1.0
+
+
+def test_the_switch_state_is_predicted_by_the_planners_own_closed_loop(job_out):
+    """In still air, with the failure the planner plans for, the planner's closed loop flown to the
+    switch (planner.inflight._predicted) is where the aircraft is: every segment after the first
+    (which starts from the hold) begins within a metre of its predicted start. The negative control
+    (slow, below) carries the flown error along the plan instead."""
+    s = json.loads((job_out / "summary.json").read_text())
+    assert len(s["segment_prediction_error_m"]) >= 5
+    assert max(s["segment_prediction_error_m"][1:]) < 1.0
+
+
+@pytest.mark.slow
+def test_negative_control_the_error_carried_along_the_plan_mispredicts(monkeypatch):
+    """The F-16 flight (tests/test_f16.py) with the former prediction, the flown error from the plan
+    kept as it is: its early replans start from states predicted 200 m wrong (measured), and it was
+    unsafe by 12 m; with the closed loop it is flown safely."""
+    from models.f16.model import F16
+    import planner.inflight as inflight
+    from planner.plan import load_estimator
+    from planner.scenario import Scenario
+
+    carried = inflight._predicted
+    monkeypatch.setattr(inflight, "_predicted", lambda state, sched, full, t, predictor=None:
+                        carried(state, sched, full, t))
+    sc = Scenario.load(ROOT / "scenarios" / "f16.toml")
+    res = inflight.fly_from_failure(sc, load_estimator(sc).conservative(), F16())
+    assert max(res.summary["segment_prediction_error_m"][1:]) > 50.0

@@ -193,3 +193,49 @@ def test_a_segment_whose_fresh_guide_fails_is_refused_naming_the_segment(monkeyp
     with pytest.raises(NoSafeTrajectory) as exc:
         next(pw.stream(sc.start, sc.runway, sc.V0))
     assert str(exc.value) == "no safe trajectory: refused by the test"
+
+
+def _steady_solution(n_intervals: int, nodes: int, psidot_flown: float, duration: float = 150.0):
+    """A solution whose path is the steady right turn of 3 deg/s at 50 m/s, level, and whose
+    manoeuvres at the nodes say ``psidot_flown``."""
+    from planner.collocation import Mesh
+    from planner.ocp import Solution, helix
+    from models.units import DEG
+
+    mesh = Mesh.uniform(n_intervals, nodes)
+    t = (mesh.tau_states + 1) * duration / 2
+    X = np.column_stack(helix(np.zeros(4), (50.0, 0.0, 3.0 * DEG), t))
+    U = np.tile([50.0, 0.0, psidot_flown], (mesh.n_nodes, 1))
+    return Solution(mesh, 0.0, duration, X, U, 0.0, True, "", 0, 0.0)
+
+
+def test_the_manoeuvres_fly_the_path_they_were_planned_with():
+    """planner.dense.flown_path_mismatch integrates a piece's manoeuvres, blended node to node, and
+    compares with its path: a steady turn whose nodes say that turn is flown to 1 m. Negative
+    control: nodes that say 2 deg/s fly a path kilometres off the 3 deg/s circle."""
+    from planner.dense import flown_path_mismatch
+    from models.units import DEG
+
+    assert flown_path_mismatch(_steady_solution(3, 10, 3.0 * DEG)) < 1.0
+    assert flown_path_mismatch(_steady_solution(3, 10, 2.0 * DEG)) > 1000.0
+
+
+def test_a_long_segment_is_planned_on_a_mesh_fine_enough_for_its_turns(monkeypatch):
+    """A segment starts on one interval per 50 s of its guide stretch, and a mesh whose manoeuvres
+    do not fly its path (PATH_TOL_M) is refined: the finest is taken as it is. Negative control:
+    a 150 s turn of 450 deg as one 5-node interval (the former default mesh) is 200 m off what its
+    manoeuvres fly; on the mesh it is now given, three intervals of 10 nodes, under a metre."""
+    from planner import segments
+    from planner.dense import flown_path_mismatch
+    from models.units import DEG
+
+    leg = type("L", (), {"duration": 150.0})()
+    seg = segments.Segments.__new__(segments.Segments)
+    assert seg.intervals(leg) == (3,)
+    leg.duration = 40.0
+    assert seg.intervals(leg) == (1, 2, 3)
+    leg.duration = 60.0
+    assert seg.intervals(leg) == (2, 3)
+    assert flown_path_mismatch(_steady_solution(3, 10, 3.0 * DEG)) < 0.1 * segments.PATH_TOL_M
+    coarse = _steady_solution(1, 5, 3.0 * DEG)          # control: the circle as one quartic
+    assert flown_path_mismatch(coarse) > 5 * segments.PATH_TOL_M

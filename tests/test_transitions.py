@@ -88,3 +88,16 @@ def test_a_transition_into_an_untrimmed_manoeuvre_is_a_violation_not_a_nan(trimm
     U[2, 1] = -3.0 * DEG
     ok = check_transitions(tr, retrim(tr, np.array([0.0, 20.0, 40.0, 60.0]), X, U))
     assert ok.violations == 0 and np.isfinite(ok.worst_ratio) and ok.worst_ratio < 1.0
+
+
+def test_a_step_at_a_switch_is_judged_as_a_roll_in_step_s(trimmer):
+    """Two nodes at one time (a switch, planner.inflight._join): a step of the turn rate from 0 to
+    3 deg/s there is a roll of the whole bank change in STEP_S, far past the authority; the same
+    manoeuvre on both sides (0.1 deg of trim difference at most) passes. (The former check
+    skipped pairs less than 1 us apart: such a step passed unseen.)"""
+    tr = trimmer("rudder-jam:10")
+    step = _hist(tr, [0, 20, 20, 40], [0.0, 0.0, 3.0, 3.0])
+    c = check_transitions(tr, step)
+    assert c.violations >= 1 and c.first_violation_s == 20.0 and c.worst_ratio > 1.0
+    same = _hist(tr, [0, 20, 20, 40], [3.0, 3.0, 3.0, 3.0])
+    assert abs(same.phi[2] - same.phi[1]) < 0.1 * DEG and check_transitions(tr, same).violations == 0
