@@ -211,13 +211,15 @@ def test_planning_latency_is_flown(gtm, monkeypatch):
     solves = charge / 12.0
     assert solves >= 2 and solves == pytest.approx(round(solves), abs=1e-9)
     # the first command (charged a fixed 0.5 s in a fixed-latency run, so that its clock repeats:
-    # not its measured time) and the first try are ready after its switch at 12.5 s; the second
-    # plans from the first try's charge + 12 s further along, is ready after its own charge, and its
-    # segment begins there (both tries solve alike from nearby states)
-    first_try = res.summary["time_to_first_segment_s"] - first - charge
-    assert first + first_try > lead and first_try / 12.0 == pytest.approx(round(first_try / 12.0), abs=1e-9)
+    # not its measured time) and the first try are ready after its switch at 12.5 s; each later try
+    # plans from as far along as the last took, plus 12 s; the clock advances by whole solves
+    def whole(x):
+        return x / 12.0 == pytest.approx(round(x / 12.0), abs=1e-9)
+
+    ready, start = res.summary["time_to_first_segment_s"], res.segments[0].start_s
+    assert ready - first >= 2 * 24.0 and whole(ready - first)      # two tries at least, of two solves each
     assert res.summary["time_to_first_command_ms"] / 1e3 < first
-    assert res.segments[0].start_s == pytest.approx(first + 2 * first_try + 12.0, abs=1e-6)
+    assert lead < start and ready <= start and whole(start - lead)
 
 
 @pytest.fixture(scope="module")

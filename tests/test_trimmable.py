@@ -103,7 +103,8 @@ def test_a_cut_bounds_its_control_at_its_node_and_only_there(left):
 def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(left, guide):
     """The aileron-left flight's first segments, planned along one guide with and without the
     check: without it (the negative control) some segment commands manoeuvres that do not trim;
-    with it every segment's manoeuvres trim, repaired by cuts (on gamma among them)."""
+    with it every segment's manoeuvres trim (repaired by cuts, on gamma among them, on 5-node
+    meshes; on the 10-node meshes now the stream's fresh guide avoids the band where no cut does)."""
     from planner.piecewise import Piecewise
 
     sc, problem, _ = left
@@ -116,8 +117,6 @@ def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(le
     assert sum(len(problem.trim_check.untrimmed(s)) for s in blind) > 0
     checked = first_segments(problem)
     assert all(s.success and problem.trim_check.untrimmed(s) == [] for s in checked)
-    cuts = [c for s in checked for c in s.trim_cuts]
-    assert any(c.control == 1 and c.lower for c in cuts)        # gamma raised toward level flight, at least
 
 
 def test_a_manoeuvre_that_no_cut_repairs_fails_the_piece_saying_which(left, guide, monkeypatch):
