@@ -121,8 +121,8 @@ def _join(parts):
 
 
 def _predicted(state, sched, full, t: float, predictor: ClosedLoop | None = None) -> np.ndarray:
-    """The flown state predicted to time ``t``: (x, y, h, psi, V, gamma, psidot), the manoeuvre the
-    one the plan (``sched``, its histories ``full``) commands then. Between two nodes that is their
+    """The flown state predicted to time ``t``: (x, y, h, psi, V, gamma, psidot), the manoeuvre
+    being the one the plan (``sched``, its histories ``full``) commands then. Between two nodes that is their
     manoeuvres interpolated in time, as the controller flies them
     (:class:`planner.closedloop.Schedule`); the next node's manoeuvre, taken here before, made an
     early replan start up to a whole node interval's change away from what was flown (the 0-deg
@@ -410,8 +410,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         if not np.all(np.isfinite(state.X)):
             break
         t_target = t_plan + budget if early else t_end
+        t_wall, n0 = time.perf_counter(), solves_so_far()       # the prediction is planning time too
         pred = _predicted(state, sched, full, t_target, predictor)
-        t_wall, n0 = time.perf_counter(), solves_so_far()
         n_segment = n0
         try:
             seg = gen.send(pred)

@@ -103,8 +103,8 @@ def test_a_cut_bounds_its_control_at_its_node_and_only_there(left):
 def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(left, guide):
     """The aileron-left flight's first segments, planned along one guide with and without the
     check: without it (the negative control) some segment commands manoeuvres that do not trim;
-    with it every segment's manoeuvres trim (repaired by cuts, on gamma among them, on 5-node
-    meshes; on the 10-node meshes now the stream's fresh guide avoids the band where no cut does)."""
+    with it every segment's manoeuvres trim (on 5-node meshes they were repaired by cuts, on gamma
+    among them; on the 10-node meshes now these four carry no cut, measured)."""
     from planner.piecewise import Piecewise
 
     sc, problem, _ = left
