@@ -423,7 +423,10 @@ def test_the_commanded_manoeuvre_is_continuous_at_every_switch(job_out):
 @pytest.mark.slow
 def test_negative_control_without_continuity_the_switches_are_steps(tmp_path, monkeypatch):
     """The same flight with each piece's own first manoeuvre commanded at its switch: steps of the
-    turn rate at the joins, flagged as roll rates hundreds of times what the aircraft has."""
+    turn rate at the switches, which the transition check sees. Judged as rolls in STEP_S (0.1 s),
+    they need 0.47 of the roll rate the aircraft sustains, against 0.06 in the continuous flight
+    (measured; judged over the 2-20 ms between a piece's last node and the next one's first, as
+    before STEP_S, they read as hundreds of times what it has)."""
     import planner.inflight as inflight
     from pipelines import emergency
 
@@ -433,7 +436,7 @@ def test_negative_control_without_continuity_the_switches_are_steps(tmp_path, mo
     p, starts = _joins(out)
     steps = [abs(p["psidot"][i] - p["psidot"][i - 1]) for i in starts]
     assert max(steps) > 0.3 * DEG
-    assert json.loads((out / "summary.json").read_text())["commanded_worst_roll_rate_ratio"] > 1.0
+    assert json.loads((out / "summary.json").read_text())["commanded_worst_roll_rate_ratio"] > 0.2
 
 
 def test_the_switch_state_is_predicted_by_the_planners_own_closed_loop(job_out):
