@@ -25,7 +25,7 @@ from planner.guide import Guide
 from planner.ocp import Problem, Runway, Solution, State, running_cost
 from planner.options import PlannerOptions
 from planner.refusal import NoSafeTrajectory, bare_reason
-from planner.segments import APPROACH_NODES, Approach, Leg, Segments
+from planner.segments import Approach, Leg, Segments
 
 MAX_SEGMENT_S = 150.0     # a segment follows at most this long a stretch of the guide (level stretches split)
 GUIDE_SAMPLES = 400       # the guide is searched for a segment's end altitude at this many times
@@ -96,7 +96,7 @@ class Piecewise:
         t = time.perf_counter()
         self.segments = Segments(problem, options.segment_nodes, self.drop)     # built now: they are flown first
         self.build_s = time.perf_counter() - t
-        self.approach = Approach(problem, APPROACH_NODES)
+        self.approach = Approach(problem, options.segment_nodes)
         self.guide = Guide(problem, options.degree)
 
     def leg(self, guide: Solution, at: Progress, runway: Runway) -> Leg:

@@ -41,9 +41,6 @@ SEGMENT_INTERVAL_S = 50.0       # ... from one interval per 50 s of its guide st
 # from its polynomial path (planner.dense.flown_path_mismatch) is refined; the finest is taken as it is
 PATH_TOL_M = 30.0
 END_BELOW, END_ABOVE = 0.5, 0.1  # a segment ends from END_BELOW drops below the guide's step to END_ABOVE above
-APPROACH_NODES = 5               # the approach's nodes per interval (not segment_nodes: on 10, as the segments',
-                                 # the GTM touched down 100-210 m short, paper.toml 126 m and a windy campaign
-                                 # case 213 m; on 5, 23 m; why is not yet known)
 APPROACH_INTERVAL_S = 50.0       # approach mesh: one interval per 50 s of the approach (manoeuvres ~10 s apart) ...
 APPROACH_INTERVALS = (2, 12)     # ... at least 2 (a turn and a levelling), at most 12 (a solve within its deadline)
 APPROACH_REFINE = 1.5            # the approach's fallback mesh: 1.5 times as many intervals
