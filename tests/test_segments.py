@@ -239,3 +239,36 @@ def test_a_long_segment_is_planned_on_a_mesh_fine_enough_for_its_turns(monkeypat
     assert flown_path_mismatch(_steady_solution(3, 10, 3.0 * DEG)) < 0.1 * segments.PATH_TOL_M
     coarse = _steady_solution(1, 5, 3.0 * DEG)          # control: the circle as one quartic
     assert flown_path_mismatch(coarse) > 5 * segments.PATH_TOL_M
+
+
+def test_again_plans_the_yielded_leg_once_more_from_the_later_state(monkeypatch):
+    """planner.piecewise.Again: a segment ready too late to fly is planned again, for the same leg
+    and under the same index, from the state sent; the next plain send moves on to the next leg.
+    Negative control: a plain send in its place moves on (the index advances)."""
+    from types import SimpleNamespace
+
+    import planner.piecewise as pw
+    from planner.ocp import State
+
+    legs = []
+    sol = SimpleNamespace(X=np.zeros((2, 4)), U=np.zeros((1, 3)), t0=0.0, tf=10.0, success=True)
+    stream = pw.Piecewise.__new__(pw.Piecewise)
+    stream.problem, stream.build_s = None, 0.0
+    stream.leg = lambda guide, at, runway: legs.append(at) or SimpleNamespace(final=False, t_guide_end=at.t_guide + 10)
+    stream._solve = lambda leg: sol
+    monkeypatch.setattr(pw, "running_cost", lambda problem, s: 0.0)
+
+    def run(second):
+        legs.clear()
+        gen = stream.stream(State(0.0, 0.0, 1000.0, 0.0), None, 50.0, guide=object())
+        first = next(gen)
+        nxt = gen.send(np.array([1.0, 2.0, 3.0, 4.0, 50.0, 0.0, 0.0]))
+        again = gen.send(second)
+        return first, nxt, again
+
+    first, nxt, again = run(pw.Again(np.array([5.0, 6.0, 7.0, 8.0, 51.0, 0.0, 0.0])))
+    assert (first.index, nxt.index, again.index) == (0, 1, 1)
+    assert np.allclose(legs[-1].state, [5, 6, 7, 8]) and legs[-1].u[0] == 51.0
+    assert legs[-1].t_guide == legs[-2].t_guide                      # the same leg of the guide
+    _, _, moved = run(np.array([5.0, 6.0, 7.0, 8.0, 51.0, 0.0, 0.0]))      # control: a plain send
+    assert moved.index == 2 and legs[-1].t_guide > legs[-2].t_guide
