@@ -130,19 +130,38 @@ def check_output_file(out: Path) -> Path:
     return out
 
 
+_SIGNALLED: list[int] = []       # signals received inside sigterm_as_interrupt, not yet raised
+
+
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Within the block SIGTERM raises KeyboardInterrupt (as Ctrl-C does), so that every
-    ``finally`` runs and the command exits 130 instead of dying with temporary files left."""
+    ``finally`` runs and the command exits 130 instead of dying with temporary files left.
+
+    A signal that lands inside a compiled solver is swallowed there: CasADi's IPOPT interface
+    catches the KeyboardInterrupt and returns ``NonIpopt_Exception_Thrown`` as if the solve had
+    failed. Each signal is therefore also recorded, and :func:`raise_if_interrupted` (called after
+    every solve) raises it again."""
     def handler(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
+        _SIGNALLED.append(signum)
+        raise KeyboardInterrupt(signal.Signals(signum).name)
 
     try:
-        old = signal.signal(signal.SIGTERM, handler)
+        old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
     except ValueError:                         # not the main thread
         yield
         return
+    _SIGNALLED.clear()
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for s, h in old.items():
+            signal.signal(s, h)
+        _SIGNALLED.clear()
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt if a signal reached :func:`sigterm_as_interrupt`'s handler and was
+    swallowed (by a compiled solver) before it could unwind the program."""
+    if _SIGNALLED:
+        raise KeyboardInterrupt(signal.Signals(_SIGNALLED[-1]).name)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
+from models.outputs import raise_if_interrupted
 from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
@@ -485,6 +486,7 @@ class OCP:
         _SOLVES[0] += 1
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t
+        raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()
         success, status = bool(st["success"]), str(st["return_status"])

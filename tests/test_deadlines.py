@@ -304,3 +304,41 @@ def test_a_refusal_says_what_the_envelope_holds_where_it_was_refused():
     assert f"turning {-hi:+.1f} to {-lo:+.1f} deg/s" in mirror
     assert "flight-path angles -5 to +5 deg" in envelope_at(est.envelope(15.0), 1000.0)
     assert envelope_at(est.envelope(25.0), 6000.0) == "the estimated envelope has no manoeuvre at 6000 m"
+
+
+def test_a_signal_inside_a_solve_unwinds_the_program(paper):
+    """Ctrl-C or SIGTERM landing inside IPOPT is swallowed by CasADi, which returns
+    NonIpopt_Exception_Thrown as if the solve had failed: a planner that went on would fly and
+    exit 0 (a fresh-clone CI run did). Inside ``sigterm_as_interrupt`` the solve raises it again."""
+    import os
+    import signal
+    import threading
+
+    from models.outputs import sigterm_as_interrupt
+    from planner.continuation import MeshSolver
+    from planner.guess import first_guess
+    from planner.roles import GUIDE
+
+    sc, problem = paper
+    guess = first_guess(problem, sc.start, sc.runway, sc.V0)
+    solver = MeshSolver(problem, GUIDE, 4)
+    mesh = solver.mesh(20)
+    solver.solve_mesh(mesh, sc.start, sc.runway, guess)           # built and warm: the next solve is IPOPT only
+
+    def solve_with_signal_after(delay_s):
+        kill = threading.Timer(delay_s, os.kill, (os.getpid(), signal.SIGTERM))
+        kill.start()
+        try:
+            return solver.solve_mesh(mesh, sc.start, sc.runway, guess)
+        finally:
+            kill.join()
+
+    with sigterm_as_interrupt(), pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+        solve_with_signal_after(0.05)
+    # control: CasADi alone swallows the signal (handler raising, no record kept)
+    old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        sol, _ = solve_with_signal_after(0.05)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert "NonIpopt_Exception_Thrown" in sol.status             # swallowed; the planner retried and went on
