@@ -50,12 +50,14 @@ K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, ra
 # PI placement that adds no overshoot to speak of. Clips: the integral part's share of each correction.
 K_IH, K_IY, K_IX = K_H / 20.0, K_Y / 20.0, K_X / 80.0          # rad/(m s), rad/(m s), 1/s^2
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
+ALONG_SHIFT_MAX_M = 500.0         # the altitude reference follows the path this far along from the clock's point
 N_INT = 3
 PHI_REF_INSIDE_DEG = 4.0          # bank reference clamp, this far inside the aircraft's bank limit (GTM: 26 deg)
 ALPHA_PROTECT_INSIDE_DEG = 1.5    # alpha protection's lowest onset, this far below its alpha limit (GTM: 9 deg)
 K_ALPHA = 6.0                                    # alpha protection's gain on the excess [rad/rad]
 ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
 GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
+THROTTLE = GROUP_NAMES.index("throttle")
 N_TURB = 8
 CHUNK = 50                                       # RK4 steps per compiled call
 TAU_MIN_STEPS = 1.0                              # the gust filters' shortest time constant, in steps
@@ -178,12 +180,17 @@ class ClosedLoop:
         ta, tb = P[0], P[1]
         refA, refB = P[2: 2 + self.n_ref], P[2 + self.n_ref: 2 + 2 * self.n_ref]
         su, sv, sw, Lu, Lv, Lw = (P[2 + 2 * self.n_ref + i] for i in range(6))
-        lam = ca.fmin(ca.fmax((T - ta) / ca.fmax(tb - ta, 1e-9), 0.0), 1.0)
+        lam_t = (T - ta) / ca.fmax(tb - ta, 1e-9)
+        lam = ca.fmin(ca.fmax(lam_t, 0.0), 1.0)
         ref = refA + lam * (refB - refA)
         Kt = ca.reshape(ref[: n_in * 8], 8, n_in).T
         xr = ref[n_in * 8: n_in * 8 + 8]
         gr = ref[n_in * 8 + 8: n_in * 8 + 12]
-        pr = ref[n_in * 8 + 12:]
+        pA, pB = refA[n_in * 8 + 12:], refB[n_in * 8 + 12:]
+        # past the last node (fly() passes the last two rows) the reference point goes on down the
+        # last chord at its pace, the last manoeuvre held: a flight that reaches the threshold late
+        # or high touches down beyond it, where the aircraft flying on would
+        pr = ref[n_in * 8 + 12:] + ca.fmax(lam_t - 1.0, 0.0) * ca.vertcat(pB[0:3] - pA[0:3], 0, 0)
         va, w = X[0:3], X[3:6]                          # air-relative body velocity, body rates
         h, phi, theta, psi = X[8], X[9], X[10], X[11]
         xn, ye, act = X[12], X[13], X[14:18]
@@ -223,7 +230,13 @@ class ClosedLoop:
         err_n, err_e = pr[0] - xn, pr[1] - ye
         c_, s_ = ca.cos(pr[3]), ca.sin(pr[3])
         along, cross = c_ * err_n + s_ * err_e, -s_ * err_n + c_ * err_e
-        err_h = pr[2] - h
+        # the altitude error is the path's at the aircraft's along-track place, not at the clock's:
+        # behind the clock on a descent, the clock's point is lower than the path where the aircraft
+        # is, and a loop tracking it flies under the path by along x slope (paper.toml touched down
+        # 126 m short, 5-10 m low on a -4.3 deg final). Slope: the chord between the two reference
+        # rows (2 s apart on a piece's path); the shift clipped at ALONG_SHIFT_MAX_M.
+        slope = (pB[2] - pA[2]) / ca.fmax(ca.sqrt((pB[0] - pA[0]) ** 2 + (pB[1] - pA[1]) ** 2), 1.0)
+        err_h = pr[2] - slope * ca.fmin(ca.fmax(along, -ALONG_SHIFT_MAX_M), ALONG_SHIFT_MAX_M) - h
         raw = [K_H * err_h + K_IH * xi[0], K_Y * cross + K_IY * xi[1], K_X * along + K_IX * xi[2]]
         clip = [CLIP_H, CLIP_Y, CLIP_X]
         d_gamma, d_head, d_V = (ca.fmin(ca.fmax(r, -c), c) for r, c in zip(raw, clip))
@@ -241,9 +254,25 @@ class ClosedLoop:
         r_[1] = r_[1] - K_ALPHA * over
         r_[7] = r_[7] - K_ALPHA * over
         du = -ca.mtimes(Kt, x8 - r_)
+        # --- the aircraft: aerodynamics see the air-relative velocity less the gusts
+        u20 = self.model.layout.vector(act, jact if nj else ca.DM(), f.jams)
+        x12 = X[0:12]
+        xa = ca.vertcat(va - ca.vertcat(ug, vg, wg), w - ca.vertcat(pg, qg, rg), X[6:12])
+        disp = self.dispersion
+        F, M = self.model.forces(x12, u20, xa, None if disp.nominal else disp.coefficient_scale(),
+                                 None if disp.nominal else 1.0 + disp.control)
         cmd = [gr[i] for i in range(4)]
         for j, i in enumerate(self.inputs):
             cmd[i] = gr[i] + du[j]
+        # acceleration feedforward: the scheduled trims are steady, and between two nodes of
+        # different speeds the thrust for m dV/dt is in none of them; without it the inner loop
+        # trades height for speed (paper.toml's approach, 40 -> 48 m/s in its last 25 s, touched
+        # down 8 m low and 118 m short in still air). The throttle adds m dV/dt over the thrust's
+        # sensitivity along the air-relative velocity, as the aircraft flies now
+        if THROTTLE in self.inputs:
+            V_dot = (refB[n_in * 8] - refA[n_in * 8]) / ca.fmax(tb - ta, 1e-9) * (lam_t <= 1.0)
+            dF = ca.dot(ca.jacobian(F, act[THROTTLE]), va) / ca.fmax(V, 1.0)
+            cmd[THROTTLE] = cmd[THROTTLE] + self.model.mass * V_dot / ca.fmax(dF, 1.0)
         act_dot = []
         servo = self.model.actuators
         sat_surface, sat_throttle = ca.SX(0), ca.SX(0)
@@ -263,13 +292,6 @@ class ClosedLoop:
         jam = [v for _, v in f.jams]
         jact_dot = [_servo(servo, self.model.layout.group_of(seg), jam[k], jact[k])
                     for k, (seg, _) in enumerate(f.jams)]
-        u20 = self.model.layout.vector(act, jact if nj else ca.DM(), f.jams)
-        # --- the aircraft: aerodynamics see the air-relative velocity less the gusts
-        x12 = X[0:12]
-        xa = ca.vertcat(va - ca.vertcat(ug, vg, wg), w - ca.vertcat(pg, qg, rg), X[6:12])
-        disp = self.dispersion
-        F, M = self.model.forces(x12, u20, xa, None if disp.nominal else disp.coefficient_scale(),
-                                 None if disp.nominal else 1.0 + disp.control)
         xd = eom.rigid_body(x12, F, M, self.model.mass, self.model.J)
         h_dot = xd[8]
         if self.wind.shear_mps_per_km:                   # -C_bn dW/dt, dW/dt = dW/dh h_dot
@@ -351,7 +373,8 @@ class ClosedLoop:
             j = min(i + 1, len(ts) - 1)
             t_next = ts[j] if j > i else t_end
             seg_end = min(t_end, max(t_next, state.t + dt))
-            P = self.parameters(schedule, i, j, self.height_above_ground(state.X))
+            # past the last node: its last two rows, the last chord extrapolated (see _build)
+            P = self.parameters(schedule, i if j > i else max(i - 1, 0), j, self.height_above_ground(state.X))
             n = max(int(round((seg_end - state.t) / dt)), 1)
             X, t = state.X, state.t
             while n > 0:

@@ -126,3 +126,109 @@ def test_the_position_reference_follows_the_planned_arc_between_nodes():
     chord = s.position(20.0)[0]                                      # control: the nodes alone
     assert np.linalg.norm(chord[:2] - arc(mid)[0]) == pytest.approx(R * (1 - np.cos(mid)), rel=1e-6)
     assert R * (1 - np.cos(mid)) > 140.0
+
+
+def _descent(gtm):
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
+    loop = ClosedLoop(gtm, "rudder-jam:10")
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    return loop, Schedule.from_histories(tr, hist), x8, g
+
+
+def test_the_altitude_reference_is_the_paths_where_the_aircraft_is(gtm):
+    """On a -2 deg descent due north, an aircraft 200 m behind the clock's point and on the path
+    there (7 m above the clock's point) has no altitude error; one at the clock's altitude is 7 m
+    low. Negative control, the time-indexed error of the former loop: 7 m, from the first one."""
+    loop, sched, x8, g = _descent(gtm)
+    P = loop.parameters(sched, 0, 1, 3000.0)
+    rise = 200.0 * np.tan(2 * DEG)
+
+    def err_h(north_m, h_m):           # the altitude integrator's rate is the altitude error
+        X = loop.trimmed_state(0.0, north_m, 0.0, h_m, 0.0, x8, g).X
+        return float(np.array(loop.xdot(X, float(sched.t[0]), P, np.zeros(4))).ravel()[loop.i_int])
+
+    assert err_h(-200.0, 3000.0 + rise) == pytest.approx(0.0, abs=0.05)
+    assert err_h(-200.0, 3000.0) == pytest.approx(rise, abs=0.05)
+    assert err_h(0.0, 3000.0) == pytest.approx(0.0, abs=0.05)
+    assert 3000.0 - (3000.0 + rise) == pytest.approx(-rise)   # control: the clock's error for the first
+    assert rise > 6.9
+
+
+def test_past_its_last_node_the_reference_goes_on_down_the_last_slope(gtm):
+    """The schedule's end is where a flight's approach meets the runway: flown 20 s past it, the
+    aircraft keeps descending on the final's slope (touching down beyond the threshold, not
+    levelling above it): the reference point goes on down the last chord at its pace. Negative
+    control: the last row held (the former loop's reference past
+    the end, here as a last node repeated 100 s on) levels off."""
+    from planner.closedloop import Schedule
+
+    loop, sched, x8, g = _descent(gtm)
+    t_end = float(sched.t[-1])
+    h_last = float(sched.position(t_end)[0, 2])
+
+    def h_after(s):
+        out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g), s, t_end + 20.0, np.random.default_rng(0))
+        return out[-1, 9]
+
+    on_slope = h_last - 20.0 * 60.0 * np.sin(2 * DEG)
+    assert h_after(sched) == pytest.approx(on_slope, abs=3.0)
+    held = Schedule(np.r_[sched.t, t_end + 100.0], *(np.concatenate([a, a[-1:]]) for a in
+                                                       (sched.K, sched.x8, sched.g, sched.path)))
+    assert h_after(held) > on_slope + 20.0
+
+
+def _fly_acceleration(gtm):
+    """A -2 deg descent due north whose speed ramps from 45 to 55 m/s in 30 s (0.33 m/s^2, as
+    paper.toml's approach in its last 25 s), then holds: the largest altitude error [m] flown."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    rows = [Schedule.from_histories(tr, _helix_histories(tr, Hold(V, -2 * DEG, 0.0, 10.0, 0.0),
+                                                         State(0.0, 0.0, 3000.0, 0.0), 0.0, 10.0, Wind()))
+            for V in (45.0, 55.0, 55.0)]
+    t = np.array([0.0, 30.0, 60.0])
+    a = 10.0 / 30.0
+
+    def path(tt):                      # along the path: s = 45 t + a t^2 / 2, then 55 m/s
+        tt = np.asarray(tt, float)
+        s = np.where(tt <= 30.0, 45.0 * tt + a * tt**2 / 2, 45.0 * 30.0 + a * 450.0 + 55.0 * (tt - 30.0))
+        return np.column_stack([s * np.cos(2 * DEG), 0 * s, 3000.0 - s * np.sin(2 * DEG), 0 * s])
+
+    P = path(t)
+    sched = Schedule(t, np.stack([r.K[0] for r in rows]), np.stack([r.x8[0] for r in rows]),
+                     np.stack([r.g[0] for r in rows]), np.column_stack([P, [r.path[0, 4] for r in rows]]))
+    ts = np.arange(2.0, 60.0, 2.0)
+    sched = sched.with_path(ts, path(ts))
+    loop = ClosedLoop(gtm, "rudder-jam:10")
+    r0 = rows[0]
+    out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, r0.x8[0], r0.g[0]), sched, 60.0,
+                   np.random.default_rng(0))
+    return np.abs(out[:, 9] - sched.position(out[:, 0])[:, 2]).max()
+
+
+def test_an_accelerating_reference_is_flown_on_its_path(gtm):
+    """Between two nodes of different speeds the throttle adds the thrust for m dV/dt: the
+    acceleration is flown within 3 m of the path. Negative control: the steady trims alone (the
+    feedforward off) trade height for speed, 11 m off."""
+    assert _fly_acceleration(gtm) < 4.0
+
+
+def test_negative_control_without_the_acceleration_feedforward(gtm, monkeypatch):
+    import planner.closedloop as cl
+
+    monkeypatch.setattr(cl, "THROTTLE", -1)          # compiled in at construction: no throttle input
+    assert _fly_acceleration(gtm) > 8.0
