@@ -195,13 +195,13 @@ def test_planning_latency_is_flown(gtm, monkeypatch):
     plan is made to expect one solve (FIRST_PLAN_SOLVES = 1), where the plan takes two or more."""
     from envelope.estimator import Estimator
     import planner.inflight as inflight
-    import tomllib
 
     from planner.scenario import Scenario
+    from tests.test_planner import MINI
 
     monkeypatch.setattr(inflight, "FIRST_PLAN_SOLVES", 1)
-    d = tomllib.loads((ROOT / "scenarios" / "paper.toml").read_text())
-    d["flight"] = {"planning_latency_s": 12.0, "hold_s": 5.0}
+    # the small world of tests/test_planner.py (15 s here; paper.toml took 250 s for the same checks)
+    d = {**MINI, "flight": {"planning_latency_s": 12.0, "hold_s": 5.0}}
     res = inflight.fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
     assert res.summary["replans"] >= 1
     # each NLP a planning call solves is charged 12 s: the first plan solves the guide and the first
