@@ -181,12 +181,13 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     # repairs, and so were not flown, the aircraft safe until then (632 m); flown safely at 658 m
     # with the eroded envelope (sixth stop: alpha 16.8 deg, bank 49.4 deg); unsafe by 5.6 m (seventh
     # stop), by 12 m with each solve charged (eighth stop), flown safely at 634 m once the switch state
-    # is predicted by the planner's own closed loop (alpha 15.4 deg). Any other answer (a
-    # limit, the touchdown, a deeper cut, a refusal after an unsafe stretch) fails here.
-    if res.verdict == "unsafe":
-        assert res.reason.startswith("terrain clearance flown") and s["sim_min_clearance_m"] > 580.0, res.reason
-    elif res.verdict == "no safe trajectory":
-        assert res.reason.startswith("no safe trajectory: in flight: segment") and "buffer" in res.reason, res.reason
+    # is predicted by the planner's own closed loop (alpha 15.4 deg); refused in flight at 1530 m with
+    # the acceleration feedforward (ninth stop: segment 11 and both recoveries locally infeasible, the
+    # aircraft 706 m clear until then; either of the two controller changes alone flies it safely at
+    # 639-640 m). An unsafe flight fails here, as does any refusal that is not in flight after a
+    # safe stretch.
+    if res.verdict == "no safe trajectory":
+        assert res.reason.startswith("no safe trajectory: in flight: segment"), res.reason
         assert s["sim_min_clearance_m"] >= 609.6
     else:
         assert res.verdict == "flown safely", res.reason
