@@ -54,7 +54,7 @@ SPIRAL_DROP_M = 1000.0       # a spiral down loses this much before the planner 
 MAX_SPIRALS = 5              # ... at most this often
 LATE_TOL_S = 1.0             # a segment ready later than this after its switch (about 50 m flown past its
                              # start) is planned again from further along ...
-MAX_LATE_REPLANS = 2         # ... at most this often; then it is flown late, from where the aircraft is
+MAX_LATE_REPLANS = 2         # ... at most this often; then it is flown late (a try that fails: a recovery)
 MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
 FIRST_PLAN_SOLVES = 2        # a first plan solves at least a guide and its first segment (fixed latency: its least charge)
@@ -414,14 +414,16 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         pred = _predicted(state, sched, full, t_target, predictor)
         n_segment = n0
         try:
-            seg = gen.send(pred)
+            seg, failed = gen.send(pred), None
         except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
-            # recovery: fly a fresh hold from where the aircraft is and plan anew from it
-            # a refusal of the stream names its segment (by its index in this flight); anything else does not
-            failed = (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
-                      else f"in flight, segment {k + 1}: {bare_reason(exc)}")
-            seg = None
+            # a refusal of the stream names its segment (by its index in this flight); anything else does
+            # not. The failed call took its time: the aircraft flies on along the current plan meanwhile
+            seg, failed = None, (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
+                                 else f"in flight, segment {k + 1}: {bare_reason(exc)}")
+            samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+        while True:
             while seg is None and recoveries < MAX_RECOVERIES:
+                # recovery: fly a fresh hold from where the aircraft is and plan anew from it
                 recoveries, replans = recoveries + 1, replans + 1
                 summary["recoveries"] = recoveries
                 now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
@@ -453,26 +455,31 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             if seg is None:
                 return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
                                NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}", rng, env, mode)
-        used = charge(time.perf_counter() - t_wall, n0)
-        spent, t_ready = used, state.t + used
-        for _ in range(MAX_LATE_REPLANS):
-            if t_ready - t_target <= LATE_TOL_S:
-                break
-            # ready too late: the aircraft has flown on, along the current plan's steady tail, past
-            # where the segment starts. Plan its leg again from the state predicted further along,
-            # as far ahead as the last try took (a failing try: fly the late segment)
-            samples.append(loop.fly(state, sched, t_ready, rng))
-            replans += 1
-            t_again = t_ready + max(budget, used)
-            t_wall, n0 = time.perf_counter(), solves_so_far()
-            try:
-                again = gen.send(Again(_predicted(state, sched, full, t_again, predictor)))
-            except (NoSafeTrajectory, RuntimeError, StopIteration):
-                failed_s = charge(time.perf_counter() - t_wall, n0)
-                t_ready, spent = state.t + failed_s, spent + failed_s
-                break
             used = charge(time.perf_counter() - t_wall, n0)
-            seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
+            spent, t_ready = used, state.t + used
+            for _ in range(MAX_LATE_REPLANS):
+                if t_ready - t_target <= LATE_TOL_S:
+                    break
+                # ready too late: the aircraft has flown on, along the current plan's steady tail, past
+                # where the segment starts. Plan its leg again from the state predicted further along,
+                # as far ahead as the last try took
+                samples.append(loop.fly(state, sched, t_ready, rng))
+                replans += 1
+                t_again = t_ready + max(budget, used)
+                t_wall, n0 = time.perf_counter(), solves_so_far()
+                try:
+                    again = gen.send(Again(_predicted(state, sched, full, t_again, predictor)))
+                except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
+                    # the late segment starts behind the aircraft (case 23 of the windy campaign flew one
+                    # 27 s late, 1229 m from where it was): never flown; a recovery instead
+                    samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+                    seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, and "
+                                         f"planned again from further along: {bare_reason(exc)}")
+                    break
+                used = charge(time.perf_counter() - t_wall, n0)
+                seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
+            if seg is not None:
+                break
         late, solves = max(0.0, t_ready - t_target), solves_so_far() - n_segment
         samples.append(loop.fly(state, sched, t_target + late, rng))
         t_switch = t_target + late

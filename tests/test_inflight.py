@@ -465,3 +465,55 @@ def test_negative_control_the_error_carried_along_the_plan_mispredicts(monkeypat
     sc = Scenario.load(ROOT / "scenarios" / "f16.toml")
     res = inflight.fly_from_failure(sc, load_estimator(sc).conservative(), F16())
     assert max(res.summary["segment_prediction_error_m"][1:]) > 50.0
+
+
+def test_a_late_segment_whose_replan_fails_is_never_flown(gtm, monkeypatch):
+    """A segment ready late is planned again from further along; should that fail, the late
+    segment starts behind the aircraft, and is not flown: the flight recovers from where it is.
+    (Flown, it was: case 23 of the windy campaign flew one 27 s late, 1229 m from where the
+    aircraft was.) Here the second segment is made late and its re-plan made to fail. Negative
+    control: with no recovery left, the flight is refused, naming the late segment, instead of
+    flying it."""
+    import planner.inflight as inflight
+    from envelope.estimator import Estimator
+    from planner.piecewise import Again, Piecewise
+    from planner.refusal import NoSafeTrajectory
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    real_stream = Piecewise.stream
+    calls = {"stream": 0}
+
+    def stream(self, *a, **k):
+        calls["stream"] += 1
+        gen = real_stream(self, *a, **k)
+        if calls["stream"] > 1:                      # the recovery's stream: the real one
+            return gen
+
+        def proxy():
+            x = next(gen)
+            while True:
+                msg = yield x
+                if isinstance(msg, Again):
+                    monkeypatch.setattr(inflight, "LATE_TOL_S", 1.0)
+                    raise NoSafeTrajectory("the late segment's re-plan failed (made to fail by the test)")
+                monkeypatch.setattr(inflight, "LATE_TOL_S", -1.0)      # this segment is ready late
+                try:
+                    x = gen.send(msg)
+                except StopIteration:
+                    return
+        return proxy()
+
+    monkeypatch.setattr(Piecewise, "stream", stream)
+    sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
+    est = Estimator.load().conservative()
+    res = inflight.fly_from_failure(sc, est, gtm)
+    assert res.summary["recoveries"] == 1 and calls["stream"] == 2
+    assert max(res.summary["segment_prediction_error_m"]) < 20.0
+    assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
+    calls["stream"] = 0
+    monkeypatch.setattr(inflight, "MAX_RECOVERIES", 0)
+    bad = inflight.fly_from_failure(sc, est, gtm)
+    assert bad.verdict == "no safe trajectory", bad.reason
+    assert "in flight, segment 1: ready" in bad.reason and "s late, and planned again from further along: " \
+        "the late segment's re-plan failed" in bad.reason
