@@ -232,9 +232,9 @@ class ClosedLoop:
         along, cross = c_ * err_n + s_ * err_e, -s_ * err_n + c_ * err_e
         # the altitude error is the path's at the aircraft's along-track place, not at the clock's:
         # behind the clock on a descent, the clock's point is lower than the path where the aircraft
-        # is, and a loop tracking it flies under the path by along x slope (paper.toml touched down
-        # 126 m short, 5-10 m low on a -4.3 deg final). Slope: the chord between the two reference
-        # rows (2 s apart on a piece's path); the shift clipped at ALONG_SHIFT_MAX_M.
+        # is, and a loop tracking it flies under the path by along x slope (200 m behind on a -4 deg
+        # final: 14 m low). Slope: the chord between the two reference rows (2 s apart on a piece's
+        # path); the shift clipped at ALONG_SHIFT_MAX_M.
         slope = (pB[2] - pA[2]) / ca.fmax(ca.sqrt((pB[0] - pA[0]) ** 2 + (pB[1] - pA[1]) ** 2), 1.0)
         err_h = pr[2] - slope * ca.fmin(ca.fmax(along, -ALONG_SHIFT_MAX_M), ALONG_SHIFT_MAX_M) - h
         raw = [K_H * err_h + K_IH * xi[0], K_Y * cross + K_IY * xi[1], K_X * along + K_IX * xi[2]]
