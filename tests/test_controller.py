@@ -144,22 +144,26 @@ def _descent(gtm):
     return loop, Schedule.from_histories(tr, hist), x8, g
 
 
-def test_the_altitude_reference_is_the_paths_where_the_aircraft_is(gtm):
+def test_the_altitude_reference_is_the_paths_where_the_aircraft_is(gtm, monkeypatch):
     """On a -2 deg descent due north, an aircraft 200 m behind the clock's point and on the path
     there (7 m above the clock's point) has no altitude error; one at the clock's altitude is 7 m
-    low. Negative control, the time-indexed error of the former loop: 7 m, from the first one."""
-    loop, sched, x8, g = _descent(gtm)
-    P = loop.parameters(sched, 0, 1, 3000.0)
+    low. Negative control: the former, time-indexed loop (no along-track shift) sees the aircraft on
+    the path 7 m high."""
+    import planner.closedloop as cl
+
     rise = 200.0 * np.tan(2 * DEG)
 
-    def err_h(north_m, h_m):           # the altitude integrator's rate is the altitude error
+    def err_h(loop, sched, x8, g, north_m, h_m):   # the altitude integrator's rate is the altitude error
         X = loop.trimmed_state(0.0, north_m, 0.0, h_m, 0.0, x8, g).X
+        P = loop.parameters(sched, 0, 1, 3000.0)
         return float(np.array(loop.xdot(X, float(sched.t[0]), P, np.zeros(4))).ravel()[loop.i_int])
 
-    assert err_h(-200.0, 3000.0 + rise) == pytest.approx(0.0, abs=0.05)
-    assert err_h(-200.0, 3000.0) == pytest.approx(rise, abs=0.05)
-    assert err_h(0.0, 3000.0) == pytest.approx(0.0, abs=0.05)
-    assert 3000.0 - (3000.0 + rise) == pytest.approx(-rise)   # control: the clock's error for the first
+    d = _descent(gtm)
+    assert err_h(*d, -200.0, 3000.0 + rise) == pytest.approx(0.0, abs=0.05)
+    assert err_h(*d, -200.0, 3000.0) == pytest.approx(rise, abs=0.05)
+    assert err_h(*d, 0.0, 3000.0) == pytest.approx(0.0, abs=0.05)
+    monkeypatch.setattr(cl, "ALONG_SHIFT_MAX_M", 0.0)            # compiled in at construction
+    assert err_h(*_descent(gtm), -200.0, 3000.0 + rise) == pytest.approx(-rise, abs=0.05)
     assert rise > 6.9
 
 
