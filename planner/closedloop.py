@@ -36,7 +36,7 @@ import numpy as np
 
 from envelope.trim import COMMANDS, Structure, Trimmer
 from models import eom
-from models.units import DEG
+from models.units import DEG, G0
 from planner.disturbances import Dispersion, Turbulence, Wind
 
 # servos and the throttle's lag: the aircraft's (models.aircraft.Actuators)
@@ -44,11 +44,23 @@ from planner.disturbances import Dispersion, Turbulence, Wind
 # controller's design, the same for every aircraft
 Q_SCALE = np.array([1.0, 2 * DEG, 2 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG])   # LQR state scales
 R_SCALE = {"elevator": 5 * DEG, "aileron": 5 * DEG, "rudder": 5 * DEG, "throttle": 0.1}
-K_H, K_Y, K_PSI, K_X = 0.004, 0.004, 1.0, 0.05   # outer loops: rad/m, rad/m, rad/rad, (m/s)/m
-# Integral gains: integral time four times each proportional loop's time constant (altitude and
-# cross-track: 1/(K V) = 5 s at 50 m/s, so 20 s; along-track 1/K_X = 20 s, so 80 s), the usual
-# PI placement that adds no overshoot to speak of. Clips: the integral part's share of each correction.
-K_IH, K_IY, K_IX = K_H / 20.0, K_Y / 20.0, K_X / 80.0          # rad/(m s), rad/(m s), 1/s^2
+# Outer loops, designed as first-order time constants so that they behave the same at every
+# airspeed (a flight-path correction d_gamma moves the altitude at V d_gamma, a heading correction
+# the cross-track position at V d_psi, and a bank correction d_phi turns at g d_phi / V): the
+# altitude and cross-track corrections are error / (V T), the bank correction is
+# V d_psi / (g T_PSI), with V the scheduled airspeed. At 50 m/s these are the gains of the
+# former fixed design (0.004 rad/m, 1 rad/rad); at the F-16's 100-130 m/s those fixed gains made
+# the cross-track loop twice as fast and the heading loop beneath it twice as slow, an underdamped
+# pair (with the integrator, unstable at 130 m/s: tests/test_controller.py), and the F-16 flew
+# scenarios/f16.toml 295 m off its plan (speed-scaled: 63 m).
+T_H, T_Y, T_PSI = 5.0, 5.0, 50.0 / G0            # altitude, cross-track, heading loop time constants [s]
+T_X = 20.0                                       # along-track: a speed correction of along / T_X [(m/s)/m]
+# Integral action: integral time four times each proportional loop's time constant (so 20 s on
+# altitude and cross-track, 80 s along track). It is not free: on a 10 m cross-track step it raises
+# the overshoot from 0.25 to 0.6 of the step (tests/test_controller.py), the price of holding the
+# path against dispersion. Each rate turns the integrated error [m s] into an equivalent error [m].
+I_H, I_Y, I_X = 1 / (4 * T_H), 1 / (4 * T_Y), 1 / (4 * T_X)   # 1/s
+
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
 ALONG_SHIFT_MAX_M = 500.0         # the altitude reference follows the path this far along from the clock's point
 N_INT = 3
@@ -61,6 +73,12 @@ THROTTLE = GROUP_NAMES.index("throttle")
 N_TURB = 8
 CHUNK = 50                                       # RK4 steps per compiled call
 TAU_MIN_STEPS = 1.0                              # the gust filters' shortest time constant, in steps
+
+
+def loop_speed(V_scheduled):
+    """The outer loops' speed scale: the scheduled airspeed (not the flown one, which gusts
+    move), floored at 1 m/s."""
+    return ca.fmax(V_scheduled, 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,13 +255,15 @@ class ClosedLoop:
         # path); the shift clipped at ALONG_SHIFT_MAX_M.
         slope = (pB[2] - pA[2]) / ca.fmax(ca.sqrt((pB[0] - pA[0]) ** 2 + (pB[1] - pA[1]) ** 2), 1.0)
         err_h = pr[2] - slope * ca.fmin(ca.fmax(along, -ALONG_SHIFT_MAX_M), ALONG_SHIFT_MAX_M) - h
-        raw = [K_H * err_h + K_IH * xi[0], K_Y * cross + K_IY * xi[1], K_X * along + K_IX * xi[2]]
+        V_sched = loop_speed(xr[0])
+        raw = [(err_h + I_H * xi[0]) / (V_sched * T_H), (cross + I_Y * xi[1]) / (V_sched * T_Y),
+               (along + I_X * xi[2]) / T_X]
         clip = [CLIP_H, CLIP_Y, CLIP_X]
         d_gamma, d_head, d_V = (ca.fmin(ca.fmax(r, -c), c) for r, c in zip(raw, clip))
         psi_cmd = pr[3] + d_head
         track = ca.atan2(v_air_ned[1], v_air_ned[0])
         d_psi = ca.atan2(ca.sin(psi_cmd - track), ca.cos(psi_cmd - track))
-        d_phi = ca.fmin(ca.fmax(K_PSI * d_psi, -10 * DEG), 10 * DEG)
+        d_phi = ca.fmin(ca.fmax(V_sched * d_psi / (G0 * T_PSI), -10 * DEG), 10 * DEG)
         x8 = ca.vertcat(V, alpha, beta, w[0], w[1], w[2], phi, theta)
         r_ = xr + ca.vertcat(d_V, 0, 0, 0, 0, 0, d_phi, d_gamma)
         lim = self.model.trim_limits                       # the aircraft's bank and alpha limits

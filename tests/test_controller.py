@@ -19,7 +19,7 @@ def _fly_straight_hold(gtm, monkeypatch, integral: bool):
     from planner.ocp import State
 
     if not integral:                     # the gains are compiled in at construction
-        for k in ("K_IH", "K_IY", "K_IX"):
+        for k in ("I_H", "I_Y", "I_X"):
             monkeypatch.setattr(cl, k, 0.0)
     tr = Trimmer(gtm, "rudder-jam:10", jit=False)
     hist = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.0, 300.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 400.0,
@@ -47,7 +47,7 @@ def test_negative_control_proportional_loops_leave_a_steady_error(gtm, monkeypat
 
 def test_integrators_freeze_at_their_clip(gtm):
     """Conditional integration: a cross-track error whose correction is within its clip is
-    integrated; one far beyond it (600 m: 0.004 rad/m x 600 m > 20 deg) is not, so the
+    integrated; one far beyond it (600 m: 600 m / (60 m/s x 5 s) = 2 rad > 20 deg) is not, so the
     integrator cannot wind up during a large transient. Altitude likewise."""
     from envelope.trim import Trimmer
     from planner.closedloop import ClosedLoop, Schedule
@@ -236,3 +236,45 @@ def test_negative_control_without_the_acceleration_feedforward(gtm, monkeypatch)
 
     monkeypatch.setattr(cl, "THROTTLE", -1)          # compiled in at construction: no throttle input
     assert _fly_acceleration(gtm) > 8.0
+
+
+def _f16_cross_track_step(monkeypatch, scaled: bool) -> np.ndarray:
+    """The F-16 in straight and level flight at 130 m/s (the speeds of scenarios/f16.toml), started
+    10 m right of its path: the cross-track error [m] over 100 s."""
+    import planner.closedloop as cl
+    from envelope.trim import Trimmer
+    from models.f16.model import F16
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    if not scaled:                            # the former fixed gains: the loops' speed held at 50 m/s
+        monkeypatch.setattr(cl, "loop_speed", lambda V: 50.0)
+    f16 = F16()
+    tr = Trimmer(f16, "none", jit=False)
+    hist = _helix_histories(tr, Hold(130.0, 0.0, 0.0, 120.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 120.0, Wind())
+    sched = Schedule.from_histories(tr, hist)
+    loop = ClosedLoop(f16, "none")
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    out = loop.fly(loop.trimmed_state(0.0, 0.0, 10.0, 3000.0, 0.0, x8, g), sched, 100.0, np.random.default_rng(0))
+    return out[:, 14] - sched.position(out[:, 0])[:, 1]
+
+
+def test_the_outer_loops_are_damped_at_any_airspeed(monkeypatch):
+    """The outer loops are time constants, their gains scaled by the scheduled airspeed: at 130 m/s
+    the F-16 closes a 10 m cross-track step with one overshoot (0.6 of it, the integrator's share;
+    0.25 without it) and is on its path within a metre after 100 s."""
+    e = _f16_cross_track_step(monkeypatch, scaled=True)
+    assert -e.min() < 0.75 * 10.0
+    assert np.abs(e[-500:]).max() < 1.0
+
+
+def test_negative_control_fixed_gains_oscillate_at_high_speed(monkeypatch):
+    """The gains of a loop designed at 50 m/s, flown at 130 m/s: the heading loop is 2.6 times
+    slower against a cross-track loop 2.6 times faster, and with the integrator the oscillation grows
+    (the error swings past 2 times the step)."""
+    e = _f16_cross_track_step(monkeypatch, scaled=False)
+    assert -e.min() > 1.5 * 10.0
