@@ -41,7 +41,9 @@ FEASIBLE_TOL = 1e-4           # largest violation of a scaled constraint or boun
 DEADLINE_STATUS = "Maximum_WallTime_Exceeded"
 ITERATIONS_STATUS = "Maximum_Iterations_Exceeded"
 TF_MAX_S = 1e5                # the final time's upper bound: 28 h, beyond any descent
-TAIL_POINTS = 6               # a role's safe tail is checked at this many points along it (10 s apart on 60 s)
+TAIL_POINTS = 30              # a role's safe tail is checked at this many points along it: 2 s apart on 60 s
+# (10 s apart, at the F-16's 130 m/s 1.3 km, a planned tail crossed a ridge between two samples
+# with 580 m of its 609.6 m clearance, and the aircraft flew it: scenarios/f16.toml)
 IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
          "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 10,
          "ipopt.mu_strategy": "adaptive", "ipopt.linear_solver": "mumps"}

@@ -122,3 +122,31 @@ def test_a_segment_may_not_end_heading_into_a_hill_it_cannot_clear(problem):
 
     assert tail_rows(0.0).min() < 0          # toward the peak at (6000, 3000)
     assert tail_rows(np.pi).min() > 0        # away from it
+
+
+def _tail_margin_m(problem, monkeypatch, points: int) -> float:
+    """The safe tail's worst row [m] for an end 3000 m level at (4625, 3000) heading north at
+    55 m/s: its tail passes over MINI's peak at (6000, 3000) 1375 m on, halfway between two of
+    the samples 550 m (10 s) apart."""
+    import planner.ocp as po
+    from planner.collocation import Mesh
+    from planner.roles import SEGMENT
+
+    monkeypatch.setattr(po, "TAIL_POINTS", points)            # compiled in at construction
+    ocp = po.OCP(problem[1], Mesh.uniform(1, 5), SEGMENT)
+    g = ocp.solver.get_function("nlp_g")
+    X = np.tile([4625.0, 3000.0, 3300.0, 0.0], (ocp.n + 1, 1))
+    x = np.r_[(X / po.SCALE_X).ravel(), (np.tile([55.0, 0.0, 0.0], (ocp.n, 1)) / po.SCALE_U).ravel(), 300.0 / po.SCALE_T]
+    return 100.0 * float(np.asarray(g(x, np.zeros(7))).ravel()[ocp.rows["safe tail"]].min())
+
+
+def test_the_safe_tail_is_checked_densely_enough_to_see_a_ridge_between_samples(problem, monkeypatch):
+    """The tail is sampled every 2 s (TAIL_POINTS): the pass over the peak, 28 m short of the
+    clearance and its buffer, violates its rows. Negative control: sampled every 10 s (the former
+    6 points) the same tail passes, 62 m clear, because the peak lies between two samples (on
+    scenarios/f16.toml, at 130 m/s, a planned tail crossed a ridge with 580 m of its 609.6 m)."""
+    assert _tail_margin_m(problem, monkeypatch, 30) < -20.0
+
+
+def test_negative_control_a_sparse_tail_misses_the_peak(problem, monkeypatch):
+    assert _tail_margin_m(problem, monkeypatch, 6) > 50.0
