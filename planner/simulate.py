@@ -7,7 +7,8 @@ turbulence and model error):
   re-trimmed node (central differences, SPEC §10), the lost surfaces removed from the inputs,
   gains scheduled in time (linear between nodes), about the scheduled trim states and controls;
 * outer loop: altitude error -> flight-path (pitch) correction, cross-track and heading errors
-  -> bank correction, along-track error -> speed correction (all clipped); the bank reference is
+  -> bank correction, along-track error -> speed correction (all clipped), each a time constant
+  whatever the airspeed (the gains scaled by the scheduled airspeed); the bank reference is
   clamped at 26 deg and an alpha protection lowers the alpha and pitch references above
   max(9 deg, trim alpha + 0.3 deg);
 * actuators as in NASA's simulation (SPEC §12): first-order servos of 5 Hz bandwidth, 300 deg/s
