@@ -28,7 +28,7 @@ from models.outputs import raise_if_interrupted
 from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
-from planner.roles import WALL_GUARD, Role
+from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, Role
 from planner.terrain import Clearance, Terrain
 
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
@@ -115,6 +115,7 @@ class Problem:
                                      # wall clock only a guard: a fixed-latency run plans alike on any machine
     trim_check: object = None    # planner.trimmable.TrimCheck: every flown piece re-trimmed before it is
                                  # returned, and repaired where a manoeuvre does not trim (None: not checked)
+    tracking_buffer_m: float = SEGMENT_BUFFER_M  # the flown roles' clearance buffer ([planner] tracking_buffer_m)
 
 
 @dataclass(frozen=True)
@@ -347,7 +348,7 @@ class OCP:
             # one would hold the aircraft above the threshold until the last node)
             taper = cl.required_expr(x, y) / cl.h_cl if cl.h_cl > 0 else 1.0
             lateral = role.lateral_buffer_m * taper if role.lateral_buffer_m else 0.0
-            return [(c - role.clearance_buffer_m * taper) / 100.0
+            return [(c - role.clearance_buffer_m(problem.tracking_buffer_m) * taper) / 100.0
                     for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
 
         def clearance(k: int) -> list:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from models.limits import CONTROL_RESERVE
+from planner.roles import SEGMENT_BUFFER_M
 
 
 @dataclass(frozen=True)
@@ -26,3 +27,5 @@ class PlannerOptions:
                                   # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
     control_reserve: float = CONTROL_RESERVE   # plan in the envelope whose trims keep this fraction of every
                                                # working control's travel (models.limits); 0 = the plain MFE
+    tracking_buffer_m: float = SEGMENT_BUFFER_M   # clearance kept above the required on every flown plan, for
+                                                  # the 6-DoF aircraft's tracking error (planner.roles)

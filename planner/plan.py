@@ -84,7 +84,8 @@ def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer |
     return (Problem(sc.terrain, sc.clearance, ec, wind=sc.wind, speed_floor=floor,
                     udot_max=rates.used if rates else UDOT_MAX, rate_limits=rates,
                     iteration_budgets=sc.flight.planning_latency_s is not None,
-                    trim_check=TrimCheck(trimmer, ec) if trimmer is not None else None), env,
+                    trim_check=TrimCheck(trimmer, ec) if trimmer is not None else None,
+                    tracking_buffer_m=sc.options.tracking_buffer_m), env,
             time.perf_counter() - t)
 
 

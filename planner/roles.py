@@ -6,11 +6,13 @@ Every NLP of the planner is an :class:`planner.ocp.OCP` on one mesh, built for o
 role                terminal cost   transitions   clearance buffer   safe tail  budget
 ==================  ==============  ============  =================  =========  =========
 ``ONE_PIECE``       no (end fixed)  no            5 m                none       120 s
-``FLOWN_ONE_PIECE`` no (end fixed)  limited       30 m               none       120 s
-``GUIDE``           no (end fixed)  limited       30 m               none       10 s
-``SEGMENT``         yes (free end)  limited       30 m               60 s       3 s
-``APPROACH``        yes (weights 0) limited       30 m               none       6 s
+``FLOWN_ONE_PIECE`` no (end fixed)  limited       tracking           none       120 s
+``GUIDE``           no (end fixed)  limited       tracking           none       10 s
+``SEGMENT``         yes (free end)  limited       tracking           60 s       3 s
+``APPROACH``        yes (weights 0) limited       tracking           none       6 s
 ==================  ==============  ============  =================  =========  =========
+
+"tracking": the scenario's ``[planner] tracking_buffer_m`` (default :data:`SEGMENT_BUFFER_M`, 30 m).
 
 * ``ONE_PIECE``: the reference optimum of ``python -m planner --mode one-piece``, checked
   densely but not flown as planned. In the reserved envelope IPOPT crawls on its fine meshes with its
@@ -39,9 +41,11 @@ from dataclasses import dataclass
 SAFE_TAIL_S = 60.0           # a segment's last manoeuvre clears the terrain this long beyond its end: the hold's
                              # horizon (planner.hold), so that every segment ends where a hold exists
 CLEARANCE_BUFFER_M = 5.0     # kept above the required clearance at the nodes, for the path between them
-SEGMENT_BUFFER_M = 30.0      # the same for the real-time segments, which are flown: plus the tracking error
-                             # of the 6-DoF aircraft (a few metres to tens); 30 m on the one-piece meshes
-                             # leads IPOPT astray at 200+ nodes on the paper's terrain
+SEGMENT_BUFFER_M = 30.0      # the same for the plans that are flown: plus the tracking error of the 6-DoF
+                             # aircraft (a few metres to tens); 30 m on the one-piece meshes leads IPOPT
+                             # astray at 200+ nodes on the paper's terrain. The GTM's default; a scenario
+                             # sets its aircraft's ([planner] tracking_buffer_m: the F-16 at 130 m/s tracks
+                             # to 40-60 m, and with 30 m flew scenarios/f16.toml 604 m over a hill)
 # The clearance is kept over the highest terrain within this distance sideways of a flown plan, to
 # first order its slope times the distance (planner.terrain): the lateral tracking error. Measured on
 # the damage case 4 flight (the paper's world): 10 m sideways on a slope of 2.4, where the aircraft,
@@ -88,9 +92,10 @@ class Role:
     def max_iter(self) -> int:
         return ITERATIONS[self.budget]
 
-    @property
-    def clearance_buffer_m(self) -> float:
-        return SEGMENT_BUFFER_M if self.flown else CLEARANCE_BUFFER_M
+    def clearance_buffer_m(self, tracking_buffer_m: float = SEGMENT_BUFFER_M) -> float:
+        """The clearance kept above the required at the nodes [m]: a flown plan's is the
+        scenario's tracking buffer (``[planner] tracking_buffer_m``)."""
+        return tracking_buffer_m if self.flown else CLEARANCE_BUFFER_M
 
     @property
     def lateral_buffer_m(self) -> float:

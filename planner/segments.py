@@ -207,7 +207,7 @@ class Piece:
         cl = self.problem.clearance
         taper = cl.required(X[:, 0], X[:, 1]) / cl.h_cl if cl.h_cl > 0 else 1.0
         above = clearance_margin(self.problem, X, self.role.lateral_buffer_m * taper)
-        need = self.role.clearance_buffer_m * taper * np.ones_like(above)
+        need = self.role.clearance_buffer_m(self.problem.tracking_buffer_m) * taper * np.ones_like(above)
         first = t < sol.t[1]
         need[first] = np.minimum(need[first], above[0])
         margin = above - need

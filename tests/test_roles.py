@@ -150,3 +150,23 @@ def test_the_safe_tail_is_checked_densely_enough_to_see_a_ridge_between_samples(
 
 def test_negative_control_a_sparse_tail_misses_the_peak(problem, monkeypatch):
     assert _tail_margin_m(problem, monkeypatch, 6) > 50.0
+
+
+def test_the_tracking_buffer_is_the_scenarios_on_flown_roles_only(problem, monkeypatch):
+    """[planner] tracking_buffer_m reaches the flown roles' clearance rows: 60 m instead of the
+    default 30 m lowers the same tail's worst row by 30 m (to the smooth taper's 0.05 m); the
+    reference one-piece role keeps its 5 m whatever the scenario says. The key is validated."""
+    from dataclasses import replace
+
+    from planner.roles import ONE_PIECE, SEGMENT
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    base = _tail_margin_m(problem, monkeypatch, 30)
+    wide = (problem[0], replace(problem[1], tracking_buffer_m=60.0))
+    assert _tail_margin_m(wide, monkeypatch, 30) == pytest.approx(base - 30.0, abs=0.1)
+    assert SEGMENT.clearance_buffer_m(60.0) == 60.0 and ONE_PIECE.clearance_buffer_m(60.0) == 5.0
+    sc = Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "tracking_buffer_m": 60.0}})
+    assert sc.options.tracking_buffer_m == 60.0
+    with pytest.raises(ValueError, match="tracking_buffer_m"):
+        Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "tracking_buffer_m": -1.0}})

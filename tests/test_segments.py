@@ -69,7 +69,7 @@ def test_a_finest_segment_that_cuts_between_its_nodes_is_repaired(hidden_peak):
     sol = seg._clear(ocp, lbx, ubx, leg, raw)
     assert sol.success, sol.status
     # the clearance and the buffer kept between the nodes too (far from the approach zone: no taper)
-    assert clearance_margin(problem, sol.dense()[1]).min() >= seg.role.clearance_buffer_m - CLEARANCE_TOL_M
+    assert clearance_margin(problem, sol.dense()[1]).min() >= seg.role.clearance_buffer_m() - CLEARANCE_TOL_M
 
 
 def test_a_cut_that_no_repair_removes_is_a_failed_piece(hidden_peak, monkeypatch):
