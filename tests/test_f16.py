@@ -186,13 +186,12 @@ def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scen
     # aircraft 706 m clear until then; either of the two controller changes alone flies it safely at
     # 639-640 m); unsafe at 585 m once a failed planning call's time is flown and a late segment
     # whose re-plan fails is not (ninth stop: the recovery then flew it 25 m under, with up to
-    # 295 m of tracking error against the segments' 30 m buffer, which is the GTM's). The F-16 under
-    # a controller tuned on the GTM tracks to hundreds of metres, and its clearance is a coin flip:
-    # the README reports it as measured. Any other answer (a limit, the touchdown, a cut deeper
-    # than 30 m, a refusal that is not in flight after a safe stretch) fails here.
-    if res.verdict == "unsafe":
-        assert res.reason.startswith("terrain clearance flown") and s["sim_min_clearance_m"] > 580.0, res.reason
-    elif res.verdict == "no safe trajectory":
+    # 295 m of tracking error against the segments' 30 m buffer, which is the GTM's). Tenth stop: the
+    # outer loops scaled with the airspeed (the fixed gains' cross-track loop oscillated at 130 m/s),
+    # tracking to 47-61 m; the safe tail checked every 2 s; still unsafe at 604 m with the GTM's 30 m
+    # buffer, flown safely at 657 m with the F-16's own (tracking_buffer_m = 60). Flown safely, or
+    # refused in flight after a safe stretch; anything else (unsafe, a limit, the touchdown) fails.
+    if res.verdict == "no safe trajectory":
         assert res.reason.startswith("no safe trajectory: in flight: segment"), res.reason
         assert s["sim_min_clearance_m"] >= 609.6
     else:
