@@ -319,6 +319,10 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         last_charge = charge(constraint_s + time.perf_counter() - t_wall, n0)
         solves = solves_so_far() - n0
         t_ready, constraint_s = t_ready + last_charge, 0.0
+        if debug:
+            print(f"first plan from {pred[2]:.0f} m for t={t_switch:.1f} s: ready at {t_ready:.1f} s ({solves} solves"
+                  f"): {'ok' if failed is None else bare_reason(failed)}",
+                  flush=True)
         if failed is None and t_ready <= t_switch:
             break
         if failed is None:

@@ -30,11 +30,22 @@ def left(trimmer):
 
 @pytest.fixture(scope="module")
 def guide(left):
-    """The aileron-left flight's guide from the start."""
-    from planner.piecewise import Piecewise
+    """A guide down the manoeuvre that does not trim: from the aileron-left scenario's start, the
+    steady right-turning helix at V, -5 deg and PSIDOT, to 3000 m (its first segments descend
+    through H at -5 deg, which the planning envelope admits). The aileron-left flight's own guide
+    did so until the tenth stop; its segments now descend no steeper than -3 deg (measured), so
+    the false-safe band is reached on purpose here."""
+    from planner.collocation import Mesh
+    from planner.ocp import Solution, helix
 
-    sc, problem, _ = left
-    return Piecewise(problem, sc.options).guide.solve(sc.start, sc.runway, sc.V0)
+    sc, _, _ = left
+    g = -5.0 * DEG
+    tf = (sc.start.h - 3000.0) / (V * np.sin(-g))
+    mesh = Mesh.uniform(40, 4)
+    t = (mesh.tau_states + 1) / 2 * tf
+    X = np.column_stack(helix(np.array([sc.start.x, sc.start.y, sc.start.h, sc.start.psi]), (V, g, PSIDOT), t))
+    U = np.tile([V, g, PSIDOT], (mesh.n_nodes, 1))
+    return Solution(mesh, 0.0, float(tf), X, U, 0.0, True, "hand-made helix", 0, 0.0)
 
 
 def test_continuation_confirms_the_manoeuvre_does_not_trim(left):
@@ -101,10 +112,9 @@ def test_a_cut_bounds_its_control_at_its_node_and_only_there(left):
 
 
 def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(left, guide):
-    """The aileron-left flight's first segments, planned along one guide with and without the
-    check: without it (the negative control) some segment commands manoeuvres that do not trim;
-    with it every segment's manoeuvres trim (on 5-node meshes they were repaired by cuts, on gamma
-    among them; on the 10-node meshes now these four carry no cut, measured)."""
+    """The aileron-left scenario's first segments, planned along the guide down the untrimmable
+    manoeuvre with and without the check: without it (the negative control) some segment commands
+    manoeuvres that do not trim; with it every segment's manoeuvres trim."""
     from planner.piecewise import Piecewise
 
     sc, problem, _ = left
