@@ -295,7 +295,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     gen, seg = None, None
     hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
     t_ready = max(first_command_s, FIXED_FIRST_COMMAND_S) if fixed else first_command_s
-    late_tries, spirals, failures = 0, 0, []
+    late_tries, spirals, failures, rechecked = 0, 0, [], 0
+    summary["rechecked_holds"] = 0
     while True:
         pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
         t_wall, n0 = time.perf_counter(), solves_so_far()
@@ -334,6 +335,28 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                                mode)
             # too late: keep holding, and plan from as much further along as the last plan took
             t_switch = t_ready + last_charge + per
+            if t_switch - hold_t0 > hold.horizon_s:
+                # that is past the time the hold was checked terrain-clear for: from where the
+                # aircraft is when the plan was ready, a steady manoeuvre checked for as long again
+                samples.append(loop.fly(state, sched, max(t_ready, state.t), rng))
+                now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
+                try:
+                    hold = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
+                                       nearest, horizon_s=max(SAFE_TAIL_S, 4 * (last_charge + per)), wind=sc.wind,
+                                       trimmer=trimmer)
+                except NoHold as exc:
+                    return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols,
+                                   replans, NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was late past "
+                                   "the time its hold was checked terrain-clear for, and no steady manoeuvre is "
+                                   f"safe to hold from there: {exc}", rng, env, mode)
+                rechecked += 1
+                summary["rechecked_holds"] = rechecked
+                hh = _helix_histories(trimmer, hold, now, state.t, MAX_FIRST_TRIES * 4 * (last_charge + per) + TAIL_S,
+                                      sc.wind)
+                sched = Schedule.from_histories(trimmer, hh)
+                planned_parts.append(hh)
+                refs.append(sched)
+                hold_origin, hold_t0 = now, state.t
             continue
         failures.append(f"{pred[2]:.0f}")
 

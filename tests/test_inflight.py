@@ -220,6 +220,23 @@ def test_planning_latency_is_flown(gtm, monkeypatch):
     assert ready - first >= 2 * 24.0 and whole(ready - first)      # two tries at least, of two solves each
     assert res.summary["time_to_first_command_ms"] / 1e3 < first
     assert lead < start and ready <= start and whole(start - lead)
+    # the second try plans from 24.5 + 24 + 12 = 60.5 s, past the 60 s for which the hold was checked
+    # terrain-clear (max(SAFE_TAIL_S, 4 leads)): a hold is chosen anew from where the aircraft is
+    assert res.summary["rechecked_holds"] >= 1
+
+
+def test_negative_control_a_hold_checked_long_enough_is_kept(gtm, monkeypatch):
+    """The same late first plan with the hold checked terrain-clear for 200 s: it is not chosen anew."""
+    from envelope.estimator import Estimator
+    import planner.inflight as inflight
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    monkeypatch.setattr(inflight, "FIRST_PLAN_SOLVES", 1)
+    monkeypatch.setattr(inflight, "SAFE_TAIL_S", 200.0)
+    d = {**MINI, "flight": {"planning_latency_s": 12.0, "hold_s": 5.0}}
+    res = inflight.fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
+    assert res.summary["replans"] >= 1 and res.summary["rechecked_holds"] == 0
 
 
 @pytest.fixture(scope="module")
