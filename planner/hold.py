@@ -18,6 +18,9 @@ Candidates are a grid over the envelope's box at the envelope's flight-path angl
 boundary at the start's altitude is evaluated once per angle and membership is a
 point-in-polygon test, so the choice takes a few milliseconds.
 
+:func:`escape_hold` is the terrain escape: where no hold keeps the clearance, the steady
+manoeuvre (climbs included) that keeps the aircraft highest above it.
+
 :func:`descent_hold` is the spiral down: when no plan to the runway is found from where the
 aircraft is (an aircraft that can only turn one way, with an envelope that narrows higher up,
 must lose its height where it is), a steady descending turn that loses ``drop_m`` in place,
@@ -42,6 +45,7 @@ SAMPLES = 12                # terrain checks along the hold's helix, at least ..
 CHECK_S = 1.0               # ... one every second
 DESCENT_SAMPLES = 5         # altitudes at which a descent hold must be well inside the envelope
 DESCENT_TERRAIN_SAMPLES = 60
+ESCAPE_TRIM_TRIES = 40      # an escape's candidates, best first, tried in the trimmer before it gives up
 
 
 class NoHold(RuntimeError):
@@ -55,6 +59,8 @@ class Hold:
     psidot: float
     horizon_s: float
     choose_ms: float
+    least_margin_m: float | None = None   # an escape's (escape_hold): the least height above the required
+                                          # clearance along its helix over horizon_s [m]; < 0: it falls short
 
     @property
     def u(self) -> np.ndarray:
@@ -103,15 +109,29 @@ def _clear(hold: "Hold", start: State, duration: float, samples: int, terrain, c
     clearance is), checked at ``samples`` points and at least every :data:`CHECK_S` seconds (12 points
     over a minute, 300 m apart, let damage case 4's recovery hold dip 10 m under the clearance
     between them on a slope of 2.4)."""
+    return bool(_margins(np.array([hold.u]), start, duration, samples, terrain, clearance, wind)[0] >= 0.0)
+
+
+def _margins(U: np.ndarray, start: State, duration: float, samples: int, terrain, clearance, wind) -> np.ndarray:
+    """For each steady manoeuvre of ``U`` (n, 3), the least height of its helix from ``start`` above the
+    required clearance over ``duration`` [m], checked as :func:`_clear` says; -inf for one that leaves
+    a DEM (the terrain there is not known)."""
     n = max(samples, int(np.ceil(duration / CHECK_S)) + 1)
-    path = hold.state_at(start, np.linspace(0.0, duration, n), wind)
-    required = clearance.required(path[:, 0], path[:, 1])
-    taper = required / clearance.h_cl if clearance.h_cl > 0 else 1.0
+    t = np.linspace(0.0, duration, n)[None, :]
+    x, y, h, _ = helix(start.array(), [U[:, 0:1], U[:, 1:2], U[:, 2:3]], t, wind)
+    x, y, h = (np.broadcast_to(a, (len(U), n)) for a in (x, y, h))
+    required = clearance.required(x, y)
+    lateral = LATERAL_BUFFER_M * (required / clearance.h_cl if clearance.h_cl > 0 else np.ones_like(required))
     try:
-        ground = terrain.elevation_within(path[:, 0], path[:, 1], LATERAL_BUFFER_M * taper)
-    except ValueError:                                   # leaves the DEM: not a safe hold
-        return False
-    return bool(np.all(path[:, 2] - ground >= required))
+        return np.min(h - terrain.elevation_within(x, y, lateral) - required, axis=1)
+    except ValueError:                                   # some leave the DEM: those are not safe
+        out = np.full(len(U), -np.inf)
+        for i in range(len(U)):
+            try:
+                out[i] = np.min(h[i] - terrain.elevation_within(x[i], y[i], lateral[i]) - required[i])
+            except ValueError:
+                pass
+        return out
 
 
 def _trims(trimmer, hold: "Hold", altitudes) -> bool:
@@ -153,6 +173,36 @@ def choose_hold(envelope, terrain, clearance, start: State, V0: float, gamma0: f
     raise NoHold(f"every manoeuvre well inside the envelope at {start.h:.0f} m comes within the clearance "
                  f"of the terrain in {horizon_s:.0f} s" + (f" or does not trim ({untrimmed} terrain-clear ones "
                                                            "do not)" if untrimmed else ""))
+
+
+def escape_hold(envelope, terrain, clearance, start: State, V0: float, horizon_s: float, wind=None,
+                trimmer=None) -> Hold:
+    """The terrain escape, for where no hold is terrain-clear (:func:`choose_hold` raised NoHold) and
+    the plan being flown is not checked for long enough: of the manoeuvres well inside the
+    envelope at ``start``'s altitude, climbs included, the one whose helix keeps the greatest least
+    height above the required clearance over ``horizon_s`` (its ``least_margin_m``); where several
+    keep the whole clearance, the one nearest the airspeed flown ``V0`` [m/s], level and straight.
+    With the planning ``trimmer``, one that trims at the start's altitude and at the horizon's.
+
+    It may fall short of the clearance (a negative margin): it is the steady manoeuvre that keeps
+    the aircraft highest above the terrain, flown while the planner tries again or after a refusal,
+    not a plan. Raises NoHold only where no manoeuvre is well inside the envelope, or none trims."""
+    t0 = time.perf_counter()
+    V, G, P = _grid(envelope, start.h, envelope.gamma)
+    ok = _well_inside(envelope, start.h, V, G, P)
+    V, G, P = V[ok], G[ok], P[ok]
+    if not V.size:
+        raise NoHold(f"no manoeuvre lies well inside the estimated envelope at {start.h:.0f} m")
+    margin = _margins(np.column_stack([V, G, P]), start, horizon_s, SAMPLES, terrain, clearance, wind)
+    near = ((V - V0) / 5.0) ** 2 + (G / (1 * DEG)) ** 2 + (P / (1 * DEG)) ** 2      # choose_hold's, level and straight
+    order = np.lexsort((near, -np.minimum(margin, 0.0)))       # the least shortfall first, then the nearest
+    for i in order[:ESCAPE_TRIM_TRIES]:
+        if not np.isfinite(margin[i]):
+            break
+        hold = Hold(float(V[i]), float(G[i]), float(P[i]), horizon_s, 0.0)
+        if _trims(trimmer, hold, [start.h, start.h + hold.V * np.sin(hold.gamma) * horizon_s]):
+            return Hold(hold.V, hold.gamma, hold.psidot, horizon_s, 1e3 * (time.perf_counter() - t0), float(margin[i]))
+    raise NoHold(f"no manoeuvre well inside the envelope at {start.h:.0f} m stays over known terrain and trims")
 
 
 def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, V0: float, wind=None,

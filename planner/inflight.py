@@ -33,7 +33,7 @@ from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from planner.closedloop import ClosedLoop, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
-from planner.hold import Hold, NoHold, choose_hold, descent_hold
+from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
 from planner.ocp import State, solves_so_far
 from planner.piecewise import Again, Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
@@ -58,6 +58,7 @@ MAX_LATE_REPLANS = 2         # ... at most this often; then it is flown late (a 
 MAX_RECOVERIES = 2           # a failed segment: hold a fresh manoeuvre and plan anew, this often per flight
 APPROACH_OVERRUN_S = 60.0    # flown past the approach's planned end before the flight is called short
 FIRST_PLAN_SOLVES = 2        # a first plan solves at least a guide and its first segment (fixed latency: its least charge)
+REFUSED_FLOWN_S = 60.0       # a refusal is flown on this long: what happens to the aircraft then is part of the record
 FIXED_FIRST_COMMAND_S = 0.5  # a fixed-latency run charges the first command this long (it measures 10-250 ms),
                              # so that no measured time enters its clock; one longer is charged as measured
 
@@ -167,6 +168,11 @@ def _continuous(U: np.ndarray, flying, t_switch: float) -> np.ndarray:
     U = U.copy()
     U[0] = _commanded(flying, t_switch)
     return U
+
+
+def _flown_place(X) -> State:
+    """Where the flown state ``X`` is: north, east, altitude and track."""
+    return State(float(X[12]), float(X[13]), float(X[8]), _flown_track(X))
 
 
 def _flown_track(X) -> float:
@@ -287,6 +293,44 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     planned_parts = [hold_hist]
     sched = Schedule.from_histories(trimmer, hold_hist)
     refs = [sched]                  # the schedules flown, one per planned part: their paths are the reference
+    # the flight time up to which what is flown now was checked terrain-clear: a hold's horizon, a
+    # segment's safe tail beyond its end (past it, a recovery with no hold flies the escape)
+    checked_until = hold.horizon_s
+    summary["escapes"] = []
+
+    def take(h: Hold, duration: float):
+        """Fly the steady manoeuvre ``h`` from the flown state on, for up to ``duration`` (then
+        its tail): its histories, now the command, and the flight time it is checked to."""
+        nonlocal sched, checked_until
+        now = _flown_place(state.X)
+        hh = _helix_histories(trimmer, h, now, state.t, duration, sc.wind)
+        sched = Schedule.from_histories(trimmer, hh)
+        planned_parts.append(hh)
+        refs.append(sched)
+        checked_until = state.t + h.horizon_s
+        if h.least_margin_m is not None:
+            summary["escapes"].append({"t_s": state.t, "V_mps": h.V, "gamma_deg": float(np.rad2deg(h.gamma)),
+                                       "psidot_degps": float(np.rad2deg(h.psidot)),
+                                       "least_margin_m": h.least_margin_m, "horizon_s": h.horizon_s})
+        return now, hh
+
+    def escape(horizon_s: float) -> Hold | None:
+        """The terrain escape from the flown state (:func:`planner.hold.escape_hold`), or None."""
+        try:
+            return escape_hold(env, sc.terrain, sc.clearance, _flown_place(state.X), float(loop.airspeed(state.X)[0]),
+                               horizon_s, wind=sc.wind, trimmer=trimmer)
+        except NoHold:
+            return None
+
+    def finish(klass, reason) -> PlanResult:
+        """The flight's result; a refusal flown on past the time its command was checked for flies
+        the escape instead, from where the aircraft is."""
+        if klass is not None and state.t + REFUSED_FLOWN_S > checked_until and np.all(np.isfinite(state.X)):
+            esc = escape(REFUSED_FLOWN_S)
+            if esc is not None:
+                take(esc, REFUSED_FLOWN_S + TAIL_S)
+        return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass,
+                       reason, rng, env, mode)
 
     # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
     # late is tried again from further along the hold; where none is found, the aircraft spirals
@@ -329,61 +373,48 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         if failed is None:
             late_tries, replans = late_tries + 1, replans + 1
             if late_tries >= MAX_FIRST_TRIES:
-                return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
-                               NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was never ready before the "
-                               f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)", rng, env,
-                               mode)
+                return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was never ready before the "
+                              f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)")
             # too late: keep holding, and plan from as much further along as the last plan took
             t_switch = t_ready + last_charge + per
             if t_switch - hold_t0 > hold.horizon_s:
                 # that is past the time the hold was checked terrain-clear for: from where the
                 # aircraft is when the plan was ready, a steady manoeuvre checked for as long again
                 samples.append(loop.fly(state, sched, max(t_ready, state.t), rng))
-                now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
                 try:
-                    hold = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
-                                       nearest, horizon_s=max(SAFE_TAIL_S, 4 * (last_charge + per)), wind=sc.wind,
+                    hold = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
+                                       float(loop.airspeed(state.X)[0]), 0.0, nearest,
+                                       horizon_s=max(SAFE_TAIL_S, 4 * (last_charge + per)), wind=sc.wind,
                                        trimmer=trimmer)
                 except NoHold as exc:
-                    return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols,
-                                   replans, NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was late past "
-                                   "the time its hold was checked terrain-clear for, and no steady manoeuvre is "
-                                   f"safe to hold from there: {exc}", rng, env, mode)
+                    return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was late past the time "
+                                  "its hold was checked terrain-clear for, and no steady manoeuvre is safe to hold "
+                                  f"from there: {exc}")
                 rechecked += 1
                 summary["rechecked_holds"] = rechecked
-                hh = _helix_histories(trimmer, hold, now, state.t, MAX_FIRST_TRIES * 4 * (last_charge + per) + TAIL_S,
-                                      sc.wind)
-                sched = Schedule.from_histories(trimmer, hh)
-                planned_parts.append(hh)
-                refs.append(sched)
-                hold_origin, hold_t0 = now, state.t
+                hold_t0 = state.t
+                hold_origin, _ = take(hold, MAX_FIRST_TRIES * 4 * (last_charge + per) + TAIL_S)
             continue
         failures.append(f"{pred[2]:.0f}")
 
         def refused(extra: str = "") -> PlanResult:
             tried = (f"no plan to the runway was found from {', '.join(failures)} m"
                      + (" (spiralling down in between)" if spirals else "") + f"; the last: {bare_reason(failed)}")
-            return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
-                           NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}", rng, env, mode)
+            return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}")
 
         if spirals >= MAX_SPIRALS or pred[2] - sc.runway.h < SPIRAL_DROP_M + sc.clearance.h_cl:
             return refused()
         # nothing found from there: fly on to it, then spiral down in place while the planner tries
         # again from lower down
         samples.append(loop.fly(state, sched, max(t_ready, t_switch, state.t), rng))
-        now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
         try:
-            spiral = descent_hold(env, sc.terrain, sc.clearance, now, SPIRAL_DROP_M, float(loop.airspeed(state.X)[0]),
-                                  sc.wind, trimmer)
+            spiral = descent_hold(env, sc.terrain, sc.clearance, _flown_place(state.X), SPIRAL_DROP_M,
+                                  float(loop.airspeed(state.X)[0]), sc.wind, trimmer)
         except NoHold as exc:
             return refused(f"; and no spiral down: {exc}")
         spirals, replans = spirals + 1, replans + 1
-        hh = _helix_histories(trimmer, spiral, now, state.t, spiral.horizon_s + MAX_FIRST_TRIES * 4 * per
-                              + TAIL_S, sc.wind)
-        sched = Schedule.from_histories(trimmer, hh)
-        planned_parts.append(hh)
-        refs.append(sched)
-        hold, hold_origin, hold_t0 = spiral, now, state.t
+        hold, hold_t0 = spiral, state.t
+        hold_origin, _ = take(spiral, spiral.horizon_s + MAX_FIRST_TRIES * 4 * per + TAIL_S)
         t_switch, t_ready, late_tries = state.t + spiral.horizon_s, state.t, 0
     latency = t_ready
     summary["spirals"] = spirals
@@ -413,6 +444,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         planned_parts.append(full)
         refs.append(sched)
         t_end = float(hist.t[-1])
+        checked_until = np.inf if final else t_end + SAFE_TAIL_S
         if progress is not None:
             progress(k, t_switch, t_end)
         if debug:
@@ -453,23 +485,25 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 # recovery: fly a fresh hold from where the aircraft is and plan anew from it
                 recoveries, replans = recoveries + 1, replans + 1
                 summary["recoveries"] = recoveries
-                now = State(float(state.X[12]), float(state.X[13]), float(state.X[8]), _flown_track(state.X))
                 t_target = state.t + per
+                horizon = max(SAFE_TAIL_S, 4 * per)
                 try:
-                    hold2 = choose_hold(env, sc.terrain, sc.clearance, now, float(loop.airspeed(state.X)[0]), 0.0,
-                                        sc.runway, horizon_s=max(SAFE_TAIL_S, 4 * per), wind=sc.wind,
-                                        trimmer=trimmer)
+                    hold2 = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
+                                        float(loop.airspeed(state.X)[0]), 0.0, sc.runway, horizon_s=horizon,
+                                        wind=sc.wind, trimmer=trimmer)
                 except NoHold as exc2:
                     # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
-                    # current plan (its steady tail beyond), and plan anew from along it
+                    # current plan (its steady tail beyond) where it is checked up to where the
+                    # recovery's plan starts, and plan anew from along it; past that, fly the escape
                     failed += f"; no hold to recover in: {exc2}"
-                    pred = _predicted(state, sched, full, t_target, predictor)
-                else:
-                    hh = _helix_histories(trimmer, hold2, now, state.t, 4 * per + TAIL_S, sc.wind)
-                    sched = Schedule.from_histories(trimmer, hh)
-                    full = hh
-                    planned_parts.append(hh)
-                    refs.append(sched)
+                    hold2 = escape(horizon) if t_target > checked_until else None
+                    if hold2 is not None:
+                        failed += (f"; the escape flown from {state.X[8]:.0f} m (least margin over the clearance "
+                                   f"{hold2.least_margin_m:+.0f} m in {horizon:.0f} s)")
+                    else:
+                        pred = _predicted(state, sched, full, t_target, predictor)
+                if hold2 is not None:
+                    now, full = take(hold2, 4 * per + TAIL_S)
                     pred = np.r_[hold2.state_at(now, [per], sc.wind)[0], hold2.u]
                 t_wall, n0 = time.perf_counter(), solves_so_far()
                 try:
@@ -480,8 +514,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
                     samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
             if seg is None:
-                return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans,
-                               NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}", rng, env, mode)
+                return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}")
             used = charge(time.perf_counter() - t_wall, n0)
             spent, t_ready = used, state.t + used
             for _ in range(MAX_LATE_REPLANS):
@@ -514,8 +547,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         segs[-1].late_s = late
         # the next plan starts earlier where this one took longer (a fixed latency: as many solves)
         budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
-    return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, None, None, rng, env,
-                   mode)
+    return finish(None, None)
 
 
 def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass, reason, rng,
@@ -524,7 +556,7 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
     then is part of the record), assess, and assemble the result."""
     t_refused = state.t
     if klass is not None:
-        samples.append(loop.fly(state, sched, state.t + 60.0, rng))
+        samples.append(loop.fly(state, sched, state.t + REFUSED_FLOWN_S, rng))
     S = np.vstack([s for s in samples if len(s)])
     planned = _join(planned_parts) if len(planned_parts) > 1 else planned_parts[0]
     rw = sc.runway

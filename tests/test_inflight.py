@@ -310,28 +310,21 @@ def test_a_refusal_after_the_aircraft_flew_unsafely_is_unsafe():
     assert verdict_of(None, None, low, 2000.0, str) == (UNSAFE, low["verdict"])
 
 
-def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_current_plan(gtm, monkeypatch):
-    """Low near the terrain no steady manoeuvre may be safe to hold for a minute (the windy
-    campaign's case 1 at 985 m): a segment that fails there is re-planned from along the plan
-    being flown (its steady tail beyond), instead of giving up. The second segment of this flight
-    is made to fail and every hold after the first is refused: the flight recovers once and goes
-    on to the runway. Negative control: with the recovery's own plans failing too, it is refused,
-    naming what it tried."""
+def _second_segment_fails(monkeypatch) -> dict:
+    """Make the second segment of a flight fail, and every hold after the first be refused; with
+    ``calls["fail_again"]`` the recovery's own plans fail too. Returns the call counts."""
     import planner.inflight as inflight
-    from envelope.estimator import Estimator
     from planner.hold import NoHold
     from planner.piecewise import Piecewise
     from planner.refusal import NoSafeTrajectory
-    from planner.scenario import Scenario
-    from tests.test_planner import MINI
 
     real_stream, real_hold = Piecewise.stream, inflight.choose_hold
-    calls = {"stream": 0, "hold": 0}
+    calls = {"stream": 0, "hold": 0, "fail_again": False}
 
     def stream(self, *a, **k):
         calls["stream"] += 1
         gen = real_stream(self, *a, **k)
-        if calls["stream"] > 1 and not fail_again:          # the recovery's stream: the real one
+        if calls["stream"] > 1 and not calls["fail_again"]:          # the recovery's stream: the real one
             return gen
 
         def flaky(first: bool):
@@ -350,20 +343,67 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
 
     monkeypatch.setattr(Piecewise, "stream", stream)
     monkeypatch.setattr(inflight, "choose_hold", hold)
+    return calls
+
+
+def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_current_plan(gtm, monkeypatch):
+    """Low near the terrain no steady manoeuvre may be safe to hold for a minute (the windy
+    campaign's case 1 at 985 m): a segment that fails there is re-planned from along the plan
+    being flown (its steady tail beyond, checked terrain-clear for a minute past its end),
+    instead of giving up. The second segment of this flight is made to fail and every hold after
+    the first is refused: the flight recovers once and goes on to the runway, with no escape
+    flown. Negative control: with the recovery's own plans failing too, it is refused, naming
+    what it tried."""
+    import planner.inflight as inflight
+    from envelope.estimator import Estimator
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    calls = _second_segment_fails(monkeypatch)
     sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
     est = Estimator.load().conservative()
-    fail_again = False
     res = inflight.fly_from_failure(sc, est, gtm)
     assert res.summary["recoveries"] == 1 and calls["hold"] == 2
     assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
-    calls.update(stream=0, hold=0)
-    fail_again = True
+    assert res.summary["escapes"] == []                  # the plan's checked tail covered the recovery
+    calls.update(stream=0, hold=0, fail_again=True)
     bad = inflight.fly_from_failure(sc, est, gtm)
     assert bad.verdict == "no safe trajectory" and "no hold to recover in: refused by the test" in bad.reason
     assert "recovery 2: the recovery's plan failed" in bad.reason
     # the stream's refusal names its segment once, by its index in the flight (not "in flight,
     # segment 1: segment 2 failed", two counts that disagreed after a recovery)
     assert "in flight: segment 2 failed (made to fail by the test)" in bad.reason
+
+
+def test_past_the_checked_tail_a_recovery_with_no_hold_flies_the_escape(gtm, monkeypatch):
+    """A recovery with no hold flies on along its plan only while the plan is checked
+    terrain-clear for the recovery's time; past that, the escape (planner.hold.escape_hold): the
+    steady manoeuvre, climbs included, that keeps the aircraft highest above the terrain. Here the
+    plans' checked tail is made to end at their end (SAFE_TAIL_S = 0: the recovery's plan would
+    start past it): the flight of the test above flies the escape, recorded with its least margin, plans
+    anew from it and reaches the runway. A refusal flown on past its check flies it too: with the
+    recovery's plans failing, the escape is flown from the refusal on. (Its negative control is
+    the test above: the same flights with the tail checked fly no escape.)"""
+    import planner.inflight as inflight
+    from envelope.estimator import Estimator
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    calls = _second_segment_fails(monkeypatch)
+    monkeypatch.setattr(inflight, "SAFE_TAIL_S", 0.0)
+    sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
+    est = Estimator.load().conservative()
+    res = inflight.fly_from_failure(sc, est, gtm)
+    escapes = res.summary["escapes"]
+    assert res.summary["recoveries"] == 1 and len(escapes) == 1, res.reason
+    assert escapes[0]["least_margin_m"] >= 0.0           # high over the mini world: the escape keeps the clearance
+    assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
+    calls.update(stream=0, hold=0, fail_again=True)
+    bad = inflight.fly_from_failure(sc, est, gtm)
+    assert bad.verdict == "no safe trajectory" and "the escape flown from" in bad.reason
+    last = bad.summary["escapes"][-1]                    # what is commanded at the end is an escape
+    assert bad.histories.V[-1] == pytest.approx(last["V_mps"])
+    assert np.rad2deg(bad.histories.psidot[-1]) == pytest.approx(last["psidot_degps"])
 
 
 def test_a_replan_between_nodes_starts_from_the_manoeuvre_flown_then():

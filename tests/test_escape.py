@@ -1,0 +1,76 @@
+"""The terrain escape (planner.hold.escape_hold): where no steady manoeuvre keeps the required
+clearance, the one that keeps the aircraft highest above it. Independent truths: on flat ground
+the least margin of a manoeuvre that does not descend is its start's, h - base - h_cl, in closed
+form; over a peak, a brute-force search of every candidate on a ten-times finer time grid."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models.units import DEG
+
+
+@pytest.fixture(scope="module")
+def envelope():
+    """The reference case's planning envelope (rudder jammed at 10 deg)."""
+    from envelope.estimator import Estimator
+    from planner.plan import envelope_for
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    sc = Scenario.from_dict(MINI)
+    return envelope_for(sc, Estimator.load().conservative())
+
+
+def _world(peaks, h_cl):
+    from planner.terrain import Clearance, GaussianTerrain, Peak
+
+    return GaussianTerrain(tuple(Peak(*p) for p in peaks)), Clearance(h_cl, (90_000.0, 0.0), 6000.0)
+
+
+def test_on_flat_ground_the_escape_falls_short_by_the_start_height_missing(envelope):
+    """2500 m over flat ground with 2600 m of clearance required: every manoeuvre falls short,
+    and none by less than the 100 m missing at the start. Negative control: the hold refuses."""
+    from planner.hold import NoHold, choose_hold, escape_hold
+    from planner.ocp import Runway, State
+
+    terrain, clearance = _world([], 2600.0)
+    start = State(0.0, 0.0, 2500.0, 0.0)
+    with pytest.raises(NoHold):
+        choose_hold(envelope, terrain, clearance, start, 55.0, 0.0, Runway(90_000.0, 0.0, 0.0), 60.0)
+    esc = escape_hold(envelope, terrain, clearance, start, 55.0, 60.0)
+    assert esc.least_margin_m == pytest.approx(-100.0, abs=1e-6)
+    assert esc.gamma >= 0.0                                  # a descent would lose more
+    assert abs(esc.V - 55.0) <= 5.0                          # the nearest to the airspeed flown among equals
+
+
+def test_over_a_peak_ahead_the_escape_is_the_best_manoeuvre_found_by_brute_force(envelope):
+    """An aircraft at 2200 m on the slope of a broad 2300 m peak 2 km ahead, 300 m of clearance
+    (60 m short already): flying on meets the summit; the escape is the manoeuvre with the greatest
+    least margin over a minute, to within what its 1-s checks can miss, found again by brute force
+    over every candidate every 0.1 s. Negative control: straight ahead falls hundreds of metres
+    shorter, and no hold keeps the clearance."""
+    from planner.hold import SAMPLES, NoHold, _grid, _well_inside, choose_hold, escape_hold
+    from planner.ocp import Runway, State, helix
+    from planner.roles import LATERAL_BUFFER_M
+
+    terrain, clearance = _world([(2000.0, 0.0, 2300.0, 5000.0, 5000.0)], 300.0)
+    start = State(0.0, 0.0, 2200.0, 0.0)
+    with pytest.raises(NoHold):
+        choose_hold(envelope, terrain, clearance, start, 55.0, 0.0, Runway(90_000.0, 0.0, 0.0), 60.0)
+    esc = escape_hold(envelope, terrain, clearance, start, 55.0, 60.0)
+
+    V, G, P = _grid(envelope, start.h, envelope.gamma)
+    ok = _well_inside(envelope, start.h, V, G, P)
+    t = np.linspace(0.0, 60.0, 601)
+
+    def least(v, g, p):
+        x, y, h, _ = helix(start.array(), [v, g, p], t)
+        return float(np.min(h - terrain.elevation_within(x, y, LATERAL_BUFFER_M) - clearance.h_cl))
+
+    brute = np.array([least(v, g, p) for v, g, p in zip(V[ok], G[ok], P[ok])])
+    assert SAMPLES <= 61 and esc.least_margin_m == pytest.approx(brute.max(), abs=5.0)
+    assert least(esc.V, esc.gamma, esc.psidot) >= brute.max() - 5.0
+    straight = least(esc.V, 0.0, 0.0)
+    assert straight < esc.least_margin_m - 200.0
+    assert abs(esc.psidot) > 0.2 * DEG or esc.gamma > 0.0    # it turns away or climbs
