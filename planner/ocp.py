@@ -28,7 +28,7 @@ from models.outputs import raise_if_interrupted
 from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
-from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, Role
+from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, WALL_GUARD_MAX_S, Role
 from planner.terrain import Clearance, Terrain
 
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
@@ -398,8 +398,10 @@ class OCP:
                      + 10 * (X[2, n] - P["target_h"]) ** 2) / 1e6
             J = J + P["w_position"] * dist2 + P["w_heading"] * (1 - ca.cos(X[3, n] - P["target_psi"]))
         # with iteration budgets the role's wall-clock budget only guards a hang (a budget given here stands)
-        guard = WALL_GUARD if problem.iteration_budgets and max_wall_s is None else 1.0
-        self.max_wall_s = guard * float(role.max_wall_s if max_wall_s is None else max_wall_s)
+        if problem.iteration_budgets and max_wall_s is None:
+            self.max_wall_s = min(WALL_GUARD * role.max_wall_s, WALL_GUARD_MAX_S)
+        else:
+            self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
         self.max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
         self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
                         "ipopt.max_iter": self.max_iter, "ipopt.max_wall_time": self.max_wall_s}

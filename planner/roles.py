@@ -65,9 +65,15 @@ WALL_S = {"segment": 3.0, "approach": 6.0, "guide": 10.0, "one-piece": 120.0}
 # threshold run alone and 218 m past it (unsafe) run beside a second flight. Measured in that flight
 # on the developers' 2-core machine: a segment iteration takes 1.5 ms (median; 8.6 ms at most), a
 # guide's 3.3 ms (9 ms); successful segments took at most 313 iterations, failed ones up to 784, and
-# guides at most 645. The wall-clock budget stays, WALL_GUARD times the role's, against a hang.
+# guides at most 645. The wall-clock budget stays, WALL_GUARD times the role's (at most
+# WALL_GUARD_MAX_S), against a hang only. Where the plans ride an envelope corner an iteration
+# costs 20-60 ms (MUMPS's pivoting: docs/main-job.md, "±15°, diagnosed"): the sweep's -12.5 deg
+# jam (paper.toml, 3 s latency) met a guard of 4 x 3 s in segments 21-22, and was refused in flight
+# once and flown unsafe once, by the load beside it; with 20 it was flown safely (+0 m, 655 m of
+# clearance) beside a test suite, its solves ending on their iterations.
 ITERATIONS = {"segment": 600, "approach": 1500, "guide": 2500, "one-piece": 3000}
-WALL_GUARD = 4.0
+WALL_GUARD = 20.0
+WALL_GUARD_MAX_S = 600.0
 
 
 @dataclass(frozen=True)

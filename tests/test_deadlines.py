@@ -280,7 +280,7 @@ def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch
         assert sol.iterations == cap and sol.success == kept
         assert sol.status.startswith(f"iteration budget of {cap}: "
                                      + ("feasible iterate kept" if kept else "no feasible iterate"))
-    assert ms.ocp(ms.mesh(20))[0].max_wall_s == roles.WALL_GUARD * roles.WALL_S["guide"]
+    assert ms.ocp(ms.mesh(20))[0].max_wall_s == min(roles.WALL_GUARD * roles.WALL_S["guide"], roles.WALL_GUARD_MAX_S)
     ms = MeshSolver(measured, GUIDE, 4)          # control: the same cap does not bind a measured-latency run
     again, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
     assert again.success and again.iterations == full.iterations
