@@ -98,6 +98,9 @@ def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, mon
     assert spent in res.reason and "spiral" in res.reason
     assert res.flight is not None and res.flight.t[-1] > 30.0     # it held a manoeuvre meanwhile
     assert np.ptp(res.flight.phi) < np.deg2rad(40)                # under control
+    # refused where its last spiral begins, which is checked terrain-clear all the way down: the minute
+    # flown on is the spiral's, not the terrain escape
+    assert res.summary["escapes"] == []
 
 
 def test_a_failed_solve_stopped_by_its_deadline_never_seeds_the_next(paper, monkeypatch):

@@ -158,6 +158,7 @@ def f16_scenario():
     return sc, load_estimator(sc).conservative()
 
 
+@pytest.mark.slow             # a flight of 60-75 s, with its negative control below (the F-16's trims stay in the default suite)
 def test_the_f16_is_flown_from_its_failure_and_judged_by_its_own_limits(f16_scenario):
     """The seam end to end: the F-16's database, its shipped estimator (a 7.5 deg jam it was not
     trained on), the planner in flight and the 6-DoF F-16 from the failure, judged by its own

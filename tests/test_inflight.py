@@ -377,13 +377,14 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
 
 def test_past_the_checked_tail_a_recovery_with_no_hold_flies_the_escape(gtm, monkeypatch):
     """A recovery with no hold flies on along its plan only while the plan is checked
-    terrain-clear for the recovery's time; past that, the escape (planner.hold.escape_hold): the
-    steady manoeuvre, climbs included, that keeps the aircraft highest above the terrain. Here the
-    plans' checked tail is made to end at their end (SAFE_TAIL_S = 0: the recovery's plan would
-    start past it): the flight of the test above flies the escape, recorded with its least margin, plans
-    anew from it and reaches the runway. A refusal flown on past its check flies it too: with the
-    recovery's plans failing, the escape is flown from the refusal on. (Its negative control is
-    the test above: the same flights with the tail checked fly no escape.)"""
+    terrain-clear up to where the recovery's plan starts; past that, the escape
+    (planner.hold.escape_hold): the steady manoeuvre, climbs included, that keeps the aircraft
+    highest above the terrain. Here the plans' checked tail is made to end at their end
+    (SAFE_TAIL_S = 0: the recovery's plan would start past it): the flight of the test above flies
+    the escape, recorded with its least margin, plans anew from it and reaches the runway. Its
+    negative control is the test above: the same flight with the tail checked flies no escape. A
+    refusal flown on past its check flies the escape too (its control: tests/test_deadlines.py,
+    refused where a spiral checked all the way down begins, flies none)."""
     import planner.inflight as inflight
     from envelope.estimator import Estimator
     from planner.scenario import Scenario
@@ -398,10 +399,11 @@ def test_past_the_checked_tail_a_recovery_with_no_hold_flies_the_escape(gtm, mon
     assert res.summary["recoveries"] == 1 and len(escapes) == 1, res.reason
     assert escapes[0]["least_margin_m"] >= 0.0           # high over the mini world: the escape keeps the clearance
     assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
+    # with the recovery's plans failing too, the refusal is flown on in the escape: the last command
     calls.update(stream=0, hold=0, fail_again=True)
     bad = inflight.fly_from_failure(sc, est, gtm)
     assert bad.verdict == "no safe trajectory" and "the escape flown from" in bad.reason
-    last = bad.summary["escapes"][-1]                    # what is commanded at the end is an escape
+    last = bad.summary["escapes"][-1]
     assert bad.histories.V[-1] == pytest.approx(last["V_mps"])
     assert np.rad2deg(bad.histories.psidot[-1]) == pytest.approx(last["psidot_degps"])
 

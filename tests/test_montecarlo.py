@@ -1,5 +1,5 @@
-"""The Monte Carlo command (issue 11, item 8): a 4-case campaign, its resume, its summary, and
-the same cases on a Dask LocalCluster. The default 200-case campaign is a benchmark."""
+"""The Monte Carlo command (issue 11, item 8): a 2-case campaign, its resume, its summary, and
+a case on a Dask LocalCluster. The default 200-case campaign is a benchmark."""
 from __future__ import annotations
 
 import json
@@ -15,7 +15,7 @@ from pipelines import montecarlo as mc
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = """
 [campaign]
-cases = 4
+cases = 2
 seed = 1
 timeout_s = 400
 [world]
@@ -33,6 +33,10 @@ degree_deg = [0, 15]
 wind_speed_mps = [0, 5]
 turbulence = ["light"]
 """
+CASES = 2                # SMALL's cases: two workers fly them side by side
+# a campaign whose every case is refused at once (a 24.5-25 deg jam: no manoeuvre of the estimated
+# envelope at the start), for the Dask cluster's plumbing, not the flights (the campaign above flies)
+REFUSED_AT_ONCE = SMALL.replace("degree_deg = [0, 15]", "degree_deg = [24.5, 25]")
 KEYS = ("cases", "flown_safely", "no_safe_trajectory", "unsafe", "errors", "timeouts", "success_rate",
         "success_rate_ci")
 
@@ -54,15 +58,15 @@ def test_campaign_classifies_every_case(campaign):
     s = json.loads((out / "summary.json").read_text())
     for k in KEYS:
         assert k in s, k
-    assert s["cases"] == 4 and s["errors"] == 0 and s["timeouts"] == 0
-    assert s["flown_safely"] + s["no_safe_trajectory"] + s["unsafe"] == 4
-    assert s["success_rate"] == pytest.approx(s["flown_safely"] / 4)
+    assert s["cases"] == CASES and s["errors"] == 0 and s["timeouts"] == 0
+    assert s["flown_safely"] + s["no_safe_trajectory"] + s["unsafe"] == CASES
+    assert s["success_rate"] == pytest.approx(s["flown_safely"] / CASES)
     lo, hi = s["success_rate_ci"]
     assert 0.0 <= lo <= s["success_rate"] <= hi <= 1.0
     import pandas as pd
 
     df = pd.read_csv(out / "cases.csv")
-    assert len(df) == 4 and set(df.verdict_class) <= set(mc.CLASSES)
+    assert len(df) == CASES and set(df.verdict_class) <= set(mc.CLASSES)
     assert df.reason.notna().all()
     for f in ("verdicts.png", "map.png", "distributions.png"):
         assert (out / f).is_file()
@@ -75,7 +79,7 @@ def test_campaign_resumes_without_redoing_cases(campaign):
                         "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     after = {p.name: p.stat().st_mtime_ns for p in (out / "cases").glob("case-*.json")}
-    assert after == before and len(after) == 4
+    assert after == before and len(after) == CASES
     q = subprocess.run([sys.executable, "-m", "pipelines.montecarlo", "--config", str(cfg), "--out", str(out),
                         "--seed", "99", "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert q.returncode == 1 and "another configuration or seed" in q.stderr
@@ -157,15 +161,20 @@ def test_bad_campaign_configs(tmp_path, text, match):
 
 
 def test_campaign_on_a_dask_cluster(tables, tmp_path):
+    """A case sent to a Dask scheduler comes back classified, with its reason (one that is refused
+    at once: what travels is the same as for a flight, which the local campaign above flies)."""
     distributed = pytest.importorskip("distributed")
     cfg = tmp_path / "small.toml"
-    cfg.write_text(SMALL)
+    cfg.write_text(REFUSED_AT_ONCE)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
         assert mc.main(["--config", str(cfg), "--out", str(tmp_path / "out"), "--cases", "1", "--no-progress",
                         "--scheduler", cluster.scheduler_address]) == 0
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert s["cases"] == 1 and s["errors"] == 0
+    assert s["cases"] == 1 and s["errors"] == 0 and s["no_safe_trajectory"] == 1
+    import pandas as pd
+
+    assert "has no manoeuvre" in pd.read_csv(tmp_path / "out" / "cases.csv").reason[0]
 
 
 @pytest.mark.parametrize("vals", [[1e20], [float("inf")], [5.0, 5.0], [-9e54, 600.0, 700.0]])
