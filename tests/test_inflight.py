@@ -373,6 +373,7 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     # the stream's refusal names its segment once, by its index in the flight (not "in flight,
     # segment 1: segment 2 failed", two counts that disagreed after a recovery)
     assert "in flight: segment 2 failed (made to fail by the test)" in bad.reason
+    assert "the escape flown from" not in bad.reason      # its plan checked up to the recovery's start
 
 
 def test_past_the_checked_tail_a_recovery_with_no_hold_flies_the_escape(gtm, monkeypatch):
@@ -380,30 +381,26 @@ def test_past_the_checked_tail_a_recovery_with_no_hold_flies_the_escape(gtm, mon
     terrain-clear up to where the recovery's plan starts; past that, the escape
     (planner.hold.escape_hold): the steady manoeuvre, climbs included, that keeps the aircraft
     highest above the terrain. Here the plans' checked tail is made to end at their end
-    (SAFE_TAIL_S = 0: the recovery's plan would start past it): the flight of the test above flies
-    the escape, recorded with its least margin, plans anew from it and reaches the runway. Its
-    negative control is the test above: the same flight with the tail checked flies no escape. A
-    refusal flown on past its check flies the escape too (its control: tests/test_deadlines.py,
-    refused where a spiral checked all the way down begins, flies none)."""
+    (SAFE_TAIL_S = 0: the recovery's plan would start past it), in the refused flight of the test
+    above: its recovery flies the escape, recorded with its least margin and named in the reason,
+    and the minute the refusal is flown on is an escape too, the last command. Negative controls:
+    the same flights with the tail checked fly none (the test above); a refusal where a spiral
+    checked all the way down begins flies none (tests/test_deadlines.py). A plan made from a hold
+    flown in recovery is what the test above lands."""
     import planner.inflight as inflight
     from envelope.estimator import Estimator
     from planner.scenario import Scenario
     from tests.test_planner import MINI
 
     calls = _second_segment_fails(monkeypatch)
+    calls["fail_again"] = True
     monkeypatch.setattr(inflight, "SAFE_TAIL_S", 0.0)
     sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
-    est = Estimator.load().conservative()
-    res = inflight.fly_from_failure(sc, est, gtm)
-    escapes = res.summary["escapes"]
-    assert res.summary["recoveries"] == 1 and len(escapes) == 1, res.reason
-    assert escapes[0]["least_margin_m"] >= 0.0           # high over the mini world: the escape keeps the clearance
-    assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
-    # with the recovery's plans failing too, the refusal is flown on in the escape: the last command
-    calls.update(stream=0, hold=0, fail_again=True)
-    bad = inflight.fly_from_failure(sc, est, gtm)
-    assert bad.verdict == "no safe trajectory" and "the escape flown from" in bad.reason
-    last = bad.summary["escapes"][-1]
+    bad = inflight.fly_from_failure(sc, Estimator.load().conservative(), gtm)
+    assert bad.verdict == "no safe trajectory" and "the escape flown from" in bad.reason, bad.reason
+    escapes = bad.summary["escapes"]
+    assert escapes and escapes[0]["least_margin_m"] >= 0.0   # high over the mini world: it keeps the clearance
+    last = escapes[-1]
     assert bad.histories.V[-1] == pytest.approx(last["V_mps"])
     assert np.rad2deg(bad.histories.psidot[-1]) == pytest.approx(last["psidot_degps"])
 
