@@ -62,6 +62,12 @@ T_X = 20.0                                       # along-track: a speed correcti
 I_H, I_Y, I_X = 1 / (4 * T_H), 1 / (4 * T_Y), 1 / (4 * T_X)   # 1/s
 
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
+# The heading loop's bank correction comes with the body rates of the turn it asks for
+# (turn_rates): a bank reference offset with the trim's own rates kept asks the inner loop for a
+# bank without its turn, which no steady flight has. With a rudder the LQR trades the two; with
+# the ailerons as the one lateral control (NASA damage case 2, the vertical tail off) that trade
+# diverged in bank from 6 s after the failure, |phi| > 30 deg at 16.6 s (tests/test_controller.py).
+COORDINATED_TURN = True
 ALONG_SHIFT_MAX_M = 500.0         # the altitude reference follows the path this far along from the clock's point
 N_INT = 3
 PHI_REF_INSIDE_DEG = 4.0          # bank reference clamp, this far inside the aircraft's bank limit (GTM: 26 deg)
@@ -73,6 +79,23 @@ THROTTLE = GROUP_NAMES.index("throttle")
 N_TURB = 8
 CHUNK = 50                                       # RK4 steps per compiled call
 TAU_MIN_STEPS = 1.0                              # the gust filters' shortest time constant, in steps
+
+
+def turn_rates(xr, phi, V):
+    """The change of the body rates (p, q, r) [rad/s] from the trim reference ``xr`` (V, alpha,
+    beta, p, q, r, phi, theta) to the steady turn at bank ``phi``: the turn rate changes as the
+    level coordinated turn's, psidot = g tan(phi) / V, and a steady turn's body rates are
+    p = -psidot sin(theta), q = psidot sin(phi) cos(theta), r = psidot cos(phi) cos(theta) (the Euler
+    kinematic equations with phi and theta constant: Stevens & Lewis, Aircraft Control and
+    Simulation, the kinematic equations of ch. 1 and the coordinated turn of ch. 3). The trim's own
+    turn rate is read from its rates, psidot = (q sin(phi) + r cos(phi)) / cos(theta); at its own
+    bank the change is zero. CasADi (numbers give a DM)."""
+    phi0, theta = xr[6], xr[7]
+    psidot0 = (xr[4] * ca.sin(phi0) + xr[5] * ca.cos(phi0)) / ca.cos(theta)
+    psidot1 = psidot0 + G0 / V * (ca.tan(phi) - ca.tan(phi0))
+    return ca.vertcat(-(psidot1 - psidot0) * ca.sin(theta),
+                      (psidot1 * ca.sin(phi) - psidot0 * ca.sin(phi0)) * ca.cos(theta),
+                      (psidot1 * ca.cos(phi) - psidot0 * ca.cos(phi0)) * ca.cos(theta))
 
 
 def loop_speed(V_scheduled):
@@ -270,6 +293,8 @@ class ClosedLoop:
         phi_ref_max = inside(lim["phi"][1], PHI_REF_INSIDE_DEG)
         alpha_protect = inside(lim["alpha"][1], ALPHA_PROTECT_INSIDE_DEG)
         r_[6] = ca.fmin(ca.fmax(r_[6], -phi_ref_max), phi_ref_max)
+        if COORDINATED_TURN:
+            r_[3:6] = xr[3:6] + turn_rates(xr, r_[6], V_sched)
         over = ca.fmax(alpha - ca.fmax(alpha_protect, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
         r_[1] = r_[1] - K_ALPHA * over
         r_[7] = r_[7] - K_ALPHA * over

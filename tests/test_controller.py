@@ -278,3 +278,76 @@ def test_negative_control_fixed_gains_oscillate_at_high_speed(monkeypatch):
     (the error swings past 2 times the step)."""
     e = _f16_cross_track_step(monkeypatch, scaled=False)
     assert -e.min() > 1.5 * 10.0
+
+
+def test_a_bank_correction_asks_for_the_body_rates_of_its_turn():
+    """planner.closedloop.turn_rates against the level coordinated turn in closed form: from a
+    straight trim (pitch theta) to bank phi at V the body rates become psidot (-sin theta,
+    sin phi cos theta, cos phi cos theta) with psidot = g tan(phi) / V; from a turning trim the
+    turn rate read back from the new rates (q sin phi + r cos phi) / cos theta is the trim's plus
+    g (tan phi - tan phi0) / V; at the trim's own bank nothing changes. Negative control: the
+    trim's rates kept (the former reference) imply the trim's turn rate at the new bank."""
+    from models.units import G0
+    from planner.closedloop import turn_rates
+
+    V, theta, phi = 60.0, 4 * DEG, 10 * DEG
+    straight = np.array([V, 4 * DEG, 0.0, 0.0, 0.0, 0.0, 0.0, theta])
+    psidot = G0 * np.tan(phi) / V
+    d = np.array(turn_rates(straight, phi, V)).ravel()
+    assert d == pytest.approx(psidot * np.array([-np.sin(theta), np.sin(phi) * np.cos(theta),
+                                                  np.cos(phi) * np.cos(theta)]), rel=1e-12)
+    phi0, psidot0 = -20 * DEG, -5 * DEG                  # a left turn, its trim's body rates
+    turning = np.array([V, 4 * DEG, 0.0, -psidot0 * np.sin(theta), psidot0 * np.sin(phi0) * np.cos(theta),
+                        psidot0 * np.cos(phi0) * np.cos(theta), phi0, theta])
+
+    def read_back(rates, bank):
+        return (rates[1] * np.sin(bank) + rates[2] * np.cos(bank)) / np.cos(theta)
+
+    new = turning[3:6] + np.array(turn_rates(turning, phi0 + 5 * DEG, V)).ravel()
+    expected = psidot0 + G0 / V * (np.tan(phi0 + 5 * DEG) - np.tan(phi0))
+    assert read_back(new, phi0 + 5 * DEG) == pytest.approx(expected, rel=1e-12)
+    assert np.array(turn_rates(turning, phi0, V)).ravel() == pytest.approx(0.0, abs=1e-15)
+    assert abs(read_back(turning[3:6], phi0 + 5 * DEG) - expected) > 0.5 * DEG      # control: 1.3 deg/s off
+
+
+def _fly_without_a_fin(gtm, monkeypatch, coordinated: bool) -> np.ndarray:
+    """NASA damage case 2 (the vertical tail off, SPEC §11) from the unimpaired level trim at
+    6000 m, 60 m/s: its hold (60 m/s, level, -0.23 deg/s, what choose_hold picks on damage.toml)
+    flown 30 s; the bank angle flown [rad]."""
+    import planner.closedloop as cl
+    from envelope.trim import Trimmer
+    import tomllib
+    from pathlib import Path
+
+    from planner.scenario import Scenario
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    if not coordinated:                   # compiled in at construction
+        monkeypatch.setattr(cl, "COORDINATED_TURN", False)
+    d = tomllib.loads((Path(__file__).resolve().parents[1] / "scenarios" / "damage.toml").read_text())
+    failure = Scenario.from_dict({**d, "failure": {"kind": "damage", "case": 2}}).failure()
+    tr = Trimmer(gtm, failure, jit=False)
+    hist = _helix_histories(tr, Hold(60.0, 0.0, -0.0039, 60.0, 0.0), State(0.0, 0.0, 6000.0, 0.0), 0.0, 60.0, Wind())
+    loop = ClosedLoop(gtm, failure, Wind())
+    pre = Trimmer(gtm, "none", jit=False).trim(6000.0, 60.0, 0.0, 0.0)
+    x8 = [pre.V, pre.alpha, pre.beta, pre.p, pre.q, pre.r, pre.phi, pre.theta]
+    g = [pre.elevator, pre.aileron, pre.rudder, pre.throttle]
+    out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 6000.0, 0.0, x8, g), Schedule.from_histories(tr, hist), 30.0,
+                   np.random.default_rng(0))
+    return out[:, 10]
+
+
+def test_without_a_fin_the_hold_is_flown_wings_level(gtm, monkeypatch):
+    """The vertical tail off leaves the ailerons as the one lateral control. With the bank
+    corrections' turn rates in the reference the hold is flown within 2 deg of level for 30 s.
+    Negative control: with the trim's rates kept under a bank correction (the reference until the
+    eleventh stop) the bank diverges, beyond 30 deg within 20 s (measured: -0.7 deg at 6 s, -10 at
+    12 s, -32 at 16 s)."""
+    phi = _fly_without_a_fin(gtm, monkeypatch, coordinated=True)
+    assert np.abs(phi).max() < 2 * DEG
+    bad = _fly_without_a_fin(gtm, monkeypatch, coordinated=False)
+    assert np.abs(bad).max() > 30 * DEG
