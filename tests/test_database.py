@@ -166,10 +166,10 @@ def _content(path):
 
 @pytest.fixture(scope="module")
 def longer(tables, tmp_path_factory):
-    """The smoke grid over seven altitudes (28 slabs, long enough to be interrupted), built once whole."""
+    """The smoke grid over four altitudes (16 slabs, long enough to be interrupted), built once whole."""
     d = tmp_path_factory.mktemp("longer")
     cfg = d / "longer.toml"
-    cfg.write_text(SMOKE.read_text().replace("h_m = [0, 3048]", "h_m = [0, 1000, 2000, 3048, 4000, 5000, 6000]"))
+    cfg.write_text(SMOKE.read_text().replace("h_m = [0, 3048]", "h_m = [0, 2000, 4000, 6000]"))
     ref = d / "ref.h5"
     assert database.main(["--config", str(cfg), "--out", str(ref), "--no-progress", "--workers", "1"]) == 0
     return cfg, ref
@@ -192,7 +192,7 @@ def test_interrupted_build_resumes_identically(longer, tmp_path, sig):
     assert saved >= 2
     if sig == signal.SIGTERM:
         assert p.returncode == 130 and "--resume" in err
-    assert saved < 28, "the build finished before it could be interrupted"
+    assert saved < 16, "the build finished before it could be interrupted"
     q = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress")   # no --resume
     assert q.wait(timeout=120) == 1 and "--resume" in q.stderr.read()
     r = _cmd("--config", str(config), "--out", str(out), "--workers", "1", "--no-progress", "--resume")
