@@ -85,8 +85,11 @@ def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, mon
     from planner.inflight import fly_from_failure
     from planner.plan import load_estimator
 
+    import planner.inflight as inflight
+
     sc, _ = paper
     sc = dataclasses.replace(sc, flight=dataclasses.replace(sc.flight, planning_latency_s=latency_s))
+    monkeypatch.setattr(inflight, "MAX_SPIRALS", 2)        # two spirals down show it (five: 43 s of the suite)
     for role in roles.WALL_S:
         if latency_s is None:
             monkeypatch.setitem(roles.WALL_S, role, 1e-6)

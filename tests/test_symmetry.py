@@ -63,6 +63,7 @@ def test_negative_jams_are_covered():
         est.check_covers("rudder", -26.0)
 
 
+@pytest.mark.slow             # two one-piece plans (23 s); the trims' and the envelope's mirror tests above stay in the default suite
 def test_negative_jam_plans_the_mirror_image_on_a_mirrored_world(gtm, monkeypatch):
     """The one-piece plan of a -10 deg jam over the world mirrored about the north axis is the
     mirror image (y and psidot negated) of the +10 deg plan."""

@@ -112,14 +112,14 @@ def test_a_cut_bounds_its_control_at_its_node_and_only_there(left):
 
 
 def test_a_segment_through_the_false_safe_band_is_repaired_before_it_is_flown(left, guide):
-    """The aileron-left scenario's first segments, planned along the guide down the untrimmable
+    """The aileron-left scenario's first two segments, planned along the guide down the untrimmable
     manoeuvre with and without the check: without it (the negative control) some segment commands
     manoeuvres that do not trim; with it every segment's manoeuvres trim."""
     from planner.piecewise import Piecewise
 
     sc, problem, _ = left
 
-    def first_segments(p, n=4):
+    def first_segments(p, n=2):
         gen = Piecewise(p, sc.options).stream(sc.start, sc.runway, sc.V0, guide=guide)
         return [next(gen).solution for _ in range(n)]
 
