@@ -122,16 +122,14 @@ def _margins(U: np.ndarray, start: State, duration: float, samples: int, terrain
     x, y, h = (np.broadcast_to(a, (len(U), n)) for a in (x, y, h))
     required = clearance.required(x, y)
     lateral = LATERAL_BUFFER_M * (required / clearance.h_cl if clearance.h_cl > 0 else np.ones_like(required))
-    try:
-        return np.min(h - terrain.elevation_within(x, y, lateral) - required, axis=1)
-    except ValueError:                                   # some leave the DEM: those are not safe
-        out = np.full(len(U), -np.inf)
-        for i in range(len(U)):
-            try:
-                out[i] = np.min(h[i] - terrain.elevation_within(x[i], y[i], lateral[i]) - required[i])
-            except ValueError:
-                pass
-        return out
+    # a helix that leaves a DEM which refuses points outside it is not safe: the terrain there is not known
+    known = (terrain.covers(x, y).all(axis=1) if getattr(terrain, "outside", None) == "refuse"
+             else np.ones(len(U), bool))
+    out = np.full(len(U), -np.inf)
+    if known.any():
+        k = known
+        out[k] = np.min(h[k] - terrain.elevation_within(x[k], y[k], lateral[k]) - required[k], axis=1)
+    return out
 
 
 def _trims(trimmer, hold: "Hold", altitudes) -> bool:
