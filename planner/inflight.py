@@ -13,9 +13,9 @@ One co-simulation on one clock, t = 0 at the failure:
    further along (a *replan*).
 4. Every later segment is planned while the current one is flown, from the flown state
    predicted to the switch: the state flown ``L`` seconds before the switch (``L`` the planning
-   time budget), carried forward along the plan. A segment that is late starts late, from
-   where the aircraft then is; one whose tracking error passes ``replan_error_m`` is cut
-   short and re-planned from where the aircraft is.
+   time budget), carried forward along the plan. A segment that is late starts late, at the
+   point of its plan the aircraft has reached (:func:`plan_clock`); one whose tracking error
+   passes ``replan_error_m`` is cut short and re-planned from where the aircraft is.
 5. The approach ends at the threshold; the flight is flown to touchdown.
 
 In one-piece mode the whole plan is one segment, flown the same way. The verdict is the
@@ -144,6 +144,35 @@ def _predicted(state, sched, full, t: float, predictor: ClosedLoop | None = None
     dp = sched.position(t)[0] - sched.position(state.t)[0]
     dpsi = float(np.interp(t, full.t, np.unwrap(full.psi)) - np.interp(state.t, full.t, np.unwrap(full.psi)))
     return np.r_[now_pos[:2] + dp[:2], now_pos[2] + dp[2], _flown_track(state.X) + dpsi, _commanded(full, t)]
+
+
+def plan_clock(t_switch: float, late: float) -> float:
+    """The flight time at which a segment's plan starts: the time it was planned for, its switch
+    less how late it was ready. A late segment is flown from the point of its plan that the
+    aircraft has reached meanwhile (flying on along the last plan's steady tail, the manoeuvre the
+    segment begins with), on the clock it was planned on. Begun at its own start instead, its clock
+    shifted by its lateness, its reference was that many seconds of flight behind the aircraft:
+    damage case 6 flew a recovery's segment 9 s late, its reference 310 m behind, and the
+    along-track loop slowed the aircraft to meet it until alpha passed its limit."""
+    return t_switch - late
+
+
+def _span(seg, mode: str) -> float:
+    sol = seg if mode == "one-piece" else seg.solution
+    return float(sol.tf - sol.t0)
+
+
+def _nodes_from(sol, offset: float, t_switch: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A piece's nodes on the flight's clock (``offset`` after the plan's) from its switch
+    ``t_switch`` on: times (m,), states (m, 4), manoeuvres (m, 3). Its first node is its plan at the
+    switch (its collocation polynomials, the manoeuvres blended as flown); on time, that is its own
+    first node. The last manoeuvre is held at the final state (LGR has no control at tau = +1)."""
+    t = sol.t + offset
+    U = np.vstack([sol.U, sol.U[-1:]])
+    ahead = t > t_switch + 1e-9
+    tau = t_switch - offset
+    u0 = np.array([np.interp(tau, sol.t, U[:, j]) for j in range(U.shape[1])])
+    return np.r_[t_switch, t[ahead]], np.vstack([sol.states_at(tau), sol.X[ahead]]), np.vstack([u0, U[ahead]])
 
 
 def _polynomial_path(sol, offset: float) -> tuple[np.ndarray, np.ndarray]:
@@ -426,21 +455,20 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     # 4. fly segment after segment, planning each from the flown state predicted to its switch
     budget = last_charge if fo.planning_latency_s is None else fo.planning_latency_s
     # ``used``: the charged time of the planning call that gave the segment; ``spent``: of all its tries
-    k, used, spent, recoveries = 0, last_charge, last_charge, 0
+    k, used, spent, recoveries, late = 0, last_charge, last_charge, 0, 0.0
     summary["recoveries"] = 0
     while True:
         sol = seg if mode == "one-piece" else seg.solution
         sols.append(sol)
-        offset = t_switch - sol.t0
-        t_nodes = np.r_[sol.t_nodes, sol.t[-1]]
-        U = np.vstack([sol.U, sol.U[-1:]])
-        hist = retrim(trimmer, t_nodes + offset, sol.X, _continuous(U, planned_parts[-1], t_switch))
+        offset = plan_clock(t_switch, late) - sol.t0
+        t_nodes, X_nodes, U = _nodes_from(sol, offset, t_switch)
+        hist = retrim(trimmer, t_nodes, X_nodes, _continuous(U, planned_parts[-1], t_switch))
         final = mode == "one-piece" or seg.final
         full = _extend(trimmer, hist, sc.wind)
         sched = Schedule.from_histories(trimmer, full).with_path(*_polynomial_path(sol, offset))
         start_pos = np.array([state.X[12], state.X[13], state.X[8]])
-        segs.append(FlownSegment(k, t_switch, spent, solves, 0.0,
-                                 float(np.linalg.norm(start_pos - np.array([sol.X[0, 0], sol.X[0, 1], sol.X[0, 2]])))))
+        segs.append(FlownSegment(k, t_switch, spent, solves, late,
+                                 float(np.linalg.norm(start_pos - X_nodes[0, :3]))))
         planned_parts.append(full)
         refs.append(sched)
         t_end = float(hist.t[-1])
@@ -538,13 +566,17 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     break
                 used = charge(time.perf_counter() - t_wall, n0)
                 seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
+            if seg is not None and t_ready >= t_target + _span(seg, mode) - PATH_STEP_S:
+                # ready after (nearly) all of it should have been flown: nothing of it is left to fly
+                samples.append(loop.fly(state, sched, t_ready, rng))
+                seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, "
+                                     f"past its end")
             if seg is not None:
                 break
         late, solves = max(0.0, t_ready - t_target), solves_so_far() - n_segment
         samples.append(loop.fly(state, sched, t_target + late, rng))
         t_switch = t_target + late
         k += 1
-        segs[-1].late_s = late
         # the next plan starts earlier where this one took longer (a fixed latency: as many solves)
         budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
     return finish(None, None)

@@ -523,6 +523,69 @@ def test_negative_control_the_error_carried_along_the_plan_mispredicts(monkeypat
     assert max(res.summary["segment_prediction_error_m"][1:]) > 50.0
 
 
+def test_a_late_segment_is_flown_from_the_point_of_its_plan_the_aircraft_has_reached(gtm, monkeypatch):
+    """A segment flown late (here its plan is made to take 8 solves more, 8 s at 1 s a solve, and
+    no late re-plan is allowed) is flown on the clock it was planned on
+    (planner.inflight.plan_clock): it starts at the point of its plan the aircraft has reached
+    meanwhile, within 60 m of it (measured: 36 m, 9 s late), its lateness is recorded on it, and
+    the flight tracks its plans within 100 m (59 m). Negative control: begun at its own start, its
+    clock shifted by its lateness (damage case 6: 9 s late, 310 m behind), the plan starts over
+    300 m from the aircraft (406 m)."""
+    import planner.inflight as inflight
+    import planner.ocp as ocp
+    from envelope.estimator import Estimator
+    from planner.piecewise import Piecewise
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    real_stream = Piecewise.stream
+
+    def stream(self, *a, **k):
+        gen = real_stream(self, *a, **k)
+
+        def proxy():
+            x, sent = next(gen), 0
+            while True:
+                msg = yield x
+                sent += 1
+                try:
+                    x = gen.send(msg)
+                except StopIteration:
+                    return
+                if sent == 1:
+                    ocp._SOLVES[0] += 8                  # segment 1 took 8 solves more than it did
+        return proxy()
+
+    monkeypatch.setattr(Piecewise, "stream", stream)
+    monkeypatch.setattr(inflight, "MAX_LATE_REPLANS", 0)
+    sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
+    est = Estimator.load().conservative()
+    res = inflight.fly_from_failure(sc, est, gtm)
+    s = res.summary
+    assert s["segment_late_s"][1] > 7.0 and s["segment_late_s"][0] == 0.0, s["segment_late_s"]
+    assert s["segment_prediction_error_m"][1] < 60.0, s["segment_prediction_error_m"]
+    assert res.verdict != "no safe trajectory" and s["sim_touchdown"], res.reason
+    assert float(np.nanmax(res.flight.tracking_error)) < 100.0          # measured: 59 m
+    # the control is flown up to segment 1's start, which is all it needs
+    monkeypatch.setattr(inflight, "plan_clock", lambda t_switch, late: t_switch)
+    real_segment, shifted = inflight.FlownSegment, []
+
+    class Seen(Exception):
+        pass
+
+    def record(*a):
+        fs = real_segment(*a)
+        if fs.index == 1:
+            shifted.append(fs.prediction_error_m)
+            raise Seen
+        return fs
+
+    monkeypatch.setattr(inflight, "FlownSegment", record)
+    with pytest.raises(Seen):
+        inflight.fly_from_failure(sc, est, gtm)
+    assert shifted[0] > 300.0, shifted                                   # measured: 406 m
+
+
 def test_a_late_segment_whose_replan_fails_is_never_flown(gtm, monkeypatch):
     """A segment ready late is planned again from further along; should that fail, the late
     segment starts behind the aircraft, and is not flown: the flight recovers from where it is.
