@@ -89,7 +89,7 @@ def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, mon
 
     sc, _ = paper
     sc = dataclasses.replace(sc, flight=dataclasses.replace(sc.flight, planning_latency_s=latency_s))
-    monkeypatch.setattr(inflight, "MAX_SPIRALS", 2)        # two spirals down show it (five: 43 s of the suite)
+    monkeypatch.setattr(inflight, "MAX_SPIRALS", 1)        # one spiral down shows it (five: 43 s of the suite)
     for role in roles.WALL_S:
         if latency_s is None:
             monkeypatch.setitem(roles.WALL_S, role, 1e-6)

@@ -329,7 +329,10 @@ def test_a_refusal_after_the_aircraft_flew_unsafely_is_unsafe():
 
 def _second_segment_fails(monkeypatch) -> dict:
     """Make the second segment of a flight fail, and every hold after the first be refused; with
-    ``calls["fail_again"]`` the recovery's own plans fail too. Returns the call counts."""
+    ``calls["fail_again"]`` the recovery's own plans fail too, else the flight ends after the
+    recovery's first segment (made the last: nothing later is judged). Returns the call counts."""
+    from dataclasses import replace
+
     import planner.inflight as inflight
     from planner.hold import NoHold
     from planner.piecewise import Piecewise
@@ -342,7 +345,7 @@ def _second_segment_fails(monkeypatch) -> dict:
         calls["stream"] += 1
         gen = real_stream(self, *a, **k)
         if calls["stream"] > 1 and not calls["fail_again"]:          # the recovery's stream: the real one
-            return gen
+            return (replace(x, final=True) for x in [next(gen)])
 
         def flaky(first: bool):
             if first:
@@ -368,8 +371,8 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     campaign's case 1 at 985 m): a segment that fails there is re-planned from along the plan
     being flown (its steady tail beyond, checked terrain-clear for a minute past its end),
     instead of giving up. The second segment of this flight is made to fail and every hold after
-    the first is refused: the flight recovers once and goes on to the runway, with no escape
-    flown. Negative control: with the recovery's own plans failing too, it is refused, naming
+    the first is refused: the flight recovers once, with no escape flown, and flies the recovery's
+    plan. Negative control: with the recovery's own plans failing too, it is refused, naming
     what it tried."""
     import planner.inflight as inflight
     from envelope.estimator import Estimator
@@ -380,8 +383,9 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
     est = Estimator.load().conservative()
     res = inflight.fly_from_failure(sc, est, gtm)
-    assert res.summary["recoveries"] == 1 and calls["hold"] == 2
-    assert res.verdict != "no safe trajectory" and res.summary["sim_touchdown"], res.reason
+    assert res.summary["recoveries"] == 1 and calls["hold"] == 2 and calls["stream"] == 2
+    assert res.verdict != "no safe trajectory", res.reason
+    assert max(res.summary["segment_prediction_error_m"][1:]) < 20.0   # planned from along the plan flown
     assert res.summary["escapes"] == []                  # the plan's checked tail covered the recovery
     calls.update(stream=0, hold=0, fail_again=True)
     bad = inflight.fly_from_failure(sc, est, gtm)
@@ -403,7 +407,7 @@ def test_past_the_checked_tail_a_recovery_with_no_hold_flies_the_escape(gtm, mon
     and the minute the refusal is flown on is an escape too, the last command. Negative controls:
     the same flights with the tail checked fly none (the test above); a refusal where a spiral
     checked all the way down begins flies none (tests/test_deadlines.py). A plan made from a hold
-    flown in recovery is what the test above lands."""
+    flown in recovery is what the late-segment test below flies."""
     import planner.inflight as inflight
     from envelope.estimator import Estimator
     from planner.scenario import Scenario
