@@ -36,6 +36,7 @@ from envelope.newton import TOL
 from envelope.trim_result import (CONVERGED, LIMITS_VIOLATED, NOT_CONVERGED, STATUS_NAMES, VIOLATION_NAMES,
                                   TrimBatch, TrimResult)
 from models.aircraft import COMMANDS, Aircraft, ControlLayout
+from models.atmosphere import H_RANGE_M
 from models.failures import Failure, FailureError
 from models.units import DEG
 
@@ -78,8 +79,9 @@ def check_manoeuvres(h, V, gamma, psidot) -> None:
         raise TrimInputError("airspeed V must be > 0 m/s")
     if np.any(np.abs(np.asarray(gamma)) >= math.pi / 2):
         raise TrimInputError("|gamma| must be below 90 deg (pi/2 rad): a steady manoeuvre cannot be vertical")
-    if np.any(np.asarray(h) < -500) or np.any(np.asarray(h) > 11000):
-        raise TrimInputError("altitude h must lie in the troposphere model's range, -500 .. 11000 m (SPEC §8)")
+    if np.any(np.asarray(h) < H_RANGE_M[0]) or np.any(np.asarray(h) > H_RANGE_M[1]):
+        raise TrimInputError(f"altitude h must lie in the troposphere model's range, {H_RANGE_M[0]:.0f} .. "
+                             f"{H_RANGE_M[1]:.0f} m (SPEC §8)")
 
 
 @dataclass(frozen=True)

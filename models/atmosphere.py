@@ -18,6 +18,7 @@ P_SL_PSF = 2116.22                 # sea-level pressure [psf]
 R_GAS_FT = 1716.55915670803        # gas constant [ft lbf/(slug degR)]
 RHO_SL_SLUGFT3 = 0.0023769         # sea-level density used for sigma [slug/ft^3]
 H_TROPOPAUSE_FT = 11000.0 / FT     # geopotential clamp [ft]
+H_RANGE_M = (-500.0, 11000.0)      # [m] the altitudes the model is defined at (trims, scenarios, databases)
 GAMMA_AIR = 1.4
 P_SL = P_SL_PSF * PSF              # [Pa]
 SLUGFT3 = SLUG / FT**3             # kg/m^3 per slug/ft^3

@@ -39,6 +39,7 @@ import numpy as np
 
 from models import values as V
 from models.aircraft import AIRCRAFT, failure_catalogue
+from models.atmosphere import H_RANGE_M
 from models.failures import Failure, FailureError
 from models.limits import CONTROL_RESERVE
 from models.units import DEG
@@ -174,8 +175,8 @@ class DatabaseConfig:
             raise ConfigError("grid.V_mps: airspeeds must be > 0")
         if max(abs(g) for g in self.gamma_deg) >= 90:
             raise ConfigError("grid.gamma_deg: |gamma| must be below 90 deg")
-        if min(self.h_m) < -500 or max(self.h_m) > 11000:
-            raise ConfigError("grid.h_m: altitudes must lie in -500 .. 11000 m (SPEC §8)")
+        if min(self.h_m) < H_RANGE_M[0] or max(self.h_m) > H_RANGE_M[1]:
+            raise ConfigError(f"grid.h_m: altitudes must lie in {H_RANGE_M[0]:.0f} .. {H_RANGE_M[1]:.0f} m (SPEC §8)")
         if len(self.V_mps) < 2 or len(self.psidot_degps) < 2:
             raise ConfigError("grid: V_mps and psidot_degps need at least two values for a boundary")
         if not 8 <= self.K <= 4096:

@@ -31,6 +31,7 @@ import numpy as np
 
 from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
+from models.atmosphere import H_RANGE_M
 from planner.closedloop import ClosedLoop, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
@@ -49,7 +50,7 @@ PATH_STEP_S = 2.0            # a flown piece's position reference follows its po
 HOLD_NODE_S = 5.0            # node spacing of a hold's reference
 TAIL_S = 120.0               # each segment's last manoeuvre is continued this long, should the next be late
 MAX_FIRST_TRIES = 4          # the first plan is retried from further along the hold this often
-H_REFERENCE = (-400.0, 10_900.0)   # [m] reference altitudes kept inside the atmosphere's -500 .. 11000 m
+H_REFERENCE = (H_RANGE_M[0] + 100.0, H_RANGE_M[1] - 100.0)   # [m] reference altitudes kept inside the atmosphere's
 SPIRAL_DROP_M = 1000.0       # a spiral down loses this much before the planner tries again ...
 MAX_SPIRALS = 5              # ... at most this often
 LATE_TOL_S = 1.0             # a segment ready later than this after its switch (about 50 m flown past its

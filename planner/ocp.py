@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
+from models.atmosphere import H_RANGE_M
 from models.outputs import raise_if_interrupted
 from models.units import DEG
 from planner.collocation import Mesh
@@ -421,7 +422,7 @@ class OCP:
         n = self.n
         prob = self.problem
         env = prob.envelope
-        xlo = np.tile(np.array([-1e7, -1e7, -500.0, -1e4])[:, None], (1, n + 1))
+        xlo = np.tile(np.array([-1e7, -1e7, H_RANGE_M[0], -1e4])[:, None], (1, n + 1))
         xhi = np.tile(np.array([1e7, 1e7, prob.h_max, 1e4])[:, None], (1, n + 1))
         s = start.array() if isinstance(start, State) else np.asarray(start, float)
         xlo[:, 0] = xhi[:, 0] = s

@@ -36,6 +36,7 @@ from pathlib import Path
 
 from models import values as V
 from models.aircraft import AIRCRAFT, failure_catalogue
+from models.atmosphere import H_RANGE_M
 from models.failures import Failure, FailureError
 from models.units import DEG
 from planner.disturbances import LEVELS, SCALINGS, Dispersion, Turbulence, Wind
@@ -50,7 +51,7 @@ SECTIONS = ("name", "aircraft", "origin", "failure", "start", "runway", "runways
 RUNWAY_KEYS = ("name", "x_m", "y_m", "lat_deg", "lon_deg", "h_m", "heading_deg")
 MAX_RUNWAYS = 8                         # candidates ranked within the first plan's deadline
 PEAK_KEYS = ("x_m", "y_m", "height_m", "sx_m", "sy_m")
-ALTITUDE_RANGE_M = (-500.0, 11_000.0)   # the model's atmosphere (SPEC §8: troposphere, clamped above 11 km)
+ALTITUDE_RANGE_M = H_RANGE_M            # the model's atmosphere (SPEC §8: troposphere, clamped above 11 km)
 POSITION_LIMIT_M = 2_000_000.0          # the flat-earth local frame is meaningless farther out
 V_MAX_MPS = 350.0                       # beyond any airliner's speed; the envelope check follows at planning
 

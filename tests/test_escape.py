@@ -74,3 +74,20 @@ def test_over_a_peak_ahead_the_escape_is_the_best_manoeuvre_found_by_brute_force
     straight = least(esc.V, 0.0, 0.0)
     assert straight < esc.least_margin_m - 200.0
     assert abs(esc.psidot) > 0.2 * DEG or esc.gamma > 0.0    # it turns away or climbs
+
+
+def test_below_the_atmosphere_models_range_no_manoeuvre_is_held(gtm):
+    """A helix that reaches below the altitudes the model is defined at (SPEC §8, -500 m) is not a
+    manoeuvre to hold (planner.hold._trims): no trim exists there. Found when a test made a segment
+    1000 s late, the aircraft flown on down its plan's tail: the refusal's escape raised the trim's
+    error, a program error, instead of the hold saying no. Negative control: the trim itself refuses the
+    altitude with its reason."""
+    from envelope.trim import TrimInputError, Trimmer
+    from planner.hold import Hold, _trims
+
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    hold = Hold(55.0, -3 * DEG, 0.0, 60.0, 0.0)
+    assert _trims(tr, hold, [2000.0, 1800.0])
+    assert not _trims(tr, hold, [-400.0, -600.0])
+    with pytest.raises(TrimInputError, match="troposphere model's range, -500 .. 11000 m"):
+        tr.trim_points(np.array([-600.0]), np.array([55.0]), np.array([-3 * DEG]), np.array([0.0]))

@@ -550,7 +550,8 @@ def test_a_late_segment_is_flown_from_the_point_of_its_plan_the_aircraft_has_rea
     (planner.inflight.plan_clock): it starts at the point of its plan the aircraft has reached
     meanwhile, within 60 m of it (measured: 36 m, 9 s late), its lateness is recorded on it, and
     the flight tracks its plans within 100 m (59 m). The flight ends after the segment that
-    follows (made the last), as nothing later is judged. Negative control: begun at its own start, its
+    follows (made the last), as nothing later is judged. A segment ready after its whole span is a
+    failed one (refused here, with no recovery allowed). Negative control: begun at its own start, its
     clock shifted by its lateness (damage case 6: 9 s late, 310 m behind), the plan starts over
     300 m from the aircraft (406 m)."""
     from dataclasses import replace
@@ -577,11 +578,12 @@ def test_a_late_segment_is_flown_from_the_point_of_its_plan_the_aircraft_has_rea
                 except StopIteration:
                     return
                 if sent == 1:
-                    ocp._SOLVES[0] += 8                  # segment 1 took 8 solves more than it did
+                    ocp._SOLVES[0] += extra[0]           # segment 1 took this many solves more than it did
                 if sent == 2:                            # the flight ends after the segment that follows
                     x = replace(x, final=True)
         return proxy()
 
+    extra = [8]
     monkeypatch.setattr(Piecewise, "stream", stream)
     monkeypatch.setattr(inflight, "MAX_LATE_REPLANS", 0)
     sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
@@ -593,6 +595,14 @@ def test_a_late_segment_is_flown_from_the_point_of_its_plan_the_aircraft_has_rea
     assert s["segment_prediction_error_m"][1] < 60.0, s["segment_prediction_error_m"]
     assert res.verdict != "no safe trajectory", res.reason
     assert float(np.nanmax(res.flight.tracking_error)) < 100.0          # measured: 59 m
+    # ready after its whole span, nothing of it is left to fly: a failed segment (no recovery here)
+    extra[0] = 200
+    monkeypatch.setattr(inflight, "MAX_RECOVERIES", 0)
+    past = inflight.fly_from_failure(sc, est, gtm)
+    assert past.verdict == "no safe trajectory" and "in flight, segment 1: ready" in past.reason \
+        and "s late, past its end" in past.reason, past.reason
+    monkeypatch.setattr(inflight, "MAX_RECOVERIES", 2)
+    extra[0] = 8
     # the control is flown up to segment 1's start, which is all it needs
     monkeypatch.setattr(inflight, "plan_clock", lambda t_switch, late: t_switch)
     real_segment, shifted = inflight.FlownSegment, []
