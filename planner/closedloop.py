@@ -170,6 +170,19 @@ class Schedule:
         return np.column_stack([np.interp(t, self.t, self.path[:, j]) for j in range(3)])
 
 
+@dataclass(frozen=True)
+class Corrections:
+    """The outer loops' corrections along a flight (:meth:`ClosedLoop.corrections`) [rad, m/s]."""
+
+    t: np.ndarray
+    d_gamma: np.ndarray       # flight-path correction (altitude loop)
+    d_heading: np.ndarray     # heading correction (cross-track loop)
+    d_V: np.ndarray           # airspeed correction (along-track loop)
+    d_phi: np.ndarray         # bank correction (heading loop, clipped at 10 deg)
+    phi_reference: np.ndarray  # the bank the inner loop was given: scheduled + d_phi, clamped
+    phi_scheduled: np.ndarray  # the schedule's bank (its trims, interpolated)
+
+
 @dataclass
 class FlownState:
     """The flown aircraft at time ``t``: the closed-loop state vector (see module docstring)."""
@@ -209,7 +222,7 @@ class ClosedLoop:
         self.n_x = 18 + self.nj + N_TURB + N_INT
         self.i_int = 18 + self.nj + N_TURB             # first integrator state
         self.n_ref = self.n_in * 8 + 8 + 4 + 5
-        self.xdot, self._step, self._chunk = self._build()
+        self.xdot, self._step, self._chunk, self._loops = self._build()
 
     # -- the closed loop, symbolically
     def _build(self):
@@ -357,7 +370,9 @@ class ClosedLoop:
         k4 = fct(X + dt * k3, T + dt, P, eta)
         step = ca.Function("rk4", [X, T, P, eta], [X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), T + dt])
         chunk = step.mapaccum("chunk", CHUNK, [0, 1], [0, 1])
-        return fct, step, chunk
+        # the outer loops' corrections and the bank reference the inner loop was given (diagnostics)
+        loops = ca.Function("outer_loops", [X, T, P], [ca.vertcat(d_gamma, d_head, d_V, d_phi, r_[6], xr[6])])
+        return fct, step, chunk, loops
 
     # -- initial states
     def trimmed_state(self, t: float, north: float, east: float, h: float, track: float, x8, g,
@@ -439,6 +454,25 @@ class ClosedLoop:
                     return np.vstack(out)
             state.X, state.t = X, t
         return np.vstack(out) if out else np.zeros((0, 1 + self.n_x))
+
+    def corrections(self, samples: np.ndarray, schedule: Schedule) -> "Corrections":
+        """What the outer loops asked of the inner loop along flown ``samples`` (k, 1 + n_x, as
+        :meth:`fly` returns them) under ``schedule``: the flight-path, heading, airspeed and bank
+        corrections, the bank reference given to the inner loop (the schedule's, corrected, clamped
+        :data:`PHI_REF_INSIDE_DEG` inside the bank limit) and the schedule's own bank. The same
+        expressions the loop flies (its compiled outer loops), evaluated after the fact."""
+        samples = np.atleast_2d(np.asarray(samples, float))
+        out = np.full((len(samples), 6), np.nan)
+        ts, eps = schedule.t, 1e-6 * self.dt
+        # each sample at its own time, in the node interval that holds it (as fly() picks it)
+        i = np.clip(np.searchsorted(ts, samples[:, 0] + eps, side="right") - 1, 0, len(ts) - 1)
+        for k in np.unique(i):
+            rows = np.flatnonzero(i == k)
+            j = min(k + 1, len(ts) - 1)
+            P = self.parameters(schedule, k if j > k else max(k - 1, 0), j, float(samples[rows[0], 9]))
+            ev = self._loops.map(len(rows))(samples[rows, 1:].T, samples[rows, 0][None, :], np.tile(P, (len(rows), 1)).T)
+            out[rows] = np.array(ev).T
+        return Corrections(samples[:, 0], *out.T)
 
     def height_above_ground(self, X) -> float:
         """[m] the turbulence's height: above the terrain beneath (outside a DEM, or without

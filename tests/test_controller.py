@@ -351,3 +351,35 @@ def test_without_a_fin_the_hold_is_flown_wings_level(gtm, monkeypatch):
     assert np.abs(phi).max() < 2 * DEG
     bad = _fly_without_a_fin(gtm, monkeypatch, coordinated=False)
     assert np.abs(bad).max() > 30 * DEG
+
+
+def test_the_outer_loops_corrections_are_read_back_in_closed_form(gtm):
+    """ClosedLoop.corrections evaluates the loop's own outer loops along flown samples. On a
+    straight path north, 20 m east of it and on track: the cross-track loop asks a heading change
+    of -20 / (V T_Y) (toward the path, before its integrator has run), the heading loop a bank of
+    V d_psi / (g T_PSI), and the inner loop is given the trim's bank plus that. On the path: none.
+    300 m off, the corrections stop at their clips (20 deg of heading, 10 deg of bank)."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import CLIP_Y, T_PSI, T_Y, ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+    from models.units import G0
+
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    loop = ClosedLoop(gtm, "rudder-jam:10", Wind())
+    hist = _helix_histories(tr, Hold(55.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
+    sched = Schedule.from_histories(tr, hist)
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    V = float(hist.V[0])
+    rows = np.vstack([np.r_[0.0, loop.trimmed_state(0.0, 0.0, dy, 3000.0, 0.0, x8, g).X] for dy in (0.0, 20.0, 300.0)])
+    c = loop.corrections(rows, sched)
+    assert c.d_heading[0] == pytest.approx(0.0, abs=1e-9) and c.d_phi[0] == pytest.approx(0.0, abs=1e-9)
+    assert c.phi_reference[0] == pytest.approx(hist.phi[0], abs=1e-9) == c.phi_scheduled[0]
+    d_head = -20.0 / (V * T_Y)
+    assert c.d_heading[1] == pytest.approx(d_head, rel=1e-6)
+    assert c.d_phi[1] == pytest.approx(V * d_head / (G0 * T_PSI), rel=1e-6)
+    assert c.phi_reference[1] == pytest.approx(hist.phi[0] + c.d_phi[1], abs=1e-9)
+    assert c.d_heading[2] == pytest.approx(-CLIP_Y) and c.d_phi[2] == pytest.approx(-10 * DEG)
