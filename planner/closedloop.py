@@ -44,6 +44,16 @@ from planner.disturbances import Dispersion, Turbulence, Wind
 # controller's design, the same for every aircraft
 Q_SCALE = np.array([1.0, 2 * DEG, 2 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG, 5 * DEG])   # LQR state scales
 R_SCALE = {"elevator": 5 * DEG, "aileron": 5 * DEG, "rudder": 5 * DEG, "throttle": 0.1}
+# Where the lateral-directional airframe diverges faster than MIL-F-8785C allows even at Level 3
+# (its spiral mode: time to double amplitude at least 4 s, §3.3.1.3) the ailerons are spent on
+# holding it: without its fin (NASA damage case 2) the GTM doubles in 0.32 s, the LQR's aileron
+# gains were -47 on beta against -1.9 on phi, the bank was flown up to 22 deg off its reference,
+# and the heading loop above sat at its 10 deg clip a tenth of the time, oscillating (docs/failures.md).
+# There the bank is weighed as the sideslip is, at half the 4 deg that the bank reference keeps
+# inside the aircraft's limit (PHI_REF_INSIDE_DEG below): errors of 3.5 deg at most, no clip.
+DIVERGENCE_DOUBLE_S = 4.0
+PHI_SCALE_DIVERGENT = 2 * DEG
+LATERAL = [2, 3, 5, 6]            # beta, p, r, phi of the 8 closed-loop states
 # Outer loops, designed as first-order time constants so that they behave the same at every
 # airspeed (a flight-path correction d_gamma moves the altitude at V d_gamma, a heading correction
 # the cross-track position at V d_psi, and a bank correction d_phi turns at g d_phi / V): the

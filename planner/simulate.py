@@ -30,7 +30,8 @@ from scipy.linalg import solve_continuous_are
 
 from envelope.trim import COMMANDS, Trimmer
 from models import eom
-from planner.closedloop import Q_SCALE, R_SCALE, ClosedLoop, Schedule
+from planner.closedloop import (DIVERGENCE_DOUBLE_S, LATERAL, PHI_SCALE_DIVERGENT, Q_SCALE, R_SCALE, ClosedLoop,
+                                Schedule)
 from planner.dense import CLEARANCE_TOL_M
 
 
@@ -53,8 +54,18 @@ class Flight:
     sim_s: float
 
 
+def lateral_divergence(A: np.ndarray) -> np.ndarray:
+    """The fastest growth rate [1/s] of the lateral-directional airframe (beta, p, r, phi of the
+    linearisations ``A``, (m, 8, 8)) at each node; negative where every mode decays. NaN rows
+    (no trim) read as 0."""
+    lat = np.nan_to_num(np.asarray(A, float)[:, LATERAL][:, :, LATERAL])
+    return np.linalg.eigvals(lat).real.max(axis=1)
+
+
 def lqr_schedule(trimmer: Trimmer, hist) -> np.ndarray:
-    """LQR gains (m, n_in, 8) at every node; where a Riccati solve fails the neighbour's is kept."""
+    """LQR gains (m, n_in, 8) at every node; where a Riccati solve fails the neighbour's is kept.
+    Where the lateral airframe diverges (:data:`planner.closedloop.DIVERGENCE_DOUBLE_S`) the bank
+    is weighed at :data:`planner.closedloop.PHI_SCALE_DIVERGENT`."""
     from planner.retrim import linearise
 
     s = trimmer.structure
@@ -65,10 +76,13 @@ def lqr_schedule(trimmer: Trimmer, hist) -> np.ndarray:
     Q = np.diag(1 / Q_SCALE**2)
     R = np.diag([1 / R_SCALE[c] ** 2 for c in s.inputs])
     K = np.zeros((n, len(inputs), 8))
+    divergent = lateral_divergence(A) > np.log(2.0) / DIVERGENCE_DOUBLE_S
+    Q_div = Q.copy()
+    Q_div[6, 6] = 1 / PHI_SCALE_DIVERGENT**2
     last = None
     for i in range(n):
         try:
-            P = solve_continuous_are(A[i], B[i], Q, R)
+            P = solve_continuous_are(A[i], B[i], Q_div if divergent[i] else Q, R)
             K[i] = np.linalg.solve(R, B[i].T @ P)
             last = K[i]
         except (np.linalg.LinAlgError, ValueError):

@@ -310,7 +310,7 @@ def test_a_bank_correction_asks_for_the_body_rates_of_its_turn():
     assert abs(read_back(turning[3:6], phi0 + 5 * DEG) - expected) > 0.5 * DEG      # control: 1.3 deg/s off
 
 
-def _fly_without_a_fin(gtm, monkeypatch, coordinated: bool) -> np.ndarray:
+def _fly_without_a_fin(gtm, monkeypatch, coordinated: bool, phi_scale: float | None = None) -> np.ndarray:
     """NASA damage case 2 (the vertical tail off, SPEC §11) from the unimpaired level trim at
     6000 m, 60 m/s: its hold (60 m/s, level, -0.23 deg/s, what choose_hold picks on damage.toml)
     flown 30 s; the bank angle flown [rad]."""
@@ -328,6 +328,10 @@ def _fly_without_a_fin(gtm, monkeypatch, coordinated: bool) -> np.ndarray:
 
     if not coordinated:                   # compiled in at construction
         monkeypatch.setattr(cl, "COORDINATED_TURN", False)
+    if phi_scale is not None:             # the bank's LQR weight where the airframe diverges
+        import planner.simulate as sim
+
+        monkeypatch.setattr(sim, "PHI_SCALE_DIVERGENT", phi_scale)
     d = tomllib.loads((Path(__file__).resolve().parents[1] / "scenarios" / "damage.toml").read_text())
     failure = Scenario.from_dict({**d, "failure": {"kind": "damage", "case": 2}}).failure()
     tr = Trimmer(gtm, failure, jit=False)
@@ -345,12 +349,17 @@ def test_without_a_fin_the_hold_is_flown_wings_level(gtm, monkeypatch):
     """The vertical tail off leaves the ailerons as the one lateral control. With the bank
     corrections' turn rates in the reference the hold is flown within 2 deg of level for 30 s.
     Negative control: with the trim's rates kept under a bank correction (the reference until the
-    eleventh stop) the bank diverges, beyond 30 deg within 20 s (measured: -0.7 deg at 6 s, -10 at
-    12 s, -32 at 16 s)."""
+    eleventh stop, with the bank weighed as everywhere else, as it then was) the bank diverges,
+    beyond 30 deg within 20 s (measured: -0.7 deg at 6 s, -10 at 12 s, -32 at 16 s); with the
+    bank weighed as the sideslip (test below) it still drifts past 5 deg (10.9 in 30 s)."""
+    from planner.closedloop import Q_SCALE
+
     phi = _fly_without_a_fin(gtm, monkeypatch, coordinated=True)
     assert np.abs(phi).max() < 2 * DEG
-    bad = _fly_without_a_fin(gtm, monkeypatch, coordinated=False)
+    bad = _fly_without_a_fin(gtm, monkeypatch, coordinated=False, phi_scale=float(Q_SCALE[6]))
     assert np.abs(bad).max() > 30 * DEG
+    bad = _fly_without_a_fin(gtm, monkeypatch, coordinated=False)
+    assert np.abs(bad).max() > 5 * DEG
 
 
 def test_the_outer_loops_corrections_are_read_back_in_closed_form(gtm):
@@ -383,3 +392,78 @@ def test_the_outer_loops_corrections_are_read_back_in_closed_form(gtm):
     assert c.d_phi[1] == pytest.approx(V * d_head / (G0 * T_PSI), rel=1e-6)
     assert c.phi_reference[1] == pytest.approx(hist.phi[0] + c.d_phi[1], abs=1e-9)
     assert c.d_heading[2] == pytest.approx(-CLIP_Y) and c.d_phi[2] == pytest.approx(-10 * DEG)
+
+
+def _finless_reversal(gtm, dy_m: float) -> tuple[float, float]:
+    """NASA damage case 2 (the vertical tail off) flies a turn reversal at the planner's ceiling
+    (45 m/s, -2 deg, psidot -5.5 -> +5.5 deg/s at 0.5 deg/s^2, 30 s before and 40 s after; the path
+    integrated from the manoeuvres) from its first trim, ``dy_m`` east of the path, as a flight
+    arrives at one with a tracking error: the largest bank flown and the largest bank error from
+    the reference the inner loop was given [rad]."""
+    import tomllib
+    from pathlib import Path
+
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.retrim import retrim
+    from planner.scenario import Scenario
+
+    d = tomllib.loads((Path(__file__).resolve().parents[1] / "scenarios" / "damage.toml").read_text())
+    failure = Scenario.from_dict({**d, "failure": {"kind": "damage", "case": 2}}).failure()
+    tr, loop = Trimmer(gtm, failure, jit=False), ClosedLoop(gtm, failure, Wind())
+    h, gamma, V, a, rate, dt = 5600.0, -2 * DEG, 45.0, 5.5 * DEG, 0.5 * DEG, 0.05
+    t_rev = 2 * a / rate
+    t = np.arange(0.0, 70.0 + t_rev, dt)
+    psidot = np.interp(t, [0.0, 30.0, 30.0 + t_rev, 70.0 + t_rev], [-a, -a, a, a])
+    psi = np.r_[0.0, np.cumsum(psidot[:-1] * dt)]
+    x = np.r_[0.0, np.cumsum(V * np.cos(gamma) * np.cos(psi[:-1]) * dt)]
+    y = np.r_[0.0, np.cumsum(V * np.cos(gamma) * np.sin(psi[:-1]) * dt)]
+    k = np.arange(0, len(t), 20)                                          # a node every second
+    X = np.column_stack([x[k], y[k], h + V * np.sin(gamma) * t[k], psi[k]])
+    hist = retrim(tr, t[k], X, np.column_stack([np.full(len(k), V), np.full(len(k), gamma), psidot[k]]))
+    sched = Schedule.from_histories(tr, hist)
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    out = loop.fly(loop.trimmed_state(0.0, X[0, 0], X[0, 1] + dy_m, X[0, 2], X[0, 3], x8, g), sched, t[-1],
+                   np.random.default_rng(0))[::10]
+    c = loop.corrections(out, sched)
+    return float(np.abs(out[:, 10]).max()), float(np.abs(out[:, 10] - c.phi_reference).max())
+
+
+def test_where_the_lateral_airframe_diverges_the_bank_is_weighed_as_the_sideslip(gtm, monkeypatch):
+    """Without its fin the GTM diverges directionally (a real root near +2 /s: a doubling in a third
+    of a second), far past MIL-F-8785C's Level 3 spiral limit (4 s to double), and the LQR spends
+    the ailerons on it; the rudder-jammed aircraft's lateral modes all decay. Where the airframe
+    diverges the bank is weighed at PHI_SCALE_DIVERGENT (2 deg, as the sideslip). A reversal at the
+    planner's ceiling, entered 50 m off the path, is then flown within 30 deg of bank (measured:
+    27.5) and within 6 deg of its reference (4.6). Negative control: with the bank weighed as
+    everywhere else (5 deg), the same reversal passes the 30 deg limit (33.8) and runs 10 deg and
+    more from its reference (13.0), the heading loop at its clip most of the way (damage case 2's
+    flight: unsafe, 39.5 deg)."""
+    import planner.simulate as sim
+    from envelope.trim import Trimmer
+    from planner.closedloop import DIVERGENCE_DOUBLE_S, Q_SCALE
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+    from planner.retrim import linearise
+    from planner.disturbances import Wind
+    import tomllib
+    from pathlib import Path
+
+    from planner.scenario import Scenario
+
+    d = tomllib.loads((Path(__file__).resolve().parents[1] / "scenarios" / "damage.toml").read_text())
+    finless = Scenario.from_dict({**d, "failure": {"kind": "damage", "case": 2}}).failure()
+    for failure, diverges in ((finless, True), ("rudder-jam:10", False)):
+        tr = Trimmer(gtm, failure, jit=False)
+        hist = _helix_histories(tr, Hold(45.0, -2 * DEG, -5.9 * DEG, 10.0, 0.0), State(0.0, 0.0, 5600.0, 0.0),
+                                0.0, 10.0, Wind())
+        growth = sim.lateral_divergence(linearise(tr, hist)[0])
+        assert bool((growth > np.log(2.0) / DIVERGENCE_DOUBLE_S).all()) is diverges, growth
+    phi_max, err = _finless_reversal(gtm, 50.0)
+    assert phi_max < 30 * DEG and err < 6 * DEG, (np.rad2deg(phi_max), np.rad2deg(err))
+    monkeypatch.setattr(sim, "PHI_SCALE_DIVERGENT", float(Q_SCALE[6]))
+    phi_max, err = _finless_reversal(gtm, 50.0)
+    assert phi_max > 30 * DEG and err > 10 * DEG, (np.rad2deg(phi_max), np.rad2deg(err))
