@@ -144,7 +144,7 @@ def _trims(trimmer, hold: "Hold", altitudes) -> bool:
 
     h = np.asarray(altitudes, float)
     if np.any(h < H_RANGE_M[0]) or np.any(h > H_RANGE_M[1]):
-        return False                 # beyond the atmosphere model: no trim there (a hold below the ground's)
+        return False                 # beyond the atmosphere model (SPEC §8): no trim is defined there
     b = trimmer.trim_points(h, np.full(h.shape, hold.V), np.full(h.shape, hold.gamma), np.full(h.shape, hold.psidot))
     return bool(in_mfe(b.status, b.stable, b.controllable).all())
 
