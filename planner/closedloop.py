@@ -472,16 +472,16 @@ class ClosedLoop:
         :data:`PHI_REF_INSIDE_DEG` inside the bank limit) and the schedule's own bank. The same
         expressions the loop flies (its compiled outer loops), evaluated after the fact."""
         samples = np.atleast_2d(np.asarray(samples, float))
-        out = np.full((len(samples), 6), np.nan)
         ts, eps = schedule.t, 1e-6 * self.dt
-        # each sample at its own time, in the node interval that holds it (as fly() picks it)
+        # each sample at its own time, in the node interval that holds it (as fly() picks it); the
+        # parameters built once per interval, the compiled loops evaluated once for all samples
         i = np.clip(np.searchsorted(ts, samples[:, 0] + eps, side="right") - 1, 0, len(ts) - 1)
+        P = np.empty((len(samples), 2 + 2 * self.n_ref + 6))
         for k in np.unique(i):
-            rows = np.flatnonzero(i == k)
+            rows = i == k
             j = min(k + 1, len(ts) - 1)
-            P = self.parameters(schedule, k if j > k else max(k - 1, 0), j, float(samples[rows[0], 9]))
-            ev = self._loops.map(len(rows))(samples[rows, 1:].T, samples[rows, 0][None, :], np.tile(P, (len(rows), 1)).T)
-            out[rows] = np.array(ev).T
+            P[rows] = self.parameters(schedule, k if j > k else max(k - 1, 0), j, float(samples[rows][0, 9]))
+        out = np.array(self._loops.map(len(samples))(samples[:, 1:].T, samples[:, 0][None, :], P.T)).T
         return Corrections(samples[:, 0], *out.T)
 
     def height_above_ground(self, X) -> float:

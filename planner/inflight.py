@@ -158,9 +158,9 @@ def plan_clock(t_switch: float, late: float) -> float:
     return t_switch - late
 
 
-def _span(seg, mode: str) -> float:
-    sol = seg if mode == "one-piece" else seg.solution
-    return float(sol.tf - sol.t0)
+def _solution(seg, mode: str):
+    """A planned piece's solution: the one-piece plan is one, a segment holds one."""
+    return seg if mode == "one-piece" else seg.solution
 
 
 def _nodes_from(sol, offset: float, t_switch: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -459,7 +459,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     k, used, spent, recoveries, late = 0, last_charge, last_charge, 0, 0.0
     summary["recoveries"] = 0
     while True:
-        sol = seg if mode == "one-piece" else seg.solution
+        sol = _solution(seg, mode)
         sols.append(sol)
         offset = plan_clock(t_switch, late) - sol.t0
         t_nodes, X_nodes, U = _nodes_from(sol, offset, t_switch)
@@ -567,7 +567,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     break
                 used = charge(time.perf_counter() - t_wall, n0)
                 seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
-            if seg is not None and t_ready >= t_target + _span(seg, mode) - PATH_STEP_S:
+            if seg is not None and t_ready >= t_target + float(np.ptp(_solution(seg, mode).t)) - PATH_STEP_S:
                 # ready after (nearly) all of it should have been flown: nothing of it is left to fly
                 samples.append(loop.fly(state, sched, t_ready, rng))
                 seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, "
