@@ -72,6 +72,7 @@ T_X = 20.0                                       # along-track: a speed correcti
 I_H, I_Y, I_X = 1 / (4 * T_H), 1 / (4 * T_Y), 1 / (4 * T_X)   # 1/s
 
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
+CLIP_PHI = 10 * DEG                                          # the bank correction's clip
 # The heading loop's bank correction comes with the body rates of the turn it asks for
 # (turn_rates): a bank reference offset with the trim's own rates kept asks the inner loop for a
 # bank without its turn, which no steady flight has. With a rudder the LQR trades the two; with
@@ -309,7 +310,7 @@ class ClosedLoop:
         psi_cmd = pr[3] + d_head
         track = ca.atan2(v_air_ned[1], v_air_ned[0])
         d_psi = ca.atan2(ca.sin(psi_cmd - track), ca.cos(psi_cmd - track))
-        d_phi = ca.fmin(ca.fmax(V_sched * d_psi / (G0 * T_PSI), -10 * DEG), 10 * DEG)
+        d_phi = ca.fmin(ca.fmax(V_sched * d_psi / (G0 * T_PSI), -CLIP_PHI), CLIP_PHI)
         x8 = ca.vertcat(V, alpha, beta, w[0], w[1], w[2], phi, theta)
         r_ = xr + ca.vertcat(d_V, 0, 0, 0, 0, 0, d_phi, d_gamma)
         lim = self.model.trim_limits                       # the aircraft's bank and alpha limits

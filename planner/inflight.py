@@ -25,14 +25,14 @@ within ``TOUCHDOWN_LATERAL_M`` of the centreline and ``TOUCHDOWN_ALONG_M`` of th
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from models.atmosphere import H_RANGE_M
-from planner.closedloop import ClosedLoop, FlownState, Schedule
+from planner.closedloop import ClosedLoop, Corrections, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
 from planner.ocp import State, solves_so_far
@@ -601,6 +601,7 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
     m = len(t_ref)
     reference = Schedule(t_ref, np.zeros((m, 1, 8)), np.zeros((m, 8)), np.zeros((m, 4)), path)
     flight = flight_from_samples(S, reference, (rw.x, rw.y, rw.h), loop, sc.terrain)
+    flight = replace(flight, corrections=_corrections(loop, S[: len(flight.t)], refs))
     final_track = float(np.arctan2(np.diff(flight.y[-20:]).sum(), np.diff(flight.x[-20:]).sum())) \
         if len(flight.x) > 20 else 0.0
     a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track, loop.model)
@@ -612,6 +613,17 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
     klass, reason = verdict_of(klass, reason, a, t_refused, lambda: _criteria_met(a, sc.clearance, loop.model))
     return PlanResult(sc.name, mode, klass, reason, summary, histories=planned, flight=flight, segments=segs,
                       solutions=sols, envelope=envelope)
+
+
+def _corrections(loop: ClosedLoop, S: np.ndarray, refs: list[Schedule]) -> Corrections:
+    """The outer loops' corrections at every flown sample ``S``, each under the schedule it was
+    flown with: a schedule is flown from its first node until the next one's (as the tracking
+    error's reference, in _finish)."""
+    starts = np.array([r.t[0] for r in refs])
+    which = np.clip(np.searchsorted(starts, S[:, 0] + 1e-9, side="right") - 1, 0, len(refs) - 1)
+    parts = [(np.flatnonzero(which == i), loop.corrections(S[which == i], refs[i])) for i in np.unique(which)]
+    order = np.argsort(np.concatenate([k for k, _ in parts]))
+    return Corrections(*(np.concatenate([getattr(c, f.name) for _, c in parts])[order] for f in fields(Corrections)))
 
 
 def verdict_of(klass, reason, a: dict, t_refused: float, criteria) -> tuple[str, str]:

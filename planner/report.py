@@ -22,6 +22,8 @@ SUMMARY_ROWS = (("failure", "failure (flown)", "", None), ("planned_failure", "f
                 ("sim_min_clearance_m", "least clearance, flown", "m", 0),
                 ("sim_max_tracking_error_m", "largest tracking error", "m", 0),
                 ("sim_max_alpha_deg", "largest alpha", "deg", 1), ("sim_max_phi_deg", "largest |phi|", "deg", 1),
+                ("sim_max_bank_error_deg", "largest bank error (flown - reference)", "deg", 1),
+                ("sim_bank_correction_clipped_s", "bank correction at its clip", "s", 0),
                 ("sim_touchdown_error_m", "touchdown from the threshold (along, across)", "m", 0),
                 ("sim_min_control_reserve", "least control travel left, flown", "%", 0))
 

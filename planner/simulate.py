@@ -30,8 +30,8 @@ from scipy.linalg import solve_continuous_are
 
 from envelope.trim import COMMANDS, Trimmer
 from models import eom
-from planner.closedloop import (DIVERGENCE_DOUBLE_S, LATERAL, PHI_SCALE_DIVERGENT, Q_SCALE, R_SCALE, ClosedLoop,
-                                Schedule)
+from planner.closedloop import (CLIP_PHI, DIVERGENCE_DOUBLE_S, LATERAL, PHI_SCALE_DIVERGENT, Q_SCALE, R_SCALE,
+                                ClosedLoop, Corrections, Schedule)
 from planner.dense import CLEARANCE_TOL_M
 
 
@@ -52,6 +52,7 @@ class Flight:
     controls: np.ndarray   # (n, 4) elevator, aileron, rudder, throttle as flown (actuator outputs)
     tracking_error: np.ndarray   # distance to the planned position at the same time [m]
     sim_s: float
+    corrections: Corrections | None = None   # what the outer loops asked, at every sample (ClosedLoop.corrections)
 
 
 def lateral_divergence(A: np.ndarray) -> np.ndarray:
@@ -142,8 +143,29 @@ def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = No
     samples = loop.fly(state, sched, float(sched.t[-1]) if t_end is None else t_end, np.random.default_rng(0))
     sim_s = time.perf_counter() - t_run
     first = np.r_[0.0, loop.trimmed_state(0.0, hist.x[0], hist.y[0], hist.h[0], hist.psi[0], x8, g).X]
-    fl = flight_from_samples(np.vstack([first, samples]), sched, (hist.x[-1], hist.y[-1], hist.h[-1]), loop)
-    return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s})
+    S = np.vstack([first, samples])
+    fl = flight_from_samples(S, sched, (hist.x[-1], hist.y[-1], hist.h[-1]), loop)
+    c = loop.corrections(S[: len(fl.t)], sched)
+    return Flight(**{**fl.__dict__, "t": fl.t + t0, "sim_s": sim_s,
+                     "corrections": Corrections(**{**c.__dict__, "t": c.t + t0})})
+
+
+def loop_figures(c: Corrections | None, phi: np.ndarray) -> dict:
+    """What the outer loops asked along a flight, and how well the inner loop followed (the
+    samples of ``phi`` [rad], the flown bank, before any divergence): the largest bank error
+    (flown minus the reference the inner loop was given), the largest flight-path, heading, bank
+    and airspeed corrections, and how long the bank correction sat at its clip. Empty without
+    corrections (a flight record read back from a file)."""
+    if c is None:
+        return {}
+    n = len(phi)
+    err = np.angle(np.exp(1j * (phi - c.phi_reference[:n])))
+    deg = lambda a: float(np.rad2deg(np.nanmax(np.abs(a[:n])))) if n else 0.0   # noqa: E731
+    dt = np.diff(c.t[:n], append=c.t[n - 1]) if n else np.zeros(0)
+    return {"sim_max_bank_error_deg": deg(err), "sim_max_bank_correction_deg": deg(c.d_phi),
+            "sim_max_gamma_correction_deg": deg(c.d_gamma), "sim_max_heading_correction_deg": deg(c.d_heading),
+            "sim_max_speed_correction_mps": float(np.nanmax(np.abs(c.d_V[:n]))) if n else 0.0,
+            "sim_bank_correction_clipped_s": float(dt[np.abs(c.d_phi[:n]) >= CLIP_PHI - 1e-9].sum())}
 
 
 DIVERGED_MPS = 340.0     # an airspeed past the speed of sound: the integration has left the physics (the
@@ -203,7 +225,8 @@ def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
     verdict = "flyable"
     if events:
         verdict = "; then ".join(w for _, w in events)
-    return {"sim_min_clearance_m": min_cl, "sim_min_height_above_terrain_m": float(np.nanmin(above)),
+    return {**loop_figures(flight.corrections, fl.phi),
+            "sim_min_clearance_m": min_cl, "sim_min_height_above_terrain_m": float(np.nanmin(above)),
             "sim_max_tracking_error_m": float(np.nanmax(fl.tracking_error)),
             "sim_final_position_error_m": float(flight.tracking_error[-1]) if n == len(flight.t) else None,
             "sim_max_alpha_deg": float(np.rad2deg(alpha.max())), "sim_max_phi_deg": float(np.rad2deg(phi.max())),

@@ -4,7 +4,8 @@ Writes into ``out`` (a directory that :func:`models.outputs.publish_dir` swaps i
 
 - ``summary.json``: the result's serialisation (:attr:`PlanResult.summary`);
 - ``trajectory.csv`` and ``trajectory.h5``: the commanded manoeuvres re-trimmed for the impaired
-  aircraft (group ``planned``) and, for a flight, the 6-DoF flight (group ``flown``), with units;
+  aircraft (group ``planned``) and, for a flight, the 6-DoF flight (group ``flown``, with the outer
+  loops' corrections and the bank reference in ``flown/outer_loops``), with units;
 - ``trajectory.geojson`` and ``trajectory.kml``: the planned (and flown) paths in latitude,
   longitude and altitude about the scenario's origin (:mod:`planner.geo`);
 - the figures, and for a flight ``flown_vs_planned.png`` and ``report.html`` (:mod:`planner.report`).
@@ -27,6 +28,12 @@ PLANNED_UNITS = {"t": "s", "x": "m", "y": "m", "h": "m", "psi": "rad", "V": "m s
                  "v": "m s-1", "w": "m s-1", "p": "rad s-1", "q": "rad s-1", "r": "rad s-1", "phi_dot": "rad s-1",
                  "theta_dot": "rad s-1", "psi_dot": "rad s-1", "throttle": "1", "elevator": "rad", "aileron": "rad",
                  "rudder": "rad", "status": "1", "in_mfe": "1"}
+CORRECTION_UNITS = {"d_gamma": ("rad", "flight-path correction (altitude loop)"),
+                    "d_heading": ("rad", "heading correction (cross-track loop)"),
+                    "d_V": ("m s-1", "airspeed correction (along-track loop)"),
+                    "d_phi": ("rad", "bank correction (heading loop)"),
+                    "phi_reference": ("rad", "the bank the inner loop was given: scheduled + d_phi, clamped"),
+                    "phi_scheduled": ("rad", "the schedule's bank (its trims, interpolated)")}
 FLOWN_UNITS = (("t", "s"), ("x", "m"), ("y", "m"), ("h", "m"), ("V", "m s-1"), ("alpha", "rad"), ("beta", "rad"),
                ("phi", "rad"), ("theta", "rad"), ("psi", "rad"), ("tracking_error", "m"))
 
@@ -52,6 +59,13 @@ def write_h5(path: Path, hist, flight=None) -> None:
                 fl.create_dataset(k, data=getattr(flight, k)).attrs["units"] = u
             c = fl.create_dataset("controls", data=flight.controls)
             c.attrs.update(units="rad, rad, rad, 1", columns="elevator aileron rudder throttle")
+            if flight.corrections is not None:
+                lp = fl.create_group("outer_loops")
+                lp.attrs["description"] = ("what the tracking controller's outer loops asked of the inner loop at "
+                                           "each flown sample (planner.closedloop.ClosedLoop.corrections)")
+                for k, (u, what) in CORRECTION_UNITS.items():
+                    ds = lp.create_dataset(k, data=getattr(flight.corrections, k)[: len(flight.t)])
+                    ds.attrs.update(units=u, description=what)
             groups.append(fl)
         for grp in groups:
             grp["x"].attrs["axis"], grp["y"].attrs["axis"] = "north", "east"

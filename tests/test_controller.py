@@ -369,7 +369,7 @@ def test_the_outer_loops_corrections_are_read_back_in_closed_form(gtm):
     V d_psi / (g T_PSI), and the inner loop is given the trim's bank plus that. On the path: none.
     300 m off, the corrections stop at their clips (20 deg of heading, 10 deg of bank)."""
     from envelope.trim import Trimmer
-    from planner.closedloop import CLIP_Y, T_PSI, T_Y, ClosedLoop, Schedule
+    from planner.closedloop import CLIP_PHI, CLIP_Y, T_PSI, T_Y, ClosedLoop, Schedule
     from planner.disturbances import Wind
     from planner.hold import Hold
     from planner.inflight import _helix_histories
@@ -391,7 +391,47 @@ def test_the_outer_loops_corrections_are_read_back_in_closed_form(gtm):
     assert c.d_heading[1] == pytest.approx(d_head, rel=1e-6)
     assert c.d_phi[1] == pytest.approx(V * d_head / (G0 * T_PSI), rel=1e-6)
     assert c.phi_reference[1] == pytest.approx(hist.phi[0] + c.d_phi[1], abs=1e-9)
-    assert c.d_heading[2] == pytest.approx(-CLIP_Y) and c.d_phi[2] == pytest.approx(-10 * DEG)
+    assert c.d_heading[2] == pytest.approx(-CLIP_Y) and c.d_phi[2] == pytest.approx(-CLIP_PHI)
+    assert CLIP_PHI == pytest.approx(10 * DEG)
+
+
+def test_a_flights_record_reads_each_sample_under_the_schedule_it_was_flown_with(gtm):
+    """The in-flight record (planner.inflight._corrections) evaluates the outer loops at every
+    flown sample under the schedule flown then: a right-turning hold for 60 s, then from the
+    flown state a left-turning one. Each window equals ClosedLoop.corrections under its own
+    schedule; the inner loop follows its bank reference within 8 deg (measured 6.1, at the
+    reversal) and the bank correction never sits at its clip. Negative control: the whole
+    flight read under the first schedule only shows the loops saturated (over 20 s at the
+    clip) and a bank error over 10 deg."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _corrections, _flown_place, _helix_histories
+    from planner.ocp import State
+    from planner.simulate import loop_figures
+
+    tr, loop = Trimmer(gtm, "rudder-jam:10", jit=False), ClosedLoop(gtm, "rudder-jam:10", Wind())
+    h1 = _helix_histories(tr, Hold(60.0, -2 * DEG, 0.5 * DEG, 120.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 240.0,
+                          Wind())
+    s1 = Schedule.from_histories(tr, h1)
+    x8 = [h1.V[0], h1.alpha[0], h1.beta[0], h1.p[0], h1.q[0], h1.r[0], h1.phi[0], h1.theta[0]]
+    st = loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, [h1.elevator[0], h1.aileron[0], h1.rudder[0],
+                                                              h1.throttle[0]])
+    first = loop.fly(st, s1, 60.0, np.random.default_rng(1))
+    h2 = _helix_histories(tr, Hold(60.0, -2 * DEG, -0.5 * DEG, 120.0, 0.0), _flown_place(st.X), st.t, 120.0, Wind())
+    s2 = Schedule.from_histories(tr, h2)
+    S = np.vstack([first, loop.fly(st, s2, 120.0, np.random.default_rng(1))])
+    c = _corrections(loop, S, [s1, s2])
+    assert np.array_equal(c.t, S[:, 0])
+    late = S[:, 0] >= s2.t[0] - 1e-9
+    for rows, sched in ((~late, s1), (late, s2)):
+        alone = loop.corrections(S[rows], sched)
+        assert np.allclose(c.phi_reference[rows], alone.phi_reference) and np.allclose(c.d_V[rows], alone.d_V)
+    fig = loop_figures(c, S[:, 10])
+    assert fig["sim_max_bank_error_deg"] < 8.0 and fig["sim_bank_correction_clipped_s"] == 0.0
+    wrong = loop_figures(loop.corrections(S, s1), S[:, 10])
+    assert wrong["sim_bank_correction_clipped_s"] > 20.0 and wrong["sim_max_bank_error_deg"] > 10.0
 
 
 def _finless_reversal(gtm, dy_m: float) -> tuple[float, float]:

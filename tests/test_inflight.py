@@ -55,6 +55,22 @@ def test_a_jam_runs_at_the_rate_of_the_aircrafts_own_servo(gtm):
         dataclasses.replace(gtm.actuators, bandwidth={"elevator": 1.0})
 
 
+def test_the_flight_record_holds_what_the_outer_loops_asked(job_out):
+    """trajectory.h5 holds at every flown sample the outer loops' corrections and the bank
+    reference the inner loop was given, with units; summary.json's largest bank error is the
+    flown bank's largest distance from that reference, read back from the file."""
+    s = json.loads((job_out / "summary.json").read_text())
+    with h5py.File(job_out / "trajectory.h5") as f:
+        n, phi = len(f["flown/t"]), f["flown/phi"][()]
+        g = f["flown/outer_loops"]
+        assert {k: g[k].attrs["units"] for k in g} == {"d_gamma": "rad", "d_heading": "rad", "d_V": "m s-1",
+                                                      "d_phi": "rad", "phi_reference": "rad", "phi_scheduled": "rad"}
+        assert all(len(g[k]) == n for k in g)
+        err = np.rad2deg(np.abs(np.angle(np.exp(1j * (phi - g["phi_reference"][()])))))
+    assert s["sim_max_bank_error_deg"] == pytest.approx(float(np.nanmax(err)), rel=1e-6)
+    assert 0.0 < s["sim_max_bank_error_deg"] < 15.0 and s["sim_bank_correction_clipped_s"] >= 0.0
+
+
 def test_summary_states_the_air_and_the_clock(job_out):
     s = json.loads((job_out / "summary.json").read_text())
     assert s["failure_time_s"] == 0.0 and s["time_to_first_command_ms"] < 1000.0
