@@ -6,7 +6,11 @@ are r(x_k) >= 0.45 (a toy with the envelope row's size and smoothness) three way
 * ``fixed``: the coefficients numeric (today: the NLP is built for the failure, after it);
 * ``parametric``: ``casadi.bspline`` with the coefficients an MX parameter (built once, the
   failure's coefficients passed at solve time);
-* ``parametric, mapped``: the same as one Function mapped over the nodes, the coefficients shared.
+* ``parametric, mapped``: the same as one Function mapped over the nodes, the coefficients shared;
+* ``parametric, gathered`` (thirteenth stop): a uniform cubic B-spline written out, each node's 64
+  coefficients gathered from the parameter vector by a symbolic index (``C[idx]``, an MX
+  parametric getter: no derivative of the coefficient vector is ever formed), the basis weights
+  of its cell an SX Function of the node; the same size of data, on uniform knots.
 
 It also times the parametric *interpolant* (``casadi.interpolant(..., "bspline", grid, 1)``, the
 data an input), the route the ninth and tenth stops tried (docs/planner.md).
@@ -34,6 +38,30 @@ def _knots(a: float, b: float, n: int, degree: int = 3) -> list[float]:
 
 KNOTS = [_knots(-np.pi - 0.35, np.pi + 0.35, SHAPE[0]), _knots(0.0, 6000.0, SHAPE[1]), _knots(-0.087, 0.087, SHAPE[2])]
 LBX, UBX, X0 = [-3.0, 0.0, -0.087], [3.0, 6000.0, 0.087], [0.3, 3000.0, 0.01]
+
+
+def _gathered(n: int, C: ca.MX) -> tuple[ca.MX, ca.MX]:
+    """``parametric, gathered``: the rows r(x_k) of n nodes, r a uniform cubic B-spline of the
+    coefficients C (SHAPE, C order; the cardinal basis, the first and last coefficient of each
+    axis outside its range)."""
+    lo, hi = np.array(LBX), np.array(UBX)
+    lo[0], hi[0] = KNOTS[0][0], KNOTS[0][-1]
+    step = (hi - lo) / (np.array(SHAPE) - 3)
+    strides = np.array([SHAPE[1] * SHAPE[2], SHAPE[2], 1])
+    offsets = ca.DM([a * strides[0] + b * strides[1] + c * strides[2]
+                     for a in range(4) for b in range(4) for c in range(4)])
+    xs = ca.SX.sym("x", 3)
+    ws, base = [], 0
+    for d in range(3):
+        s = (xs[d] - lo[d]) / step[d]
+        i = ca.fmin(ca.fmax(ca.floor(s), 0), SHAPE[d] - 4)     # the cell (no derivative)
+        f = s - i
+        ws.append(ca.vertcat((1 - f) ** 3, 3 * f**3 - 6 * f**2 + 4, -3 * f**3 + 3 * f**2 + 3 * f + 1, f**3) / 6)
+        base = base + i * strides[d]
+    cell = ca.Function("cell", [xs], [ca.kron(ca.kron(ws[0], ws[1]), ws[2]), base + offsets])
+    x = ca.MX.sym("x", 3, n)
+    w, idx = cell.map(n)(x)
+    return x, ca.sum1(ca.reshape(C[ca.vec(idx)], 64, n) * w).T
 
 
 def _solve(rows, x, p=None, coefficients=None) -> tuple[float, float, int, str]:
@@ -72,6 +100,8 @@ def main(argv=None) -> int:
     x1 = ca.MX.sym("x1", 3)
     per_node = ca.Function("r", [x1, C], [ca.bspline(x1, C, KNOTS, [3, 3, 3], 1, {})])
     rows["parametric, mapped"] = _solve(per_node.map(n, [False, True], [False])(x, C).T, x, C, coefficients)
+    xg, rg = _gathered(n, C)
+    rows["parametric, gathered"] = _solve(rg, xg, C, coefficients)
     base = rows["fixed"][1] / max(rows["fixed"][2], 1)
     print(f"| {n} nodes, {m} coefficients | build | solve | iterations | per iteration | ratio to fixed |")
     print("|---|---|---|---|---|---|")

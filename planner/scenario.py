@@ -26,7 +26,8 @@ shear_mps_per_km (known to the planner); ``[turbulence]`` level = none | light |
 severe (Dryden, unknown to the planner), scaling = dynamic | none (Froude-scaled to the 5.5 %
 model, or full-scale intensities on the model); ``[dispersion]`` longitudinal, lateral, control (model
 error of the flown aircraft, relative); ``[flight]`` planning_latency_s (default: the measured
-wall time), hold_s, replan_error_m, seed.
+wall time), hold_s, replan_error_m, seed, prebuild (default true: the planner's solvers are
+built before the failure, for the world; false: when first needed, after it).
 """
 from __future__ import annotations
 
@@ -81,6 +82,8 @@ class FlightOptions:
                                              # number of candidate runways: each is planned)
     replan_error_m: float = 150.0            # a segment is re-planned early past this tracking error
     seed: int = 0                            # turbulence noise
+    prebuild: bool = True                    # the planner's solvers built before the failure (planner.plan.prebuild;
+                                             # false: built when first needed, their builds charged as planning time)
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,7 +302,8 @@ class Scenario:
                                V.number("flight", "hold_s", fo.get("hold_s", 5.0), E, 0.5, 120.0),
                                V.number("flight", "replan_error_m", fo.get("replan_error_m", 150.0), E, 10.0,
                                         5000.0),
-                               V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1))
+                               V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1),
+                               V.boolean("flight", "prebuild", fo.get("prebuild", True), E))
         turb = Turbulence(turb.level, flight.seed, turb.scaling)
         kind = V.text("failure", "kind", f.get("kind", "rudder"), E)
         sc = cls(name, kind, _failure_degree(kind, f), start, V0, runway, terrain, clearance, opts,
