@@ -120,7 +120,7 @@ def _prebuild_one_piece(sc, est) -> tuple[float, int]:
     """The reference one-piece planner's continuation NLPs (role ONE_PIECE), built on the
     envelope of another degree, as planner.plan.prebuild builds the flown ones."""
     t = time.perf_counter()
-    other = float(max(est.meta["train_degrees_deg"], key=lambda d: abs(d - sc.planned_degree_deg)))
+    other = float(est.meta["train_degrees_deg"][0])
     problem, _, _ = problem_for(sc, est, envelope_for(sc, est, degree_deg=other))
     return time.perf_counter() - t, OnePiece(problem, sc.options).prebuild()
 

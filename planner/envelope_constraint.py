@@ -50,6 +50,9 @@ class EnvelopeConstraint:
 
     def __post_init__(self):
         env = self.envelope
+        if not np.any(env.exists):
+            raise ValueError(f"the estimated envelope of degree {env.degree:g} is empty: no slice holds a steady "
+                             "manoeuvre, so there is no path constraint to build")
         (v0, v1), (p0, p1) = env.estimator.meta["V_range"], env.estimator.meta["psidot_range"]
         h, g = _uniform(env.h, REFINE), _uniform(env.gamma, REFINE)
         hg = UniformSpline((h[0], g[0]), (_step(h), _step(g)), (len(h), len(g)), (False, False))
@@ -61,9 +64,10 @@ class EnvelopeConstraint:
         _set(self, "_polar", polar)
         _set(self, "_bounds", (float(h[0]), float(h[-1]), float(g[0]), float(g[-1])))
         _set(self, "grid", (h, g))
-        # the boundary on the constraint's slices (its data), the database's, and midway between either's
-        hs = np.unique(np.r_[h, env.h, _midway(h), _midway(np.asarray(env.h, float))])
-        gs = np.unique(np.r_[g, env.gamma, _midway(g), _midway(np.asarray(env.gamma, float))])
+        # the boundary on the constraint's slices (its data), the database's, and midway between the
+        # database's (REFINE = 2: the constraint's nodes hold those, but for the paper's 3048 m)
+        hs = np.unique(np.r_[h, env.h, _midway(np.asarray(env.h, float))])
+        gs = np.unique(np.r_[g, env.gamma, _midway(np.asarray(env.gamma, float))])
         H, G = np.meshgrid(hs, gs, indexing="ij")
         bV, bP, ok = env.estimator.boundary(H.ravel(), G.ravel(), np.full(H.size, env.degree),
                                             allow_extrapolation=True)

@@ -241,6 +241,10 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
     return a
 
 
+class AllowanceSpent(Exception):
+    """The flight's planning has taken its wall-time allowance (``[flight] max_planning_wall_s``)."""
+
+
 def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: Trimmer | None = None,
                      progress=None, debug: bool = False) -> PlanResult:
     """Co-simulate ``sc`` from its failure (see the module docstring): the result's verdict is
@@ -267,10 +271,19 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                "planning_latency_mode": "measured" if fo.planning_latency_s is None else
                f"fixed {fo.planning_latency_s:g} s"}
 
+    planning_wall = [0.0]
+
     def charge(wall_s: float, solves_before: int) -> float:
         """The flight time a planning step costs: its wall time, or the fixed latency for each NLP
         it solved since ``solves_before`` (:func:`planner.ocp.solves_so_far`: a guide's continuation
-        meshes, every retry and trim repair; at least one)."""
+        meshes, every retry and trim repair; at least one). Past the flight's planning allowance
+        (``[flight] max_planning_wall_s``, wall time) it raises :class:`AllowanceSpent`."""
+        planning_wall[0] += wall_s
+        summary["planning_wall_s"] = planning_wall[0]
+        if planning_wall[0] > fo.max_planning_wall_s:
+            raise AllowanceSpent(f"no safe trajectory: the planner spent {planning_wall[0]:.0f} s of wall time on "
+                                 f"this flight, past its allowance of {fo.max_planning_wall_s:g} s ([flight] "
+                                 "max_planning_wall_s), without a flyable plan to the runway")
         if fo.planning_latency_s is None:
             return wall_s
         return max(1, solves_so_far() - solves_before) * fo.planning_latency_s
@@ -365,225 +378,231 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass,
                        reason, rng, env, mode)
 
-    # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
-    # late is tried again from further along the hold; where none is found, the aircraft spirals
-    # down in place (descent_hold) and the planner tries again from lower down.
-    replans, t_switch, segs, sols = 0, lead, [], []
-    gen, seg = None, None
-    hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
-    t_ready = max(first_command_s, FIXED_FIRST_COMMAND_S) if fixed else first_command_s
-    late_tries, spirals, failures, rechecked = 0, 0, [], 0
-    summary["rechecked_holds"] = 0
-    while True:
-        pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
-        t_wall, n0 = time.perf_counter(), solves_so_far()
-        failed = None
-        try:
-            # every candidate runway planned from the same state, ranked; the best is flown
-            ranking = rank_runways(sc0, problem0, State(*pred), hold.V, mode)
-            summary["runways"] = [r.as_dict() for r in ranking.table]
-            if ranking.best is None:
-                raise NoSafeTrajectory(ranking.refusal() if len(ranking.table) > 1 else ranking.table[0].reason)
-            sc = sc0.for_runway(ranking.best.name)
-            planner, first = ranking.plans[ranking.best.name]
-            problem = ctx["problem"] = planner.problem
-            if mode == "one-piece":
-                seg = first
-            else:
-                gen = planner.stream(State(*pred), sc.runway, hold.V, guide=first, u0=hold.u)
-                seg = next(gen)
-        except (NoSafeTrajectory, RuntimeError) as exc:
-            failed = exc
-        last_charge = charge(constraint_s + time.perf_counter() - t_wall, n0)
-        solves = solves_so_far() - n0
-        t_ready, constraint_s = t_ready + last_charge, 0.0
-        if debug:
-            print(f"first plan from {pred[2]:.0f} m for t={t_switch:.1f} s: ready at {t_ready:.1f} s ({solves} solves"
-                  f"): {'ok' if failed is None else bare_reason(failed)}",
-                  flush=True)
-        if failed is None and t_ready <= t_switch:
-            break
-        if failed is None:
-            late_tries, replans = late_tries + 1, replans + 1
-            if late_tries >= MAX_FIRST_TRIES:
-                return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was never ready before the "
-                              f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)")
-            # too late: keep holding, and plan from as much further along as the last plan took
-            t_switch = t_ready + last_charge + per
-            if t_switch - hold_t0 > hold.horizon_s:
-                # that is past the time the hold was checked terrain-clear for: from where the
-                # aircraft is when the plan was ready, a steady manoeuvre checked for as long again
-                samples.append(loop.fly(state, sched, max(t_ready, state.t), rng))
-                try:
-                    hold = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
-                                       float(loop.airspeed(state.X)[0]), 0.0, nearest,
-                                       horizon_s=max(SAFE_TAIL_S, 4 * (last_charge + per)), wind=sc.wind,
-                                       trimmer=trimmer)
-                except NoHold as exc:
-                    return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was late past the time "
-                                  "its hold was checked terrain-clear for, and no steady manoeuvre is safe to hold "
-                                  f"from there: {exc}")
-                rechecked += 1
-                summary["rechecked_holds"] = rechecked
-                hold_t0 = state.t
-                hold_origin, _ = take(hold, MAX_FIRST_TRIES * 4 * (last_charge + per) + TAIL_S)
-            continue
-        failures.append(f"{pred[2]:.0f}")
+    # 3.-4. planning and flying, within the flight's planning allowance (a refusal past it, never a hang)
+    try:
+        # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
+        # late is tried again from further along the hold; where none is found, the aircraft spirals
+        # down in place (descent_hold) and the planner tries again from lower down.
+        replans, t_switch, segs, sols = 0, lead, [], []
+        gen, seg = None, None
+        hold_origin, hold_t0 = sc.start, 0.0            # the hold being flown: its helix starts there, at that time
+        t_ready = max(first_command_s, FIXED_FIRST_COMMAND_S) if fixed else first_command_s
+        late_tries, spirals, failures, rechecked = 0, 0, [], 0
+        summary["rechecked_holds"] = 0
+        while True:
+            pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
+            t_wall, n0 = time.perf_counter(), solves_so_far()
+            failed = None
+            try:
+                # every candidate runway planned from the same state, ranked; the best is flown
+                ranking = rank_runways(sc0, problem0, State(*pred), hold.V, mode)
+                summary["runways"] = [r.as_dict() for r in ranking.table]
+                if ranking.best is None:
+                    raise NoSafeTrajectory(ranking.refusal() if len(ranking.table) > 1 else ranking.table[0].reason)
+                sc = sc0.for_runway(ranking.best.name)
+                planner, first = ranking.plans[ranking.best.name]
+                problem = ctx["problem"] = planner.problem
+                if mode == "one-piece":
+                    seg = first
+                else:
+                    gen = planner.stream(State(*pred), sc.runway, hold.V, guide=first, u0=hold.u)
+                    seg = next(gen)
+            except (NoSafeTrajectory, RuntimeError) as exc:
+                failed = exc
+            last_charge = charge(constraint_s + time.perf_counter() - t_wall, n0)
+            solves = solves_so_far() - n0
+            t_ready, constraint_s = t_ready + last_charge, 0.0
+            if debug:
+                print(f"first plan from {pred[2]:.0f} m for t={t_switch:.1f} s: ready at {t_ready:.1f} s "
+                      f"({solves} solves"
+                      f"): {'ok' if failed is None else bare_reason(failed)}",
+                      flush=True)
+            if failed is None and t_ready <= t_switch:
+                break
+            if failed is None:
+                late_tries, replans = late_tries + 1, replans + 1
+                if late_tries >= MAX_FIRST_TRIES:
+                    return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was never ready before the "
+                                  f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)")
+                # too late: keep holding, and plan from as much further along as the last plan took
+                t_switch = t_ready + last_charge + per
+                if t_switch - hold_t0 > hold.horizon_s:
+                    # that is past the time the hold was checked terrain-clear for: from where the
+                    # aircraft is when the plan was ready, a steady manoeuvre checked for as long again
+                    samples.append(loop.fly(state, sched, max(t_ready, state.t), rng))
+                    try:
+                        hold = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
+                                           float(loop.airspeed(state.X)[0]), 0.0, nearest,
+                                           horizon_s=max(SAFE_TAIL_S, 4 * (last_charge + per)), wind=sc.wind,
+                                           trimmer=trimmer)
+                    except NoHold as exc:
+                        return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was late past the time "
+                                      "its hold was checked terrain-clear for, and no steady manoeuvre is safe to hold "
+                                      f"from there: {exc}")
+                    rechecked += 1
+                    summary["rechecked_holds"] = rechecked
+                    hold_t0 = state.t
+                    hold_origin, _ = take(hold, MAX_FIRST_TRIES * 4 * (last_charge + per) + TAIL_S)
+                continue
+            failures.append(f"{pred[2]:.0f}")
 
-        def refused(extra: str = "") -> PlanResult:
-            tried = (f"no plan to the runway was found from {', '.join(failures)} m"
-                     + (" (spiralling down in between)" if spirals else "") + f"; the last: {bare_reason(failed)}")
-            return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}")
+            def refused(extra: str = "") -> PlanResult:
+                tried = (f"no plan to the runway was found from {', '.join(failures)} m"
+                         + (" (spiralling down in between)" if spirals else "") + f"; the last: {bare_reason(failed)}")
+                return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}")
 
-        if spirals >= MAX_SPIRALS or pred[2] - sc.runway.h < SPIRAL_DROP_M + sc.clearance.h_cl:
-            return refused()
-        # nothing found from there: fly on to it, then spiral down in place while the planner tries
-        # again from lower down
-        samples.append(loop.fly(state, sched, max(t_ready, t_switch, state.t), rng))
-        try:
-            spiral = descent_hold(env, sc.terrain, sc.clearance, _flown_place(state.X), SPIRAL_DROP_M,
-                                  float(loop.airspeed(state.X)[0]), sc.wind, trimmer)
-        except NoHold as exc:
-            return refused(f"; and no spiral down: {exc}")
-        spirals, replans = spirals + 1, replans + 1
-        hold, hold_t0 = spiral, state.t
-        hold_origin, _ = take(spiral, spiral.horizon_s + MAX_FIRST_TRIES * 4 * per + TAIL_S)
-        t_switch, t_ready, late_tries = state.t + spiral.horizon_s, state.t, 0
-    latency = t_ready
-    summary["spirals"] = spirals
-    summary["runway"] = sc.runway_name
-    summary.update(planning_latency_s=last_charge, time_to_first_segment_s=latency)
-    samples.append(loop.fly(state, sched, t_switch, rng))
-    summary["altitude_lost_before_plan_m"] = float(sc.start.h - state.X[8])
+            if spirals >= MAX_SPIRALS or pred[2] - sc.runway.h < SPIRAL_DROP_M + sc.clearance.h_cl:
+                return refused()
+            # nothing found from there: fly on to it, then spiral down in place while the planner tries
+            # again from lower down
+            samples.append(loop.fly(state, sched, max(t_ready, t_switch, state.t), rng))
+            try:
+                spiral = descent_hold(env, sc.terrain, sc.clearance, _flown_place(state.X), SPIRAL_DROP_M,
+                                      float(loop.airspeed(state.X)[0]), sc.wind, trimmer)
+            except NoHold as exc:
+                return refused(f"; and no spiral down: {exc}")
+            spirals, replans = spirals + 1, replans + 1
+            hold, hold_t0 = spiral, state.t
+            hold_origin, _ = take(spiral, spiral.horizon_s + MAX_FIRST_TRIES * 4 * per + TAIL_S)
+            t_switch, t_ready, late_tries = state.t + spiral.horizon_s, state.t, 0
+        latency = t_ready
+        summary["spirals"] = spirals
+        summary["runway"] = sc.runway_name
+        summary.update(planning_latency_s=last_charge, time_to_first_segment_s=latency)
+        samples.append(loop.fly(state, sched, t_switch, rng))
+        summary["altitude_lost_before_plan_m"] = float(sc.start.h - state.X[8])
 
-    # 4. fly segment after segment, planning each from the flown state predicted to its switch
-    budget = last_charge if fo.planning_latency_s is None else fo.planning_latency_s
-    # ``used``: the charged time of the planning call that gave the segment; ``spent``: of all its tries
-    k, used, spent, recoveries, late = 0, last_charge, last_charge, 0, 0.0
-    summary["recoveries"] = 0
-    while True:
-        sol = _solution(seg, mode)
-        sols.append(sol)
-        offset = plan_clock(t_switch, late) - sol.t0
-        t_nodes, X_nodes, U = _nodes_from(sol, offset, t_switch)
-        hist = retrim(trimmer, t_nodes, X_nodes, _continuous(U, planned_parts[-1], t_switch))
-        final = mode == "one-piece" or seg.final
-        full = _extend(trimmer, hist, sc.wind)
-        sched = Schedule.from_histories(trimmer, full).with_path(*_polynomial_path(sol, offset))
-        start_pos = np.array([state.X[12], state.X[13], state.X[8]])
-        segs.append(FlownSegment(k, t_switch, spent, solves, late,
-                                 float(np.linalg.norm(start_pos - X_nodes[0, :3]))))
-        planned_parts.append(full)
-        refs.append(sched)
-        t_end = float(hist.t[-1])
-        checked_until = np.inf if final else t_end + SAFE_TAIL_S
-        if progress is not None:
-            progress(k, t_switch, t_end)
-        if debug:
-            print(f"seg {k} start {t_switch:.1f} end {t_end:.1f} pred_err {segs[-1].prediction_error_m:.0f} "
-                  f"budget {budget:.2f}", flush=True)
-        if final:
-            samples.append(loop.fly(state, sched, t_end + APPROACH_OVERRUN_S, rng))
-            break
-        # fly until the next plan must start; re-plan early if the tracking error grows
-        t_plan = max(t_end - budget, state.t)
-        early = False
-        while state.t < t_plan - 1e-9:
-            chunk = loop.fly(state, sched, min(state.t + 10.0, t_plan), rng)
-            samples.append(chunk)
+        # 4. fly segment after segment, planning each from the flown state predicted to its switch
+        budget = last_charge if fo.planning_latency_s is None else fo.planning_latency_s
+        # ``used``: the charged time of the planning call that gave the segment; ``spent``: of all its tries
+        k, used, spent, recoveries, late = 0, last_charge, last_charge, 0, 0.0
+        summary["recoveries"] = 0
+        while True:
+            sol = _solution(seg, mode)
+            sols.append(sol)
+            offset = plan_clock(t_switch, late) - sol.t0
+            t_nodes, X_nodes, U = _nodes_from(sol, offset, t_switch)
+            hist = retrim(trimmer, t_nodes, X_nodes, _continuous(U, planned_parts[-1], t_switch))
+            final = mode == "one-piece" or seg.final
+            full = _extend(trimmer, hist, sc.wind)
+            sched = Schedule.from_histories(trimmer, full).with_path(*_polynomial_path(sol, offset))
+            start_pos = np.array([state.X[12], state.X[13], state.X[8]])
+            segs.append(FlownSegment(k, t_switch, spent, solves, late,
+                                     float(np.linalg.norm(start_pos - X_nodes[0, :3]))))
+            planned_parts.append(full)
+            refs.append(sched)
+            t_end = float(hist.t[-1])
+            checked_until = np.inf if final else t_end + SAFE_TAIL_S
+            if progress is not None:
+                progress(k, t_switch, t_end)
+            if debug:
+                print(f"seg {k} start {t_switch:.1f} end {t_end:.1f} pred_err {segs[-1].prediction_error_m:.0f} "
+                      f"budget {budget:.2f}", flush=True)
+            if final:
+                samples.append(loop.fly(state, sched, t_end + APPROACH_OVERRUN_S, rng))
+                break
+            # fly until the next plan must start; re-plan early if the tracking error grows
+            t_plan = max(t_end - budget, state.t)
+            early = False
+            while state.t < t_plan - 1e-9:
+                chunk = loop.fly(state, sched, min(state.t + 10.0, t_plan), rng)
+                samples.append(chunk)
+                if not np.all(np.isfinite(state.X)):
+                    break
+                err = float(np.linalg.norm(np.array([state.X[12], state.X[13], state.X[8]])
+                                           - sched.position(state.t)[0]))
+                if err > fo.replan_error_m and t_end - state.t > 2 * budget + 10.0:
+                    early, replans = True, replans + 1
+                    t_plan = state.t
+                    break
             if not np.all(np.isfinite(state.X)):
                 break
-            err = float(np.linalg.norm(np.array([state.X[12], state.X[13], state.X[8]]) - sched.position(state.t)[0]))
-            if err > fo.replan_error_m and t_end - state.t > 2 * budget + 10.0:
-                early, replans = True, replans + 1
-                t_plan = state.t
-                break
-        if not np.all(np.isfinite(state.X)):
-            break
-        t_target = t_plan + budget if early else t_end
-        t_wall, n0 = time.perf_counter(), solves_so_far()       # the prediction is planning time too
-        pred = _predicted(state, sched, full, t_target, predictor)
-        n_segment = n0
-        try:
-            seg, failed = gen.send(pred), None
-        except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
-            # a refusal of the stream names its segment (by its index in this flight); anything else does
-            # not. The failed call took its time: the aircraft flies on along the current plan meanwhile
-            seg, failed = None, (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
-                                 else f"in flight, segment {k + 1}: {bare_reason(exc)}")
-            samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
-        while True:
-            while seg is None and recoveries < MAX_RECOVERIES:
-                # recovery: fly a fresh hold from where the aircraft is and plan anew from it
-                recoveries, replans = recoveries + 1, replans + 1
-                summary["recoveries"] = recoveries
-                t_target = state.t + per
-                horizon = max(SAFE_TAIL_S, 4 * per)
-                try:
-                    hold2 = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
-                                        float(loop.airspeed(state.X)[0]), 0.0, sc.runway, horizon_s=horizon,
-                                        wind=sc.wind, trimmer=trimmer)
-                except NoHold as exc2:
-                    # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
-                    # current plan (its steady tail beyond) where it is checked up to where the
-                    # recovery's plan starts, and plan anew from along it; past that, fly the escape
-                    failed += f"; no hold to recover in: {exc2}"
-                    hold2 = escape(horizon) if t_target > checked_until else None
+            t_target = t_plan + budget if early else t_end
+            t_wall, n0 = time.perf_counter(), solves_so_far()       # the prediction is planning time too
+            pred = _predicted(state, sched, full, t_target, predictor)
+            n_segment = n0
+            try:
+                seg, failed = gen.send(pred), None
+            except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
+                # a refusal of the stream names its segment (by its index in this flight); anything else does
+                # not. The failed call took its time: the aircraft flies on along the current plan meanwhile
+                seg, failed = None, (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
+                                     else f"in flight, segment {k + 1}: {bare_reason(exc)}")
+                samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+            while True:
+                while seg is None and recoveries < MAX_RECOVERIES:
+                    # recovery: fly a fresh hold from where the aircraft is and plan anew from it
+                    recoveries, replans = recoveries + 1, replans + 1
+                    summary["recoveries"] = recoveries
+                    t_target = state.t + per
+                    horizon = max(SAFE_TAIL_S, 4 * per)
+                    try:
+                        hold2 = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
+                                            float(loop.airspeed(state.X)[0]), 0.0, sc.runway, horizon_s=horizon,
+                                            wind=sc.wind, trimmer=trimmer)
+                    except NoHold as exc2:
+                        # no steady manoeuvre is safe to hold here (low, near the terrain): fly on along the
+                        # current plan (its steady tail beyond) where it is checked up to where the
+                        # recovery's plan starts, and plan anew from along it; past that, fly the escape
+                        failed += f"; no hold to recover in: {exc2}"
+                        hold2 = escape(horizon) if t_target > checked_until else None
+                        if hold2 is not None:
+                            failed += (f"; the escape flown from {state.X[8]:.0f} m (least margin over the clearance "
+                                       f"{hold2.least_margin_m:+.0f} m in {horizon:.0f} s)")
+                        else:
+                            pred = _predicted(state, sched, full, t_target, predictor)
                     if hold2 is not None:
-                        failed += (f"; the escape flown from {state.X[8]:.0f} m (least margin over the clearance "
-                                   f"{hold2.least_margin_m:+.0f} m in {horizon:.0f} s)")
-                    else:
-                        pred = _predicted(state, sched, full, t_target, predictor)
-                if hold2 is not None:
-                    now, full = take(hold2, 4 * per + TAIL_S)
-                    pred = np.r_[hold2.state_at(now, [per], sc.wind)[0], hold2.u]
-                t_wall, n0 = time.perf_counter(), solves_so_far()
-                try:
-                    gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, float(pred[4]),
-                                                                u0=pred[4:7], first_index=k + 1)
-                    seg = next(gen)
-                except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
-                    failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
-                    samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
-            if seg is None:
-                return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}")
-            used = charge(time.perf_counter() - t_wall, n0)
-            spent, t_ready = used, state.t + used
-            for _ in range(MAX_LATE_REPLANS):
-                if t_ready - t_target <= LATE_TOL_S:
-                    break
-                # ready too late: the aircraft has flown on, along the current plan's steady tail, past
-                # where the segment starts. Plan its leg again from the state predicted further along,
-                # as far ahead as the last try took
-                samples.append(loop.fly(state, sched, t_ready, rng))
-                replans += 1
-                t_again = t_ready + max(budget, used)
-                t_wall, n0 = time.perf_counter(), solves_so_far()
-                try:
-                    again = gen.send(Again(_predicted(state, sched, full, t_again, predictor)))
-                except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
-                    # the late segment starts behind the aircraft (case 23 of the windy campaign flew one
-                    # 27 s late, 1229 m from where it was): never flown; a recovery instead
-                    samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
-                    seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, and "
-                                         f"planned again from further along: {bare_reason(exc)}")
-                    break
+                        now, full = take(hold2, 4 * per + TAIL_S)
+                        pred = np.r_[hold2.state_at(now, [per], sc.wind)[0], hold2.u]
+                    t_wall, n0 = time.perf_counter(), solves_so_far()
+                    try:
+                        gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, float(pred[4]),
+                                                                    u0=pred[4:7], first_index=k + 1)
+                        seg = next(gen)
+                    except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
+                        failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
+                        samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+                if seg is None:
+                    return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}")
                 used = charge(time.perf_counter() - t_wall, n0)
-                seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
-            if seg is not None and t_ready >= t_target + float(np.ptp(_solution(seg, mode).t)) - PATH_STEP_S:
-                # ready after (nearly) all of it should have been flown: nothing of it is left to fly
-                samples.append(loop.fly(state, sched, t_ready, rng))
-                seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, "
-                                     f"past its end")
-            if seg is not None:
-                break
-        late, solves = max(0.0, t_ready - t_target), solves_so_far() - n_segment
-        samples.append(loop.fly(state, sched, t_target + late, rng))
-        t_switch = t_target + late
-        k += 1
-        # the next plan starts earlier where this one took longer (a fixed latency: as many solves)
-        budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
-    return finish(None, None)
+                spent, t_ready = used, state.t + used
+                for _ in range(MAX_LATE_REPLANS):
+                    if t_ready - t_target <= LATE_TOL_S:
+                        break
+                    # ready too late: the aircraft has flown on, along the current plan's steady tail, past
+                    # where the segment starts. Plan its leg again from the state predicted further along,
+                    # as far ahead as the last try took
+                    samples.append(loop.fly(state, sched, t_ready, rng))
+                    replans += 1
+                    t_again = t_ready + max(budget, used)
+                    t_wall, n0 = time.perf_counter(), solves_so_far()
+                    try:
+                        again = gen.send(Again(_predicted(state, sched, full, t_again, predictor)))
+                    except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
+                        # the late segment starts behind the aircraft (case 23 of the windy campaign flew one
+                        # 27 s late, 1229 m from where it was): never flown; a recovery instead
+                        samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+                        seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, and "
+                                             f"planned again from further along: {bare_reason(exc)}")
+                        break
+                    used = charge(time.perf_counter() - t_wall, n0)
+                    seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
+                if seg is not None and t_ready >= t_target + float(np.ptp(_solution(seg, mode).t)) - PATH_STEP_S:
+                    # ready after (nearly) all of it should have been flown: nothing of it is left to fly
+                    samples.append(loop.fly(state, sched, t_ready, rng))
+                    seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, "
+                                         f"past its end")
+                if seg is not None:
+                    break
+            late, solves = max(0.0, t_ready - t_target), solves_so_far() - n_segment
+            samples.append(loop.fly(state, sched, t_target + late, rng))
+            t_switch = t_target + late
+            k += 1
+            # the next plan starts earlier where this one took longer (a fixed latency: as many solves)
+            budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
+        return finish(None, None)
+    except AllowanceSpent as exc:
+        return finish(NO_SAFE_TRAJECTORY, str(exc))
 
 
 def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass, reason, rng,

@@ -25,7 +25,7 @@ from planner.guide import Guide
 from planner.ocp import Problem, Runway, Solution, State, builds_so_far, running_cost
 from planner.options import PlannerOptions
 from planner.refusal import NoSafeTrajectory, bare_reason
-from planner.segments import APPROACH_INTERVALS, SEGMENT_INTERVALS, Approach, Leg, Segments
+from planner.segments import Approach, Leg, Segments
 
 MAX_SEGMENT_S = 150.0     # a segment follows at most this long a stretch of the guide (level stretches split)
 GUIDE_SAMPLES = 400       # the guide is searched for a segment's end altitude at this many times
@@ -100,19 +100,15 @@ class Piecewise:
         self.guide = Guide(problem, options.degree)
 
     def prebuild(self) -> tuple[float, int]:
-        """Build the NLPs a flight plans on first, before any failure (issue 12): the guide's
-        first mesh and its retry on twice the nodes, each segment mesh's repair NLP and every
-        approach's first mesh (the segments' own are built with the planner). They serve any
-        failure of the same envelope structure (planner.ocp); the rest are built when first
-        needed. Returns the seconds spent and the number of NLPs built."""
+        """Build, before any failure, the NLPs a flight's first plan is solved on (issue 12): the
+        guide's first mesh and its retry on twice the nodes (the segments' own are built with the
+        planner). They serve any failure of the same envelope structure (planner.ocp); the
+        others (a refinement, a spiral guess, a segment's repair, the approach) are built when
+        first needed. Returns the seconds spent and the number of NLPs built."""
         t, n = time.perf_counter(), builds_so_far()
         ms = self.guide.meshes
         for nodes in (self.guide.nodes, 2 * self.guide.nodes):
             ms.ocp(ms.mesh(nodes))
-        for k in SEGMENT_INTERVALS:
-            self.segments.repair_ocp(self.segments.ocp(k))
-        for m in range(APPROACH_INTERVALS[0], APPROACH_INTERVALS[1] + 1):
-            self.approach.ocp(m)
         return time.perf_counter() - t, builds_so_far() - n
 
     def leg(self, guide: Solution, at: Progress, runway: Runway) -> Leg:

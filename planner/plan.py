@@ -74,11 +74,12 @@ def prebuild(sc: Scenario, estimator: Estimator, mode: str = "piecewise") -> tup
     """Before any failure: the NLPs the planner in ``mode`` plans on first, for every candidate
     runway of ``sc`` (:meth:`planner.piecewise.Piecewise.prebuild`; one-piece: the continuation's
     meshes, :meth:`planner.onepiece.OnePiece.prebuild`), built on the envelope of
-    another failure (the estimator's trained degree farthest from the one to come). They keep the
+    another failure: the estimator's first trained degree (a jam of 0 deg, where its training starts
+    there), never the failure's own. They keep the
     world and the envelope's structure only, so the failure's plan is solved on them with its own
     data (:mod:`planner.ocp`). Returns the seconds spent and the number of NLPs built."""
     t = time.perf_counter()
-    other = float(max(estimator.meta["train_degrees_deg"], key=lambda d: abs(d - sc.planned_degree_deg)))
+    other = float(estimator.meta["train_degrees_deg"][0])
     problem, _, _ = problem_for(sc, estimator, envelope_for(sc, estimator, degree_deg=other))
     built = 0
     for name, _ in sc.candidates:

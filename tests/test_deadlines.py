@@ -348,3 +348,30 @@ def test_a_signal_inside_a_solve_unwinds_the_program(paper):
     finally:
         signal.signal(signal.SIGTERM, old)
     assert "NonIpopt_Exception_Thrown" in sol.status             # swallowed; the planner retried and went on
+
+
+def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(gtm, monkeypatch):
+    """A flight's planning has a wall-time allowance ([flight] max_planning_wall_s): a fixed
+    latency's budgets are IPOPT iterations, and where an iteration costs 0.7-1 s (the still-air
+    campaign's -15.6 deg jam) the solves alone outlasted the campaign's 900 s. Past it the
+    planner stops, and the flight is refused with the allowance as its reason while the hold is
+    flown. Negative control: with the default allowance the same flight plans its first segment."""
+    from envelope.estimator import Estimator
+    from planner.inflight import fly_from_failure
+    from planner.scenario import Scenario
+    from tests.test_inflight import _first_segment_only
+    from tests.test_planner import MINI
+
+    _first_segment_only(monkeypatch)
+
+    def fly(allowance_s):
+        d = {**MINI, "flight": {"planning_latency_s": 3.0, "max_planning_wall_s": allowance_s}}
+        return fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
+
+    res = fly(1e-3)
+    assert res.verdict == "no safe trajectory"
+    assert "max_planning_wall_s" in res.reason and "allowance of 0.001 s" in res.reason
+    assert res.summary["planning_wall_s"] > 1e-3
+    assert res.flight is not None and res.flight.t[-1] > 30.0 and np.ptp(res.flight.phi) < np.deg2rad(40)
+    ok = fly(480.0)
+    assert "max_planning_wall_s" not in (ok.reason or "") and ok.summary["segments"] >= 1
