@@ -92,7 +92,7 @@ class EnvelopeConstraint:
         # points along every polygon edge of every slice above (charged to the slices around them).
         ph, pV, pg, pP = _edge_points(H.ravel(), G.ravel(), bV, bP, ok)
         _set(self, "_center", center)
-        u, w, rho, theta = self._polar_coordinates(ph, pV, pg, pP, center)
+        _, _, rho, theta = self._polar_coordinates(ph, pV, pg, pP, center)
         idx, wts = polar.weights(np.vstack([theta, ph, pg]))
         # the data nodes that carry each point, 4 per axis around its cell, and their weights (the
         # spline's, its pads' shares given to the data they extrapolate: planner.spline)

@@ -251,6 +251,7 @@ def worst_rows(blocks: dict, g, lbg, ubg, w=None, lbx=None, ubx=None) -> tuple[s
 
 _SOLVES = [0]                 # NLP solves in this process: see solves_so_far
 _BUILDS = [0]                 # NLPs built in this process: see builds_so_far
+BODY_OPTIONS = {"jac_penalty": 0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -485,7 +486,7 @@ class OCP:
         # spline data (an MX parameter) around it (planner.spline), so that this NLP serves any
         # failure of the same envelope structure (issue 12)
         w_sx, p_sx = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr, pu)
-        body = ca.Function("ocp_body", [w_sx, p_sx], [J, rows.g()])
+        body = ca.Function("ocp_body", [w_sx, p_sx], [J, rows.g()], BODY_OPTIONS)
         w_mx, p_mx = ca.MX.sym("w", w_sx.numel()), ca.MX.sym("p", p_sx.numel())
         e_mx = ca.MX.sym("envelope", env.n_parameters)
         J_mx, g_mx = body(w_mx, p_mx)

@@ -11,7 +11,7 @@ from envelope.estimator import Estimator
 from envelope.trim import Trimmer
 from planner.envelope_constraint import EnvelopeConstraint
 from planner.margins import PlanningMargins
-from planner.ocp import UDOT_MAX, Problem
+from planner.ocp import UDOT_MAX, Problem, builds_so_far
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise, concatenate
 from planner.refusal import NoSafeTrajectory, bare_reason
@@ -78,15 +78,16 @@ def prebuild(sc: Scenario, estimator: Estimator, mode: str = "piecewise") -> tup
     there), never the failure's own. They keep the
     world and the envelope's structure only, so the failure's plan is solved on them with its own
     data (:mod:`planner.ocp`). Returns the seconds spent and the number of NLPs built."""
-    t = time.perf_counter()
+    t, n = time.perf_counter(), builds_so_far()
     other = float(estimator.meta["train_degrees_deg"][0])
     problem, _, _ = problem_for(sc, estimator, envelope_for(sc, estimator, degree_deg=other))
-    built = 0
     for name, _ in sc.candidates:
         p = replace(problem, clearance=sc.for_runway(name).clearance)
-        built += (OnePiece(p, sc.options, FLOWN_ONE_PIECE).prebuild() if mode == "one-piece"
-                  else Piecewise(p, sc.options).prebuild()[1])
-    return time.perf_counter() - t, built
+        if mode == "one-piece":
+            OnePiece(p, sc.options, FLOWN_ONE_PIECE).prebuild()
+        else:
+            Piecewise(p, sc.options).prebuild()          # its segments' NLPs are built with it
+    return time.perf_counter() - t, builds_so_far() - n
 
 
 def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None
