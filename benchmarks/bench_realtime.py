@@ -11,12 +11,8 @@ not timed; its solve is (the median of ``--calib-runs``). It writes eqs. 27-30 a
 again on purpose rather than through ``planner.ocp``: a yardstick must not move when the planner
 it measures changes.
 
-Then, on the scenario, twice: *cold* (nothing built before the failure: every NLP is built
-after it, its build part of the time), and *prebuilt* (``planner.plan.prebuild`` before the
-failure, on the envelope of another degree: the guide's first meshes, the segments, their
-repairs and the approach's meshes; the failure's plan solved on them with its own data, anything
-else built when needed and timed). The figures below are the prebuilt run's; the cold run's
-first segment and the build are printed apart:
+Then, on the scenario, from the failure (its degree known, nothing built before it: every
+NLP in these figures is built after the failure, and its build is part of the time):
 
 - ``first_command_ms``: the envelope estimate and the hold manoeuvre (planner.hold);
 - ``first_segment_s``: from the failure to the first flyable segment: the planning envelope
@@ -44,8 +40,7 @@ from planner.hold import choose_hold
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise
 from planner.refusal import NoSafeTrajectory
-from planner.ocp import clear_built
-from planner.plan import envelope_for, prebuild, problem_for
+from planner.plan import envelope_for, problem_for
 from planner.scenario import Scenario
 
 # --- the reference NLP: fixed forever (changing it breaks every recorded ratio)
@@ -116,31 +111,6 @@ def calibrate(runs: int = 3) -> tuple[float, str, int]:
     return float(np.median(times)), str(st["return_status"]), int(st["iter_count"])
 
 
-def _prebuild_one_piece(sc, est) -> tuple[float, int]:
-    """The reference one-piece planner's continuation NLPs (role ONE_PIECE), built on the
-    envelope of another degree, as planner.plan.prebuild builds the flown ones."""
-    t = time.perf_counter()
-    other = float(est.meta["train_degrees_deg"][0])
-    problem, _, _ = problem_for(sc, est, envelope_for(sc, est, degree_deg=other))
-    return time.perf_counter() - t, OnePiece(problem, sc.options).prebuild()
-
-
-def _first_segment(sc, est):
-    """From the failure: (first command [s], first segment [s], of it NLP builds [s], the
-    stream, its first segment, the envelope)."""
-    t_fail = time.perf_counter()
-    env = envelope_for(sc, est)
-    hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway)
-    first_command_s = time.perf_counter() - t_fail
-    # the first segment, from the start, beginning near the hold manoeuvre
-    problem, env, _ = problem_for(sc, est, env)
-    pw = Piecewise(problem, sc.options)
-    gen = pw.stream(sc.start, sc.runway, hold.V, u0=hold.u)
-    first = next(gen)
-    return (first_command_s, time.perf_counter() - t_fail, pw.build_s + pw.guide.meshes.build_s, gen, first,
-            env)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="scenarios/paper.toml")
@@ -154,23 +124,24 @@ def main(argv=None) -> int:
 
     sc = Scenario.load(args.scenario)
     est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
-    clear_built()
-    cold = _first_segment(sc, est)
-    print(f"cold (every NLP built after the failure): first segment {cold[1]:.2f} s after it "
-          f"({cold[2]:.2f} s of it NLP builds)")
-    clear_built()
-    build_s, built = prebuild(sc, est)
-    print(f"built before the failure (once): {built} NLPs in {build_s:.2f} s")
-    first_command_s, first_segment_s, first_build_s, gen, first, env = _first_segment(sc, est)
+    # -- the failure: the first command
+    t_fail = time.perf_counter()
+    env = envelope_for(sc, est)
+    hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway)
+    first_command_s = time.perf_counter() - t_fail
+    # -- the first segment, from the start, beginning near the hold manoeuvre
+    problem, env, _ = problem_for(sc, est, env)
+    pw = Piecewise(problem, sc.options)
+    gen = pw.stream(sc.start, sc.runway, hold.V, u0=hold.u)
+    first = next(gen)
+    first_segment_s = time.perf_counter() - t_fail
+    first_build_s = pw.build_s + pw.guide.meshes.build_s
     segs = [first] + list(gen)
     later = np.array([s.plan_s for s in segs[1:]]) if len(segs) > 1 else np.array([np.nan])
     print(f"piecewise: {len(segs)} segments; first segment {first_segment_s:.2f} s after the failure "
           f"(NLP builds {first_build_s:.2f} s of it); later segments median {1e3 * np.median(later):.0f} ms, "
           f"max {1e3 * later.max():.0f} ms")
-    # -- the one-piece plan: its continuation's NLPs built before the failure (on another degree's
-    # envelope), its refinements after it (timed)
-    build1_s, built1 = _prebuild_one_piece(sc, est)
-    print(f"one-piece NLPs built before the failure (once): {built1} in {build1_s:.2f} s")
+    # -- the one-piece plan (its own NLPs: built after the failure, timed)
     t = time.perf_counter()
     problem1, _, _ = problem_for(sc, est, env)
     op = OnePiece(problem1, sc.options)

@@ -255,7 +255,7 @@ def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: 
 
 
 def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanResult:
-    from planner.plan import envelope_for, margins_for, prebuild, problem_for
+    from planner.plan import envelope_for, margins_for, problem_for
 
     fo = sc.flight
     rng = np.random.default_rng(fo.seed)
@@ -288,9 +288,6 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             return wall_s
         return max(1, solves_so_far() - solves_before) * fo.planning_latency_s
 
-    # 0. before the failure: the planner's solvers, built for the world (planner.plan.prebuild)
-    if fo.prebuild:
-        summary["prebuild_s"], summary["prebuilt_nlps"] = prebuild(sc, estimator, mode)
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
     pre = Trimmer(aircraft, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
     if pre.status != CONVERGED:

@@ -250,61 +250,6 @@ def worst_rows(blocks: dict, g, lbg, ubg, w=None, lbx=None, ubx=None) -> tuple[s
 
 
 _SOLVES = [0]                 # NLP solves in this process: see solves_so_far
-_BUILDS = [0]                 # NLPs built in this process: see builds_so_far
-BODY_OPTIONS = {"jac_penalty": 0}
-
-
-@dataclass(frozen=True, eq=False)
-class _Built:
-    """One built NLP and its solver, shared by every :class:`OCP` of the same structure."""
-
-    solver: object
-    rows: dict
-    lbg: np.ndarray
-    ubg: np.ndarray
-    max_wall_s: float
-    max_iter: int
-    options: dict
-    repair_points: int
-    rows_per_point: int
-    world: tuple              # the terrain, clearance and wind it was built on (kept alive: their ids key it)
-
-    def serves(self, problem: Problem) -> bool:
-        return all(a is b or (_hashable(a) and a == b)
-                   for a, b in zip(self.world, (problem.terrain, problem.clearance, problem.wind)))
-
-
-# Built NLPs by structure: everything an NLP bakes in. The failure is not part of it: its envelope
-# (the spline data), its transition limits and its speed floor are parameters and bounds, so that a
-# solver built before the failure, or for another failure, is the one a failure's plan uses
-# (issue 12). The world (terrain, clearance, wind) is known before any failure: it keys by value
-# where it is hashable (Gaussian peaks, a clearance, a wind), else by identity (a DEM).
-_BUILT: dict = {}
-BUILT_MAX = 256
-
-
-def _hashable(obj) -> bool:
-    try:
-        hash(obj)
-    except TypeError:
-        return False
-    return True
-
-
-def _structure(problem: Problem, mesh: Mesh, role: Role, max_wall_s, retry: bool, repair_points: int) -> tuple:
-    world = tuple(w if _hashable(w) else ("id", id(w)) for w in (problem.terrain, problem.clearance, problem.wind))
-    return (world, problem.weights, problem.tracking_buffer_m, problem.iteration_budgets, problem.h_max,
-            problem.envelope.structure, mesh, role, role.max_wall_s, role.max_iter, max_wall_s, retry, repair_points)
-
-
-def clear_built() -> None:
-    """Forget every built NLP (the next of each structure is built anew)."""
-    _BUILT.clear()
-
-
-def builds_so_far() -> int:
-    """NLPs built (not found built) in this process."""
-    return _BUILDS[0]
 
 
 def solves_so_far() -> int:
@@ -377,34 +322,14 @@ class OCP:
         clearance constraints, each at a point between the nodes that a solve names (:meth:`solve`'s
         ``repair``; unnamed ones are inert)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
-        self.n = mesh.n_nodes
-        key = _structure(problem, mesh, role, max_wall_s, retry, repair_points)
-        built = _BUILT.get(key)
-        if built is None or not built.serves(problem):
-            built = _BUILT[key] = self._build(problem, mesh, role, max_wall_s, retry, repair_points)
-            while len(_BUILT) > BUILT_MAX:
-                del _BUILT[next(iter(_BUILT))]          # the oldest first
-        else:
-            _BUILT[key] = _BUILT.pop(key)               # the most recently used last
-        self.built = built
-        (self.solver, self.rows, self.lbg, self.ubg, self.max_wall_s, self.max_iter, self.options,
-         self.repair_points, self.rows_per_point) = (built.solver, built.rows, built.lbg, built.ubg, built.max_wall_s,
-                                                     built.max_iter, built.options, built.repair_points,
-                                                     built.rows_per_point)
-
-    @staticmethod
-    def _build(problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None, retry: bool,
-               repair_points: int) -> "_Built":
-        """The NLP and its IPOPT solver: everything of ``problem`` that is not a parameter (the
-        world, the weights, the envelope's structure) baked in."""
         n = mesh.n_nodes
+        self.n = n
         Xs = ca.SX.sym("X", 4, n + 1)
         Us = ca.SX.sym("U", 3, n)
         Ts = ca.SX.sym("tf")
         p = ca.SX.sym("p", len(PARAMETERS))
         P = dict(zip(PARAMETERS, ca.vertsplit(p)))
         pr = ca.SX.sym("repair", repair_points * (n + 1))   # each point's weights on the n + 1 states
-        pu = ca.SX.sym("udot_max", 3)                        # the transition limits: the failure's
         X = ca.diag(ca.DM(SCALE_X)) @ Xs
         U = ca.diag(ca.DM(SCALE_U)) @ Us
         tf = Ts * SCALE_T
@@ -417,8 +342,7 @@ class OCP:
         rows = Rows()
         rows.add("defects", ca.vertsplit(ca.vec(defect.T)), 0.0, 0.0)
         env, ter, cl = problem.envelope, problem.terrain, problem.clearance
-        # the envelope's rows are MX, its data an NLP parameter (assembled below): a placeholder here
-        rows.add("envelope", [ca.SX(0)] * n, 0.0, np.inf)
+        rows.add("envelope", [env.expr(X[2, k], U[0, k], U[1, k], U[2, k]) for k in range(n)], 0.0, np.inf)
 
         def clearance_at(x, y, h) -> list:
             # the buffer tapers in the approach zone as the required clearance does (a constant
@@ -443,19 +367,19 @@ class OCP:
             rows.add("safe tail", [c for pt in tail for c in clearance_at(*pt[:3])], 0.0, np.inf)
         # repair points: the state polynomial at a point between the nodes is linear in the nodes'
         # states (its Lagrange weights, parameters), so its clearance is a row like a node's
-        rows_per_point = 0
+        self.repair_points = repair_points
         if repair_points:
             at = X @ ca.reshape(pr, n + 1, repair_points)                      # 4 x points
             per = [clearance_at(at[0, j], at[1, j], at[2, j]) for j in range(repair_points)]
-            rows_per_point = len(per[0])
+            self.rows_per_point = len(per[0])
             rows.add("repair clearance", [c for pt in per for c in pt], -np.inf, np.inf)
         # transitions between consecutive manoeuvres no faster than an aircraft can fly them:
         # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf), on every flown role
         dtau = np.diff(mesh.tau)
         steps = []
-        for j in range(3 if role.flown else 0):
+        for j, rate in enumerate(problem.udot_max if role.flown else ()):
             for k in range(n - 1):
-                span = pu[j] * dt * dtau[k]
+                span = rate * dt * dtau[k]
                 steps.append((span - (U[j, k + 1] - U[j, k])) / SCALE_U[j])
                 steps.append((span + (U[j, k + 1] - U[j, k])) / SCALE_U[j])
         rows.add("transitions", steps, 0.0, np.inf)
@@ -465,7 +389,7 @@ class OCP:
         # nodes; kept, so that a runway without a heading is planned exactly as before
         rows.add("unbounded heading", [ca.sin(X[3, n] - P["target_psi"]), ca.cos(X[3, n] - P["target_psi"])],
                  -np.inf, np.inf)
-        blocks = rows.blocks
+        self.rows = rows.blocks
         w = ca.DM(mesh.weights)
         R = problem.weights.array()
         L = sum(R[j] * U[j, :] ** 2 for j in range(3))
@@ -476,39 +400,15 @@ class OCP:
             J = J + P["w_position"] * dist2 + P["w_heading"] * (1 - ca.cos(X[3, n] - P["target_psi"]))
         # with iteration budgets the role's wall-clock budget only guards a hang (a budget given here stands)
         if problem.iteration_budgets and max_wall_s is None:
-            wall = min(WALL_GUARD * role.max_wall_s, WALL_GUARD_MAX_S)
+            self.max_wall_s = min(WALL_GUARD * role.max_wall_s, WALL_GUARD_MAX_S)
         else:
-            wall = float(role.max_wall_s if max_wall_s is None else max_wall_s)
-        max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
-        options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
-                   "ipopt.max_iter": max_iter, "ipopt.max_wall_time": wall}
-        # everything but the envelope is one SX Function; the envelope's rows gather the failure's
-        # spline data (an MX parameter) around it (planner.spline), so that this NLP serves any
-        # failure of the same envelope structure (issue 12)
-        w_sx, p_sx = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr, pu)
-        body = ca.Function("ocp_body", [w_sx, p_sx], [J, rows.g()], BODY_OPTIONS)
-        w_mx, p_mx = ca.MX.sym("w", w_sx.numel()), ca.MX.sym("p", p_sx.numel())
-        e_mx = ca.MX.sym("envelope", env.n_parameters)
-        J_mx, g_mx = body(w_mx, p_mx)
-        Xm = ca.reshape(w_mx[: 4 * (n + 1)], 4, n + 1)
-        Um = ca.reshape(w_mx[4 * (n + 1): 4 * (n + 1) + 3 * n], 3, n)
-        block = blocks["envelope"]
-        env_rows = env.rows(Xm[2, :n] * SCALE_X[2], Um[0, :] * SCALE_U[0], Um[1, :] * SCALE_U[1],
-                            Um[2, :] * SCALE_U[2], e_mx)
-        g_all = ca.vertcat(g_mx[: block.start], env_rows.T, g_mx[block.stop:])
-        solver = ca.nlpsol("ocp", "ipopt", {"x": w_mx, "f": J_mx, "g": g_all, "p": ca.vertcat(p_mx, e_mx)}, options)
-        lbg, ubg = rows.bounds()
-        _BUILDS[0] += 1
-        return _Built(solver, blocks, lbg, ubg, wall, max_iter, options, repair_points, rows_per_point,
-                      (problem.terrain, problem.clearance, problem.wind))
-
-    def parameter_vector(self, target: Target | None = None, t0: float = 0.0,
-                         repair_weights: np.ndarray | None = None) -> np.ndarray:
-        """The NLP's parameters: the target's (:data:`PARAMETERS`), the repair points' weights
-        (default: none named), the problem's transition limits and its envelope's spline data."""
-        weights = np.zeros((self.repair_points, self.n + 1)) if repair_weights is None else repair_weights
-        return np.r_[(target or Target()).parameters(t0), np.ravel(weights), np.asarray(self.problem.udot_max, float),
-                     self.problem.envelope.parameters]
+            self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
+        self.max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
+        self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
+                        "ipopt.max_iter": self.max_iter, "ipopt.max_wall_time": self.max_wall_s}
+        self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
+                                                 "g": rows.g(), "p": ca.vertcat(p, pr)}, self.options)
+        self.lbg, self.ubg = rows.bounds()
 
     def state_index(self, node: int, i: int) -> int:
         """The index of state ``i`` (x, y, h, psi) at ``node`` in the NLP's variables."""
@@ -590,7 +490,7 @@ class OCP:
             x0[i] = lbx[i]
         t = time.perf_counter()
         _SOLVES[0] += 1
-        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=self.parameter_vector(target, t0, weights))
+        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t
         raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed
         st = self.solver.stats()

@@ -13,7 +13,7 @@ from __future__ import annotations
 from planner.continuation import MeshSolver, Step
 from planner.dense import cutting_intervals
 from planner.guess import first_guess
-from planner.ocp import Problem, Runway, Solution, State, builds_so_far
+from planner.ocp import Problem, Runway, Solution, State
 from planner.options import PlannerOptions
 from planner.refusal import NoSafeTrajectory
 from planner.roles import ONE_PIECE, Role
@@ -29,15 +29,6 @@ class OnePiece:
                  max_wall_s: float | None = None):
         self.problem, self.options, self.role = problem, options, role
         self.meshes = MeshSolver(problem, role, options.degree, max_wall_s)
-
-    def prebuild(self) -> int:
-        """Build, before any failure, the NLPs of the continuation's schedule (its refinements
-        are built when needed): they serve any failure of the same envelope structure
-        (planner.ocp). Returns how many were built."""
-        n = builds_so_far()
-        for nodes in self.options.continuation:
-            self.meshes.ocp(self.meshes.mesh(nodes))
-        return builds_so_far() - n
 
     def solve(self, start: State, runway: Runway, V0: float, refine_rounds: int = REFINE_ROUNDS,
               guess=None) -> tuple[Solution, list[Step]]:

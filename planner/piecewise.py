@@ -22,7 +22,7 @@ from typing import Iterator
 import numpy as np
 
 from planner.guide import Guide
-from planner.ocp import Problem, Runway, Solution, State, builds_so_far, running_cost
+from planner.ocp import Problem, Runway, Solution, State, running_cost
 from planner.options import PlannerOptions
 from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.segments import Approach, Leg, Segments
@@ -98,18 +98,6 @@ class Piecewise:
         self.build_s = time.perf_counter() - t
         self.approach = Approach(problem, options.segment_nodes)
         self.guide = Guide(problem, options.degree)
-
-    def prebuild(self) -> tuple[float, int]:
-        """Build, before any failure, the NLPs a flight's first plan is solved on (issue 12): the
-        guide's first mesh and its retry on twice the nodes (the segments' own are built with the
-        planner). They serve any failure of the same envelope structure (planner.ocp); the
-        others (a refinement, a spiral guess, a segment's repair, the approach) are built when
-        first needed. Returns the seconds spent and the number of NLPs built."""
-        t, n = time.perf_counter(), builds_so_far()
-        ms = self.guide.meshes
-        for nodes in (self.guide.nodes, 2 * self.guide.nodes):
-            ms.ocp(ms.mesh(nodes))
-        return time.perf_counter() - t, builds_so_far() - n
 
     def leg(self, guide: Solution, at: Progress, runway: Runway) -> Leg:
         """The next piece's leg: to the guide's time one drop below ``at``'s altitude (capped in

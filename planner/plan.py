@@ -3,21 +3,18 @@ re-trim of every manoeuvre, dense verification; results as a summary and histori
 from __future__ import annotations
 
 import time
-from dataclasses import replace
-
 import numpy as np
 
 from envelope.estimator import Estimator
 from envelope.trim import Trimmer
 from planner.envelope_constraint import EnvelopeConstraint
 from planner.margins import PlanningMargins
-from planner.ocp import UDOT_MAX, Problem, builds_so_far
+from planner.ocp import UDOT_MAX, Problem
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise, concatenate
 from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import NO_SAFE_TRAJECTORY, PLAN_FOUND, PlanResult, Stopwatch
 from planner.retrim import retrim
-from planner.roles import FLOWN_ONE_PIECE
 from planner.scenario import Scenario
 from planner.speed_floor import SpeedFloor
 from planner.terrain import OutsideTerrain
@@ -57,37 +54,15 @@ def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
     return PlanningMargins(estimator.margin, sc.options.flight_margin)
 
 
-def envelope_for(sc: Scenario, estimator: Estimator, h=None, degree_deg: float | None = None):
-    """The planning envelope: the estimate for the degree the planner believes (or
-    ``degree_deg``), its slices eroded by the estimator's margin and the scenario's flight margin
-    (:mod:`planner.margins`); on the database's grid, or at the altitudes ``h`` [m] only
-    (Estimator.envelope)."""
+def envelope_for(sc: Scenario, estimator: Estimator, h=None):
+    """The planning envelope: the estimate for the degree the planner believes, its slices
+    eroded by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`);
+    on the database's grid, or at the altitudes ``h`` [m] only (Estimator.envelope)."""
     check_scenario(sc, estimator)
     m = margins_for(sc, estimator)
     if m.flight:
         estimator = estimator.conservative(m.boundary)
-    # the planner knows the estimate, not the truth
-    return estimator.envelope(sc.planned_degree_deg if degree_deg is None else degree_deg, h=h)
-
-
-def prebuild(sc: Scenario, estimator: Estimator, mode: str = "piecewise") -> tuple[float, int]:
-    """Before any failure: the NLPs the planner in ``mode`` plans on first, for every candidate
-    runway of ``sc`` (:meth:`planner.piecewise.Piecewise.prebuild`; one-piece: the continuation's
-    meshes, :meth:`planner.onepiece.OnePiece.prebuild`), built on the envelope of
-    another failure: the estimator's first trained degree (a jam of 0 deg, where its training starts
-    there), never the failure's own. They keep the
-    world and the envelope's structure only, so the failure's plan is solved on them with its own
-    data (:mod:`planner.ocp`). Returns the seconds spent and the number of NLPs built."""
-    t, n = time.perf_counter(), builds_so_far()
-    other = float(estimator.meta["train_degrees_deg"][0])
-    problem, _, _ = problem_for(sc, estimator, envelope_for(sc, estimator, degree_deg=other))
-    for name, _ in sc.candidates:
-        p = replace(problem, clearance=sc.for_runway(name).clearance)
-        if mode == "one-piece":
-            OnePiece(p, sc.options, FLOWN_ONE_PIECE).prebuild()
-        else:
-            Piecewise(p, sc.options).prebuild()          # its segments' NLPs are built with it
-    return time.perf_counter() - t, builds_so_far() - n
+    return estimator.envelope(sc.planned_degree_deg, h=h)   # the planner knows the estimate, not the truth
 
 
 def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None

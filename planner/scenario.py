@@ -26,9 +26,8 @@ shear_mps_per_km (known to the planner); ``[turbulence]`` level = none | light |
 severe (Dryden, unknown to the planner), scaling = dynamic | none (Froude-scaled to the 5.5 %
 model, or full-scale intensities on the model); ``[dispersion]`` longitudinal, lateral, control (model
 error of the flown aircraft, relative); ``[flight]`` planning_latency_s (default: the measured
-wall time), hold_s, replan_error_m, seed, prebuild (default true: the planner's solvers are
-built before the failure, for the world; false: when first needed, after it),
-max_planning_wall_s (default 480: the wall time a flight's planning may take in all).
+wall time), hold_s, replan_error_m, seed, max_planning_wall_s (default 480: the wall time a
+flight's planning may take in all).
 """
 from __future__ import annotations
 
@@ -83,8 +82,6 @@ class FlightOptions:
                                              # number of candidate runways: each is planned)
     replan_error_m: float = 150.0            # a segment is re-planned early past this tracking error
     seed: int = 0                            # turbulence noise
-    prebuild: bool = True                    # the planner's solvers built before the failure (planner.plan.prebuild;
-                                             # false: built when first needed, their builds charged as planning time)
     max_planning_wall_s: float = 480.0       # the wall time all of a flight's planning may take: past it the
                                              # planner stops and says so (a refusal, never a hang; a fixed
                                              # latency's budgets are iterations, whose cost the wall clock shows)
@@ -307,7 +304,6 @@ class Scenario:
                                V.number("flight", "replan_error_m", fo.get("replan_error_m", 150.0), E, 10.0,
                                         5000.0),
                                V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1),
-                               V.boolean("flight", "prebuild", fo.get("prebuild", True), E),
                                V.number("flight", "max_planning_wall_s", fo.get("max_planning_wall_s", 480.0), E,
                                         1e-3, 86400.0))
         turb = Turbulence(turb.level, flight.seed, turb.scaling)

@@ -84,18 +84,3 @@ def paper_job(tables, tmp_path_factory):
     p = subprocess.run([sys.executable, "-m", "pipelines.emergency", "--scenario", str(root / "scenarios" / "paper.toml"),
                         "--out", str(out)], capture_output=True, text=True, timeout=900, cwd=root)
     return p, out
-
-
-@pytest.fixture(autouse=True)
-def _no_shared_solver_across_a_patch(request):
-    """The planner's built NLPs are shared by structure within a process (planner.ocp); a test
-    that patches a module constant compiled into them (a budget, the tail's sampling) must
-    neither find a solver built without its patch nor leave one built with it."""
-    if "monkeypatch" not in request.fixturenames:
-        yield
-        return
-    import planner.ocp as ocp
-
-    ocp.clear_built()
-    yield
-    ocp.clear_built()
