@@ -183,15 +183,24 @@ class Schedule:
 
 @dataclass(frozen=True)
 class Corrections:
-    """The outer loops' corrections along a flight (:meth:`ClosedLoop.corrections`) [rad, m/s]."""
+    """The outer loops' corrections along a flight (:meth:`ClosedLoop.corrections`) at times
+    ``t`` [s]; each field's unit and meaning in :data:`CORRECTION_FIELDS`."""
 
     t: np.ndarray
-    d_gamma: np.ndarray       # flight-path correction (altitude loop)
-    d_heading: np.ndarray     # heading correction (cross-track loop)
-    d_V: np.ndarray           # airspeed correction (along-track loop)
-    d_phi: np.ndarray         # bank correction (heading loop, clipped at 10 deg)
-    phi_reference: np.ndarray  # the bank the inner loop was given: scheduled + d_phi, clamped
-    phi_scheduled: np.ndarray  # the schedule's bank (its trims, interpolated)
+    d_gamma: np.ndarray
+    d_heading: np.ndarray
+    d_V: np.ndarray
+    d_phi: np.ndarray
+    phi_reference: np.ndarray
+    phi_scheduled: np.ndarray
+
+
+CORRECTION_FIELDS = {"d_gamma": ("rad", "flight-path correction (altitude loop)"),
+                     "d_heading": ("rad", "heading correction (cross-track loop)"),
+                     "d_V": ("m s-1", "airspeed correction (along-track loop)"),
+                     "d_phi": ("rad", "bank correction (heading loop, clipped at CLIP_PHI)"),
+                     "phi_reference": ("rad", "the bank the inner loop was given: scheduled + d_phi, clamped"),
+                     "phi_scheduled": ("rad", "the schedule's bank (its trims, interpolated)")}
 
 
 @dataclass

@@ -159,12 +159,19 @@ def loop_figures(c: Corrections | None, phi: np.ndarray) -> dict:
     if c is None:
         return {}
     n = len(phi)
+    if n == 0:
+        return {}
+
+    def largest(a) -> float:
+        return float(np.nanmax(np.abs(a[:n])))
+
     err = np.angle(np.exp(1j * (phi - c.phi_reference[:n])))
-    deg = lambda a: float(np.rad2deg(np.nanmax(np.abs(a[:n])))) if n else 0.0   # noqa: E731
-    dt = np.diff(c.t[:n], append=c.t[n - 1]) if n else np.zeros(0)
-    return {"sim_max_bank_error_deg": deg(err), "sim_max_bank_correction_deg": deg(c.d_phi),
-            "sim_max_gamma_correction_deg": deg(c.d_gamma), "sim_max_heading_correction_deg": deg(c.d_heading),
-            "sim_max_speed_correction_mps": float(np.nanmax(np.abs(c.d_V[:n]))) if n else 0.0,
+    dt = np.diff(c.t[:n], append=c.t[n - 1])
+    return {"sim_max_bank_error_deg": np.rad2deg(largest(err)),
+            "sim_max_bank_correction_deg": np.rad2deg(largest(c.d_phi)),
+            "sim_max_gamma_correction_deg": np.rad2deg(largest(c.d_gamma)),
+            "sim_max_heading_correction_deg": np.rad2deg(largest(c.d_heading)),
+            "sim_max_speed_correction_mps": largest(c.d_V),
             "sim_bank_correction_clipped_s": float(dt[np.abs(c.d_phi[:n]) >= CLIP_PHI - 1e-9].sum())}
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.closedloop import CORRECTION_FIELDS
 from planner.frame import DESCRIPTION as FRAME
 
 GEO_SAMPLE_S = 1.0      # the flown path in trajectory.geojson / .kml: one point a second (and the last)
@@ -28,12 +29,6 @@ PLANNED_UNITS = {"t": "s", "x": "m", "y": "m", "h": "m", "psi": "rad", "V": "m s
                  "v": "m s-1", "w": "m s-1", "p": "rad s-1", "q": "rad s-1", "r": "rad s-1", "phi_dot": "rad s-1",
                  "theta_dot": "rad s-1", "psi_dot": "rad s-1", "throttle": "1", "elevator": "rad", "aileron": "rad",
                  "rudder": "rad", "status": "1", "in_mfe": "1"}
-CORRECTION_UNITS = {"d_gamma": ("rad", "flight-path correction (altitude loop)"),
-                    "d_heading": ("rad", "heading correction (cross-track loop)"),
-                    "d_V": ("m s-1", "airspeed correction (along-track loop)"),
-                    "d_phi": ("rad", "bank correction (heading loop)"),
-                    "phi_reference": ("rad", "the bank the inner loop was given: scheduled + d_phi, clamped"),
-                    "phi_scheduled": ("rad", "the schedule's bank (its trims, interpolated)")}
 FLOWN_UNITS = (("t", "s"), ("x", "m"), ("y", "m"), ("h", "m"), ("V", "m s-1"), ("alpha", "rad"), ("beta", "rad"),
                ("phi", "rad"), ("theta", "rad"), ("psi", "rad"), ("tracking_error", "m"))
 
@@ -63,7 +58,7 @@ def write_h5(path: Path, hist, flight=None) -> None:
                 lp = fl.create_group("outer_loops")
                 lp.attrs["description"] = ("what the tracking controller's outer loops asked of the inner loop at "
                                            "each flown sample (planner.closedloop.ClosedLoop.corrections)")
-                for k, (u, what) in CORRECTION_UNITS.items():
+                for k, (u, what) in CORRECTION_FIELDS.items():
                     ds = lp.create_dataset(k, data=getattr(flight.corrections, k)[: len(flight.t)])
                     ds.attrs.update(units=u, description=what)
             groups.append(fl)
