@@ -248,7 +248,8 @@ def run_case(scenario: dict) -> dict:
         td = s.get("sim_touchdown_error_m") or {}
         row.update(verdict_class=res.verdict, reason=res.reason,
                    time_to_first_command_ms=s.get("time_to_first_command_ms"),
-                   planning_latency_s=s.get("planning_latency_s"), replans=s.get("replans"),
+                   planning_latency_s=s.get("planning_latency_s"), planning_wall_s=s.get("planning_wall_s"),
+                   replans=s.get("replans"),
                    segments=s.get("segments"), sim_min_clearance_m=s.get("sim_min_clearance_m"),
                    sim_max_tracking_error_m=s.get("sim_max_tracking_error_m"),
                    sim_max_alpha_deg=s.get("sim_max_alpha_deg"), sim_max_phi_deg=s.get("sim_max_phi_deg"),
