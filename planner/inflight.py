@@ -599,7 +599,11 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
         return finish(None, None)
     except AllowanceSpent as exc:
-        return finish(NO_SAFE_TRAJECTORY, str(exc))
+        # what the planning had come to when its time ran out
+        where = f"{len(segs)} segment(s) flown" if segs else "no segment flown"
+        tried = f"; first plans found none from {', '.join(failures)} m" if failures else ""
+        last = f"; the last failure: {bare_reason(failed)}" if failed else ""
+        return finish(NO_SAFE_TRAJECTORY, f"{exc} ({where}, {spirals} spiral(s) down{tried}{last})")
 
 
 def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass, reason, rng,

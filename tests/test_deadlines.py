@@ -371,6 +371,7 @@ def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(g
     res = fly(1e-3)
     assert res.verdict == "no safe trajectory"
     assert "max_planning_wall_s" in res.reason and "allowance of 0.001 s" in res.reason
+    assert "no segment flown, 0 spiral(s) down" in res.reason                 # where the planning had come to
     assert res.summary["planning_wall_s"] > 1e-3
     assert res.flight is not None and res.flight.t[-1] > 30.0 and np.ptp(res.flight.phi) < np.deg2rad(40)
     ok = fly(480.0)
