@@ -153,7 +153,8 @@ def simulate(aircraft, failure, hist, dt: float = 0.02, t_end: float | None = No
 def loop_figures(c: Corrections | None, phi: np.ndarray) -> dict:
     """What the outer loops asked along a flight, and how well the inner loop followed (the
     samples of ``phi`` [rad], the flown bank, before any divergence): the largest bank error
-    (flown minus the reference the inner loop was given), the largest flight-path, heading, bank
+    (flown minus the reference the inner loop was given) and when (at t = 0 it is the step from the
+    level flight before the failure to the hold's bank), the largest flight-path, heading, bank
     and airspeed corrections, and how long the bank correction sat at its clip. Empty without
     corrections (a flight record read back from a file)."""
     if c is None:
@@ -167,7 +168,8 @@ def loop_figures(c: Corrections | None, phi: np.ndarray) -> dict:
 
     err = np.angle(np.exp(1j * (phi - c.phi_reference[:n])))
     dt = np.diff(c.t[:n], append=c.t[n - 1])
-    return {"sim_max_bank_error_deg": np.rad2deg(largest(err)),
+    worst = int(np.nanargmax(np.abs(err))) if np.any(np.isfinite(err)) else 0
+    return {"sim_max_bank_error_deg": np.rad2deg(largest(err)), "sim_max_bank_error_at_s": float(c.t[worst]),
             "sim_max_bank_correction_deg": np.rad2deg(largest(c.d_phi)),
             "sim_max_gamma_correction_deg": np.rad2deg(largest(c.d_gamma)),
             "sim_max_heading_correction_deg": np.rad2deg(largest(c.d_heading)),

@@ -68,6 +68,8 @@ def test_the_flight_record_holds_what_the_outer_loops_asked(job_out):
         assert all(len(g[k]) == n for k in g)
         err = np.rad2deg(np.abs(np.angle(np.exp(1j * (phi - g["phi_reference"][()])))))
     assert s["sim_max_bank_error_deg"] == pytest.approx(float(np.nanmax(err)), rel=1e-6)
+    with h5py.File(job_out / "trajectory.h5") as f:
+        assert s["sim_max_bank_error_at_s"] == pytest.approx(float(f["flown/t"][()][np.nanargmax(err)]))
     assert 0.0 < s["sim_max_bank_error_deg"] < 15.0 and s["sim_bank_correction_clipped_s"] >= 0.0
 
 
