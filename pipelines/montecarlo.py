@@ -254,6 +254,7 @@ def run_case(scenario: dict) -> dict:
                    sim_max_tracking_error_m=s.get("sim_max_tracking_error_m"),
                    sim_max_alpha_deg=s.get("sim_max_alpha_deg"), sim_max_phi_deg=s.get("sim_max_phi_deg"),
                    sim_max_bank_error_deg=s.get("sim_max_bank_error_deg"),
+                   sim_max_bank_error_at_s=s.get("sim_max_bank_error_at_s"),
                    sim_bank_correction_clipped_s=s.get("sim_bank_correction_clipped_s"),
                    sim_limit_exceedances="; ".join(s.get("sim_limit_exceedances", [])),
                    touchdown_along_m=td.get("along"), touchdown_lateral_m=td.get("lateral"),
