@@ -618,7 +618,7 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
     rw = sc.runway
     # the tracking error is measured against the reference the controller was given: each schedule's
     # path, a later one from its start on
-    keep = [r.t < refs[i + 1].t[0] - 1e-9 if i + 1 < len(refs) else np.ones(len(r.t), bool) for i, r in enumerate(refs)]
+    keep = [_flown_with(refs, r.t) == i for i, r in enumerate(refs)]
     t_ref = np.concatenate([r.t[k] for r, k in zip(refs, keep)])
     path = np.vstack([r.path[k] for r, k in zip(refs, keep)])
     m = len(t_ref)
@@ -638,12 +638,18 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
                       solutions=sols, envelope=envelope)
 
 
+def _flown_with(refs: list[Schedule], t) -> np.ndarray:
+    """Which of the schedules ``refs`` (in the order they were taken) was flown at each time
+    ``t``: a schedule is flown from its first node until the next one's (a later one from a time
+    within 1e-9 s of its start)."""
+    starts = np.array([r.t[0] for r in refs])
+    return np.clip(np.searchsorted(starts, np.asarray(t, float) + 1e-9, side="right") - 1, 0, len(refs) - 1)
+
+
 def _corrections(loop: ClosedLoop, S: np.ndarray, refs: list[Schedule]) -> Corrections:
     """The outer loops' corrections at every flown sample ``S``, each under the schedule it was
-    flown with: a schedule is flown from its first node until the next one's (as the tracking
-    error's reference, in _finish)."""
-    starts = np.array([r.t[0] for r in refs])
-    which = np.clip(np.searchsorted(starts, S[:, 0] + 1e-9, side="right") - 1, 0, len(refs) - 1)
+    flown with (:func:`_flown_with`, as the tracking error's reference in _finish)."""
+    which = _flown_with(refs, S[:, 0])
     parts = [(np.flatnonzero(which == i), loop.corrections(S[which == i], refs[i])) for i in np.unique(which)]
     order = np.argsort(np.concatenate([k for k, _ in parts]))
     return Corrections(*(np.concatenate([getattr(c, f.name) for _, c in parts])[order] for f in fields(Corrections)))

@@ -67,9 +67,9 @@ def test_the_flight_record_holds_what_the_outer_loops_asked(job_out):
                                                       "d_phi": "rad", "phi_reference": "rad", "phi_scheduled": "rad"}
         assert all(len(g[k]) == n for k in g)
         err = np.rad2deg(np.abs(np.angle(np.exp(1j * (phi - g["phi_reference"][()])))))
+        t_worst = float(f["flown/t"][()][np.nanargmax(err)])
     assert s["sim_max_bank_error_deg"] == pytest.approx(float(np.nanmax(err)), rel=1e-6)
-    with h5py.File(job_out / "trajectory.h5") as f:
-        assert s["sim_max_bank_error_at_s"] == pytest.approx(float(f["flown/t"][()][np.nanargmax(err)]))
+    assert s["sim_max_bank_error_at_s"] == pytest.approx(t_worst)
     assert 0.0 < s["sim_max_bank_error_deg"] < 15.0 and s["sim_bank_correction_clipped_s"] >= 0.0
 
 
@@ -693,3 +693,17 @@ def test_a_late_segment_whose_replan_fails_is_never_flown(gtm, monkeypatch):
     assert bad.verdict == "no safe trajectory", bad.reason
     assert "in flight, segment 1: ready" in bad.reason and "s late, and planned again from further along: " \
         "the late segment's re-plan failed" in bad.reason
+
+
+def test_each_flown_time_belongs_to_the_schedule_taken_last_before_it():
+    """planner.inflight._flown_with, the one rule for both the tracking error's reference and the
+    outer loops' record: a schedule is flown from its first node until the next one's; of two
+    taken at the same time, the later. Negative control: the earlier of the two is never flown."""
+    from types import SimpleNamespace
+
+    from planner.inflight import _flown_with
+
+    refs = [SimpleNamespace(t=np.array([t0, t0 + 100.0])) for t0 in (0.0, 10.0, 10.0, 25.0)]
+    t = np.array([0.0, 9.999, 10.0, 24.0, 25.0, 500.0])
+    assert _flown_with(refs, t).tolist() == [0, 0, 2, 2, 3, 3]
+    assert 1 not in _flown_with(refs, np.linspace(0.0, 200.0, 2001)).tolist()
