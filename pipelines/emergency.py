@@ -127,7 +127,7 @@ def _run(args) -> int:
             print(f"  {r['rank']}. {r['name']:<24} {r['verdict']:<30} cost {r['cost']}, clearance margin "
                   f"{r['min_clearance_margin_m']} m, envelope margin {r['min_envelope_margin']}, "
                   f"{r['planning_s']} s" + (f" ({r['reason']})" if r["reason"] else ""))
-    print(f"verdict: {res.verdict} ({res.reason}) -> {out}")
+    print(f"verdict: {res.verdict}" + (f" [cause: {res.cause}]" if res.cause else "") + f" ({res.reason}) -> {out}")
     if res.verdict == NO_SAFE_TRAJECTORY:
         print(res.reason, file=sys.stderr)
         return ExitCode.NO_SAFE_TRAJECTORY

@@ -41,6 +41,7 @@ import numpy as np
 from models import values as V
 from models.exit_codes import ExitCode
 from planner.disturbances import LEVELS
+from planner.result import BEFORE_PLANNING, REFUSAL_CAUSES
 
 CLASSES = ("flown safely", "no safe trajectory", "unsafe")
 
@@ -236,7 +237,7 @@ def run_case(scenario: dict) -> dict:
 
             est = load_estimator(sc)
         except (ScenarioError, EstimatorError) as exc:
-            row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}")
+            row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}", cause="coverage")
             return {**row, "wall_s": time.perf_counter() - t0}
         res = fly_from_failure(sc, est.conservative(), load_aircraft(sc.aircraft))
         s = res.summary
@@ -246,7 +247,7 @@ def run_case(scenario: dict) -> dict:
             i = len(res.flight.t) - 1 if t_event is None else int(np.searchsorted(res.flight.t, t_event))
             worst = (float(res.flight.x[i]), float(res.flight.y[i]))
         td = s.get("sim_touchdown_error_m") or {}
-        row.update(verdict_class=res.verdict, reason=res.reason,
+        row.update(verdict_class=res.verdict, reason=res.reason, cause=res.cause,
                    time_to_first_command_ms=s.get("time_to_first_command_ms"),
                    planning_latency_s=s.get("planning_latency_s"), planning_wall_s=s.get("planning_wall_s"),
                    replans=s.get("replans"),
@@ -355,8 +356,16 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 
 
 def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:
+    """The campaign's counts. ``success_rate`` is over every case; ``success_rate_with_hold`` over
+    the cases not refused before any planning (planner.result.BEFORE_PLANNING: the failure left no
+    steady manoeuvre safe to hold, the start is not flyable, or it is not covered), the rate at
+    which the planner and the flight deliver where the aircraft could be helped at all."""
     count = {c: sum(r.get("verdict_class") == c for r in rows) for c in (*CLASSES, "error", "timeout")}
     k, n = count["flown safely"], len(rows)
+    causes = {c: sum(r.get("verdict_class") == "no safe trajectory" and r.get("cause") == c for r in rows)
+              for c in REFUSAL_CAUSES}
+    unclassified = count["no safe trajectory"] - sum(causes.values())   # rows from before causes were recorded
+    n_hold = n - sum(causes[c] for c in BEFORE_PLANNING)       # an unclassified refusal stays in: conservative
     reasons: dict[str, int] = {}
     for r in rows:
         if r.get("verdict_class") != "flown safely":
@@ -367,6 +376,9 @@ def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:
     return {"cases": n, "planned_cases": n_cases, "flown_safely": k, "no_safe_trajectory": count["no safe trajectory"],
             "unsafe": count["unsafe"], "errors": count["error"], "timeouts": count["timeout"],
             "success_rate": k / n if n else 0.0, "success_rate_ci": list(wilson(k, n)),
+            "refusal_causes": {c: v for c, v in causes.items() if v}, "refusals_without_cause": unclassified,
+            "cases_with_hold": n_hold, "success_rate_with_hold": k / n_hold if n_hold else 0.0,
+            "success_rate_with_hold_ci": list(wilson(k, n_hold)),
             "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])), "seed": camp.seed,
             "config": json.loads(json.dumps(asdict(camp), default=str)),
             "criteria": "flown safely: clearance >= the scenario's (609.6 m) outside the approach zone, alpha <= "
@@ -382,13 +394,21 @@ def figures(df, out: Path) -> list[Path]:
 
     colors = {"flown safely": "C2", "no safe trajectory": "C1", "unsafe": "C3", "error": "k", "timeout": "C7"}
     paths = []
+    # the refusals in two: those before any planning (nothing safe to hold, or not covered) and the rest
+    cause = df["cause"] if "cause" in df else df.verdict_class.map(lambda _: None)
+    early = (df.verdict_class == "no safe trajectory") & cause.isin(BEFORE_PLANNING)
+    bars = {"flown safely": df.verdict_class == "flown safely",
+            "no safe trajectory, before planning": early,
+            "no safe trajectory, planning": (df.verdict_class == "no safe trajectory") & ~early,
+            **{c: df.verdict_class == c for c in ("unsafe", "error", "timeout")}}
+    shade = {**colors, "no safe trajectory, before planning": "navajowhite", "no safe trajectory, planning": "C1"}
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for ax, col, bins, label in ((axes[0], "degree_deg", np.arange(-25, 26, 5), "jam [deg]"),
                                  (axes[1], "wind_speed_mps", np.arange(0, 12, 2), "wind [m/s]")):
         bottom = np.zeros(len(bins) - 1)
-        for c, color in colors.items():
-            h, _ = np.histogram(df.loc[df.verdict_class == c, col].astype(float), bins)
-            ax.bar(bins[:-1], h, width=np.diff(bins), bottom=bottom, align="edge", color=color, label=c,
+        for c, sel in bars.items():
+            h, _ = np.histogram(df.loc[sel, col].astype(float), bins)
+            ax.bar(bins[:-1], h, width=np.diff(bins), bottom=bottom, align="edge", color=shade[c], label=c,
                    edgecolor="white")
             bottom += h
         ax.set(xlabel=label, ylabel="cases")
@@ -500,7 +520,9 @@ def main(argv: list[str] | None = None) -> int:
     lo, hi = summary["success_rate_ci"]
     print(f"cases={summary['cases']} flown_safely={summary['flown_safely']} no_safe_trajectory="
           f"{summary['no_safe_trajectory']} unsafe={summary['unsafe']} errors={summary['errors']} "
-          f"timeouts={summary['timeouts']} success_rate={summary['success_rate']:.3f} ci=[{lo:.3f}, {hi:.3f}] -> {out}")
+          f"timeouts={summary['timeouts']} success_rate={summary['success_rate']:.3f} ci=[{lo:.3f}, {hi:.3f}] "
+          f"cases_with_hold={summary['cases_with_hold']} success_rate_with_hold="
+          f"{summary['success_rate_with_hold']:.3f} -> {out}")
     return ExitCode.OK
 
 

@@ -292,7 +292,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     pre = Trimmer(aircraft, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
     if pre.status != CONVERGED:
         return PlanResult(sc.name, mode, NO_SAFE_TRAJECTORY, f"no safe trajectory: the unimpaired aircraft cannot "
-                          f"trim the start manoeuvre (h {sc.start.h:.0f} m, V {sc.V0:.1f} m/s)", summary)
+                          f"trim the start manoeuvre (h {sc.start.h:.0f} m, V {sc.V0:.1f} m/s)", summary,
+                          cause="start")
     g_pre = np.array([pre.elevator, pre.aileron, pre.rudder, pre.throttle])
     x8_pre = [pre.V, pre.alpha, pre.beta, pre.p, pre.q, pre.r, pre.phi, pre.theta]
     state = loop.trimmed_state(0.0, sc.start.x, sc.start.y, sc.start.h, sc.start.psi, x8_pre, g_pre,
@@ -317,8 +318,9 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         r = sc.options.control_reserve
         why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
                "[planner] control_reserve; 0 plans in the plain MFE)") if r > 0 else ""
-        return PlanResult(sc.name, mode, NO_SAFE_TRAJECTORY, f"no safe trajectory: {exc}{why}", summary,
-                          envelope=envelope_for(sc, estimator))
+        full = envelope_for(sc, estimator)
+        return PlanResult(sc.name, mode, NO_SAFE_TRAJECTORY, f"no safe trajectory: {exc}{why}; {_where_any(full)}",
+                          summary, envelope=full, cause="no-hold")
     first_command_s = time.perf_counter() - t_wall          # measured always: it is milliseconds
     t_wall = time.perf_counter()
     env = envelope_for(sc, estimator)                       # every slice: charged to the first plan
@@ -365,15 +367,15 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         except NoHold:
             return None
 
-    def finish(klass, reason) -> PlanResult:
-        """The flight's result; a refusal flown on past the time its command was checked for flies
-        the escape instead, from where the aircraft is."""
+    def finish(klass, reason, cause=None) -> PlanResult:
+        """The flight's result; a refusal (with its ``cause``, planner.result.REFUSAL_CAUSES) flown on
+        past the time its command was checked for flies the escape instead, from where the aircraft is."""
         if klass is not None and state.t + REFUSED_FLOWN_S > checked_until and np.all(np.isfinite(state.X)):
             esc = escape(REFUSED_FLOWN_S)
             if esc is not None:
                 take(esc, REFUSED_FLOWN_S + TAIL_S)
         return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass,
-                       reason, rng, env, mode)
+                       reason, cause, rng, env, mode)
 
     # 3.-4. planning and flying, within the flight's planning allowance (a refusal past it, never a hang)
     try:
@@ -420,7 +422,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 late_tries, replans = late_tries + 1, replans + 1
                 if late_tries >= MAX_FIRST_TRIES:
                     return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was never ready before the "
-                                  f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)")
+                                  f"aircraft reached the point it was planned from ({MAX_FIRST_TRIES} tries)", "late")
                 # too late: keep holding, and plan from as much further along as the last plan took
                 t_switch = t_ready + last_charge + per
                 if t_switch - hold_t0 > hold.horizon_s:
@@ -435,7 +437,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     except NoHold as exc:
                         return finish(NO_SAFE_TRAJECTORY, "no safe trajectory: the first plan was late past the time "
                                       "its hold was checked terrain-clear for, and no steady manoeuvre is safe to hold "
-                                      f"from there: {exc}")
+                                      f"from there: {exc}", "late")
                     rechecked += 1
                     summary["rechecked_holds"] = rechecked
                     hold_t0 = state.t
@@ -446,7 +448,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             def refused(extra: str = "") -> PlanResult:
                 tried = (f"no plan to the runway was found from {', '.join(failures)} m"
                          + (" (spiralling down in between)" if spirals else "") + f"; the last: {bare_reason(failed)}")
-                return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}")
+                return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {tried}{extra}", "no-plan")
 
             if spirals >= MAX_SPIRALS or pred[2] - sc.runway.h < SPIRAL_DROP_M + sc.clearance.h_cl:
                 return refused()
@@ -560,7 +562,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                         failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
                         samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
                 if seg is None:
-                    return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}")
+                    return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}", "in-flight")
                 used = charge(time.perf_counter() - t_wall, n0)
                 spent, t_ready = used, state.t + used
                 for _ in range(MAX_LATE_REPLANS):
@@ -603,11 +605,11 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         where = f"{len(segs)} segment(s) flown" if segs else "no segment flown"
         tried = f"; first plans found none from {', '.join(failures)} m" if failures else ""
         last = f"; the last failure: {bare_reason(failed)}" if failed else ""
-        return finish(NO_SAFE_TRAJECTORY, f"{exc} ({where}, {spirals} spiral(s) down{tried}{last})")
+        return finish(NO_SAFE_TRAJECTORY, f"{exc} ({where}, {spirals} spiral(s) down{tried}{last})", "allowance")
 
 
-def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass, reason, rng,
-            envelope, mode) -> PlanResult:
+def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass, reason, cause,
+            rng, envelope, mode) -> PlanResult:
     """Fly on (a refusal keeps the current command for a minute: what happens to the aircraft
     then is part of the record), assess, and assemble the result."""
     t_refused = state.t
@@ -635,7 +637,18 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
                    segment_prediction_error_m=[s.prediction_error_m for s in segs])
     klass, reason = verdict_of(klass, reason, a, t_refused, lambda: _criteria_met(a, sc.clearance, loop.model))
     return PlanResult(sc.name, mode, klass, reason, summary, histories=planned, flight=flight, segments=segs,
-                      solutions=sols, envelope=envelope)
+                      solutions=sols, envelope=envelope, cause=cause if klass == NO_SAFE_TRAJECTORY else None)
+
+
+def _where_any(env) -> str:
+    """Where the planning envelope ``env`` holds a manoeuvre, in the database's altitudes: what a
+    refusal at the failure's altitude cannot show (at a large jam the reserved envelope closes
+    from the top down)."""
+    h = env.h[env.exists.any(axis=1)]
+    if not h.size:
+        return f"at this degree it holds no manoeuvre at any of its altitudes ({env.h[0]:.0f}-{env.h[-1]:.0f} m)"
+    return (f"at this degree it holds manoeuvres at {', '.join(f'{x:.0f}' for x in h)} m of its altitudes "
+            f"({', '.join(f'{x:.0f}' for x in env.h)} m)")
 
 
 def _flown_with(refs: list[Schedule], t) -> np.ndarray:

@@ -121,20 +121,20 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
         problem, env, _ = problem_for(sc, estimator, trimmer=trimmer)
     base = {"failure": sc.failure_label, "planning_margins": margins_for(sc, estimator).as_dict()}
 
-    def result(verdict: str, reason: str, figures: dict, **parts) -> PlanResult:
+    def result(verdict: str, reason: str, figures: dict, cause: str | None = None, **parts) -> PlanResult:
         return PlanResult(sc.name, mode, verdict, reason, {**base, **figures}, watch.as_dict(), envelope=env,
-                          problem=problem, **parts)
+                          problem=problem, cause=cause, **parts)
 
     ground = float(sc.terrain.elevation(sc.start.x, sc.start.y))
     if sc.start.h < ground + 1.0:
         return result(NO_SAFE_TRAJECTORY, f"no safe trajectory: the aircraft starts inside the terrain (h = "
-                      f"{sc.start.h:.0f} m, ground {ground:.0f} m)", {"planning_time_s": 0.0})
+                      f"{sc.start.h:.0f} m, ground {ground:.0f} m)", {"planning_time_s": 0.0}, "start")
     try:
         with watch.stage("plan"):
             tn, X, U, sols, segments, planned = _plan(sc, mode, problem)
     except (NoSafeTrajectory, NoRoute) as exc:          # NoRoute: the guess's route search
         return result(NO_SAFE_TRAJECTORY, f"no safe trajectory: {bare_reason(exc)}",
-                      {"planning_time_s": watch.get("plan")})
+                      {"planning_time_s": watch.get("plan")}, "no-plan")
     planned["planning_time_s"] = watch.get("plan")
     with watch.stage("retrim"):
         hist = retrim(trimmer, tn, X, U)
@@ -144,7 +144,7 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
             check = verify(problem, env, sols, trimmer if trim_check else None)
     except OutsideTerrain as exc:
         return result(NO_SAFE_TRAJECTORY, f"no safe trajectory: the plan leaves the terrain data: {exc}", planned,
-                      **parts)
+                      "check", **parts)
     ok = check.passed
     reason = ("every dense point clears the terrain, lies in the estimated envelope"
               + (" and trims the impaired aircraft" if trim_check else " (trim check skipped)")) if ok else (
@@ -156,4 +156,5 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
                "retrim_failures": hist.failures, "retrim_ms_per_manoeuvre": hist.ms_per_manoeuvre,
                "envelope_estimate_ms": 1e3 * watch.get("envelope"), "total_s": time.perf_counter() - t_all,
                "paper_table2": PAPER_TABLE2}
-    return result(PLAN_FOUND if ok else NO_SAFE_TRAJECTORY, reason, figures, check=check, **parts)
+    return result(PLAN_FOUND if ok else NO_SAFE_TRAJECTORY, reason, figures, None if ok else "check", check=check,
+                  **parts)

@@ -19,6 +19,23 @@ from planner.frame import DESCRIPTION as FRAME
 # what a result says: a plan found (python -m planner), or the flight's verdict (the main job)
 PLAN_FOUND, FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE = "plan found", "flown safely", "no safe trajectory", "unsafe"
 VERDICTS = (PLAN_FOUND, FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE)
+# Why a scenario was refused ("no safe trajectory"), in one word each, for counting (a campaign's
+# summary, its rows); the reason says it in full. The first three come before any planning: the
+# failure, the start or the envelope left nothing to plan from (:data:`BEFORE_PLANNING`).
+REFUSAL_CAUSES = {
+    "coverage": "the failure, the aircraft or the start is outside what the shipped estimators cover",
+    "start": "the start is not flyable: the unimpaired aircraft cannot trim it, or it is inside the terrain",
+    "no-hold": "no steady manoeuvre of the planning envelope is safe to hold at the failure: none at that "
+               "altitude, none well inside the envelope, or none clear of the terrain ahead (planner.hold)",
+    "no-plan": "no plan to the runway was found within the envelope and the terrain clearance, from the first "
+               "plan's altitudes (spiralling down in between)",
+    "late": "the first plan was never ready before the aircraft reached its start, or its hold could not be "
+            "chosen again from where the aircraft was",
+    "in-flight": "a segment and its recoveries failed in flight, after the first plan",
+    "allowance": "the flight's planning wall-time allowance ([flight] max_planning_wall_s) was spent",
+    "check": "the plan failed its dense check or left the terrain data (python -m planner)",
+}
+BEFORE_PLANNING = ("coverage", "start", "no-hold")
 
 
 class Stopwatch:
@@ -56,7 +73,8 @@ class PlanResult:
     """What planning (and, for the main job, flying) one scenario gave.
 
     ``verdict`` is one of :data:`VERDICTS`; ``reason`` says why (it begins "no safe trajectory:"
-    for a refusal, and names the failed criterion of an unsafe flight). ``figures`` are the
+    for a refusal, and names the failed criterion of an unsafe flight); a refusal, and only a
+    refusal, has a ``cause``, one of :data:`REFUSAL_CAUSES`. ``figures`` are the
     measured figures, JSON-ready, each recorded where it was measured; ``stages`` the wall time
     of each stage [s]. ``histories`` are the commanded manoeuvres re-trimmed for the impaired
     aircraft (on the flight's clock for the main job), ``flight`` the 6-DoF flight (main job)."""
@@ -74,10 +92,15 @@ class PlanResult:
     check: object = None                # planner.verify.DenseCheck of the plan (python -m planner)
     envelope: object = None             # the planning envelope (the estimate for the planned degree)
     problem: object = None              # the planner's Problem (terrain, clearance, envelope, wind)
+    cause: str | None = None            # a refusal's, one of REFUSAL_CAUSES
 
     def __post_init__(self):
         if self.verdict not in VERDICTS:
             raise ValueError(f"verdict {self.verdict!r} is none of {VERDICTS}")
+        if (self.verdict == NO_SAFE_TRAJECTORY) != (self.cause is not None) or (
+                self.cause is not None and self.cause not in REFUSAL_CAUSES):
+            raise ValueError(f"a {self.verdict!r} result has cause {self.cause!r}: a refusal has one of "
+                             f"{tuple(REFUSAL_CAUSES)}, any other verdict none")
         object.__setattr__(self, "figures", _frozen(self.figures))
         object.__setattr__(self, "stages", _frozen(self.stages))
         object.__setattr__(self, "solutions", tuple(self.solutions))
@@ -102,5 +125,5 @@ class PlanResult:
     def summary(self) -> dict:
         """``summary.json``: the verdict, its reason, every figure, the stage timings, the frame."""
         return {"scenario": self.scenario, "mode": self.mode, "verdict_class": self.verdict,
-                "feasible": self.feasible, "reason": self.reason, **self.figures,
+                "feasible": self.feasible, "reason": self.reason, "refusal_cause": self.cause, **self.figures,
                 "stage_s": dict(self.stages), "frame": FRAME}

@@ -96,7 +96,7 @@ def test_a_flight_whose_every_solve_times_out_holds_and_says_why(gtm, paper, mon
         else:
             monkeypatch.setitem(roles.ITERATIONS, role, 1)
     res = fly_from_failure(sc, load_estimator(sc).conservative(), gtm)
-    assert res.verdict == "no safe trajectory"
+    assert res.verdict == "no safe trajectory" and res.cause == "no-plan"
     spent = "deadline of 1e-06 s" if latency_s is None else "iteration budget of 1:"
     assert spent in res.reason and "spiral" in res.reason
     assert res.flight is not None and res.flight.t[-1] > 30.0     # it held a manoeuvre meanwhile
@@ -369,7 +369,7 @@ def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(g
         return fly_from_failure(Scenario.from_dict(d), Estimator.load().conservative(), gtm)
 
     res = fly(1e-3)
-    assert res.verdict == "no safe trajectory"
+    assert res.verdict == "no safe trajectory" and res.summary["refusal_cause"] == "allowance"
     assert "max_planning_wall_s" in res.reason and "allowance of 0.001 s" in res.reason
     assert "no segment flown, 0 spiral(s) down" in res.reason                 # where the planning had come to
     assert res.summary["planning_wall_s"] > 1e-3

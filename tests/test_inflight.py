@@ -408,6 +408,7 @@ def test_a_failed_segment_with_no_hold_to_recover_in_is_planned_from_along_the_c
     calls.update(stream=0, hold=0, fail_again=True)
     bad = inflight.fly_from_failure(sc, est, gtm)
     assert bad.verdict == "no safe trajectory" and "no hold to recover in: refused by the test" in bad.reason
+    assert bad.cause == "in-flight"
     assert "recovery 2: the recovery's plan failed" in bad.reason
     # the stream's refusal names its segment once, by its index in the flight (not "in flight,
     # segment 1: segment 2 failed", two counts that disagreed after a recovery)
@@ -619,6 +620,7 @@ def test_a_late_segment_is_flown_from_the_point_of_its_plan_the_aircraft_has_rea
     past = inflight.fly_from_failure(sc, est, gtm)
     assert past.verdict == "no safe trajectory" and "in flight, segment 1: ready" in past.reason \
         and "s late, past its end" in past.reason, past.reason
+    assert past.cause == "in-flight"
     monkeypatch.setattr(inflight, "MAX_RECOVERIES", 2)
     extra[0] = 8
     # the control is flown up to segment 1's start, which is all it needs
@@ -707,3 +709,26 @@ def test_each_flown_time_belongs_to_the_schedule_taken_last_before_it():
     t = np.array([0.0, 9.999, 10.0, 24.0, 25.0, 500.0])
     assert _flown_with(refs, t).tolist() == [0, 0, 2, 2, 3, 3]
     assert 1 not in _flown_with(refs, np.linspace(0.0, 200.0, 2001)).tolist()
+
+
+def test_a_refusal_at_the_failure_says_where_the_envelope_holds_manoeuvres():
+    """At a 16.4 deg jam the reserved envelope closes from the top down: empty at 6000 m, a slice
+    at 5000 m (a refusal at 5675 m, the campaigns' case 8, should say so); at 20 deg it is empty
+    at every altitude. Control: at 10 deg every altitude holds manoeuvres."""
+    import dataclasses
+
+    from planner.inflight import _where_any
+    from planner.plan import envelope_for, load_estimator
+    from planner.scenario import Scenario
+
+    def where(deg):
+        sc = dataclasses.replace(Scenario.load(ROOT / "scenarios" / "paper.toml"), failure_degree_deg=deg)
+        env = envelope_for(sc, load_estimator(sc).conservative())
+        return _where_any(env), env
+
+    w, env = where(16.4)
+    assert not env.exists[-1].any() and env.exists[-2].any()
+    assert w.startswith("at this degree it holds manoeuvres at 0, 1000, 2000, 3000, 3048, 4000, 5000 m"), w
+    assert "any of its altitudes (0-6000 m)" in where(20.0)[0]
+    w10, env10 = where(10.0)
+    assert env10.exists.any(axis=1).all() and "6000 m of its altitudes" in w10

@@ -174,7 +174,31 @@ def test_campaign_on_a_dask_cluster(tables, tmp_path):
     assert s["cases"] == 1 and s["errors"] == 0 and s["no_safe_trajectory"] == 1
     import pandas as pd
 
-    assert "has no manoeuvre" in pd.read_csv(tmp_path / "out" / "cases.csv").reason[0]
+    row = pd.read_csv(tmp_path / "out" / "cases.csv").iloc[0]
+    assert "has no manoeuvre" in row.reason and row.cause == "no-hold"
+    assert "no manoeuvre at any of its altitudes" in row.reason     # at 24.5-25 deg the reserved envelope is empty
+    assert s["refusal_causes"] == {"no-hold": 1} and s["cases_with_hold"] == 0
+
+
+def test_the_summary_counts_refusals_by_cause_and_the_rate_where_a_hold_existed():
+    """success_rate_with_hold leaves out only the cases refused before any planning (counted by
+    hand here: 8 cases, 3 of them refused before planning, 3 flown safely: 3 of 5). A refusal
+    recorded without a cause (a row of an older campaign) stays in its denominator. Control: the
+    plain success rate counts every case."""
+    rows = ([{"verdict_class": "flown safely"}] * 3
+            + [{"verdict_class": "no safe trajectory", "cause": "no-hold"}] * 2
+            + [{"verdict_class": "no safe trajectory", "cause": "coverage"},
+               {"verdict_class": "no safe trajectory", "cause": "no-plan"},
+               {"verdict_class": "unsafe", "cause": None}])
+    camp = mc.Campaign.from_dict({"campaign": {"cases": 9}})
+    s = mc.summarise(rows, camp, 8)
+    assert s["refusal_causes"] == {"coverage": 1, "no-hold": 2, "no-plan": 1} and s["refusals_without_cause"] == 0
+    assert s["cases_with_hold"] == 5 and s["success_rate_with_hold"] == pytest.approx(3 / 5)
+    assert s["success_rate"] == pytest.approx(3 / 8)
+    lo, hi = s["success_rate_with_hold_ci"]
+    assert lo < 3 / 5 < hi
+    old = mc.summarise(rows + [{"verdict_class": "no safe trajectory"}], camp, 9)
+    assert old["refusals_without_cause"] == 1 and old["cases_with_hold"] == 6
 
 
 @pytest.mark.parametrize("vals", [[1e20], [float("inf")], [5.0, 5.0], [-9e54, 600.0, 700.0]])

@@ -205,13 +205,13 @@ def _toml(d: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-@pytest.mark.parametrize("change,why", [
-    ({"start": {**MINI["start"], "x_m": 6000.0, "y_m": 3000.0}}, "inside the terrain"),
+@pytest.mark.parametrize("change,why,cause", [
+    ({"start": {**MINI["start"], "x_m": 6000.0, "y_m": 3000.0}}, "inside the terrain", "start"),
     ({"terrain": {**MINI["terrain"], "peaks": [
         {"x_m": 12000.0 + 4500 * math.cos(a), "y_m": 6000.0 + 4500 * math.sin(a), "height_m": 6000.0,
-         "sx_m": 1500.0, "sy_m": 1500.0} for a in np.linspace(0, 2 * math.pi, 13)[:-1]]}}, "no corridor"),
+         "sx_m": 1500.0, "sy_m": 1500.0} for a in np.linspace(0, 2 * math.pi, 13)[:-1]]}}, "no corridor", "no-plan"),
 ])
-def test_infeasible_requests_say_why(gtm, change, why):
+def test_infeasible_requests_say_why(gtm, change, why, cause):
     from envelope.estimator import Estimator
     from envelope.trim import Trimmer
     from planner.plan import run
@@ -220,7 +220,7 @@ def test_infeasible_requests_say_why(gtm, change, why):
     sc = Scenario.from_dict({**MINI, **change})
     res = run(sc, "piecewise", Estimator.load(), Trimmer(gtm, sc.failure_label, jit=False))
     assert not res.summary["feasible"] and why in res.summary["reason"]
-    assert "no safe trajectory" in res.summary["reason"]
+    assert "no safe trajectory" in res.summary["reason"] and res.summary["refusal_cause"] == cause
 
 
 def test_bad_scenarios():

@@ -45,8 +45,16 @@ def test_the_summary_serialises_verdict_reason_figures_stages_and_frame():
 
     s = json.loads(json.dumps(_result().summary))
     assert s == {"scenario": "s", "mode": "piecewise", "verdict_class": "plan found", "feasible": True,
-                 "reason": "ok", "cost": 1.0, "stage_s": {"plan": 0.5}, "frame": DESCRIPTION}
-    assert _result(verdict=NO_SAFE_TRAJECTORY).summary["feasible"] is False
+                 "reason": "ok", "refusal_cause": None, "cost": 1.0, "stage_s": {"plan": 0.5}, "frame": DESCRIPTION}
+    refused = _result(verdict=NO_SAFE_TRAJECTORY, cause="no-plan").summary
+    assert refused["feasible"] is False and refused["refusal_cause"] == "no-plan"
+
+
+@pytest.mark.parametrize("verdict,cause", [("no safe trajectory", None), ("no safe trajectory", "bad luck"),
+                                           ("plan found", "no-plan"), ("unsafe", "no-hold")])
+def test_a_refusal_and_only_a_refusal_has_a_known_cause(verdict, cause):
+    with pytest.raises(ValueError, match="cause"):
+        _result(verdict=verdict, cause=cause)
 
 
 def test_a_stage_is_timed_once():
