@@ -311,6 +311,7 @@ def _run_local(camp: Campaign, todo: list[int], cases_dir: Path, workers: int, b
     finally:
         for p, _ in running.values():
             p.kill()
+            p.join()
 
 
 def _run_dask(address: str, camp: Campaign, todo: list[int], cases_dir: Path, bar) -> None:
@@ -464,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler to run the cases on")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    from models.outputs import MARKER, OutputError, check_output_dir
+    from models.outputs import MARKER, OutputError, check_output_dir, sigterm_as_interrupt
 
     if args.cases is not None and args.cases < 1:
         ap.error("--cases must be >= 1")
@@ -497,11 +498,12 @@ def main(argv: list[str] | None = None) -> int:
     todo = [i for i in range(n) if not _case_path(cases_dir, i).is_file()]
     bar = tqdm(total=n, initial=n - len(todo), unit="case", disable=args.no_progress, file=sys.stderr)
     try:
-        if todo:
-            if args.scheduler:
-                _run_dask(args.scheduler, camp, todo, cases_dir, bar)
-            else:
-                _run_local(camp, todo, cases_dir, args.workers, bar)
+        with sigterm_as_interrupt():        # SIGTERM as Ctrl-C: the cases' processes are killed, none left running
+            if todo:
+                if args.scheduler:
+                    _run_dask(args.scheduler, camp, todo, cases_dir, bar)
+                else:
+                    _run_local(camp, todo, cases_dir, args.workers, bar)
     except KeyboardInterrupt:
         bar.close()
         done = sum(_case_path(cases_dir, i).is_file() for i in range(n))

@@ -241,3 +241,33 @@ def test_an_unsafe_case_is_placed_where_it_first_went_wrong(monkeypatch):
     assert row["verdict_class"] == "unsafe" and row["worst_x_m"] == 1500.0 and 0.0 <= row["wall_s"] < 60.0
     first["sim_first_event_s"] = None
     assert mc.run_case(camp.scenario(0))["worst_x_m"] == 3000.0
+
+
+def test_sigterm_stops_the_campaign_and_its_case_processes(tables, tmp_path):
+    """SIGTERM to the campaign (a scheduler's kill, `kill PID`) exits 130 with the resume hint and
+    leaves no case process running (before, the parent died at once and its case flew on,
+    orphaned). Control: the case process was running when the signal was sent."""
+    import os
+    import signal
+    import time
+
+    psutil = pytest.importorskip("psutil")
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL)
+    p = subprocess.Popen([sys.executable, "-m", "pipelines.montecarlo", "--config", str(cfg), "--out",
+                          str(tmp_path / "out"), "--workers", "1", "--no-progress"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    children = []
+    for _ in range(300):
+        children = psutil.Process(p.pid).children(recursive=True)
+        if children:
+            break
+        time.sleep(0.1)
+    assert children, "no case process started"
+    time.sleep(1.0)
+    assert all(c.is_running() for c in children)
+    os.kill(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "run the same command to finish" in err, err[-2000:]
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive
