@@ -26,6 +26,7 @@ interval ``success_rate_ci``) and figures. Exit codes as every command (``models
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -59,6 +60,18 @@ class Range:
         return float(rng.uniform(self.lo, self.hi)) if self.hi > self.lo else self.lo
 
 
+@functools.lru_cache(maxsize=None)
+def trained_limit_deg(kind: str) -> float:
+    """The largest jam [deg] the shipped estimator of ``kind`` answers (of either sign): a case's
+    planned degree (its jam plus the estimate error) is kept within it, as a real estimate would
+    be kept within what the planner knows (the rudder's: 25 deg)."""
+    from envelope.estimator import load_shipped
+    from planner.options import PlannerOptions
+
+    lo, hi = load_shipped(PlannerOptions().control_reserve, kind).degree_range
+    return max(abs(lo), abs(hi))
+
+
 @dataclass(frozen=True)
 class Campaign:
     """The distributions of a campaign (``configs/montecarlo.toml``), validated."""
@@ -75,9 +88,10 @@ class Campaign:
     min_height_above_ground_m: float = 1500.0
     start_V_mps: Range = Range(50.0, 70.0)
     runway_heading_given: float = 0.5          # probability that the runway's heading is imposed
-    kind: str = "rudder"
-    degree_deg: Range = Range(0.0, 25.0)
+    kind: str = "rudder"                       # a jammed surface group (models.failures) or "damage"
+    degree_deg: Range = Range(0.0, 25.0)       # a jam's (the planner's estimate: within trained_limit_deg)
     both_signs: bool = True
+    damage_cases: tuple[int, ...] = (1, 2, 3, 4, 5, 6)   # kind = "damage": NASA's cases drawn (SPEC §11)
     wind_speed_mps: Range = Range(0.0, 10.0)
     turbulence: tuple[str, ...] = ("moderate",)
     dispersion: float = 0.10                   # each of longitudinal, lateral, control within +-
@@ -105,7 +119,8 @@ class Campaign:
         w = V.table("world", d.get("world", {}), ("peaks", "peak_height_m", "peak_width_m",
                                                   "min_peak_distance_to_runway_m", "runway_heading_given"), E)
         s = V.table("start", d.get("start", {}), ("distance_m", "h_m", "min_height_above_ground_m", "V_mps"), E)
-        f = V.table("failure", d.get("failure", {}), ("kind", "degree_deg", "both_signs", "estimate_error_deg"), E)
+        f = V.table("failure", d.get("failure", {}), ("kind", "degree_deg", "both_signs", "estimate_error_deg",
+                                                      "damage_cases"), E)
         a = V.table("air", d.get("air", {}), ("wind_speed_mps", "turbulence", "dispersion"), E)
         dflt = cls()
 
@@ -129,6 +144,21 @@ class Campaign:
         if not isinstance(turb, list) or not turb:
             raise E(f"[air] turbulence must be a list of levels, got {turb!r}")
         turb = tuple(V.choice("air", f"turbulence[{i}]", x, LEVELS, E) for i, x in enumerate(turb))
+        from models.failures import default_catalogue
+
+        kind = V.choice("failure", "kind", f.get("kind", dflt.kind), ("damage", *sorted(default_catalogue().jam_segments)),
+                        E)
+        damage = f.get("damage_cases", list(dflt.damage_cases))
+        if kind == "damage":
+            jam_keys = [k for k in ("degree_deg", "both_signs", "estimate_error_deg") if k in f]
+            if jam_keys:
+                raise E(f"[failure] {', '.join(jam_keys)}: a jam's keys; kind = \"damage\" draws its case from "
+                        "damage_cases (planned as it is, without an estimate error)")
+            if not isinstance(damage, list) or not damage:
+                raise E(f"[failure] damage_cases must be a list of NASA's damage cases (1..6), got {damage!r}")
+            damage = [V.integer("failure", f"damage_cases[{i}]", x, E, 1, 6) for i, x in enumerate(damage)]
+        elif "damage_cases" in f:
+            raise E(f"[failure] damage_cases is for kind = \"damage\", not a {kind} jam")
         return cls(
             cases=V.integer("campaign", "cases", c.get("cases", dflt.cases), E, 1, 1_000_000),
             seed=V.integer("campaign", "seed", c.get("seed", dflt.seed), E, 0, 2**32 - 1),
@@ -147,11 +177,11 @@ class Campaign:
                                                s.get("min_height_above_ground_m", dflt.min_height_above_ground_m),
                                                E, 0, 10000),
             start_V_mps=rng_("start", "V_mps", s.get("V_mps"), dflt.start_V_mps, 1, 350),
-            kind=V.text("failure", "kind", f.get("kind", dflt.kind), E),
+            kind=kind, damage_cases=tuple(damage),
             degree_deg=rng_("failure", "degree_deg", f.get("degree_deg"), dflt.degree_deg, 0, 30),
-            both_signs=V.boolean("failure", "both_signs", f.get("both_signs", dflt.both_signs), E),
-            estimate_error_deg=V.number("failure", "estimate_error_deg",
-                                        f.get("estimate_error_deg", dflt.estimate_error_deg), E, 0, 10),
+            both_signs=kind != "damage" and V.boolean("failure", "both_signs", f.get("both_signs", dflt.both_signs), E),
+            estimate_error_deg=0.0 if kind == "damage" else V.number(
+                "failure", "estimate_error_deg", f.get("estimate_error_deg", dflt.estimate_error_deg), E, 0, 10),
             wind_speed_mps=rng_("air", "wind_speed_mps", a.get("wind_speed_mps"), dflt.wind_speed_mps, 0, 50),
             turbulence=turb,
             dispersion=V.number("air", "dispersion", a.get("dispersion", dflt.dispersion), E, 0, 0.5),
@@ -164,6 +194,8 @@ class Campaign:
         d = asdict(self)
         if d["planning_latency_s"] is None:
             del d["planning_latency_s"]
+        if self.kind != "damage":         # a jam campaign's identity is what it was before damage cases
+            del d["damage_cases"]
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
     # -- one case
@@ -192,16 +224,20 @@ class Campaign:
             if ground + self.min_height_above_ground_m <= self.start_h_m.hi:
                 break
         h = min(max(self.start_h_m.draw(rng), ground + self.min_height_above_ground_m), self.start_h_m.hi)
-        sign = float(rng.choice([-1.0, 1.0])) if self.both_signs else 1.0
-        degree = sign * self.degree_deg.draw(rng)
-        err = float(rng.uniform(-self.estimate_error_deg, self.estimate_error_deg))
-        lim = 25.0
-        err = float(np.clip(degree + err, -lim, lim) - degree)
+        if self.kind == "damage":
+            failure = {"kind": "damage", "case": int(rng.choice(self.damage_cases))}
+        else:
+            sign = float(rng.choice([-1.0, 1.0])) if self.both_signs else 1.0
+            degree = sign * self.degree_deg.draw(rng)
+            err = float(rng.uniform(-self.estimate_error_deg, self.estimate_error_deg))
+            lim = trained_limit_deg(self.kind)
+            err = float(np.clip(degree + err, -lim, lim) - degree)
+            failure = {"kind": self.kind, "degree_deg": round(degree, 3), "estimate_error_deg": round(err, 3)}
         disp = {k: float(rng.uniform(-self.dispersion, self.dispersion)) for k in ("longitudinal", "lateral",
                                                                                     "control")}
         return {
             "name": f"case-{index:05d}",
-            "failure": {"kind": self.kind, "degree_deg": round(degree, 3), "estimate_error_deg": round(err, 3)},
+            "failure": failure,
             "start": {"x_m": sx, "y_m": sy, "h_m": h, "heading_deg": float(rng.uniform(0, 360)),
                       "V_mps": self.start_V_mps.draw(rng)},
             "runway": runway,
@@ -217,8 +253,9 @@ class Campaign:
 def run_case(scenario: dict) -> dict:
     """Fly one case; returns its row (never raises: a program error is a row too)."""
     t0 = time.perf_counter()
-    row = {"case": scenario["name"], "degree_deg": scenario["failure"]["degree_deg"],
-           "estimate_error_deg": scenario["failure"]["estimate_error_deg"],
+    f = scenario["failure"]
+    row = {"case": scenario["name"], "kind": f["kind"], "degree_deg": f.get("degree_deg", f.get("case")),
+           "estimate_error_deg": f.get("estimate_error_deg", 0.0),
            "wind_speed_mps": scenario["wind"]["speed_mps"], "wind_from_deg": scenario["wind"]["from_deg"],
            "turbulence": scenario["turbulence"]["level"], **{f"dispersion_{k}": v for k, v in
                                                              scenario["dispersion"].items()},
@@ -403,8 +440,10 @@ def figures(df, out: Path) -> list[Path]:
             "no safe trajectory, planning": (df.verdict_class == "no safe trajectory") & ~early,
             **{c: df.verdict_class == c for c in ("unsafe", "error", "timeout")}}
     shade = {**colors, "no safe trajectory, before planning": "navajowhite", "no safe trajectory, planning": "C1"}
+    damage = "kind" in df and bool((df["kind"] == "damage").all())
+    failure_axis = (np.arange(0.5, 7.0), "NASA damage case") if damage else (np.arange(-25, 26, 5), "jam [deg]")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for ax, col, bins, label in ((axes[0], "degree_deg", np.arange(-25, 26, 5), "jam [deg]"),
+    for ax, col, bins, label in ((axes[0], "degree_deg", *failure_axis),
                                  (axes[1], "wind_speed_mps", np.arange(0, 12, 2), "wind [m/s]")):
         bottom = np.zeros(len(bins) - 1)
         for c, sel in bars.items():

@@ -115,7 +115,7 @@ def test_a_fixed_planning_latency_reaches_every_case_and_keeps_old_digests():
     fa, ma = fixed.scenario(2), measured.scenario(2)
     assert {k: v for k, v in fa.items() if k != "flight"} == {k: v for k, v in ma.items() if k != "flight"}
     assert fixed.digest() != measured.digest()
-    legacy = {k: v for k, v in mc.asdict(measured).items() if k != "planning_latency_s"}
+    legacy = {k: v for k, v in mc.asdict(measured).items() if k not in ("planning_latency_s", "damage_cases")}
     assert measured.digest() == mc.hashlib.sha256(mc.json.dumps(legacy, sort_keys=True, default=str)
                                                   .encode()).hexdigest()
     with pytest.raises(mc.CampaignError, match="planning_latency_s"):
@@ -151,7 +151,11 @@ def test_wilson_interval():
 @pytest.mark.parametrize("text,match", [("[campaign]\ncases = 0\n", r"\[campaign\] cases"),
                                         ("[air]\nturbulence = [\"gale\"]\n", r"turbulence\[0\]"),
                                         ("[start]\nh_m = [5000, 100]\n", "below min"),
-                                        ("[world]\npeakz = 3\n", "unknown key")])
+                                        ("[world]\npeakz = 3\n", "unknown key"),
+                                        ("[failure]\nkind = \"rudr\"\n", r"\[failure\] kind"),
+                                        ("[failure]\nkind = \"damage\"\ndegree_deg = [1, 2]\n", "a jam's keys"),
+                                        ("[failure]\nkind = \"damage\"\ndamage_cases = [7]\n", r"damage_cases\[0\]"),
+                                        ("[failure]\ndamage_cases = [1]\n", "not a rudder jam")])
 def test_bad_campaign_configs(tmp_path, text, match):
     cfg = tmp_path / "c.toml"
     cfg.write_text(text)
@@ -271,3 +275,27 @@ def test_sigterm_stops_the_campaign_and_its_case_processes(tables, tmp_path):
     assert p.returncode == 130 and "run the same command to finish" in err, err[-2000:]
     gone, alive = psutil.wait_procs(children, timeout=10)
     assert not alive
+
+
+def test_a_damage_campaign_draws_nasas_cases_as_scenarios():
+    """configs/montecarlo-damage.toml: each case one of NASA's damage cases (planned as it is: no
+    estimate error), in the default campaign's worlds, accepted by the scenario loader; a jam
+    campaign's cases and identity are what they were before damage cases existed (control: its
+    scenarios carry a jam degree and an estimate error)."""
+    from planner.scenario import Scenario
+
+    camp = mc.Campaign.load(ROOT / "configs" / "montecarlo-damage.toml")
+    drawn = set()
+    for i in range(30):
+        d = camp.scenario(i)
+        assert set(d["failure"]) == {"kind", "case"} and d["failure"]["kind"] == "damage"
+        sc = Scenario.from_dict(d)
+        assert sc.failure_label == f"damage:{d['failure']['case']}" and sc.estimate_error_deg == 0.0
+        drawn.add(d["failure"]["case"])
+    assert drawn == {1, 2, 3, 4, 5, 6}
+    jam = mc.Campaign.load(ROOT / "configs" / "montecarlo.toml")
+    assert set(jam.scenario(0)["failure"]) == {"kind", "degree_deg", "estimate_error_deg"}
+    assert "damage_cases" not in json.dumps(jam.digest()) and camp.digest() != jam.digest()
+    # the worlds and start positions are the jam campaign's: the failure, and what is drawn after it, differ
+    assert all(camp.scenario(3)["start"][k] == jam.scenario(3)["start"][k] for k in ("x_m", "y_m", "h_m"))
+    assert camp.scenario(3)["terrain"] == jam.scenario(3)["terrain"]
