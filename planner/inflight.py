@@ -245,6 +245,10 @@ class AllowanceSpent(Exception):
     """The flight's planning has taken its wall-time allowance (``[flight] max_planning_wall_s``)."""
 
 
+class _Diverged(Exception):
+    """The flown 6-DoF state is no longer finite: the flight ends where it was (unsafe, diverged)."""
+
+
 def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: Trimmer | None = None,
                      progress=None, debug: bool = False) -> PlanResult:
     """Co-simulate ``sc`` from its failure (see the module docstring): the result's verdict is
@@ -377,6 +381,14 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass,
                        reason, cause, rng, env, mode)
 
+    def fly(t_end: float) -> None:
+        """Fly the current schedule to ``t_end``, recorded; a 6-DoF state no longer finite (the
+        aircraft departed) ends the flight there (:class:`_Diverged`), assessed as it was flown:
+        nothing is planned or held from a state that is not one."""
+        samples.append(loop.fly(state, sched, t_end, rng))
+        if not np.all(np.isfinite(state.X)):
+            raise _Diverged
+
     # 3.-4. planning and flying, within the flight's planning allowance (a refusal past it, never a hang)
     try:
         # 3. the first plan, from the hold predicted hold_s ahead; its time is flown. A plan ready too
@@ -428,7 +440,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 if t_switch - hold_t0 > hold.horizon_s:
                     # that is past the time the hold was checked terrain-clear for: from where the
                     # aircraft is when the plan was ready, a steady manoeuvre checked for as long again
-                    samples.append(loop.fly(state, sched, max(t_ready, state.t), rng))
+                    fly(max(t_ready, state.t))
                     try:
                         hold = choose_hold(env, sc.terrain, sc.clearance, _flown_place(state.X),
                                            float(loop.airspeed(state.X)[0]), 0.0, nearest,
@@ -454,7 +466,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 return refused()
             # nothing found from there: fly on to it, then spiral down in place while the planner tries
             # again from lower down
-            samples.append(loop.fly(state, sched, max(t_ready, t_switch, state.t), rng))
+            fly(max(t_ready, t_switch, state.t))
             try:
                 spiral = descent_hold(env, sc.terrain, sc.clearance, _flown_place(state.X), SPIRAL_DROP_M,
                                       float(loop.airspeed(state.X)[0]), sc.wind, trimmer)
@@ -468,7 +480,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         summary["spirals"] = spirals
         summary["runway"] = sc.runway_name
         summary.update(planning_latency_s=last_charge, time_to_first_segment_s=latency)
-        samples.append(loop.fly(state, sched, t_switch, rng))
+        fly(t_switch)
         summary["altitude_lost_before_plan_m"] = float(sc.start.h - state.X[8])
 
         # 4. fly segment after segment, planning each from the flown state predicted to its switch
@@ -498,24 +510,19 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 print(f"seg {k} start {t_switch:.1f} end {t_end:.1f} pred_err {segs[-1].prediction_error_m:.0f} "
                       f"budget {budget:.2f}", flush=True)
             if final:
-                samples.append(loop.fly(state, sched, t_end + APPROACH_OVERRUN_S, rng))
+                fly(t_end + APPROACH_OVERRUN_S)
                 break
             # fly until the next plan must start; re-plan early if the tracking error grows
             t_plan = max(t_end - budget, state.t)
             early = False
             while state.t < t_plan - 1e-9:
-                chunk = loop.fly(state, sched, min(state.t + 10.0, t_plan), rng)
-                samples.append(chunk)
-                if not np.all(np.isfinite(state.X)):
-                    break
+                fly(min(state.t + 10.0, t_plan))
                 err = float(np.linalg.norm(np.array([state.X[12], state.X[13], state.X[8]])
                                            - sched.position(state.t)[0]))
                 if err > fo.replan_error_m and t_end - state.t > 2 * budget + 10.0:
                     early, replans = True, replans + 1
                     t_plan = state.t
                     break
-            if not np.all(np.isfinite(state.X)):
-                break
             t_target = t_plan + budget if early else t_end
             t_wall, n0 = time.perf_counter(), solves_so_far()       # the prediction is planning time too
             pred = _predicted(state, sched, full, t_target, predictor)
@@ -527,7 +534,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 # not. The failed call took its time: the aircraft flies on along the current plan meanwhile
                 seg, failed = None, (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
                                      else f"in flight, segment {k + 1}: {bare_reason(exc)}")
-                samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+                fly(state.t + charge(time.perf_counter() - t_wall, n0))
             while True:
                 while seg is None and recoveries < MAX_RECOVERIES:
                     # recovery: fly a fresh hold from where the aircraft is and plan anew from it
@@ -560,7 +567,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                         seg = next(gen)
                     except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
                         failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
-                        samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+                        fly(state.t + charge(time.perf_counter() - t_wall, n0))
                 if seg is None:
                     return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}", "in-flight")
                 used = charge(time.perf_counter() - t_wall, n0)
@@ -571,7 +578,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     # ready too late: the aircraft has flown on, along the current plan's steady tail, past
                     # where the segment starts. Plan its leg again from the state predicted further along,
                     # as far ahead as the last try took
-                    samples.append(loop.fly(state, sched, t_ready, rng))
+                    fly(t_ready)
                     replans += 1
                     t_again = t_ready + max(budget, used)
                     t_wall, n0 = time.perf_counter(), solves_so_far()
@@ -580,7 +587,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
                         # the late segment starts behind the aircraft (case 23 of the windy campaign flew one
                         # 27 s late, 1229 m from where it was): never flown; a recovery instead
-                        samples.append(loop.fly(state, sched, state.t + charge(time.perf_counter() - t_wall, n0), rng))
+                        fly(state.t + charge(time.perf_counter() - t_wall, n0))
                         seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, and "
                                              f"planned again from further along: {bare_reason(exc)}")
                         break
@@ -588,17 +595,19 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
                 if seg is not None and t_ready >= t_target + float(np.ptp(_solution(seg, mode).t)) - PATH_STEP_S:
                     # ready after (nearly) all of it should have been flown: nothing of it is left to fly
-                    samples.append(loop.fly(state, sched, t_ready, rng))
+                    fly(t_ready)
                     seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, "
                                          f"past its end")
                 if seg is not None:
                     break
             late, solves = max(0.0, t_ready - t_target), solves_so_far() - n_segment
-            samples.append(loop.fly(state, sched, t_target + late, rng))
+            fly(t_target + late)
             t_switch = t_target + late
             k += 1
             # the next plan starts earlier where this one took longer (a fixed latency: as many solves)
             budget = max(budget, 1.5 * used + 0.2 if fo.planning_latency_s is None else used)
+        return finish(None, None)
+    except _Diverged:
         return finish(None, None)
     except AllowanceSpent as exc:
         # what the planning had come to when its time ran out

@@ -732,3 +732,44 @@ def test_a_refusal_at_the_failure_says_where_the_envelope_holds_manoeuvres():
     assert "any of its altitudes (0-6000 m)" in where(20.0)[0]
     w10, env10 = where(10.0)
     assert env10.exists.any(axis=1).all() and "6000 m of its altitudes" in w10
+
+
+def test_a_flight_that_diverges_while_it_recovers_is_unsafe_not_an_exception(gtm, monkeypatch):
+    """The damage campaign's first case (vertical tail off, moderate turbulence) departed while its
+    second segment was being planned again, and the recovery chose a hold from a state of NaNs: a
+    program error (EstimatorError: h contains NaN). Here the 6-DoF state is made NaN on the first
+    flight after a segment fails: the flight ends there, unsafe and diverged, with the planner never
+    called on it. (Control, seen: with the old code the same flight raised.)"""
+    import planner.inflight as inflight
+    from envelope.estimator import Estimator
+    from planner.closedloop import ClosedLoop
+    from planner.piecewise import Piecewise
+    from planner.refusal import NoSafeTrajectory
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    real_stream, real_fly = Piecewise.stream, ClosedLoop.fly
+    failed = []
+
+    def stream(self, *a, **k):
+        gen = real_stream(self, *a, **k)
+
+        def flaky():
+            yield next(gen)
+            failed.append(True)
+            raise NoSafeTrajectory("segment 2 failed (made to fail by the test)")
+        return flaky()
+
+    def fly(self, state, *a, **k):
+        out = real_fly(self, state, *a, **k)
+        if failed and len(out):                     # departed during this flight: its last sample too
+            state.X[:] = np.nan
+            out[-1, 1:] = np.nan
+        return out
+
+    monkeypatch.setattr(Piecewise, "stream", stream)
+    monkeypatch.setattr(ClosedLoop, "fly", fly)
+    sc = Scenario.from_dict({**MINI, "flight": {"planning_latency_s": 1.0}})
+    res = inflight.fly_from_failure(sc, Estimator.load().conservative(), gtm)
+    assert failed and res.verdict == "unsafe" and res.cause is None
+    assert "diverged" in res.reason and res.summary["sim_diverged_at_s"] is not None, res.reason
