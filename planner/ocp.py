@@ -342,7 +342,12 @@ class OCP:
         rows = Rows()
         rows.add("defects", ca.vertsplit(ca.vec(defect.T)), 0.0, 0.0)
         env, ter, cl = problem.envelope, problem.terrain, problem.clearance
-        rows.add("envelope", [env.expr(X[2, k], U[0, k], U[1, k], U[2, k]) for k in range(n)], 0.0, np.inf)
+        # each per-node row is an SX Function of the node built once and evaluated on every node in one
+        # mapped call (CasADi inlines it in C++): built node by node in Python, the 400-node one-piece
+        # mesh's graph took 7 s, most of it the terrain's rows (benchmarks/bench_realtime.py)
+        hs, Vs, gs, ps = (ca.SX.sym(a) for a in "hVgp")
+        env_fn = ca.Function("envelope_row", [hs, Vs, gs, ps], [env.expr(hs, Vs, gs, ps)])
+        rows.add("envelope", ca.horzsplit(env_fn.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :])), 0.0, np.inf)
 
         def clearance_at(x, y, h) -> list:
             # the buffer tapers in the approach zone as the required clearance does (a constant
@@ -352,27 +357,30 @@ class OCP:
             return [(c - role.clearance_buffer_m(problem.tracking_buffer_m) * taper) / 100.0
                     for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
 
-        def clearance(k: int) -> list:
-            return clearance_at(X[0, k], X[1, k], X[2, k])
+        xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+        clear_fn = ca.Function("clearance_rows", [xs, ys, hs], [ca.vertcat(*clearance_at(xs, ys, hs))])
+
+        def clearances(x, y, h) -> list:
+            """The clearance rows at the points (x, y, h) (rows of equal length), point by point."""
+            return ca.vertsplit(ca.vec(clear_fn.map(x.numel())(x, y, h)))
 
         # the fixed start (and a fixed end at the runway) is checked by the scenario; a free end is constrained
-        rows.add("clearance", [c for k in range(1, n) for c in clearance(k)], 0.0, np.inf)
+        rows.add("clearance", clearances(X[0, 1:n], X[1, 1:n], X[2, 1:n]), 0.0, np.inf)
         if role.terminal_cost:
-            rows.add("end clearance", clearance(n), 0.0, np.inf)
+            rows.add("end clearance", clearances(X[0, n], X[1, n], X[2, n]), 0.0, np.inf)
         # the safe tail: the last manoeuvre, held on from the free end (as it is flown should the
         # next plan be late, or none come), clears the terrain for the role's tail
         if role.safe_tail_s > 0:
             tail = [helix([X[i, n] for i in range(4)], [U[j, n - 1] for j in range(3)], t, problem.wind)
                     for t in np.linspace(0, role.safe_tail_s, TAIL_POINTS + 1)[1:]]
-            rows.add("safe tail", [c for pt in tail for c in clearance_at(*pt[:3])], 0.0, np.inf)
+            rows.add("safe tail", clearances(*(ca.horzcat(*[pt[i] for pt in tail]) for i in range(3))), 0.0, np.inf)
         # repair points: the state polynomial at a point between the nodes is linear in the nodes'
         # states (its Lagrange weights, parameters), so its clearance is a row like a node's
         self.repair_points = repair_points
         if repair_points:
             at = X @ ca.reshape(pr, n + 1, repair_points)                      # 4 x points
-            per = [clearance_at(at[0, j], at[1, j], at[2, j]) for j in range(repair_points)]
-            self.rows_per_point = len(per[0])
-            rows.add("repair clearance", [c for pt in per for c in pt], -np.inf, np.inf)
+            self.rows_per_point = clear_fn.size1_out(0)
+            rows.add("repair clearance", clearances(at[0, :], at[1, :], at[2, :]), -np.inf, np.inf)
         # transitions between consecutive manoeuvres no faster than an aircraft can fly them:
         # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf), on every flown role
         dtau = np.diff(mesh.tau)
