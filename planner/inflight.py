@@ -41,7 +41,7 @@ from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
 from planner.retrim import retrim
 from planner.roles import SAFE_TAIL_S
-from planner.simulate import Flight, flight_from_samples
+from planner.simulate import Flight, diverged, flight_from_samples
 from planner.sites import rank_runways
 
 TOUCHDOWN_LATERAL_M = 50.0
@@ -246,7 +246,8 @@ class AllowanceSpent(Exception):
 
 
 class _Diverged(Exception):
-    """The flown 6-DoF state is no longer finite: the flight ends where it was (unsafe, diverged)."""
+    """The flown 6-DoF state has left the physics (planner.simulate.diverged): the flight ends where
+    it was (unsafe, diverged)."""
 
 
 def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: Trimmer | None = None,
@@ -382,11 +383,13 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                        reason, cause, rng, env, mode)
 
     def fly(t_end: float) -> None:
-        """Fly the current schedule to ``t_end``, recorded; a 6-DoF state no longer finite (the
-        aircraft departed) ends the flight there (:class:`_Diverged`), assessed as it was flown:
-        nothing is planned or held from a state that is not one."""
-        samples.append(loop.fly(state, sched, t_end, rng))
-        if not np.all(np.isfinite(state.X)):
+        """Fly the current schedule to ``t_end``, recorded; a 6-DoF state that has left the physics
+        (not finite, or past the speed of sound: :func:`planner.simulate.diverged`) ends the flight
+        there (:class:`_Diverged`), assessed as it was flown: nothing is planned or held from it."""
+        chunk = loop.fly(state, sched, t_end, rng)
+        samples.append(chunk)
+        X = np.vstack([chunk[:, 1:], state.X[None, :]]) if len(chunk) else state.X[None, :]
+        if not np.all(np.isfinite(state.X)) or diverged(X[:, 8], loop.airspeed(X)).any():
             raise _Diverged
 
     # 3.-4. planning and flying, within the flight's planning allowance (a refusal past it, never a hang)

@@ -181,6 +181,15 @@ DIVERGED_MPS = 340.0     # an airspeed past the speed of sound: the integration 
                          # aerodynamic model is incompressible, SPEC §5), whatever the states still say
 
 
+def diverged(h, V) -> np.ndarray:
+    """Where the simulation has left the physics (per sample): altitude ``h`` or airspeed ``V``
+    not finite, or ``V`` past :data:`DIVERGED_MPS`. The one rule for the assessment and for the
+    flight, which plans nothing from such a state (planner.inflight)."""
+    h, V = np.asarray(h, float), np.asarray(V, float)
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(h) | ~np.isfinite(V) | (V > DIVERGED_MPS)
+
+
 def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
     """The verdict of the simulation itself: clearance flown, tracking, and the aircraft's limits
     (its trim limits' alpha and bank, :attr:`models.aircraft.Aircraft.trim_limits`, and its flown
@@ -191,8 +200,7 @@ def assess(flight: Flight, terrain, clearance, aircraft) -> dict:
     after it), then what followed; every figure is taken before the flight diverged."""
     alpha_max, phi_max = aircraft.trim_limits["alpha"][1], aircraft.trim_limits["phi"][1]
     travel = aircraft.flown_travel
-    with np.errstate(invalid="ignore"):
-        gone = ~np.isfinite(flight.h) | ~np.isfinite(flight.V) | (flight.V > DIVERGED_MPS)
+    gone = diverged(flight.h, flight.V)
     n = max(1, int(np.argmax(gone))) if gone.any() else len(flight.t)   # the samples before any divergence
     fl = Flight(**{**flight.__dict__, **{k: getattr(flight, k)[:n] for k in
                                          ("t", "x", "y", "h", "V", "alpha", "beta", "phi", "theta", "psi",

@@ -734,12 +734,17 @@ def test_a_refusal_at_the_failure_says_where_the_envelope_holds_manoeuvres():
     assert env10.exists.any(axis=1).all() and "6000 m of its altitudes" in w10
 
 
-def test_a_flight_that_diverges_while_it_recovers_is_unsafe_not_an_exception(gtm, monkeypatch):
+@pytest.mark.parametrize("how", ["nan", "supersonic"])
+def test_a_flight_that_diverges_while_it_recovers_is_unsafe_not_an_exception(gtm, monkeypatch, how):
     """The damage campaign's first case (vertical tail off, moderate turbulence) departed while its
     second segment was being planned again, and the recovery chose a hold from a state of NaNs: a
-    program error (EstimatorError: h contains NaN). Here the 6-DoF state is made NaN on the first
-    flight after a segment fails: the flight ends there, unsafe and diverged, with the planner never
-    called on it. (Control, seen: with the old code the same flight raised.)"""
+    program error (EstimatorError: h contains NaN). Its case 4 (the same damage) planned from a
+    finite state that had left the physics, and the guess's route grid overflowed (ValueError:
+    Maximum allowed size exceeded). Here the 6-DoF state is made NaN, or its airspeed 10^6 m/s and
+    its position 10^6 km away, on the first flight after a segment fails: the flight ends there, unsafe and diverged
+    (planner.simulate.diverged, the assessment's rule), with the planner never called on it.
+    (Controls, seen: with the old code the NaN flight raised EstimatorError, the supersonic one
+    numpy's ArrayMemoryError for a 45 TiB route grid.)"""
     import planner.inflight as inflight
     from envelope.estimator import Estimator
     from planner.closedloop import ClosedLoop
@@ -763,8 +768,14 @@ def test_a_flight_that_diverges_while_it_recovers_is_unsafe_not_an_exception(gtm
     def fly(self, state, *a, **k):
         out = real_fly(self, state, *a, **k)
         if failed and len(out):                     # departed during this flight: its last sample too
-            state.X[:] = np.nan
-            out[-1, 1:] = np.nan
+            bad = np.nan if how == "nan" else 1e6
+            state.X[:3] = bad                      # the body velocities: the airspeed
+            out[-1, 1:4] = bad
+            state.X[12:14] += 1e9                  # and where it has flown to at that speed
+            out[-1, 13:15] += 1e9
+            if how == "nan":
+                state.X[:] = np.nan
+                out[-1, 1:] = np.nan
         return out
 
     monkeypatch.setattr(Piecewise, "stream", stream)
