@@ -658,8 +658,8 @@ def _where_any(env) -> str:
     from the top down)."""
     h = env.h[env.exists.any(axis=1)]
     if not h.size:
-        return f"at this degree it holds no manoeuvre at any of its altitudes ({env.h[0]:.0f}-{env.h[-1]:.0f} m)"
-    return (f"at this degree it holds manoeuvres at {', '.join(f'{x:.0f}' for x in h)} m of its altitudes "
+        return f"for this failure it holds no manoeuvre at any of its altitudes ({env.h[0]:.0f}-{env.h[-1]:.0f} m)"
+    return (f"for this failure it holds manoeuvres at {', '.join(f'{x:.0f}' for x in h)} m of its altitudes "
             f"({', '.join(f'{x:.0f}' for x in env.h)} m)")
 
 

@@ -728,7 +728,7 @@ def test_a_refusal_at_the_failure_says_where_the_envelope_holds_manoeuvres():
 
     w, env = where(16.4)
     assert not env.exists[-1].any() and env.exists[-2].any()
-    assert w.startswith("at this degree it holds manoeuvres at 0, 1000, 2000, 3000, 3048, 4000, 5000 m"), w
+    assert w.startswith("for this failure it holds manoeuvres at 0, 1000, 2000, 3000, 3048, 4000, 5000 m"), w
     assert "any of its altitudes (0-6000 m)" in where(20.0)[0]
     w10, env10 = where(10.0)
     assert env10.exists.any(axis=1).all() and "6000 m of its altitudes" in w10
