@@ -453,7 +453,7 @@ def figures(df, out: Path) -> list[Path]:
             bottom += h
         ax.set(xlabel=label, ylabel="cases")
     axes[0].legend(fontsize=8)
-    fig.suptitle("verdicts by jam angle and by wind")
+    fig.suptitle(f"verdicts by {'damage case' if damage else 'jam angle'} and by wind")
     p = out / "verdicts.png"
     fig.savefig(p, dpi=110, bbox_inches="tight")
     plt.close(fig)
