@@ -65,10 +65,13 @@ def trained_limit_deg(kind: str) -> float:
     """The largest jam [deg] the shipped estimator of ``kind`` answers (of either sign): a case's
     planned degree (its jam plus the estimate error) is kept within it, as a real estimate would
     be kept within what the planner knows (the rudder's: 25 deg)."""
-    from envelope.estimator import load_shipped
+    from envelope.estimator import EstimatorError, load_shipped
     from planner.options import PlannerOptions
 
-    lo, hi = load_shipped(PlannerOptions().control_reserve, kind).degree_range
+    try:
+        lo, hi = load_shipped(PlannerOptions().control_reserve, kind).degree_range
+    except EstimatorError:             # none shipped: every case is refused as not covered, with the list
+        return math.inf
     return max(abs(lo), abs(hi))
 
 
