@@ -255,7 +255,7 @@ def test_sigterm_stops_the_campaign_and_its_case_processes(tables, tmp_path):
     import signal
     import time
 
-    psutil = pytest.importorskip("psutil")
+    import psutil                         # a test dependency (pyproject's [test]): never skipped
     cfg = tmp_path / "small.toml"
     cfg.write_text(SMALL)
     p = subprocess.Popen([sys.executable, "-m", "pipelines.montecarlo", "--config", str(cfg), "--out",
