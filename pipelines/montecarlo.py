@@ -290,6 +290,7 @@ def run_case(scenario: dict) -> dict:
         row.update(verdict_class=res.verdict, reason=res.reason, cause=res.cause,
                    time_to_first_command_ms=s.get("time_to_first_command_ms"),
                    planning_latency_s=s.get("planning_latency_s"), planning_wall_s=s.get("planning_wall_s"),
+                   planning_cpu_s=s.get("planning_cpu_s"),
                    replans=s.get("replans"),
                    segments=s.get("segments"), sim_min_clearance_m=s.get("sim_min_clearance_m"),
                    sim_max_tracking_error_m=s.get("sim_max_tracking_error_m"),

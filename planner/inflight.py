@@ -35,6 +35,7 @@ from models.atmosphere import H_RANGE_M
 from planner.closedloop import ClosedLoop, Corrections, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
+from planner.allowance import AllowanceSpent, PlanningClock
 from planner.ocp import State, solves_so_far
 from planner.piecewise import Again, Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
@@ -241,10 +242,6 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
     return a
 
 
-class AllowanceSpent(Exception):
-    """The flight's planning has taken its wall-time allowance (``[flight] max_planning_wall_s``)."""
-
-
 class _Diverged(Exception):
     """The flown 6-DoF state has left the physics (planner.simulate.diverged): the flight ends where
     it was (unsafe, diverged)."""
@@ -276,22 +273,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                "planning_latency_mode": "measured" if fo.planning_latency_s is None else
                f"fixed {fo.planning_latency_s:g} s"}
 
-    planning_wall = [0.0]
-
-    def charge(wall_s: float, solves_before: int) -> float:
-        """The flight time a planning step costs: its wall time, or the fixed latency for each NLP
-        it solved since ``solves_before`` (:func:`planner.ocp.solves_so_far`: a guide's continuation
-        meshes, every retry and trim repair; at least one). Past the flight's planning allowance
-        (``[flight] max_planning_wall_s``, wall time) it raises :class:`AllowanceSpent`."""
-        planning_wall[0] += wall_s
-        summary["planning_wall_s"] = planning_wall[0]
-        if planning_wall[0] > fo.max_planning_wall_s:
-            raise AllowanceSpent(f"no safe trajectory: the planner spent {planning_wall[0]:.0f} s of wall time on "
-                                 f"this flight, past its allowance of {fo.max_planning_wall_s:g} s ([flight] "
-                                 "max_planning_wall_s), without a flyable plan to the runway")
-        if fo.planning_latency_s is None:
-            return wall_s
-        return max(1, solves_so_far() - solves_before) * fo.planning_latency_s
+    clock = PlanningClock(fo.planning_latency_s, fo.max_planning_wall_s)
+    charge = clock.charge
 
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
     pre = Trimmer(aircraft, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
@@ -327,13 +310,13 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         return PlanResult(sc.name, mode, NO_SAFE_TRAJECTORY, f"no safe trajectory: {exc}{why}; {_where_any(full)}",
                           summary, envelope=full, cause="no-hold")
     first_command_s = time.perf_counter() - t_wall          # measured always: it is milliseconds
-    t_wall = time.perf_counter()
+    setup = clock.mark()
     env = envelope_for(sc, estimator)                       # every slice: charged to the first plan
-    env_s = time.perf_counter() - t_wall
+    env_s = time.perf_counter() - setup.wall_s
     problem, env, _ = problem_for(sc, estimator, env, trimmer)
     ctx["problem"] = problem
     sc0, problem0 = sc, problem               # the candidates' scenario and problem, before a runway is chosen
-    constraint_s = time.perf_counter() - t_wall
+    clock.defer(setup)
     if problem.rate_limits is not None:
         summary["transition_limits"] = problem.rate_limits.as_dict()
     summary.update(time_to_first_command_ms=1e3 * first_command_s, envelope_estimate_ms=1e3 * env_s,
@@ -379,6 +362,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             esc = escape(REFUSED_FLOWN_S)
             if esc is not None:
                 take(esc, REFUSED_FLOWN_S + TAIL_S)
+        summary.update(clock.as_dict())
         return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass,
                        reason, cause, rng, env, mode)
 
@@ -405,7 +389,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         summary["rechecked_holds"] = 0
         while True:
             pred = hold.state_at(hold_origin, [t_switch - hold_t0], sc.wind)[0]
-            t_wall, n0 = time.perf_counter(), solves_so_far()
+            mark = clock.mark()
             failed = None
             try:
                 # every candidate runway planned from the same state, ranked; the best is flown
@@ -423,9 +407,9 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     seg = next(gen)
             except (NoSafeTrajectory, RuntimeError) as exc:
                 failed = exc
-            last_charge = charge(constraint_s + time.perf_counter() - t_wall, n0)
-            solves = solves_so_far() - n0
-            t_ready, constraint_s = t_ready + last_charge, 0.0
+            last_charge = charge(mark)
+            solves = solves_so_far() - mark.solves
+            t_ready += last_charge
             if debug:
                 print(f"first plan from {pred[2]:.0f} m for t={t_switch:.1f} s: ready at {t_ready:.1f} s "
                       f"({solves} solves"
@@ -527,9 +511,9 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     t_plan = state.t
                     break
             t_target = t_plan + budget if early else t_end
-            t_wall, n0 = time.perf_counter(), solves_so_far()       # the prediction is planning time too
+            mark = clock.mark()                                     # the prediction is planning time too
             pred = _predicted(state, sched, full, t_target, predictor)
-            n_segment = n0
+            n_segment = mark.solves
             try:
                 seg, failed = gen.send(pred), None
             except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
@@ -537,7 +521,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                 # not. The failed call took its time: the aircraft flies on along the current plan meanwhile
                 seg, failed = None, (f"in flight: {bare_reason(exc)}" if isinstance(exc, NoSafeTrajectory)
                                      else f"in flight, segment {k + 1}: {bare_reason(exc)}")
-                fly(state.t + charge(time.perf_counter() - t_wall, n0))
+                fly(state.t + charge(mark))
             while True:
                 while seg is None and recoveries < MAX_RECOVERIES:
                     # recovery: fly a fresh hold from where the aircraft is and plan anew from it
@@ -563,17 +547,17 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     if hold2 is not None:
                         now, full = take(hold2, 4 * per + TAIL_S)
                         pred = np.r_[hold2.state_at(now, [per], sc.wind)[0], hold2.u]
-                    t_wall, n0 = time.perf_counter(), solves_so_far()
+                    mark = clock.mark()
                     try:
                         gen = Piecewise(problem, sc.options).stream(State(*pred[:4]), sc.runway, float(pred[4]),
                                                                     u0=pred[4:7], first_index=k + 1)
                         seg = next(gen)
                     except (NoSafeTrajectory, RuntimeError, StopIteration) as exc2:
                         failed += f"; recovery {recoveries}: {bare_reason(exc2)}"
-                        fly(state.t + charge(time.perf_counter() - t_wall, n0))
+                        fly(state.t + charge(mark))
                 if seg is None:
                     return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {failed}", "in-flight")
-                used = charge(time.perf_counter() - t_wall, n0)
+                used = charge(mark)
                 spent, t_ready = used, state.t + used
                 for _ in range(MAX_LATE_REPLANS):
                     if t_ready - t_target <= LATE_TOL_S:
@@ -584,17 +568,17 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                     fly(t_ready)
                     replans += 1
                     t_again = t_ready + max(budget, used)
-                    t_wall, n0 = time.perf_counter(), solves_so_far()
+                    mark = clock.mark()
                     try:
                         again = gen.send(Again(_predicted(state, sched, full, t_again, predictor)))
                     except (NoSafeTrajectory, RuntimeError, StopIteration) as exc:
                         # the late segment starts behind the aircraft (case 23 of the windy campaign flew one
                         # 27 s late, 1229 m from where it was): never flown; a recovery instead
-                        fly(state.t + charge(time.perf_counter() - t_wall, n0))
+                        fly(state.t + charge(mark))
                         seg, failed = None, (f"in flight, segment {k + 1}: ready {t_ready - t_target:.0f} s late, and "
                                              f"planned again from further along: {bare_reason(exc)}")
                         break
-                    used = charge(time.perf_counter() - t_wall, n0)
+                    used = charge(mark)
                     seg, t_target, t_ready, spent = again, t_again, state.t + used, spent + used
                 if seg is not None and t_ready >= t_target + float(np.ptp(_solution(seg, mode).t)) - PATH_STEP_S:
                     # ready after (nearly) all of it should have been flown: nothing of it is left to fly

@@ -40,6 +40,7 @@ SCALE_T = 1e3
 UDOT_MAX = (0.5, 0.5 * DEG, 0.5 * DEG)
 FEASIBLE_TOL = 1e-4           # largest violation of a scaled constraint or bound of a usable iterate
 DEADLINE_STATUS = "Maximum_WallTime_Exceeded"
+GUARD_STATUS = "Maximum_CpuTime_Exceeded"   # a fixed latency's hang guard (IPOPT's max_cpu_time: the process's CPU time)
 ITERATIONS_STATUS = "Maximum_Iterations_Exceeded"
 TF_MAX_S = 1e5                # the final time's upper bound: 28 h, beyond any descent
 TAIL_POINTS = 30              # a role's safe tail is checked at this many points along it: 2 s apart on 60 s
@@ -316,8 +317,9 @@ class OCP:
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
                  retry: bool = False, repair_points: int = 0):
         """``max_wall_s``: the solve's wall-clock budget (default: the role's seconds; with the
-        problem's iteration budgets the role's iterations bound the solve, and the wall clock guards
-        it at :data:`planner.roles.WALL_GUARD` times the role's seconds); ``retry``: IPOPT's options
+        problem's iteration budgets the role's iterations bound the solve, and the process's CPU
+        time, not the wall clock, guards it at :data:`planner.roles.WALL_GUARD` times the role's
+        seconds, so that a loaded machine cannot change where a reproducible run stops); ``retry``: IPOPT's options
         for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this many extra
         clearance constraints, each at a point between the nodes that a solve names (:meth:`solve`'s
         ``repair``; unnamed ones are inert)."""
@@ -406,14 +408,18 @@ class OCP:
             dist2 = ((X[0, n] - P["target_x"]) ** 2 + (X[1, n] - P["target_y"]) ** 2
                      + 10 * (X[2, n] - P["target_h"]) ** 2) / 1e6
             J = J + P["w_position"] * dist2 + P["w_heading"] * (1 - ca.cos(X[3, n] - P["target_psi"]))
-        # with iteration budgets the role's wall-clock budget only guards a hang (a budget given here stands)
-        if problem.iteration_budgets and max_wall_s is None:
+        # with iteration budgets the role's budget in seconds only guards a hang, in CPU time: IPOPT's
+        # max_cpu_time is the process's (getrusage), which a second process on the same cores does not
+        # spend (a budget given here stands, on the wall clock)
+        self.cpu_guard = bool(problem.iteration_budgets and max_wall_s is None)
+        if self.cpu_guard:
             self.max_wall_s = min(WALL_GUARD * role.max_wall_s, WALL_GUARD_MAX_S)
         else:
             self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
         self.max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
         self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
-                        "ipopt.max_iter": self.max_iter, "ipopt.max_wall_time": self.max_wall_s}
+                        "ipopt.max_iter": self.max_iter,
+                        ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s}
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
                                                  "g": rows.g(), "p": ca.vertcat(p, pr)}, self.options)
         self.lbg, self.ubg = rows.bounds()
@@ -510,6 +516,7 @@ class OCP:
             where = f", most in the {worst}" + ("" if worst == "variable bounds" else " rows")
         capped = status == ITERATIONS_STATUS and self.problem.iteration_budgets
         spent = (f"deadline of {self.max_wall_s:g} s" if status == DEADLINE_STATUS else
+                 f"CPU-time guard of {self.max_wall_s:g} s" if status == GUARD_STATUS else
                  f"iteration budget of {self.max_iter}" if capped else None)
         if spent:                           # the budget is spent: its last iterate, if feasible, is the answer
             viol = violation(w, g, lbx, ubx, lbg, ubg)

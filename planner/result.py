@@ -32,7 +32,7 @@ REFUSAL_CAUSES = {
     "late": "the first plan was never ready before the aircraft reached its start, or its hold could not be "
             "chosen again from where the aircraft was",
     "in-flight": "a segment and its recoveries failed in flight, after the first plan",
-    "allowance": "the flight's planning wall-time allowance ([flight] max_planning_wall_s) was spent",
+    "allowance": "the flight's planning allowance ([flight] max_planning_wall_s: wall time, or CPU time at a fixed latency) was spent",
     "check": "the plan failed its dense check or left the terrain data (python -m planner)",
 }
 BEFORE_PLANNING = ("coverage", "start", "no-hold")

@@ -65,8 +65,9 @@ WALL_S = {"segment": 3.0, "approach": 6.0, "guide": 10.0, "one-piece": 120.0}
 # threshold run alone and 218 m past it (unsafe) run beside a second flight. Measured in that flight
 # on the developers' 2-core machine: a segment iteration takes 1.5 ms (median; 8.6 ms at most), a
 # guide's 3.3 ms (9 ms); successful segments took at most 313 iterations, failed ones up to 784, and
-# guides at most 645. The wall-clock budget stays, WALL_GUARD times the role's (at most
-# WALL_GUARD_MAX_S), against a hang only. Where the plans ride an envelope corner an iteration
+# guides at most 645. The budget in seconds stays, WALL_GUARD times the role's (at most
+# WALL_GUARD_MAX_S), against a hang only, in the process's CPU time (IPOPT's max_cpu_time), which
+# a second process on the same cores does not spend. Where the plans ride an envelope corner an iteration
 # costs 20-60 ms (MUMPS's pivoting: docs/main-job.md, "±15°, diagnosed"): the sweep's -12.5 deg
 # jam (paper.toml, 3 s latency) met a guard of 4 x 3 s in segments 21-22, and was refused in flight
 # once and flown unsafe once, by the load beside it; with 20 it was flown safely (+0 m, 655 m of

@@ -26,8 +26,9 @@ shear_mps_per_km (known to the planner); ``[turbulence]`` level = none | light |
 severe (Dryden, unknown to the planner), scaling = dynamic | none (Froude-scaled to the 5.5 %
 model, or full-scale intensities on the model); ``[dispersion]`` longitudinal, lateral, control (model
 error of the flown aircraft, relative); ``[flight]`` planning_latency_s (default: the measured
-wall time), hold_s, replan_error_m, seed, max_planning_wall_s (default 480: the wall time a
-flight's planning may take in all).
+wall time), hold_s, replan_error_m, seed, max_planning_wall_s (default 480: the time a
+flight's planning may take in all; wall time, or with a fixed latency the process's CPU time,
+:mod:`planner.allowance`).
 """
 from __future__ import annotations
 
@@ -82,9 +83,9 @@ class FlightOptions:
                                              # number of candidate runways: each is planned)
     replan_error_m: float = 150.0            # a segment is re-planned early past this tracking error
     seed: int = 0                            # turbulence noise
-    max_planning_wall_s: float = 480.0       # the wall time all of a flight's planning may take: past it the
-                                             # planner stops and says so (a refusal, never a hang; a fixed
-                                             # latency's budgets are iterations, whose cost the wall clock shows)
+    max_planning_wall_s: float = 480.0       # the time all of a flight's planning may take: past it the
+                                             # planner stops and says so (a refusal, never a hang). Wall time;
+                                             # with a fixed latency the process's CPU time (planner.allowance)
 
 
 @dataclass(frozen=True, eq=False)

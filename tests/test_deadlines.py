@@ -286,7 +286,10 @@ def test_a_fixed_latency_run_budgets_its_solves_in_iterations(paper, monkeypatch
         assert sol.iterations == cap and sol.success == kept
         assert sol.status.startswith(f"iteration budget of {cap}: "
                                      + ("feasible iterate kept" if kept else "no feasible iterate"))
-    assert ms.ocp(ms.mesh(20))[0].max_wall_s == min(roles.WALL_GUARD * roles.WALL_S["guide"], roles.WALL_GUARD_MAX_S)
+    guarded = ms.ocp(ms.mesh(20))[0]
+    assert guarded.max_wall_s == min(roles.WALL_GUARD * roles.WALL_S["guide"], roles.WALL_GUARD_MAX_S)
+    assert guarded.cpu_guard and guarded.options["ipopt.max_cpu_time"] == guarded.max_wall_s
+    assert "ipopt.max_wall_time" not in guarded.options          # the load's clock plays no part
     ms = MeshSolver(measured, GUIDE, 4)          # control: the same cap does not bind a measured-latency run
     again, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
     assert again.success and again.iterations == full.iterations
@@ -370,9 +373,57 @@ def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(g
 
     res = fly(1e-3)
     assert res.verdict == "no safe trajectory" and res.summary["refusal_cause"] == "allowance"
-    assert "max_planning_wall_s" in res.reason and "allowance of 0.001 s" in res.reason
+    assert "max_planning_wall_s" in res.reason and "s of CPU time" in res.reason and "allowance of 0.001 s" in res.reason
+    assert res.summary["planning_allowance_clock"] == "CPU" and res.summary["planning_cpu_s"] > 1e-3
     assert "no segment flown, 0 spiral(s) down" in res.reason                 # where the planning had come to
     assert res.summary["planning_wall_s"] > 1e-3
     assert res.flight is not None and res.flight.t[-1] > 30.0 and np.ptp(res.flight.phi) < np.deg2rad(40)
     ok = fly(480.0)
     assert "max_planning_wall_s" not in (ok.reason or "") and ok.summary["segments"] >= 1
+
+
+def test_a_fixed_latency_guards_its_solves_in_cpu_time_and_a_measured_one_on_the_wall_clock(paper, monkeypatch):
+    """A fixed latency's hang guard is IPOPT's max_cpu_time, the process's CPU time, which a
+    second process on the same cores does not spend; a measured latency's deadline is the wall
+    clock. Both stop a solve with an answer, never an exception, and say which clock stopped it."""
+    import planner.roles as roles
+    from planner.continuation import MeshSolver
+    from planner.guess import first_guess
+    from planner.roles import GUIDE
+
+    sc, measured = paper
+    monkeypatch.setitem(roles.WALL_S, "guide", 1e-9)
+    fixed = dataclasses.replace(measured, iteration_budgets=True)
+    guess = first_guess(fixed, sc.start, sc.runway, sc.V0)
+    for problem, stopped in ((fixed, "CPU-time guard of 2e-08 s"), (measured, "deadline of 1e-09 s")):
+        ms = MeshSolver(problem, GUIDE, 4)
+        sol, _ = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess, retry=False)
+        assert not sol.success and sol.status.startswith(f"{stopped}: no feasible iterate"), sol.status
+
+
+def test_a_fixed_latency_allowance_counts_cpu_time_and_a_measured_one_wall_time():
+    """The allowance of a reproducible run (a fixed latency) counts the process's CPU time, so
+    that time the process waits for a core (here: asleep) does not bring its refusal nearer;
+    a measured latency counts the wall clock, which it also flies. Negative control: the same
+    0.3 s asleep spends the measured run's 0.2 s allowance."""
+    import time
+
+    from planner.allowance import AllowanceSpent, PlanningClock
+
+    fixed = PlanningClock(latency_s=3.0, allowance_s=0.2)
+    mark = fixed.mark()
+    time.sleep(0.3)
+    assert fixed.charge(mark) == 3.0                         # one solve's fixed charge (at least one)
+    assert fixed.wall_s >= 0.3 and fixed.cpu_s < 0.1 and fixed.as_dict()["planning_allowance_clock"] == "CPU"
+    measured = PlanningClock(latency_s=None, allowance_s=0.2)
+    mark = measured.mark()
+    time.sleep(0.3)
+    with pytest.raises(AllowanceSpent, match="of wall time on this flight, past its allowance of 0.2 s"):
+        measured.charge(mark)
+    busy = PlanningClock(latency_s=3.0, allowance_s=0.2)      # CPU time spent does count
+    mark = busy.mark()
+    t = time.process_time()
+    while time.process_time() - t < 0.3:
+        pass
+    with pytest.raises(AllowanceSpent, match="of CPU time"):
+        busy.charge(mark)

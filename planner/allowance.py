@@ -1,0 +1,85 @@
+"""The time a flight's planning takes (:mod:`planner.inflight`): what each planning step is
+charged on the flight's clock, and the allowance all of a flight's planning may take.
+
+- **Measured latency** (``[flight] planning_latency_s`` not given): a step is charged its wall
+  time, and the allowance (``[flight] max_planning_wall_s``) counts wall time: a slow or loaded
+  computer flies as one.
+- **Fixed latency** (a reproducible run): a step is charged the fixed latency for each NLP it
+  solved (at least one), and the allowance counts the process's CPU time
+  (:func:`time.process_time`), as each solve's hang guard does (IPOPT's ``max_cpu_time``,
+  :class:`planner.ocp.OCP`). A second process on the same cores stretches the wall clock, not
+  this process's CPU time: the default campaign's 14.2 deg case 25 was refused by a wall-time
+  allowance after 485 s with a second campaign beside it, and its verdict must not depend on
+  what else the machine runs.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from planner.ocp import solves_so_far
+
+
+class AllowanceSpent(Exception):
+    """The flight's planning has taken its allowance (``[flight] max_planning_wall_s``)."""
+
+
+@dataclass(frozen=True)
+class Mark:
+    """The clocks when a planning step began."""
+
+    wall_s: float
+    cpu_s: float
+    solves: int
+
+
+@dataclass
+class PlanningClock:
+    """All of one flight's planning time: ``latency_s`` the fixed charge of a solve (None: the
+    measured wall time), ``allowance_s`` what all of it may take (CPU time where the latency is
+    fixed, wall time where it is measured)."""
+
+    latency_s: float | None
+    allowance_s: float
+    wall_s: float = 0.0              # all planning so far, wall time [s]
+    cpu_s: float = 0.0               # the same in this process's CPU time [s]
+    _deferred: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def fixed(self) -> bool:
+        return self.latency_s is not None
+
+    @property
+    def clock(self) -> str:
+        """The clock the allowance counts."""
+        return "CPU" if self.fixed else "wall"
+
+    @staticmethod
+    def mark() -> Mark:
+        return Mark(time.perf_counter(), time.process_time(), solves_so_far())
+
+    def defer(self, since: Mark) -> None:
+        """Charge the time since ``since`` (no solve: the envelope and the problem) with the next step."""
+        self._deferred = (time.perf_counter() - since.wall_s, time.process_time() - since.cpu_s)
+
+    def charge(self, since: Mark) -> float:
+        """The flight time the planning step begun at ``since`` costs: its wall time, or the fixed
+        latency for each NLP it solved (:func:`planner.ocp.solves_so_far`: a guide's continuation
+        meshes, every retry and trim repair; at least one). Past the allowance it raises
+        :class:`AllowanceSpent`."""
+        wall = time.perf_counter() - since.wall_s + self._deferred[0]
+        self.wall_s += wall
+        self.cpu_s += time.process_time() - since.cpu_s + self._deferred[1]
+        self._deferred = (0.0, 0.0)
+        spent = self.cpu_s if self.fixed else self.wall_s
+        if spent > self.allowance_s:
+            raise AllowanceSpent(f"no safe trajectory: the planner spent {spent:.0f} s of {self.clock} time on "
+                                 f"this flight, past its allowance of {self.allowance_s:g} s ([flight] "
+                                 "max_planning_wall_s), without a flyable plan to the runway")
+        if not self.fixed:
+            return wall
+        return max(1, solves_so_far() - since.solves) * self.latency_s
+
+    def as_dict(self) -> dict:
+        """The summary's record: both clocks, and which one the allowance counted."""
+        return {"planning_wall_s": self.wall_s, "planning_cpu_s": self.cpu_s, "planning_allowance_clock": self.clock}
