@@ -170,3 +170,54 @@ def test_the_tracking_buffer_is_the_scenarios_on_flown_roles_only(problem, monke
     assert sc.options.tracking_buffer_m == 60.0
     with pytest.raises(ValueError, match="tracking_buffer_m"):
         Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "tracking_buffer_m": -1.0}})
+
+
+@pytest.mark.parametrize("terrain", ["gaussians", "dem"])
+def test_the_nlps_clearance_rows_are_the_terrains_clearance_node_by_node(problem, terrain):
+    """The per-node clearance rows, built once as one Function and mapped over the nodes, are at
+    every node the height over the terrain (numpy: planner.dense.clearance_margin, the dense
+    check's own function, with its lateral lift) less the required clearance and the role's
+    buffer, in the nodes' order: a row mapped to the wrong node, a wrong scale or a lost peak
+    shows here. The states are random, over the peak's flanks; a DEM sampled from the same
+    Gaussian every 50 m has one row a node. Negative control: the same rows read against the
+    nodes reversed are far off."""
+    import dataclasses
+
+    import casadi as ca
+
+    from planner.collocation import Mesh
+    from planner.dense import clearance_margin
+    from planner.ocp import OCP, SCALE_T, SCALE_U, SCALE_X
+    from planner.roles import ONE_PIECE, SEGMENT
+    from planner.terrain import GridTerrain
+
+    _, prob = problem
+    if terrain == "dem":
+        xg, yg = np.arange(0.0, 14000.0, 50.0), np.arange(-2000.0, 9000.0, 50.0)
+        Xg, Yg = np.meshgrid(xg, yg, indexing="ij")
+        prob = dataclasses.replace(prob, terrain=GridTerrain(xg, yg, prob.terrain.elevation(Xg, Yg)))
+    cl = prob.clearance
+    xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+    required = ca.Function("r", [xs, ys], [cl.required_expr(xs, ys)])     # the NLP's smooth taper, as it is
+    mesh = Mesh.uniform(3, 4)
+    n = mesh.n_nodes
+    rng = np.random.default_rng(7)
+    X = np.c_[rng.uniform(3000, 9000, n + 1), rng.uniform(0, 6000, n + 1), rng.uniform(2500, 4000, n + 1),
+              rng.uniform(-np.pi, np.pi, n + 1)]
+    U = np.tile([55.0, -0.05, 0.0], (n, 1))
+    w = np.r_[(X / SCALE_X).ravel(), (U / SCALE_U).ravel(), 300.0 / SCALE_T]
+    for role in (SEGMENT, ONE_PIECE):
+        ocp = OCP(prob, mesh, role)
+        g = np.asarray(ocp.solver.get_function("nlp_g")(w, np.zeros(7))).ravel()[ocp.rows["clearance"]]
+        rows = g.reshape(n - 1, -1)                                  # nodes 1 .. n-1, each node's rows
+        assert rows.shape[1] == (1 if terrain == "dem" else 1 + len(prob.terrain.peaks))
+        nodes = X[1:n]
+        taper = np.array([float(required(x, y)) for x, y in nodes[:, :2]]) / cl.h_cl
+        smooth = np.array([float(required(x, y)) for x, y in nodes[:, :2]])
+        sharp = cl.required(nodes[:, 0], nodes[:, 1])
+        want = (clearance_margin(prob, nodes, role.lateral_buffer_m * taper) + sharp - smooth
+                - role.clearance_buffer_m(prob.tracking_buffer_m) * taper)
+        got = 100.0 * rows.min(axis=1)
+        np.testing.assert_allclose(got, want, atol=2.0 if terrain == "dem" else 1e-6)
+        assert np.ptp(want) > 500.0                                  # the nodes differ: the order matters
+        assert np.max(np.abs(got[::-1] - want)) > 100.0              # control: the rows against the wrong nodes
