@@ -16,8 +16,11 @@ on the machine's load (each case then flies the same way run after run). It is f
 Every case ends in one of three classes -- *flown safely*, *no safe trajectory* (the reason),
 *unsafe* (the reason) -- or is counted as a program error or a timeout, which are bugs.
 
-Writes ``OUT/cases/case-NNNNN.json`` as each case finishes (an interrupted campaign resumed
-with the same command redoes none of them), then ``OUT/cases.csv`` (one row per case: inputs,
+Writes every case's scenario first, ``OUT/scenarios/case-NNNNN.toml``, a scenario file like
+any other: one case is flown alone, with all of the main job's outputs (``trajectory.h5``,
+``report.html``, the figures), by ``python -m pipelines.emergency --scenario
+OUT/scenarios/case-NNNNN.toml``. Then ``OUT/cases/case-NNNNN.json`` as each case finishes (an
+interrupted campaign resumed with the same command redoes none of them), then ``OUT/cases.csv`` (one row per case: inputs,
 class, reason, timings, flown clearance, tracking error, limits, touchdown errors),
 ``OUT/summary.json`` (``cases``, ``flown_safely``, ``no_safe_trajectory``, ``unsafe``,
 ``errors``, ``timeouts``, ``success_rate`` = flown safely over all cases, its Wilson 95 %
@@ -379,6 +382,25 @@ def _case_path(d: Path, i: int) -> Path:
     return d / f"case-{i:05d}.json"
 
 
+def write_scenarios(camp: Campaign, n: int, d: Path, config: Path) -> None:
+    """Case ``i``'s scenario as ``d/case-NNNNN.toml`` for each of the first ``n`` cases, where it is
+    not there yet (a resumed campaign's are the same: its digest is): what
+    ``python -m pipelines.emergency --scenario`` flies as the campaign flew it."""
+    import tomli_w
+
+    d.mkdir(exist_ok=True)
+    for i in range(n):
+        path = d / f"case-{i:05d}.toml"
+        if path.is_file():
+            continue
+        scenario = json.loads(json.dumps(camp.scenario(i), default=float))       # plain types for TOML
+        head = (f"# case {i} of the Monte Carlo campaign {config} (digest {camp.digest()[:12]}), as the campaign\n"
+                f"# flies it; fly it alone: python -m pipelines.emergency --scenario {path}\n")
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(head + tomli_w.dumps(scenario))
+        os.replace(tmp, path)
+
+
 def _write_row(d: Path, i: int, row: dict) -> None:
     tmp = _case_path(d, i).with_suffix(".tmp")
     tmp.write_text(json.dumps(row, default=float))
@@ -536,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     n = min(args.cases or camp.cases, camp.cases) if args.cases else camp.cases
+    write_scenarios(camp, n, out / "scenarios", args.config)
     cases_dir = out / "cases"
     cases_dir.mkdir(exist_ok=True)
     todo = [i for i in range(n) if not _case_path(cases_dir, i).is_file()]

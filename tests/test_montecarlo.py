@@ -72,6 +72,26 @@ def test_campaign_classifies_every_case(campaign):
         assert (out / f).is_file()
 
 
+def test_every_case_is_written_as_a_scenario_that_loads_as_the_campaign_drew_it(campaign):
+    """OUT/scenarios/case-NNNNN.toml holds each case's scenario as the campaign flew it: read back
+    it is the campaign's dict, and it loads as a scenario (its flight seed and fixed latency in it)."""
+    import tomllib
+
+    from planner.scenario import Scenario
+
+    cfg, out, _ = campaign
+    camp = mc.Campaign.load(cfg)
+    files = sorted((out / "scenarios").glob("case-*.toml"))
+    assert [f.stem for f in files] == [f"case-{i:05d}" for i in range(CASES)]
+    for i, f in enumerate(files):
+        text = f.read_text()
+        assert f"python -m pipelines.emergency --scenario {f}" in text
+        assert tomllib.loads(text) == json.loads(json.dumps(camp.scenario(i), default=float))
+        sc = Scenario.load(f)
+        assert sc.name == f"case-{i:05d}" and sc.flight.seed == camp.scenario(i)["flight"]["seed"]
+    assert tomllib.loads(files[1].read_text()) != json.loads(json.dumps(camp.scenario(0), default=float))  # control
+
+
 def test_campaign_resumes_without_redoing_cases(campaign):
     cfg, out, _ = campaign
     before = {p.name: p.stat().st_mtime_ns for p in (out / "cases").glob("case-*.json")}
@@ -164,7 +184,7 @@ def test_bad_campaign_configs(tmp_path, text, match):
     assert mc.main(["--config", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 1
 
 
-def test_campaign_on_a_dask_cluster(tables, tmp_path):
+def test_campaign_on_a_dask_cluster(tables, tmp_path, capsys):
     """A case sent to a Dask scheduler comes back classified, with its reason (one that is refused
     at once: what travels is the same as for a flight, which the local campaign above flies)."""
     distributed = pytest.importorskip("distributed")
@@ -182,6 +202,12 @@ def test_campaign_on_a_dask_cluster(tables, tmp_path):
     assert "has no manoeuvre" in row.reason and row.cause == "no-hold"
     assert "no manoeuvre at any of its altitudes" in row.reason     # at 24.5-25 deg the reserved envelope is empty
     assert s["refusal_causes"] == {"no-hold": 1} and s["cases_with_hold"] == 0
+    # the case flown alone from its scenario file: the same refusal, word for word
+    from pipelines import emergency
+
+    code = emergency.main(["--scenario", str(tmp_path / "out" / "scenarios" / "case-00000.toml"),
+                           "--out", str(tmp_path / "alone")])
+    assert code == 2 and capsys.readouterr().err.strip().endswith(row.reason)
 
 
 def test_the_summary_counts_refusals_by_cause_and_the_rate_where_a_hold_existed():
