@@ -79,6 +79,15 @@ CLIP_PHI = 10 * DEG                                          # the bank correcti
 # the ailerons as the one lateral control (NASA damage case 2, the vertical tail off) that trade
 # diverged in bank from 6 s after the failure, |phi| > 30 deg at 16.6 s (tests/test_controller.py).
 COORDINATED_TURN = True
+# The altitude loop's flight-path correction is a pitch-attitude offset; alone, at the scheduled
+# throttle, the inner loop holds the speed and the angle of attack against it and gives little of
+# the flight path asked for. The throttle therefore carries the thrust the correction needs at
+# constant speed, W sin(d_gamma) (the flight-path equation, T - D - W sin(gamma) = m dV/dt; the
+# total-energy feedforward of Lambregts, AIAA 83-2239): the thrust sets the energy rate, the
+# pitch its split. Without it, NASA damage case 5 (left elevator off) with +9.5 % on the
+# longitudinal build-ups flew 85 % of its descent at the -3 deg clip, 57 m above its final approach
+# at the threshold, and touched down 550 m long (the damage campaign's case 6).
+GAMMA_FEEDFORWARD = True
 ALONG_SHIFT_MAX_M = 500.0         # the altitude reference follows the path this far along from the clock's point
 N_INT = 3
 PHI_REF_INSIDE_DEG = 4.0          # bank reference clamp, this far inside the aircraft's bank limit (GTM: 26 deg)
@@ -350,7 +359,8 @@ class ClosedLoop:
         if THROTTLE in self.inputs:
             V_dot = (refB[n_in * 8] - refA[n_in * 8]) / ca.fmax(tb - ta, 1e-9) * (lam_t <= 1.0)
             dF = ca.dot(ca.jacobian(F, act[THROTTLE]), va) / ca.fmax(V, 1.0)
-            cmd[THROTTLE] = cmd[THROTTLE] + self.model.mass * V_dot / ca.fmax(dF, 1.0)
+            thrust = self.model.mass * (V_dot + (G0 * ca.sin(d_gamma) if GAMMA_FEEDFORWARD else 0.0))
+            cmd[THROTTLE] = cmd[THROTTLE] + thrust / ca.fmax(dF, 1.0)
         act_dot = []
         servo = self.model.actuators
         sat_surface, sat_throttle = ca.SX(0), ca.SX(0)

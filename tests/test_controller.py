@@ -42,7 +42,8 @@ def test_integral_action_removes_the_steady_tracking_error(gtm, monkeypatch):
 def test_negative_control_proportional_loops_leave_a_steady_error(gtm, monkeypatch):
     err = _fly_straight_hold(gtm, monkeypatch, integral=False)
     assert np.abs(err[:, 1]).min() > 5.0                          # east offset of ~9.5 m, held
-    assert np.abs(err[:, 2]).min() > 1.0                          # and ~1.9 m of altitude
+    assert np.abs(err[:, 2]).min() > 0.5                          # and ~0.9 m of altitude (1.9 m before the
+                                                                  # flight-path correction's thrust)
 
 
 def test_integrators_freeze_at_their_clip(gtm):
@@ -507,3 +508,45 @@ def test_where_the_lateral_airframe_diverges_the_bank_is_weighed_as_the_sideslip
     monkeypatch.setattr(sim, "PHI_SCALE_DIVERGENT", float(Q_SCALE[6]))
     phi_max, err = _finless_reversal(gtm, 50.0)
     assert phi_max > 30 * DEG and err > 10 * DEG, (np.rad2deg(phi_max), np.rad2deg(err))
+
+
+def _flight_path_correction(gtm, monkeypatch, feedforward: bool) -> tuple[float, float]:
+    """A straight -3 deg descent at 40 m/s, the aircraft started 100 m above its path: the altitude
+    loop's correction sits at its -3 deg clip. Returns the extra sink flown over 10-20 s [m/s] and
+    what the clip asks, V sin(-3 deg)."""
+    import planner.closedloop as cl
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    monkeypatch.setattr(cl, "GAMMA_FEEDFORWARD", feedforward)     # compiled in at construction
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(40.0, -3 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
+    sched = Schedule.from_histories(tr, hist)
+    loop = ClosedLoop(gtm, "rudder-jam:10")
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 3100.0, 0.0, x8, g), sched, 20.0, np.random.default_rng(1))
+    w = out[:, 0] > 10.0
+    flown = np.polyfit(out[w, 0], out[w, 9], 1)[0]
+    planned = np.polyfit(out[w, 0], sched.position(out[w, 0])[:, 2], 1)[0]
+    return flown - planned, 40.0 * np.sin(-cl.CLIP_H)
+
+
+def test_a_flight_path_correction_flies_the_flight_path_it_asks_for(gtm, monkeypatch):
+    """The altitude loop's correction is a pitch offset, and the throttle carries the thrust it needs
+    at constant speed, W sin(d_gamma) (planner.closedloop.GAMMA_FEEDFORWARD): at its clip the
+    aircraft sinks the 2.1 m/s more it asks, within 10 %."""
+    extra, asked = _flight_path_correction(gtm, monkeypatch, True)
+    assert extra == pytest.approx(asked, rel=0.1)
+
+
+def test_negative_control_a_pitch_offset_alone_gives_a_quarter_of_it(gtm, monkeypatch):
+    """Without the thrust, the inner loop holds the speed and angle of attack against the pitch
+    offset: 0.5 of the 2.1 m/s asked (NASA damage case 5 with +9.5 % longitudinal dispersion flew 85 %
+    of its descent at the clip and touched down 550 m long)."""
+    extra, asked = _flight_path_correction(gtm, monkeypatch, False)
+    assert abs(extra) < 0.4 * abs(asked)
