@@ -121,6 +121,10 @@ def _run(args) -> int:
           f"tracking error {s['sim_max_tracking_error_m']:.0f} m, max alpha {s['sim_max_alpha_deg']:.1f} deg, max "
           f"phi {s['sim_max_phi_deg']:.1f} deg, touchdown {s['sim_touchdown_error_m']['along']:+.0f} m along, "
           f"{s['sim_touchdown_error_m']['lateral']:+.0f} m across")
+    if s.get("sim_touchdown") and s.get("sim_touchdown_sink_mps") is not None:
+        print(f"arrival at the runway's elevation (no flare is modelled): {s['sim_touchdown_speed_mps']:.1f} m/s, "
+              f"sinking {s['sim_touchdown_sink_mps']:.1f} m/s (gamma {s['sim_touchdown_gamma_deg']:.1f} deg), "
+              f"bank {s['sim_touchdown_bank_deg']:+.1f} deg")
     if len(sc.candidates) > 1 and "runways" in s:
         print(f"runways ranked (flown: {s.get('runway')}):")
         for r in s["runways"]:

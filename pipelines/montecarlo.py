@@ -304,6 +304,8 @@ def run_case(scenario: dict) -> dict:
                    sim_limit_exceedances="; ".join(s.get("sim_limit_exceedances", [])),
                    touchdown_along_m=td.get("along"), touchdown_lateral_m=td.get("lateral"),
                    touchdown_speed_mps=s.get("sim_touchdown_speed_mps"),
+                   touchdown_sink_mps=s.get("sim_touchdown_sink_mps"),
+                   touchdown_bank_deg=s.get("sim_touchdown_bank_deg"),
                    worst_x_m=None if worst is None else worst[0], worst_y_m=None if worst is None else worst[1])
     except Exception as exc:                      # a program error: recorded, never hidden
         import traceback

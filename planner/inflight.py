@@ -47,6 +47,11 @@ from planner.sites import rank_runways
 
 TOUCHDOWN_LATERAL_M = 50.0
 TOUCHDOWN_ALONG_M = 150.0
+# "Touchdown" is where the flown path reaches the runway's elevation. Neither the planner nor the
+# flight models a flare or a landing (the paper plans to the threshold, eq. 47): the aircraft arrives
+# in its final manoeuvre, at its airspeed, sink rate and bank, which the summary reports
+# (sim_touchdown_*: the sink rate over the last ARRIVAL_S), so that no one reads the verdict as a landing
+ARRIVAL_S = 1.0
 PATH_STEP_S = 2.0            # a flown piece's position reference follows its polynomials at this spacing
 HOLD_NODE_S = 5.0            # node spacing of a hold's reference
 TAIL_S = 120.0               # each segment's last manoeuvre is continued this long, should the next be late
@@ -214,6 +219,21 @@ def _flown_track(X) -> float:
     return float(np.arctan2(v[1], v[0]))
 
 
+def arrival(flight: Flight) -> dict:
+    """The state in which the flight reaches its end (at touchdown: the runway's elevation; see
+    :data:`ARRIVAL_S`): sink rate [m/s, down positive] over its last ARRIVAL_S, flight-path angle
+    of the air-relative velocity [deg] from that sink and the airspeed, and bank [deg]."""
+    t, h = np.asarray(flight.t, float), np.asarray(flight.h, float)
+    if len(t) < 2 or not np.all(np.isfinite(h[-2:])):
+        return {"sim_touchdown_sink_mps": None, "sim_touchdown_gamma_deg": None, "sim_touchdown_bank_deg": None}
+    j = min(int(np.searchsorted(t, t[-1] - ARRIVAL_S)), len(t) - 2)
+    sink = float((h[j] - h[-1]) / (t[-1] - t[j]))
+    V = float(flight.V[-1])
+    gamma = float(np.rad2deg(np.arcsin(np.clip(-sink / V, -1.0, 1.0)))) if V > 0 else None
+    return {"sim_touchdown_sink_mps": sink, "sim_touchdown_gamma_deg": gamma,
+            "sim_touchdown_bank_deg": float(np.rad2deg(flight.phi[-1]))}
+
+
 def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float, aircraft) -> dict:
     """The verdict of the flight from the failure: the 6-DoF limits and clearance of ``aircraft``
     (:func:`planner.simulate.assess`) and the touchdown."""
@@ -228,7 +248,7 @@ def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float
         along = lateral = float("nan")
     reached = bool(a["sim_diverged_at_s"] is None and flight.h[-1] <= runway.h + 1.0)
     a.update(sim_touchdown_error_m={"along": float(along), "lateral": float(lateral)}, sim_touchdown=reached,
-             sim_touchdown_speed_mps=float(flight.V[-1]))
+             sim_touchdown_speed_mps=float(flight.V[-1]), **arrival(flight))
     if a["verdict"] == "flyable":
         if not reached:
             a["verdict"] = "the flight did not reach the runway"

@@ -25,6 +25,9 @@ SUMMARY_ROWS = (("failure", "failure (flown)", "", None), ("planned_failure", "f
                 ("sim_max_bank_error_deg", "largest bank error (flown - reference)", "deg", 1),
                 ("sim_bank_correction_clipped_s", "bank correction at its clip", "s", 0),
                 ("sim_touchdown_error_m", "touchdown from the threshold (along, across)", "m", 0),
+                ("sim_touchdown_speed_mps", "airspeed at touchdown (no flare modelled)", "m/s", 1),
+                ("sim_touchdown_sink_mps", "sink rate at touchdown", "m/s", 1),
+                ("sim_touchdown_bank_deg", "bank at touchdown", "deg", 1),
                 ("sim_min_control_reserve", "least control travel left, flown", "%", 0))
 
 

@@ -80,6 +80,7 @@ def test_summary_states_the_air_and_the_clock(job_out):
     assert s["wind"] == {"speed_mps": 0.0, "from_deg": 0.0, "shear_mps_per_km": 0.0}
     assert s["turbulence"]["level"] == "none" and s["estimate_error_deg"] == 0.0
     assert set(s["sim_min_control_reserve"]) == {"elevator", "aileron", "rudder", "throttle"}
+    assert {"sim_touchdown_speed_mps", "sim_touchdown_sink_mps", "sim_touchdown_gamma_deg", "sim_touchdown_bank_deg"} <= set(s)
 
 
 @pytest.fixture(scope="module")
@@ -784,3 +785,26 @@ def test_a_flight_that_diverges_while_it_recovers_is_unsafe_not_an_exception(gtm
     res = inflight.fly_from_failure(sc, Estimator.load().conservative(), gtm)
     assert failed and res.verdict == "unsafe" and res.cause is None
     assert "diverged" in res.reason and res.summary["sim_diverged_at_s"] is not None, res.reason
+
+
+def test_the_arrival_state_is_reported_as_flown():
+    """Touchdown is where the flown path reaches the runway's elevation, no flare modelled: the
+    summary gives the arrival's sink rate, flight-path angle and bank. On a synthetic straight
+    descent at 40 m/s sinking 3 m/s, banked 6 deg: sink 3 m/s, gamma -asin(3/40), bank 6 deg.
+    Control: a level arrival sinks 0."""
+    from planner.inflight import arrival
+    from planner.simulate import Flight
+
+    t = np.arange(0.0, 10.0, 0.01)
+    n = len(t)
+
+    def flight(h):
+        z = np.zeros(n)
+        return Flight(t=t, x=40.0 * t, y=z, h=h, V=np.full(n, 40.0), alpha=z, beta=z, phi=np.full(n, 6 * DEG),
+                      theta=z, psi=z, controls=np.zeros((n, 4)), tracking_error=z, sim_s=0.0)
+
+    a = arrival(flight(30.0 - 3.0 * t))
+    assert a["sim_touchdown_sink_mps"] == pytest.approx(3.0)
+    assert a["sim_touchdown_gamma_deg"] == pytest.approx(-np.rad2deg(np.arcsin(3.0 / 40.0)))
+    assert a["sim_touchdown_bank_deg"] == pytest.approx(6.0)
+    assert arrival(flight(np.full(n, 30.0)))["sim_touchdown_sink_mps"] == pytest.approx(0.0)
