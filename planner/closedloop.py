@@ -92,6 +92,14 @@ ALONG_SHIFT_MAX_M = 500.0         # the altitude reference follows the path this
 N_INT = 3
 PHI_REF_INSIDE_DEG = 4.0          # bank reference clamp, this far inside the aircraft's bank limit (GTM: 26 deg)
 ALPHA_PROTECT_INSIDE_DEG = 1.5    # alpha protection's lowest onset, this far below its alpha limit (GTM: 9 deg)
+# Bank-angle protection (as a fly-by-wire normal law's: past an onset the bank reference is pulled
+# back in proportion to the excess): where gusts roll the aircraft past PHI_PROTECT_INSIDE_DEG inside
+# its bank limit (GTM: 27 deg), the reference is lowered by K_PHI times the excess. Without it, NASA
+# damage case 4 (left wing tip off) planned at 24.8 deg of bank flew 1.9 deg (std) off its reference
+# in moderate turbulence, and 30.6 deg at most, past the 30 deg limit (the damage campaign's case 2;
+# cases 10 and 1: 30.1 and 29.6 deg). With K_PHI = 6, the alpha protection's gain: 28.2, 27.3, 28.3 deg
+PHI_PROTECT_INSIDE_DEG = 3.0
+K_PHI = 6.0
 K_ALPHA = 6.0                                    # alpha protection's gain on the excess [rad/rad]
 ALPHA_PROTECT_MARGIN = 0.3 * DEG                 # onset above the scheduled trim alpha
 GROUP_NAMES = ("elevator", "aileron", "rudder", "throttle")
@@ -335,6 +343,8 @@ class ClosedLoop:
         phi_ref_max = inside(lim["phi"][1], PHI_REF_INSIDE_DEG)
         alpha_protect = inside(lim["alpha"][1], ALPHA_PROTECT_INSIDE_DEG)
         r_[6] = ca.fmin(ca.fmax(r_[6], -phi_ref_max), phi_ref_max)
+        phi_over = ca.fmax(ca.fabs(phi) - inside(lim["phi"][1], PHI_PROTECT_INSIDE_DEG), 0.0)
+        r_[6] = r_[6] - K_PHI * ca.sign(phi) * phi_over
         if COORDINATED_TURN:
             r_[3:6] = xr[3:6] + turn_rates(xr, r_[6], V_sched)
         over = ca.fmax(alpha - ca.fmax(alpha_protect, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)

@@ -550,3 +550,39 @@ def test_negative_control_a_pitch_offset_alone_gives_a_quarter_of_it(gtm, monkey
     of its descent at the clip and touched down 550 m long)."""
     extra, asked = _flight_path_correction(gtm, monkeypatch, False)
     assert abs(extra) < 0.4 * abs(asked)
+
+
+def test_past_its_onset_the_bank_reference_is_pulled_back_in_proportion_to_the_excess(gtm, monkeypatch):
+    """Bank-angle protection (planner.closedloop.K_PHI): with the aircraft rolled past
+    PHI_PROTECT_INSIDE_DEG inside its 30 deg bank limit (27 deg), the inner loop's bank reference
+    is the unprotected one less K_PHI times the excess, toward wings level, on either side; below
+    the onset it is the same. Negative control: without the protection (the reference's clamp alone)
+    the pull is 0, which the 9 deg asserted at 29.5 deg does not allow."""
+    import planner.closedloop as cl
+    from envelope.trim import Trimmer
+    from planner.closedloop import ClosedLoop, Schedule
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
+    hist = _helix_histories(tr, Hold(55.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
+    sched = Schedule.from_histories(tr, hist)
+    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    banks = np.array([25.0, 28.0, 29.5, -29.5]) * DEG
+
+    def references(k_phi):
+        monkeypatch.setattr(cl, "K_PHI", k_phi)               # compiled in at construction
+        loop = ClosedLoop(gtm, "rudder-jam:10", Wind())
+        rows = []
+        for phi in banks:
+            x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], phi, hist.theta[0]]
+            rows.append(np.r_[0.0, loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g).X])
+        return loop.corrections(np.vstack(rows), sched).phi_reference
+
+    plain = references(0.0)
+    pulled = references(6.0) - plain
+    excess = np.maximum(np.abs(banks) - 27 * DEG, 0.0)
+    np.testing.assert_allclose(pulled, -6.0 * np.sign(banks) * excess, atol=1e-9)
+    assert pulled[0] == 0.0 and pulled[2] < -8 * DEG and pulled[3] > 8 * DEG
