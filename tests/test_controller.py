@@ -481,7 +481,10 @@ def test_where_the_lateral_airframe_diverges_the_bank_is_weighed_as_the_sideslip
     27.5) and within 6 deg of its reference (4.6). Negative control: with the bank weighed as
     everywhere else (5 deg), the same reversal passes the 30 deg limit (33.8) and runs 10 deg and
     more from its reference (13.0), the heading loop at its clip most of the way (damage case 2's
-    flight: unsafe, 39.5 deg)."""
+    flight: unsafe, 39.5 deg). The weighting is measured without the bank-angle protection
+    (K_PHI = 0), whose pull-back moves the reference itself; with it the reversal banks 28.0 deg (27.8 without:
+    in still air it does not lower this reversal's peak)."""
+    import planner.closedloop as cl
     import planner.simulate as sim
     from envelope.trim import Trimmer
     from planner.closedloop import DIVERGENCE_DOUBLE_S, Q_SCALE
@@ -503,8 +506,11 @@ def test_where_the_lateral_airframe_diverges_the_bank_is_weighed_as_the_sideslip
                                 0.0, 10.0, Wind())
         growth = sim.lateral_divergence(linearise(tr, hist)[0])
         assert bool((growth > np.log(2.0) / DIVERGENCE_DOUBLE_S).all()) is diverges, growth
+    protected, _ = _finless_reversal(gtm, 50.0)
+    monkeypatch.setattr(cl, "K_PHI", 0.0)
     phi_max, err = _finless_reversal(gtm, 50.0)
     assert phi_max < 30 * DEG and err < 6 * DEG, (np.rad2deg(phi_max), np.rad2deg(err))
+    assert protected < 30 * DEG, np.rad2deg(protected)                    # and within the limit with it
     monkeypatch.setattr(sim, "PHI_SCALE_DIVERGENT", float(Q_SCALE[6]))
     phi_max, err = _finless_reversal(gtm, 50.0)
     assert phi_max > 30 * DEG and err > 10 * DEG, (np.rad2deg(phi_max), np.rad2deg(err))
