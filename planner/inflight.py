@@ -32,10 +32,10 @@ import numpy as np
 from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from models.atmosphere import H_RANGE_M
+from planner.allowance import AllowanceSpent, PlanningClock
 from planner.closedloop import ClosedLoop, Corrections, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
-from planner.allowance import AllowanceSpent, PlanningClock
 from planner.ocp import State, solves_so_far
 from planner.piecewise import Again, Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
