@@ -516,25 +516,32 @@ def test_where_the_lateral_airframe_diverges_the_bank_is_weighed_as_the_sideslip
     assert phi_max > 30 * DEG and err > 10 * DEG, (np.rad2deg(phi_max), np.rad2deg(err))
 
 
+def _hold(gtm, failure: str, hold, h: float, duration: float):
+    """The schedule of ``hold`` flown from (0, 0, h) heading north for ``duration`` [s], and the
+    first node's trim (x8, the grouped controls): where a test's flight starts."""
+    from envelope.trim import Trimmer
+    from planner.closedloop import Schedule
+    from planner.disturbances import Wind
+    from planner.inflight import _helix_histories
+    from planner.ocp import State
+
+    tr = Trimmer(gtm, failure, jit=False)
+    hist = _helix_histories(tr, hold, State(0.0, 0.0, h, 0.0), 0.0, duration, Wind())
+    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
+    return Schedule.from_histories(tr, hist), x8, [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+
+
 def _flight_path_correction(gtm, monkeypatch, feedforward: bool) -> tuple[float, float]:
     """A straight -3 deg descent at 40 m/s, the aircraft started 100 m above its path: the altitude
     loop's correction sits at its -3 deg clip. Returns the extra sink flown over 10-20 s [m/s] and
     what the clip asks, V sin(-3 deg)."""
     import planner.closedloop as cl
-    from envelope.trim import Trimmer
-    from planner.closedloop import ClosedLoop, Schedule
-    from planner.disturbances import Wind
+    from planner.closedloop import ClosedLoop
     from planner.hold import Hold
-    from planner.inflight import _helix_histories
-    from planner.ocp import State
 
     monkeypatch.setattr(cl, "GAMMA_FEEDFORWARD", feedforward)     # compiled in at construction
-    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
-    hist = _helix_histories(tr, Hold(40.0, -3 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
-    sched = Schedule.from_histories(tr, hist)
+    sched, x8, g = _hold(gtm, "rudder-jam:10", Hold(40.0, -3 * DEG, 0.0, 60.0, 0.0), 3000.0, 60.0)
     loop = ClosedLoop(gtm, "rudder-jam:10")
-    x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], hist.phi[0], hist.theta[0]]
-    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
     out = loop.fly(loop.trimmed_state(0.0, 0.0, 0.0, 3100.0, 0.0, x8, g), sched, 20.0, np.random.default_rng(1))
     w = out[:, 0] > 10.0
     flown = np.polyfit(out[w, 0], out[w, 9], 1)[0]
@@ -565,17 +572,11 @@ def test_past_its_onset_the_bank_reference_is_pulled_back_in_proportion_to_the_e
     the onset it is the same. Negative control: without the protection (the reference's clamp alone)
     the pull is 0, which the 9 deg asserted at 29.5 deg does not allow."""
     import planner.closedloop as cl
-    from envelope.trim import Trimmer
-    from planner.closedloop import ClosedLoop, Schedule
+    from planner.closedloop import ClosedLoop
     from planner.disturbances import Wind
     from planner.hold import Hold
-    from planner.inflight import _helix_histories
-    from planner.ocp import State
 
-    tr = Trimmer(gtm, "rudder-jam:10", jit=False)
-    hist = _helix_histories(tr, Hold(55.0, -2 * DEG, 0.0, 60.0, 0.0), State(0.0, 0.0, 3000.0, 0.0), 0.0, 60.0, Wind())
-    sched = Schedule.from_histories(tr, hist)
-    g = [hist.elevator[0], hist.aileron[0], hist.rudder[0], hist.throttle[0]]
+    sched, x8, g = _hold(gtm, "rudder-jam:10", Hold(55.0, -2 * DEG, 0.0, 60.0, 0.0), 3000.0, 60.0)
     banks = np.array([25.0, 28.0, 29.5, -29.5]) * DEG
 
     def references(k_phi):
@@ -583,8 +584,7 @@ def test_past_its_onset_the_bank_reference_is_pulled_back_in_proportion_to_the_e
         loop = ClosedLoop(gtm, "rudder-jam:10", Wind())
         rows = []
         for phi in banks:
-            x8 = [hist.V[0], hist.alpha[0], hist.beta[0], hist.p[0], hist.q[0], hist.r[0], phi, hist.theta[0]]
-            rows.append(np.r_[0.0, loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, x8, g).X])
+            rows.append(np.r_[0.0, loop.trimmed_state(0.0, 0.0, 0.0, 3000.0, 0.0, [*x8[:6], phi, x8[7]], g).X])
         return loop.corrections(np.vstack(rows), sched).phi_reference
 
     plain = references(0.0)
