@@ -439,6 +439,12 @@ def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:
             key = reason if reason.startswith(str(r.get("verdict_class"))) else f"{r.get('verdict_class')}: {reason}"
             key = key[:120]
             reasons[key] = reasons.get(key, 0) + 1
+    arrived = [r for r in rows if r.get("verdict_class") == "flown safely" and r.get("touchdown_sink_mps") is not None]
+
+    def spread(key: str, f=float) -> list[float] | None:
+        v = [f(r[key]) for r in arrived if r.get(key) is not None]
+        return [min(v), float(np.median(v)), max(v)] if v else None
+
     return {"cases": n, "planned_cases": n_cases, "flown_safely": k, "no_safe_trajectory": count["no safe trajectory"],
             "unsafe": count["unsafe"], "errors": count["error"], "timeouts": count["timeout"],
             "success_rate": k / n if n else 0.0, "success_rate_ci": list(wilson(k, n)),
@@ -446,6 +452,11 @@ def summarise(rows: list[dict], camp: Campaign, n_cases: int) -> dict:
             "cases_with_hold": n_hold, "success_rate_with_hold": k / n_hold if n_hold else 0.0,
             "success_rate_with_hold_ci": list(wilson(k, n_hold)),
             "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])), "seed": camp.seed,
+            "arrival": {"cases": len(arrived), "sink_mps": spread("touchdown_sink_mps"),
+                        "bank_abs_deg": spread("touchdown_bank_deg", lambda b: abs(float(b))),
+                        "speed_mps": spread("touchdown_speed_mps"),
+                        "note": "min, median, max over the cases flown safely: the state at the runway's elevation; "
+                                "no flare or landing is modelled (docs/guarantees.md)"},
             "config": json.loads(json.dumps(asdict(camp), default=str)),
             "criteria": "flown safely: clearance >= the scenario's (609.6 m) outside the approach zone, alpha <= "
                         "10.5 deg, |phi| <= 30 deg, surfaces within travel, touchdown within 50 m of the centreline "

@@ -220,8 +220,13 @@ def test_the_summary_counts_refusals_by_cause_and_the_rate_where_a_hold_existed(
             + [{"verdict_class": "no safe trajectory", "cause": "coverage"},
                {"verdict_class": "no safe trajectory", "cause": "no-plan"},
                {"verdict_class": "unsafe", "cause": None}])
+    rows[0] = {**rows[0], "touchdown_sink_mps": 3.0, "touchdown_bank_deg": -12.0, "touchdown_speed_mps": 40.0}
+    rows[1] = {**rows[1], "touchdown_sink_mps": 5.0, "touchdown_bank_deg": 4.0, "touchdown_speed_mps": 50.0}
     camp = mc.Campaign.from_dict({"campaign": {"cases": 9}})
     s = mc.summarise(rows, camp, 8)
+    # the arrival state over the flown-safely cases that record one (2 of the 3): min, median, max
+    assert s["arrival"]["cases"] == 2 and s["arrival"]["sink_mps"] == [3.0, 4.0, 5.0]
+    assert s["arrival"]["bank_abs_deg"] == [4.0, 8.0, 12.0] and s["arrival"]["speed_mps"] == [40.0, 45.0, 50.0]
     assert s["refusal_causes"] == {"coverage": 1, "no-hold": 2, "no-plan": 1} and s["refusals_without_cause"] == 0
     assert s["cases_with_hold"] == 5 and s["success_rate_with_hold"] == pytest.approx(3 / 5)
     assert s["success_rate"] == pytest.approx(3 / 8)
