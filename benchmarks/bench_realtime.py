@@ -14,7 +14,9 @@ it measures changes.
 Then, on the scenario, from the failure (its degree known, nothing built before it: every
 NLP in these figures is built after the failure, and its build is part of the time):
 
-- ``first_command_ms``: the envelope estimate and the hold manoeuvre (planner.hold);
+- ``first_command_ms``: what the flight does first (planner.inflight.first_command): the
+  envelope estimate at the start's altitude and the hold manoeuvre, terrain-clear and trimmed by
+  the planning trimmer (built, as the main job builds it, before the failure);
 - ``first_segment_s``: from the failure to the first flyable segment: the planning envelope
   (the polar-spline constraint with its bulge correction), the segment NLPs, the guide and the
   first segment (its share of NLP builds is printed too);
@@ -36,7 +38,9 @@ import numpy as np
 
 from envelope.estimator import Estimator, shipped_path
 from planner.collocation import Mesh
-from planner.hold import choose_hold
+from envelope.trim import Trimmer
+from models.aircraft import load as load_aircraft
+from planner.inflight import first_command, first_plan_lead_s
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise
 from planner.refusal import NoSafeTrajectory
@@ -124,11 +128,12 @@ def main(argv=None) -> int:
 
     sc = Scenario.load(args.scenario)
     est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
-    # -- the failure: the first command
+    trimmer = Trimmer(load_aircraft(sc.aircraft), sc.failure(planned=True), jit=False)
+    # -- the failure: the first command, as the flight chooses it
     t_fail = time.perf_counter()
-    env = envelope_for(sc, est)
-    hold = choose_hold(env, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, sc.runway)
+    hold = first_command(sc, est, trimmer, first_plan_lead_s(sc)[1])
     first_command_s = time.perf_counter() - t_fail
+    env = envelope_for(sc, est)                  # every slice: the first plan's, as in the flight
     # -- the first segment, from the start, beginning near the hold manoeuvre
     problem, env, _ = problem_for(sc, est, env)
     pw = Piecewise(problem, sc.options)

@@ -234,6 +234,36 @@ def arrival(flight: Flight) -> dict:
             "sim_touchdown_bank_deg": float(np.rad2deg(flight.phi[-1]))}
 
 
+def first_plan_lead_s(sc) -> tuple[float, float]:
+    """How long after the failure the first plan starts [s], and its share per candidate runway:
+    ``hold_s`` for each runway it plans to or, where each solve is charged a fixed latency, at least
+    what a guide and its first segment are charged (:data:`FIRST_PLAN_SOLVES`), after the first
+    command's fixed charge (:data:`FIXED_FIRST_COMMAND_S`). Returns (per runway, lead)."""
+    fo = sc.flight
+    fixed = fo.planning_latency_s is not None
+    per = max(fo.hold_s, FIRST_PLAN_SOLVES * fo.planning_latency_s) if fixed else fo.hold_s
+    return per, per * len(sc.candidates) + (FIXED_FIRST_COMMAND_S if fixed else 0.0)
+
+
+def nearest_runway(sc):
+    """The candidate runway nearest the start (the hold turns toward it)."""
+    return min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
+
+
+def first_command(sc, estimator, trimmer: Trimmer, lead_s: float) -> Hold:
+    """The first command at the failure (issue 12 item 2), without any NLP: the hold of
+    :func:`planner.hold.choose_hold` in the estimated envelope at the start's altitude (its grid's
+    nearest), terrain-clear for max(SAFE_TAIL_S, 4 ``lead_s``), turning toward the nearest candidate
+    runway, trimmed by the planning ``trimmer`` where it starts and where its horizon ends. What the
+    flight flies first and what ``benchmarks/bench_realtime.py`` times. Raises NoHold."""
+    from planner.plan import envelope_for
+
+    grid_h = np.asarray(estimator.meta["h"], float)
+    row = envelope_for(sc, estimator, h=grid_h[np.argmin(np.abs(grid_h - sc.start.h))])   # the hold's altitude
+    return choose_hold(row, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest_runway(sc),
+                       horizon_s=max(SAFE_TAIL_S, 4 * lead_s), wind=sc.wind, trimmer=trimmer)
+
+
 def assess_flight(flight: Flight, terrain, clearance, runway, final_track: float, aircraft) -> dict:
     """The verdict of the flight from the failure: the 6-DoF limits and clearance of ``aircraft``
     (:func:`planner.simulate.assess`) and the touchdown."""
@@ -308,20 +338,14 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                                jam_now=loop.jam_segments_at(g_pre))
     samples = [np.r_[0.0, state.X][None, :]]
 
-    # 2. the hold, the first command; the first plan starts ``lead`` after the failure: ``per`` for
-    # each candidate runway it plans to, hold_s or, where each solve is charged a fixed latency, at
-    # least what a guide and its first segment are charged, after the first command's fixed charge
+    # 2. the hold, the first command; the first plan starts ``lead`` after the failure
     fixed = fo.planning_latency_s is not None
-    per = max(fo.hold_s, FIRST_PLAN_SOLVES * fo.planning_latency_s) if fixed else fo.hold_s
-    lead = per * len(sc.candidates) + (FIXED_FIRST_COMMAND_S if fixed else 0.0)
+    per, lead = first_plan_lead_s(sc)
+    nearest = nearest_runway(sc)                 # of every candidate: the holds turn toward it
     t_wall = time.perf_counter()
-    grid_h = np.asarray(estimator.meta["h"], float)
-    row = envelope_for(sc, estimator, h=grid_h[np.argmin(np.abs(grid_h - sc.start.h))])   # the hold's altitude
     summary["planning_margins"] = margins_for(sc, estimator).as_dict()
     try:
-        nearest = min(sc.candidates, key=lambda c: np.hypot(c[1].x - sc.start.x, c[1].y - sc.start.y))[1]
-        hold = choose_hold(row, sc.terrain, sc.clearance, sc.start, sc.V0, sc.gamma0, nearest,
-                           horizon_s=max(SAFE_TAIL_S, 4 * lead), wind=sc.wind, trimmer=trimmer)
+        hold = first_command(sc, estimator, trimmer, lead)
     except NoHold as exc:
         r = sc.options.control_reserve
         why = (f" (the envelope of trims that keep {r:.0%} of every working control's travel: "
