@@ -6,11 +6,12 @@ turbulence and model error):
 * inner loop: LQR on the 8-state linearisation [V, alpha, beta, p, q, r, phi, theta] at every
   re-trimmed node (central differences, SPEC §10), the lost surfaces removed from the inputs,
   gains scheduled in time (linear between nodes), about the scheduled trim states and controls;
-* outer loop: altitude error -> flight-path (pitch) correction, cross-track and heading errors
-  -> bank correction, along-track error -> speed correction (all clipped), each a time constant
-  whatever the airspeed (the gains scaled by the scheduled airspeed); the bank reference is
-  clamped at 26 deg and an alpha protection lowers the alpha and pitch references above
-  max(9 deg, trim alpha + 0.3 deg);
+* outer loop: altitude error -> flight-path (pitch) correction, with its thrust W sin(d_gamma) on
+  the throttle, cross-track and heading errors -> bank correction, along-track error -> speed
+  correction (all clipped), each a time constant whatever the airspeed (the gains scaled by the
+  scheduled airspeed); the bank reference is clamped at 26 deg and pulled back past 27 deg of
+  bank (bank-angle protection), and an alpha protection lowers the alpha and pitch references
+  above max(9 deg, trim alpha + 0.3 deg);
 * actuators as in NASA's simulation (SPEC §12): first-order servos of 5 Hz bandwidth, 300 deg/s
   rate limit, position limits elevator [-30, +20] deg, aileron +-20 deg; throttle in [0, 1]
   through a first-order lag of 0.5 s (our assumption: SPEC §7 gives no spool dynamics);
