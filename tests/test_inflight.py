@@ -789,9 +789,10 @@ def test_a_flight_that_diverges_while_it_recovers_is_unsafe_not_an_exception(gtm
 
 def test_the_arrival_state_is_reported_as_flown():
     """Touchdown is where the flown path reaches the runway's elevation, no flare modelled: the
-    summary gives the arrival's sink rate, flight-path angle and bank. On a synthetic straight
-    descent at 40 m/s sinking 3 m/s, banked 6 deg: sink 3 m/s, gamma -asin(3/40), bank 6 deg.
-    Control: a level arrival sinks 0."""
+    summary gives the arrival's sink rate (over its last ARRIVAL_S), flight-path angle and bank. On
+    a synthetic straight descent at 40 m/s sinking 1 m/s, then 3 m/s at the end, banked 6 deg: sink
+    3 m/s, gamma -asin(3/40), bank 6 deg. Control: a level arrival sinks 0; a sink taken over the
+    whole flight (seen failing) gives 1.3 m/s."""
     from planner.inflight import arrival
     from planner.simulate import Flight
 
@@ -803,7 +804,8 @@ def test_the_arrival_state_is_reported_as_flown():
         return Flight(t=t, x=40.0 * t, y=z, h=h, V=np.full(n, 40.0), alpha=z, beta=z, phi=np.full(n, 6 * DEG),
                       theta=z, psi=z, controls=np.zeros((n, 4)), tracking_error=z, sim_s=0.0)
 
-    a = arrival(flight(30.0 - 3.0 * t))
+    # sinking 1 m/s, then 3 m/s over the last 1.5 s: the arrival is the last second's, not the flight's mean
+    a = arrival(flight(40.0 - 1.0 * t - 2.0 * np.maximum(t - (t[-1] - 1.5), 0.0)))
     assert a["sim_touchdown_sink_mps"] == pytest.approx(3.0)
     assert a["sim_touchdown_gamma_deg"] == pytest.approx(-np.rad2deg(np.arcsin(3.0 / 40.0)))
     assert a["sim_touchdown_bank_deg"] == pytest.approx(6.0)
