@@ -110,7 +110,7 @@ class Problem:
     weights: Weights = field(default_factory=Weights)
     h_max: float = 12_000.0
     wind: object = None          # planner.disturbances.Wind, known to the planner (None: still air)
-    speed_floor: object = None   # planner.speed_floor.SpeedFloor: a stall margin on the airspeed bound
+    speed_floor: object = None   # planner.speed_floor.SpeedFloor: a stall margin, one row per node
     udot_max: tuple = UDOT_MAX   # transition rate limits (V, gamma, psidot) [m/s^2, rad/s, rad/s^2]
     rate_limits: object = None   # planner.transitions.RateLimits they came from (None: the ceiling as given)
     iteration_budgets: bool = False  # each solve's budget in IPOPT iterations (planner.roles.ITERATIONS), the
@@ -350,6 +350,9 @@ class OCP:
         hs, Vs, gs, ps = (ca.SX.sym(a) for a in "hVgp")
         env_fn = ca.Function("envelope_row", [hs, Vs, gs, ps], [env.expr(hs, Vs, gs, ps)])
         rows.add("envelope", ca.horzsplit(env_fn.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :])), 0.0, np.inf)
+        if problem.speed_floor is not None:    # the stall margin, in a turn as level (planner.speed_floor)
+            floor_fn = ca.Function("stall_margin_row", [hs, Vs, ps], [problem.speed_floor.row(hs, Vs, ps)])
+            rows.add("stall margin", ca.horzsplit(floor_fn.map(n)(X[2, :n], U[0, :], U[2, :])), 0.0, np.inf)
 
         def clearance_at(x, y, h) -> list:
             # the buffer tapers in the approach zone as the required clearance does (a constant
@@ -446,8 +449,6 @@ class OCP:
             xlo[2, n], xhi[2, n] = final_h
         ulo = np.tile(np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]])[:, None], (1, n))
         uhi = np.tile(np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]])[:, None], (1, n))
-        if prob.speed_floor is not None:      # the stall margin at the starting altitude (the floor falls lower down)
-            ulo[0, :] = np.minimum(np.maximum(ulo[0, :], prob.speed_floor.at(s[2])), uhi[0, :])
         if u0 is not None:
             span = np.array(prob.udot_max) * max(u0_dt, 0.0) + 1e-9
             ulo[:, 0] = np.maximum(ulo[:, 0], np.minimum(u0 - span, uhi[:, 0]))
