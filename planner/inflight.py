@@ -363,6 +363,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     clock.defer(setup)
     if problem.rate_limits is not None:
         summary["transition_limits"] = problem.rate_limits.as_dict()
+    if problem.speed_floor is not None:
+        summary["stall_margin"] = problem.speed_floor.as_dict(aircraft)
     summary.update(time_to_first_command_ms=1e3 * first_command_s, envelope_estimate_ms=1e3 * env_s,
                    hold={"V_mps": hold.V, "gamma_deg": float(np.rad2deg(hold.gamma)),
                          "psidot_degps": float(np.rad2deg(hold.psidot))})
@@ -670,6 +672,7 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
     final_track = float(np.arctan2(np.diff(flight.y[-20:]).sum(), np.diff(flight.x[-20:]).sum())) \
         if len(flight.x) > 20 else 0.0
     a = assess_flight(flight, sc.terrain, sc.clearance, rw, final_track, loop.model)
+    a.update(alpha_exceedance(flight, planned, loop.model, sc.options.trim_alpha_margin_deg, a))
     summary.update(a, replans=replans, segments=len(segs),
                    segment_start_s=[s.start_s for s in segs],
                    segment_planning_s=[s.planning_s for s in segs], segment_solves=[s.solves for s in segs],
@@ -678,6 +681,40 @@ def _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs,
     klass, reason = verdict_of(klass, reason, a, t_refused, lambda: _criteria_met(a, sc.clearance, loop.model))
     return PlanResult(sc.name, mode, klass, reason, summary, histories=planned, flight=flight, segments=segs,
                       solutions=sols, envelope=envelope, cause=cause if klass == NO_SAFE_TRAJECTORY else None)
+
+
+ALPHA_LOOKBACK_S = 60.0     # the flown mean alpha before an exceedance is taken over this long
+
+
+def alpha_exceedance(flight: Flight, planned, aircraft, margin_deg: float, a: dict) -> dict:
+    """Where the flight first passed its alpha limit (the assessment ``a`` says whether it did), what
+    an engineer needs to act on it: the planned trim alpha then (the ``planned`` histories), the mean
+    flown in the :data:`ALPHA_LOOKBACK_S` before (above the trim: model error and the controller's
+    corrections; the rest to the peak: gusts), and the stall margin planned with. The verdict's
+    reason (``a["verdict"]``) says it too. Nothing where alpha stayed within its limit."""
+    limit = aircraft.trim_limits["alpha"][1]
+    over = np.flatnonzero(np.nan_to_num(flight.alpha) > limit)
+    if a["sim_diverged_at_s"] is not None:      # as the assessment: what came before the divergence
+        over = over[flight.t[over] < a["sim_diverged_at_s"]]
+    if not len(over):
+        return {"sim_alpha_exceedance": None}
+    i = int(over[0])
+    t = float(flight.t[i])
+    before = (flight.t >= t - ALPHA_LOOKBACK_S) & (flight.t <= t)
+    deg = np.rad2deg
+    e = {"at_s": t, "planned_trim_alpha_deg": float(deg(np.interp(t, planned.t, planned.alpha))),
+         "flown_mean_alpha_deg": float(deg(np.mean(flight.alpha[before]))), "lookback_s": ALPHA_LOOKBACK_S,
+         "limit_deg": float(deg(limit)), "stall_margin_deg": float(margin_deg)}
+    note = (f" [at {t:.1f} s the plan's trim alpha was {e['planned_trim_alpha_deg']:.1f} deg (stall margin "
+            f"{margin_deg:g} deg: [planner] trim_alpha_margin_deg), and the aircraft flew "
+            f"{e['flown_mean_alpha_deg']:.1f} deg on average over the {ALPHA_LOOKBACK_S:.0f} s before]")
+    v = a["verdict"]
+    k = v.find("alpha > ")
+    if k >= 0:                                  # after the alpha event's own words
+        end = v.find("deg)", k)
+        end = len(v) if end < 0 else end + len("deg)")
+        v = v[:end] + note + v[end:]
+    return {"sim_alpha_exceedance": e, "verdict": v}
 
 
 def _where_any(env) -> str:

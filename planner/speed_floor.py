@@ -58,6 +58,12 @@ class SpeedFloor:
         sigma = atmosphere(h).sqrt_sigma ** 2
         return (V**2 * sigma - self.eas**2 * ca.sqrt(1 + (V * psidot / G0) ** 2)) / self.eas**2
 
+    def as_dict(self, aircraft) -> dict:
+        """The summary's ``stall_margin``: the margin, the trim alpha it plans to at most, and the floor."""
+        return {"alpha_margin_deg": float(np.rad2deg(self.margin)),
+                "max_trim_alpha_deg": float(np.rad2deg(aircraft.trim_limits["alpha"][1] - self.margin)),
+                "floor_equivalent_airspeed_mps": self.eas}
+
     @classmethod
     def compute(cls, trimmer, h_grid, V_range: tuple[float, float], margin: float) -> "SpeedFloor":
         """From the level trims of ``trimmer`` at altitudes ``h_grid`` (at most three of them) and airspeeds in ``V_range``

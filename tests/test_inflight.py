@@ -810,3 +810,39 @@ def test_the_arrival_state_is_reported_as_flown():
     assert a["sim_touchdown_gamma_deg"] == pytest.approx(-np.rad2deg(np.arcsin(3.0 / 40.0)))
     assert a["sim_touchdown_bank_deg"] == pytest.approx(6.0)
     assert arrival(flight(np.full(n, 30.0)))["sim_touchdown_sink_mps"] == pytest.approx(0.0)
+
+
+def test_an_alpha_exceedance_is_reported_with_the_planned_trim_and_the_mean_flown():
+    """A synthetic flight planned at trim alpha 9 deg that flies 9.7 deg on average (model error)
+    with a gust peak past 10.5 deg at 103 s: the diagnosis gives the first crossing, the plan's 9 deg
+    there, the minute's mean 9.7 deg and the stall margin, in the summary and in the verdict's words
+    after the alpha event's. Controls: a flight within its limit has none and its verdict is left as
+    it was; a crossing after the flight diverged is not the alpha event's."""
+    from types import SimpleNamespace
+
+    from models.gtm.limits import TRIM_LIMITS
+    from planner.inflight import alpha_exceedance
+    from planner.simulate import Flight
+
+    t = np.arange(0.0, 200.0, 0.02)
+    n = len(t)
+    z = np.zeros(n)
+    gust = 1.2 * DEG * np.exp(-(((t - 103.5) / 0.5) ** 2))             # 9.7 + 1.2 > 10.5 from about 103 s
+    fl = Flight(t=t, x=z, y=z, h=z, V=z, alpha=9.7 * DEG + gust, beta=z, phi=z, theta=z, psi=z,
+                controls=np.zeros((n, 4)), tracking_error=z, sim_s=0.0)
+    planned = SimpleNamespace(t=np.array([0.0, 100.0, 200.0]), alpha=np.array([8.0, 9.0, 9.0]) * DEG)
+    aircraft = SimpleNamespace(trim_limits=TRIM_LIMITS)
+    words = "limits exceeded: alpha > 10.5 deg from t = 103.1 s (largest 10.9 deg); then something"
+    a = {"verdict": words, "sim_diverged_at_s": None}
+    e = alpha_exceedance(fl, planned, aircraft, 1.5, a)
+    x = e["sim_alpha_exceedance"]
+    assert 102.5 < x["at_s"] < 103.5
+    assert x["planned_trim_alpha_deg"] == pytest.approx(9.0)
+    assert x["flown_mean_alpha_deg"] == pytest.approx(9.7, abs=0.05)
+    assert x["stall_margin_deg"] == 1.5
+    assert e["verdict"].startswith("limits exceeded: alpha > 10.5 deg from t = 103.1 s (largest 10.9 deg) [at ")
+    assert "trim alpha was 9.0 deg (stall margin 1.5 deg" in e["verdict"] and e["verdict"].endswith("; then something")
+    calm = Flight(**{**fl.__dict__, "alpha": np.full(n, 9.7 * DEG)})
+    assert alpha_exceedance(calm, planned, aircraft, 1.5, {"verdict": "flyable", "sim_diverged_at_s": None}) == \
+        {"sim_alpha_exceedance": None}
+    assert alpha_exceedance(fl, planned, aircraft, 1.5, {**a, "sim_diverged_at_s": 50.0}) == {"sim_alpha_exceedance": None}
