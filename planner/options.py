@@ -21,8 +21,10 @@ class PlannerOptions:
                                          # nodes that the manoeuvres at them do not fly, and paper.toml flew
                                          # up to 3 km off its plan; with 10, 155 m)
     frozen_envelope: bool = False        # the envelope at the start altitude throughout (the paper's)
-    trim_alpha_margin_deg: float = 0.0   # > 0: plan no slower than trim alpha = the limit less this
-                                         # (planner.speed_floor)
+    trim_alpha_margin_deg: float = 2.5   # the stall margin: no planned trim alpha above the limit less this,
+                                         # in turns too (planner.speed_floor; 0 = none). Measured in the damage
+                                         # campaign's first 12 cases (moderate turbulence, +-10 % dispersion):
+                                         # left elevator off 1 of 3 flown safely at 0, 2 at 2 deg, 3 at 2.5
     flight_margin: float = 0.03   # inward offset of the planning envelope (normalised by the database's
                                   # V and psidot ranges: 0.03 = 2.2 m/s, 0.84 deg/s): the tracking headroom
     control_reserve: float = CONTROL_RESERVE   # plan in the envelope whose trims keep this fraction of every
