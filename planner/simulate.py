@@ -55,6 +55,13 @@ class Flight:
     sim_s: float
     corrections: Corrections | None = None   # what the outer loops asked, at every sample (ClosedLoop.corrections)
 
+    def __post_init__(self):
+        # the bank as an Euler angle, in (-pi, pi]: the integrated state winds on through a departure's
+        # rolls (a fin-less flight reported "|phi| > 30 deg (largest 52772.9 deg)"); psi stays unwrapped,
+        # a continuous heading
+        phi = np.asarray(self.phi, float)
+        object.__setattr__(self, "phi", np.where(np.isfinite(phi), np.angle(np.exp(1j * phi)), phi))
+
 
 def lateral_divergence(A: np.ndarray) -> np.ndarray:
     """The fastest growth rate [1/s] of the lateral-directional airframe (beta, p, r, phi of the

@@ -846,3 +846,18 @@ def test_an_alpha_exceedance_is_reported_with_the_planned_trim_and_the_mean_flow
     assert alpha_exceedance(calm, planned, aircraft, 1.5, {"verdict": "flyable", "sim_diverged_at_s": None}) == \
         {"sim_alpha_exceedance": None}
     assert alpha_exceedance(fl, planned, aircraft, 1.5, {**a, "sim_diverged_at_s": 50.0}) == {"sim_alpha_exceedance": None}
+
+
+def test_a_departure_reports_its_bank_as_an_euler_angle():
+    """Through a departure's rolls the integrated bank winds on: a flight rolled to 400 deg then
+    -545 deg reports |phi| at most 180 deg (40 and 175 deg here), not the winding. Control: a
+    bank within +-180 deg is left as it was, NaN stays NaN."""
+    from planner.simulate import Flight
+
+    n = 4
+    z = np.zeros(n)
+    phi = np.deg2rad([10.0, 400.0, -545.0, np.nan])
+    fl = Flight(t=np.arange(n, dtype=float), x=z, y=z, h=z, V=z, alpha=z, beta=z, phi=phi, theta=z, psi=z,
+                controls=np.zeros((n, 4)), tracking_error=z, sim_s=0.0)
+    assert np.rad2deg(fl.phi[:3]) == pytest.approx([10.0, 40.0, 175.0])
+    assert np.isnan(fl.phi[3])
