@@ -152,7 +152,8 @@ def run(sc: Scenario, mode: str, estimator: Estimator, trimmer: Trimmer, trim_ch
     c = check.as_dict()
     figures = {**planned, "trim_check": trim_check, "traverse_time_s": float(tn[-1] - tn[0]),
                **{k: c[k] for k in ("min_clearance_m", "envelope_violations", "trim_envelope_violations",
-                                    "clearance_violations", "dense_points")},
+                                    "clearance_violations", "dense_points", "max_trim_alpha_deg",
+                                    "stall_margin_violations")},
                "retrim_failures": hist.failures, "retrim_ms_per_manoeuvre": hist.ms_per_manoeuvre,
                "envelope_estimate_ms": 1e3 * watch.get("envelope"), "total_s": time.perf_counter() - t_all,
                "paper_table2": PAPER_TABLE2}

@@ -35,6 +35,7 @@ from models.atmosphere import atmosphere
 from models.units import G0
 
 V_STEP = 0.5        # [m/s] the trims' airspeed grid; the floor is interpolated between its points
+V_SLOW = 0.5        # the grid starts at this fraction of the envelope's slowest airspeed
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,20 +75,25 @@ class SpeedFloor:
         h_grid = np.asarray(h_grid, float)
         if len(h_grid) > 3:      # the floor is one equivalent airspeed: its lowest, middle and highest show it
             h_grid = h_grid[[0, len(h_grid) // 2, -1]]
-        Vs = np.arange(np.floor(V_range[0]), np.ceil(V_range[1]) + V_STEP / 2, V_STEP)
+        # from well below the envelope's slowest airspeed: the floor's equivalent airspeed may lie under it
+        # at the lowest altitude (a 10 deg jam's planning envelope starts at 37 m/s, its 8 deg trim at sea
+        # level is at 33 m/s), and a floor clipped there would be one too high at every other altitude
+        Vs = np.arange(np.floor(V_SLOW * V_range[0]), np.ceil(V_range[1]) + V_STEP / 2, V_STEP)
         H, VV = (a.ravel() for a in np.meshgrid(h_grid, Vs, indexing="ij"))
         b = trimmer.trim_points(H, VV, np.zeros_like(H), np.zeros_like(H))
         target = trimmer.aircraft.trim_limits["alpha"][1] - margin   # the verdict's limit (10.5 deg for the GTM) less the margin
         alpha = np.where(b.status != NOT_CONVERGED, b.x8[:, 1], np.inf).reshape(len(h_grid), len(Vs))
         eas = np.empty(len(h_grid))
+        crossed = np.zeros(len(h_grid), bool)       # the trim alpha seen crossing the target between two trims
         for i, (h, a) in enumerate(zip(h_grid, alpha)):
             ok = np.flatnonzero(a <= target)
-            if not len(ok):                          # no trim this slow keeps the margin: the fastest
+            if not len(ok):                          # no trim keeps the margin: the fastest (nothing is planned)
                 V = Vs[-1]
             elif ok[0] == 0 or not np.isfinite(a[ok[0] - 1]):
-                V = Vs[ok[0]]
+                V = Vs[ok[0]]                        # the slowest that keeps it: the floor is no higher
             else:
                 j = ok[0]
                 V = Vs[j - 1] + (a[j - 1] - target) / (a[j - 1] - a[j]) * (Vs[j] - Vs[j - 1])
+                crossed[i] = True
             eas[i] = V * float(atmosphere(h).sqrt_sigma)
-        return cls(float(eas.max()), float(margin), h_grid, eas)
+        return cls(float(eas[crossed].max() if crossed.any() else eas.max()), float(margin), h_grid, eas)

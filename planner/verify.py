@@ -20,6 +20,10 @@ from planner.dense import CLEARANCE_TOL_M, PER_INTERVAL, flown_path_mismatch
 from planner.ocp import Problem, Solution
 
 
+STALL_MARGIN_TOL = np.deg2rad(0.2)   # the floor's lift scaling holds to 0.1 deg (tests/test_speed_floor.py),
+                                     # and the dense points lie between the nodes that carry its rows
+
+
 @dataclass(frozen=True)
 class DenseCheck:
     """What the dense check of a plan found, at ``dense_points`` points: the least height above
@@ -35,6 +39,10 @@ class DenseCheck:
     trim_envelope_violations: int | None = None
     path_mismatch_m: float | None = None   # how far the manoeuvres, flown node to node, depart from the
                                            # planned path (planner.dense.flown_path_mismatch): reported
+    max_trim_alpha_deg: float | None = None      # the largest trim alpha of the impaired aircraft at the points
+                                                 # (None: not trimmed): the stall margin's second method, reported
+    stall_margin_violations: int | None = None   # points whose trim alpha is above the limit less the stall margin
+                                                 # by more than STALL_MARGIN_TOL (None: no margin or no trims)
 
     @property
     def passed(self) -> bool:
@@ -76,10 +84,17 @@ def verify(problem: Problem, envelope: Envelope, solutions: list[Solution], trim
     outside = cl.outside_zone(X[:, 0], X[:, 1])
     h0, h1 = envelope.h[0], envelope.h[-1]
     inside_est = envelope.contains(np.clip(X[:, 2], h0, h1), U[:, 0], U[:, 1], U[:, 2])
-    trim_bad = None
+    trim_bad = alpha_max = stall_bad = None
     if trimmer is not None:
         b = trimmer.trim_points(X[:, 2], U[:, 0], U[:, 1], U[:, 2])
-        trim_bad = int((~in_mfe(b.status, b.stable, b.controllable)).sum())
+        trimmed = in_mfe(b.status, b.stable, b.controllable)
+        trim_bad = int((~trimmed).sum())
+        alpha = np.where(trimmed, b.x8[:, 1], -np.inf)
+        alpha_max = float(np.rad2deg(alpha.max())) if trimmed.any() else None
+        if problem.speed_floor is not None:      # the trims themselves, against the floor's lift scaling
+            ceiling = trimmer.aircraft.trim_limits["alpha"][1] - problem.speed_floor.margin
+            stall_bad = int((alpha > ceiling + STALL_MARGIN_TOL).sum())
     mismatch = max(flown_path_mismatch(s, problem.wind, per_interval) for s in solutions)
     return DenseCheck(int(len(t)), float(above[outside].min()) if outside.any() else None, float(above.min()),
-                      int((above < need - CLEARANCE_TOL_M).sum()), int((~inside_est).sum()), trim_bad, mismatch)
+                      int((above < need - CLEARANCE_TOL_M).sum()), int((~inside_est).sum()), trim_bad, mismatch,
+                      alpha_max, stall_bad)

@@ -89,3 +89,55 @@ def test_every_planning_nlp_carries_the_margin_row_by_row(trimmer):
     assert g[1] < 0 < g[0]
     plain = OCP(dataclasses.replace(prob, speed_floor=None), mesh, SEGMENT)
     assert "stall margin" not in plain.rows
+
+
+def test_the_dense_check_trims_the_plan_against_the_margin(trimmer):
+    """The stall margin's second method: the dense check trims the impaired aircraft at every dense
+    point and counts those above the limit less the margin (planner.verify). A straight level piece
+    at 2500 m flown 2 m/s above the floor passes (its largest trim alpha under 10.5 - 2.5 deg); the
+    same piece 1.5 m/s below it is counted at every point (the control); without a margin, not checked."""
+    import dataclasses
+
+    from envelope.estimator import Estimator
+    from planner.collocation import Mesh
+    from planner.ocp import Solution
+    from planner.plan import problem_for
+    from planner.scenario import Scenario
+    from planner.verify import verify
+    from tests.test_planner import MINI
+
+    sc = Scenario.from_dict(MINI)                        # the default margin, 2.5 deg
+    tr = trimmer(sc.failure_label)
+    prob, env, _ = problem_for(sc, Estimator.load().conservative(), trimmer=tr)
+    assert prob.speed_floor.margin == pytest.approx(np.deg2rad(2.5))
+    floor = prob.speed_floor.at(2500.0)
+    mesh = Mesh.uniform(1, 4)
+
+    def piece(V):
+        t = (mesh.tau_states + 1) * 50.0
+        X = np.column_stack([V * t, np.zeros_like(t), np.full_like(t, 2500.0), np.zeros_like(t)])
+        return Solution(mesh, 0.0, 100.0, X, np.tile([V, 0.0, 0.0], (mesh.n_nodes, 1)), 0.0, True, "", 0, 0.0)
+
+    fast, slow = verify(prob, env, [piece(floor + 2.0)], tr), verify(prob, env, [piece(floor - 1.5)], tr)
+    assert fast.stall_margin_violations == 0 and fast.max_trim_alpha_deg < 10.5 - 2.5
+    assert slow.stall_margin_violations == slow.dense_points and slow.max_trim_alpha_deg > 10.5 - 2.5 + 0.2
+    plain = verify(dataclasses.replace(prob, speed_floor=None), env, [piece(floor - 1.5)], tr)
+    assert plain.stall_margin_violations is None and plain.max_trim_alpha_deg == pytest.approx(slow.max_trim_alpha_deg)
+
+
+def test_a_floor_under_the_envelopes_slowest_airspeed_is_found_all_the_same(jammed, monkeypatch):
+    """A 10 deg jam's planning envelope starts at 37 m/s, and its 8 deg trim at sea level is at
+    33 m/s: the floor from that envelope's airspeed range is the one found from a wide range (to
+    0.1 %), at sea level alone too. Controls, seen failing: trims from the envelope's slowest airspeed
+    only (V_SLOW = 1) clip the sea-level floor at 37 m/s, 12 % too high at every altitude; with
+    higher altitudes beside it, the floor is theirs (the altitudes where the trims cross the target)."""
+    import planner.speed_floor as sf
+
+    tr, _ = jammed
+    m = np.deg2rad(2.5)
+    wide = sf.SpeedFloor.compute(tr, np.linspace(0.0, 6000.0, 7), (25.0, 80.0), m).eas
+    for h in (np.linspace(0.0, 6000.0, 7), np.array([0.0])):
+        assert sf.SpeedFloor.compute(tr, h, (37.3, 80.0), m).eas == pytest.approx(wide, rel=1e-3)
+    monkeypatch.setattr(sf, "V_SLOW", 1.0)
+    assert sf.SpeedFloor.compute(tr, np.array([0.0]), (37.3, 80.0), m).eas > 1.1 * wide
+    assert sf.SpeedFloor.compute(tr, np.linspace(0.0, 6000.0, 7), (37.3, 80.0), m).eas == pytest.approx(wide, rel=1e-3)
