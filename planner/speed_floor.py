@@ -13,14 +13,16 @@ descent: cos gamma >= 0.996 within the GTM's +-5 deg; the level turn's load fact
 tan phi = V psidot / g, and the stall speed's sqrt(n): Anderson, *Introduction to Flight*, "Turning
 flight and the V-n diagram"). The floor
 is one number, the equivalent airspeed V_E* whose level trim of the impaired aircraft has
-alpha = limit - margin, found at the failure from the planning model's own trims on the
-estimator's altitude grid; a manoeuvre keeps the margin where
+alpha = limit - margin, found at the failure from the planning model's own trims at three of the
+estimator's altitudes (0.2-0.3 s); a manoeuvre keeps the margin where
 
     V^2 sigma(h) >= V_E*^2 sqrt(1 + (V psidot / g)^2),                 sigma = rho(h) / rho_SL,
 
-the row :meth:`SpeedFloor.row` that every planning NLP carries (planner.ocp). Measured on the GTM
-with a 10 deg rudder jam (tests/test_speed_floor.py): the trims at alpha = 8 and 9 deg from sea
-level to 5 km and at turn rates 0-4 deg/s have V sqrt(sigma) / sqrt(n) equal to 0.2 %. (The
+the row :meth:`SpeedFloor.row` that every planning NLP carries (planner.ocp), and that the dense
+check verifies by trimming every dense point (planner.verify). Measured on the GTM with a 10 deg
+rudder jam: the trims at alpha = 8 and 9 deg from sea level to 5 km and at turn rates 0-4 deg/s
+have V sqrt(sigma) / sqrt(n) equal to 0.2 %, and the trims on the floor from sea level to 5.5 km
+at up to 6 deg/s either way have alpha = limit - margin to 0.1 deg (tests/test_speed_floor.py). (The
 floor that preceded this one bounded the airspeed at a segment's starting altitude from level
 trims: too low in a turn, where 25 deg of bank asks 4.6 % more speed, about 1 deg of alpha.)
 """
