@@ -19,7 +19,10 @@ NLP in these figures is built after the failure, and its build is part of the ti
   the planning trimmer (built, as the main job builds it, before the failure);
 - ``first_segment_s``: from the failure to the first flyable segment: the planning envelope
   (the polar-spline constraint with its bulge correction), the segment NLPs, the guide and the
-  first segment (its share of NLP builds is printed too);
+  first segment (its share of NLP builds is printed too). The problem is the one the flight plans
+  (planner.plan.problem_for with the planning trimmer): the stall margin's rows, the transition
+  limits of the authority left and every flown piece re-trimmed (until the sixteenth stop the
+  benchmark planned without them, an easier problem than the flight's);
 - ``one_piece_s``: the one-piece plan, continuation 20 -> 400 nodes (builds included, and
   printed apart; ``nan`` where it is refused, with the reason);
 - ``segment_median_ms`` / ``segment_max_ms``: every later segment (the last, the approach,
@@ -135,7 +138,7 @@ def main(argv=None) -> int:
     first_command_s = time.perf_counter() - t_fail
     env = envelope_for(sc, est)                  # every slice: the first plan's, as in the flight
     # -- the first segment, from the start, beginning near the hold manoeuvre
-    problem, env, _ = problem_for(sc, est, env)
+    problem, env, _ = problem_for(sc, est, env, trimmer)    # the flight's own problem (see the docstring)
     pw = Piecewise(problem, sc.options)
     gen = pw.stream(sc.start, sc.runway, hold.V, u0=hold.u)
     first = next(gen)
