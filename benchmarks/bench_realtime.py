@@ -24,7 +24,8 @@ NLP in these figures is built after the failure, and its build is part of the ti
   limits of the authority left and every flown piece re-trimmed (until the sixteenth stop the
   benchmark planned without them, an easier problem than the flight's);
 - ``one_piece_s``: the one-piece plan, continuation 20 -> 400 nodes (builds included, and
-  printed apart; ``nan`` where it is refused, with the reason);
+  printed apart; ``nan`` where it is refused, with the reason): the reference optimum, planned
+  as the paper's, without the planning trimmer's rows and checks;
 - ``segment_median_ms`` / ``segment_max_ms``: every later segment (the last, the approach,
   includes its NLP's build).
 
@@ -146,9 +147,11 @@ def main(argv=None) -> int:
     first_build_s = pw.build_s + pw.guide.meshes.build_s
     segs = [first] + list(gen)
     later = np.array([s.plan_s for s in segs[1:]]) if len(segs) > 1 else np.array([np.nan])
+    slow = segs[1 + int(np.nanargmax(later))] if len(segs) > 1 else first
     print(f"piecewise: {len(segs)} segments; first segment {first_segment_s:.2f} s after the failure "
           f"(NLP builds {first_build_s:.2f} s of it); later segments median {1e3 * np.median(later):.0f} ms, "
-          f"max {1e3 * later.max():.0f} ms")
+          f"max {1e3 * later.max():.0f} ms (segment {slow.index}{', the approach' if slow.final else ''}, "
+          f"{slow.solution.mesh.n_nodes} nodes, {slow.solution.iterations} iterations in its last solve)")
     # -- the one-piece plan (its own NLPs: built after the failure, timed)
     t = time.perf_counter()
     problem1, _, _ = problem_for(sc, est, env)
