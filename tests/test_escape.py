@@ -91,3 +91,39 @@ def test_below_the_atmosphere_models_range_no_manoeuvre_is_held(gtm):
     assert not _trims(tr, hold, [-400.0, -600.0])
     with pytest.raises(TrimInputError, match="troposphere model's range, -500 .. 11000 m"):
         tr.trim_points(np.array([-600.0]), np.array([55.0]), np.array([-3 * DEG]), np.array([0.0]))
+
+
+def _crossings_inside(x, y, px, py):
+    """The reference: even-odd by counting the edges a ray to +x crosses (numpy), the hold's test
+    until the sixteenth stop."""
+    x0, y0 = px[None, :], py[None, :]
+    x1, y1 = np.roll(px, -1)[None, :], np.roll(py, -1)[None, :]
+    X, Y = x[:, None], y[:, None]
+    crosses = (y0 > Y) != (y1 > Y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = x0 + (Y - y0) * (x1 - x0) / (y1 - y0)
+    return (crosses & (X < xc)).sum(axis=1) % 2 == 1
+
+
+def test_the_holds_point_in_polygon_is_even_odd_as_a_crossing_count():
+    """Two methods: the hold's membership test (matplotlib's, in C) answers as a crossing count does
+    on 20 000 random points, for a noisy ring, a figure eight, a 128-point star and a pentagram
+    (whose centre even-odd leaves out). Control: the pentagram winds twice about its centre, so a
+    non-zero winding rule would count it in; the hold's test leaves it out."""
+    from matplotlib.path import Path
+
+    from planner.hold import _inside_polygon
+
+    rng = np.random.default_rng(0)
+    th = np.linspace(0.0, 2 * np.pi, 128, endpoint=False)
+    spikes = np.where(np.arange(128) % 2, 1.0, 0.3)
+    rings = [(np.cos(th) * (1 + 0.1 * rng.standard_normal(128)), np.sin(th) * (1 + 0.1 * rng.standard_normal(128))),
+             (np.sin(2 * th), np.sin(th)), (np.cos(th) * spikes, np.sin(th) * spikes),
+             (np.cos(np.arange(5) * 4 * np.pi / 5), np.sin(np.arange(5) * 4 * np.pi / 5))]
+    x, y = rng.uniform(-1.5, 1.5, 20000), rng.uniform(-1.5, 1.5, 20000)
+    for px, py in rings:
+        assert np.array_equal(_inside_polygon(x, y, Path(np.column_stack([px, py]))), _crossings_inside(x, y, px, py))
+    px, py = rings[-1]
+    turns = np.diff(np.unwrap(np.r_[np.arctan2(py, px), np.arctan2(py[0], px[0])])).sum() / (2 * np.pi)
+    assert round(turns) == 2                                  # non-zero winding: inside
+    assert not _inside_polygon(np.zeros(1), np.zeros(1), Path(np.column_stack([px, py])))[0]
