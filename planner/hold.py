@@ -248,7 +248,7 @@ def descent_hold(envelope, terrain, clearance, start: State, drop_m: float, V0: 
 def _inside_polygon(x, y, ring: Path) -> np.ndarray:
     """Even-odd point-in-polygon of points (x, y) against one closed ``ring`` (matplotlib's crossing
     test, in C: the same answers as a crossing count in numpy, self-intersecting rings included,
-    tests/test_escape.py, at a third of its cost)."""
+    tests/test_escape.py, at about half its cost)."""
     if not len(x):
         return np.zeros(0, bool)
     return ring.contains_points(np.column_stack([x, y]))
