@@ -97,11 +97,14 @@ def _simplify(pts: np.ndarray, blocked, xs, ys) -> np.ndarray:
 
 
 def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, turn_sign: float = 1.0,
-                  gamma_d: float = GAMMA_D, n: int = 2000, loop_radius: float | None = None):
+                  gamma_d: float = GAMMA_D, n: int = 2000, loop_radius: float | None = None,
+                  one_way: bool = False):
     """A path sampled at n points: times t, states (n, 4), controls (n, 3), final time.
 
     ``loop_radius`` [m] makes the height loss a *spiral*: as many loops of at most that radius as
-    it takes (the fallback for an aircraft that can only turn one way, tightly), instead of one."""
+    it takes (the fallback for an aircraft that can only turn one way, tightly), instead of one.
+    ``one_way`` (with ``loop_radius``) flies the route too turning ``turn_sign``'s way only
+    (:func:`one_way_path`): a corner the other way becomes the long turn round."""
     try:
         r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     except NoRoute:
@@ -113,6 +116,10 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
             # terrain alone (the NLP still imposes the clearance, and says if it cannot be met)
             bare = Clearance(0.0, clearance.runway_xy, clearance.approach_radius)
             r = route(terrain, bare, start, runway, gamma_d=gamma_d, from_start=True)
+    if one_way:
+        fix = None if runway.heading is None else \
+            np.array([runway.x, runway.y]) - 2 * loop_radius * np.array([np.cos(runway.heading), np.sin(runway.heading)])
+        r = one_way_path(r if fix is None else np.vstack([r[:-1], fix, r[-1:]]), start.psi, turn_sign, loop_radius)
     seg = np.diff(r, axis=0)
     L_route = np.hypot(seg[:, 0], seg[:, 1]).sum()
     if start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):
@@ -152,6 +159,47 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     return t, X, U, float(t[-1])
 
 
+ONE_WAY_STEP_M = 25.0    # the step of a one-way path's kinematic integration
+
+
+def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
+                 step: float = ONE_WAY_STEP_M) -> np.ndarray:
+    """The polyline ``points`` (m, 2) [m] as flown from its first point at heading ``psi0`` [rad] by
+    an aircraft that turns ``sign``'s way only (+1 right, clockwise from north), at ``radius`` [m],
+    and flies straight between turns: each point is steered to in turn (kinematic, ``step`` [m] at
+    a time), a corner the other way taken as the long turn round (the Dubins paths of a one-way
+    vehicle). An intermediate point inside the turning circle is passed once abreast of it; the
+    last one is reached. A first guess: the topology a one-way-turning aircraft must fly, which
+    the NLP cannot find from a path that turns both ways (IPOPT keeps the guess's topology)."""
+    p, psi = np.asarray(points[0], float).copy(), float(psi0)
+    out, dpsi = [p.copy()], step / radius
+    for i, w in enumerate(points[1:], 1):
+        last = i == len(points) - 1
+        turned = 0.0
+        while True:
+            d = w - p
+            dist = float(np.hypot(*d))
+            if dist <= step or (not last and dist <= radius):
+                break
+            e = (np.arctan2(d[1], d[0]) - psi + np.pi) % (2 * np.pi) - np.pi
+            if abs(e) <= dpsi:
+                psi, turned = psi + e, 0.0
+            elif turned > 2 * np.pi:        # circling a point inside the turn: fly on straight, abreast of it
+                if not last:
+                    break
+                turned = 0.0
+                for _ in range(int(np.ceil(radius / step))):
+                    p = p + step * np.array([np.cos(psi), np.sin(psi)])
+                    out.append(p.copy())
+                continue
+            else:
+                psi, turned = psi + sign * dpsi, turned + dpsi
+            p = p + step * np.array([np.cos(psi), np.sin(psi)])
+            out.append(p.copy())
+    out.append(np.asarray(points[-1], float))
+    return np.array(out)
+
+
 MIN_TURN_RATE = np.deg2rad(1.0)   # [rad/s] a slower envelope centre is taken as 1 deg/s for a loop's radius
 
 
@@ -163,10 +211,51 @@ def envelope_turn(problem, h: float) -> tuple[float, float]:
 
 
 def first_guess(problem, start: State, runway: Runway, V0: float, turn_sign: float | None = None,
-                spiral: bool = False):
+                spiral: bool = False, one_way: bool = False):
     """One descent loop turning the envelope's way (or ``turn_sign``); ``spiral``: loops at the
-    radius V0 / psidot of the envelope's centre (:func:`initial_guess`)."""
+    radius V0 / psidot of the envelope's centre; ``one_way``: that spiral, and the route flown
+    turning the envelope's way only (:func:`initial_guess`)."""
     sign, rate = envelope_turn(problem, start.h)
-    radius = V0 / max(rate, MIN_TURN_RATE) if spiral else None
-    return initial_guess(problem.terrain, problem.clearance, start, runway, V0,
-                         turn_sign=sign if turn_sign is None else turn_sign, loop_radius=radius)
+    radius = V0 / max(rate, MIN_TURN_RATE) if spiral or one_way else None
+    guess = initial_guess(problem.terrain, problem.clearance, start, runway, V0,
+                          turn_sign=sign if turn_sign is None else turn_sign, loop_radius=radius, one_way=one_way)
+    return _at_deepest_speed(problem, *guess) if one_way else guess
+
+
+def _at_deepest_speed(problem, t, X, U, tf):
+    """The guess flown at the airspeed that puts each of its manoeuvres deepest inside the planning
+    envelope (the greatest value of its smooth margin, :meth:`planner.envelope_constraint.
+    EnvelopeConstraint.value`, over :data:`SPEED_SAMPLES` airspeeds across the envelope, smoothed
+    over :data:`SPEED_SMOOTHING` points), its clock and turn rates recomputed along the same path.
+    A one-way envelope is narrow (at 6000 m a 15-deg jam's spans 65-69 m/s) and holds straight
+    flight at a few airspeeds only: flown at V0, a third of the one-way guess lay outside it."""
+    env = problem.envelope
+    Vs = np.linspace(np.nanmin(env.envelope.V), np.nanmax(env.envelope.V), SPEED_SAMPLES)
+    n = len(t)
+    depth = env.value(np.repeat(X[:, 2], len(Vs)), np.tile(Vs, n), np.repeat(U[:, 1], len(Vs)),
+                      np.repeat(U[:, 2], len(Vs))).reshape(n, len(Vs))
+    V = Vs[np.argmax(depth, axis=1)]
+    k = np.ones(SPEED_SMOOTHING) / SPEED_SMOOTHING
+    V = np.convolve(np.pad(V, SPEED_SMOOTHING // 2, mode="edge"), k, mode="valid")[:n]
+    ds = np.hypot(np.diff(X[:, 0]), np.diff(X[:, 1]))
+    v_mid = 0.5 * (V[1:] + V[:-1]) * np.cos(0.5 * (U[1:, 1] + U[:-1, 1]))
+    t = np.r_[0.0, np.cumsum(ds / v_mid)]
+    U = np.column_stack([V, U[:, 1], np.gradient(X[:, 3], t)])
+    return t, X, U, float(t[-1])
+
+
+SPEED_SAMPLES = 25        # airspeeds tried per point of a one-way guess
+SPEED_SMOOTHING = 21      # points (of 2000) over which its airspeeds are averaged
+
+
+def other_way_rate(problem, h: float) -> float:
+    """The fastest turn [rad/s] the planning envelope holds at ``h`` (interpolated between its
+    altitudes, over all its flight-path angles) the other way from the way it turns best
+    (:func:`envelope_turn`); at most 0 where it cannot turn that way at all."""
+    env = problem.envelope.envelope
+    sign, _ = envelope_turn(problem, h)
+    lim = env.limits()
+    other = -sign * (lim["psidot_max"] if sign < 0 else lim["psidot_min"])
+    per_h = np.array([row[ex].max() if ex.any() else np.nan for row, ex in zip(other, env.exists)])
+    ok = np.isfinite(per_h)
+    return float(np.interp(h, env.h[ok], per_h[ok])) if ok.any() else 0.0

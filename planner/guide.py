@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.continuation import MeshSolver
-from planner.guess import MIN_TURN_RATE, envelope_turn, first_guess
+from planner.guess import MIN_TURN_RATE, envelope_turn, first_guess, other_way_rate
 from planner.ocp import Problem, Runway, Solution, State
 from planner.refusal import NoSafeTrajectory, envelope_at
 from planner.roles import GUIDE, Role
@@ -34,16 +34,28 @@ class Guide:
     def guesses(self, start: State, runway: Runway, V0: float):
         """The guide's guesses, in order, as (name, nodes, make): one loop turning the envelope's
         way; a spiral at the envelope's turn radius (an aircraft that turns one way only, tightly,
-        loses its height where it is); one loop the other way."""
+        loses its height where it is); one loop the other way. An envelope that turns the other way
+        slower than :data:`planner.guess.MIN_TURN_RATE` at ``start.h`` (a one-way-turning aircraft)
+        tries first the spiral with the route flown turning its way only
+        (:func:`planner.guess.one_way_path`), on a mesh that resolves all its turning."""
         p = self.problem
         sign, rate = envelope_turn(p, start.h)
         loops = max(1.0, (start.h - runway.h) / np.tan(GUESS_DESCENT) / (2 * np.pi * V0 / max(rate, MIN_TURN_RATE)))
-        spiral_nodes = int(np.clip(SPIRAL_NODES_PER_LOOP * np.ceil(loops) + self.nodes, 2 * self.nodes,
-                                   SPIRAL_MAX_NODES))
-        return (("one loop turning the envelope's way", self.nodes, lambda: first_guess(p, start, runway, V0)),
+        spiral_nodes = self._spiral_nodes(loops)
+        both = (("one loop turning the envelope's way", self.nodes, lambda: first_guess(p, start, runway, V0)),
                 ("a spiral at the envelope's turn radius", spiral_nodes,
                  lambda: first_guess(p, start, runway, V0, spiral=True)),
                 ("one loop the other way", self.nodes, lambda: first_guess(p, start, runway, V0, -sign)))
+        if other_way_rate(p, start.h) >= MIN_TURN_RATE:
+            return both
+        one_way = first_guess(p, start, runway, V0, one_way=True)
+        turns = abs(np.unwrap(one_way[1][:, 3])[-1] - one_way[1][0, 3]) / (2 * np.pi)
+        return (("a spiral and a route turning the envelope's way only", self._spiral_nodes(turns),
+                 lambda: one_way),) + both
+
+    def _spiral_nodes(self, loops: float) -> int:
+        """A mesh resolving ``loops`` full turns (:data:`SPIRAL_NODES_PER_LOOP` nodes each)."""
+        return int(np.clip(SPIRAL_NODES_PER_LOOP * np.ceil(loops) + self.nodes, 2 * self.nodes, SPIRAL_MAX_NODES))
 
     def solve(self, start: State, runway: Runway, V0: float) -> Solution:
         """The whole-path guide: each guess of :meth:`guesses` in turn (the first one retried with
