@@ -98,13 +98,14 @@ def _simplify(pts: np.ndarray, blocked, xs, ys) -> np.ndarray:
 
 def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, turn_sign: float = 1.0,
                   gamma_d: float = GAMMA_D, n: int = 2000, loop_radius: float | None = None,
-                  one_way: bool = False):
+                  one_way: bool = False, loose_radius: float | None = None):
     """A path sampled at n points: times t, states (n, 4), controls (n, 3), final time.
 
     ``loop_radius`` [m] makes the height loss a *spiral*: as many loops of at most that radius as
     it takes (the fallback for an aircraft that can only turn one way, tightly), instead of one.
     ``one_way`` (with ``loop_radius``) flies the route too turning ``turn_sign``'s way only
-    (:func:`one_way_path`): a corner the other way becomes the long turn round."""
+    (:func:`one_way_path`, never straight where ``loose_radius`` is given): a corner the other way
+    becomes the long turn round; its loops are whole, at ``loop_radius``, and its descent even."""
     try:
         r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     except NoRoute:
@@ -119,10 +120,22 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     if one_way:
         fix = None if runway.heading is None else \
             np.array([runway.x, runway.y]) - 2 * loop_radius * np.array([np.cos(runway.heading), np.sin(runway.heading)])
-        r = one_way_path(r if fix is None else np.vstack([r[:-1], fix, r[-1:]]), start.psi, turn_sign, loop_radius)
+        r = one_way_path(r if fix is None else np.vstack([r[:-1], fix, r[-1:]]), start.psi, turn_sign, loop_radius,
+                         loose_radius=loose_radius)
     seg = np.diff(r, axis=0)
     L_route = np.hypot(seg[:, 0], seg[:, 1]).sum()
-    if start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):
+    gamma_l, rho = gamma_d, loop_radius
+    if one_way:
+        # whole loops at the radius itself (not shrunk to fit: a tighter loop may turn faster than
+        # the envelope holds), as many as bring the descent nearest gamma_d, none steeper than
+        # GAMMA_STRAIGHT; the height lost evenly along all of the path
+        dh, turn = max(start.h - runway.h, 0.0), 2 * np.pi * loop_radius
+        loops = max(0, int(round((dh / np.tan(gamma_d) - L_route) / turn)))
+        loops += max(0, int(np.ceil((dh / np.tan(GAMMA_STRAIGHT) - L_route) / turn)) - loops)
+        L_loop = loops * turn
+        gamma_r = gamma_l = np.arctan2(dh, L_loop + L_route)
+        h_a = runway.h + L_route * np.tan(gamma_r)
+    elif start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):
         # straight in: the route itself loses the height, no loop (a loop in the guess stays a
         # loop in the optimum: IPOPT keeps the guess's topology)
         gamma_r, h_a, L_loop = np.arctan2(max(start.h - runway.h, 0.0), L_route), start.h, 0.0
@@ -131,7 +144,8 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
         L_loop = (start.h - h_a) / np.tan(gamma_d)
     pts = []
     if L_loop > 0:
-        loops = 1 if loop_radius is None else max(1, int(np.ceil(L_loop / (2 * np.pi * loop_radius))))
+        loops = int(round(L_loop / (2 * np.pi * rho))) if one_way else \
+            1 if loop_radius is None else max(1, int(np.ceil(L_loop / (2 * np.pi * loop_radius))))
         rho = L_loop / (2 * np.pi * loops)
         c = np.array([start.x, start.y]) + turn_sign * rho * np.array([-np.sin(start.psi), np.cos(start.psi)])
         a = np.linspace(0, 2 * np.pi * loops, 400 * loops)
@@ -147,7 +161,7 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     x, y = np.interp(s, d, P[:, 0]), np.interp(s, d, P[:, 1])
     psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
     psi += np.round((start.psi - psi[0]) / (2 * np.pi)) * 2 * np.pi
-    h = np.where(s <= L_loop, start.h - s * np.tan(gamma_d) if L_loop > 0 else start.h,
+    h = np.where(s <= L_loop, start.h - s * np.tan(gamma_l) if L_loop > 0 else start.h,
                  h_a - (s - L_loop) * np.tan(gamma_r))
     h = np.maximum(h, runway.h)
     h[-1] = runway.h
@@ -163,16 +177,24 @@ ONE_WAY_STEP_M = 25.0    # the step of a one-way path's kinematic integration
 
 
 def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
-                 step: float = ONE_WAY_STEP_M) -> np.ndarray:
+                 step: float = ONE_WAY_STEP_M, loose_radius: float | None = None) -> np.ndarray:
     """The polyline ``points`` (m, 2) [m] as flown from its first point at heading ``psi0`` [rad] by
     an aircraft that turns ``sign``'s way only (+1 right, clockwise from north), at ``radius`` [m],
     and flies straight between turns: each point is steered to in turn (kinematic, ``step`` [m] at
     a time), a corner the other way taken as the long turn round (the Dubins paths of a one-way
     vehicle). An intermediate point inside the turning circle is passed once abreast of it; the
     last one is reached. A first guess: the topology a one-way-turning aircraft must fly, which
-    the NLP cannot find from a path that turns both ways (IPOPT keeps the guess's topology)."""
+    the NLP cannot find from a path that turns both ways (IPOPT keeps the guess's topology).
+
+    ``loose_radius`` [m]: an aircraft that cannot fly straight either (its loosest turn has that
+    radius: a 16-deg jam's at 0.75 deg/s, 5 km) flies the arc through the point where the point is
+    ahead on its turning side and that arc's radius lies between the two; otherwise it turns
+    loosely while the point is ahead of it (within 90 deg of its heading) and at ``radius`` while it
+    is behind: a trochoid, which makes 2 (loose_radius - radius) of way toward the point in each
+    full turn of pi (loose_radius + radius) of path."""
     p, psi = np.asarray(points[0], float).copy(), float(psi0)
     out, dpsi = [p.copy()], step / radius
+    loose_radius = None if loose_radius is None else max(loose_radius, 2 * radius)
     for i, w in enumerate(points[1:], 1):
         last = i == len(points) - 1
         turned = 0.0
@@ -182,13 +204,19 @@ def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
             if dist <= step or (not last and dist <= radius):
                 break
             e = (np.arctan2(d[1], d[0]) - psi + np.pi) % (2 * np.pi) - np.pi
-            if abs(e) <= dpsi:
+            through = dist / (2 * np.sin(sign * e)) if 0 < sign * e <= np.pi / 2 else np.inf
+            if loose_radius is not None and radius <= through <= loose_radius:   # the arc through it
+                psi, turned = psi + sign * step / through, 0.0
+            elif loose_radius is not None and abs(e) <= np.pi / 2:              # ahead: the loosest turn
+                psi, turned = psi + sign * step / loose_radius, 0.0
+            elif loose_radius is None and abs(e) <= dpsi:
                 psi, turned = psi + e, 0.0
             elif turned > 2 * np.pi:        # circling a point inside the turn: fly on straight, abreast of it
                 if not last:
                     break
                 turned = 0.0
                 for _ in range(int(np.ceil(radius / step))):
+                    psi += 0.0 if loose_radius is None else sign * step / loose_radius
                     p = p + step * np.array([np.cos(psi), np.sin(psi)])
                     out.append(p.copy())
                 continue
@@ -217,8 +245,12 @@ def first_guess(problem, start: State, runway: Runway, V0: float, turn_sign: flo
     turning the envelope's way only (:func:`initial_guess`)."""
     sign, rate = envelope_turn(problem, start.h)
     radius = V0 / max(rate, MIN_TURN_RATE) if spiral or one_way else None
+    # an envelope that never flies straight: its loosest turn (the less loose of the start's and the runway's)
+    loosest = max(0.0, -min(other_way_rate(problem, start.h), other_way_rate(problem, runway.h)))
+    loose = V0 / loosest if one_way and loosest > 0 else None
     guess = initial_guess(problem.terrain, problem.clearance, start, runway, V0,
-                          turn_sign=sign if turn_sign is None else turn_sign, loop_radius=radius, one_way=one_way)
+                          turn_sign=sign if turn_sign is None else turn_sign, loop_radius=radius, one_way=one_way,
+                          loose_radius=loose)
     return _at_deepest_speed(problem, *guess) if one_way else guess
 
 
@@ -248,14 +280,29 @@ SPEED_SAMPLES = 25        # airspeeds tried per point of a one-way guess
 SPEED_SMOOTHING = 21      # points (of 2000) over which its airspeeds are averaged
 
 
+TURN_SAMPLES = (21, 81)    # airspeeds and turn rates per flight-path angle in turn_range's scan
+
+
+def turn_range(problem, h: float) -> tuple[float, float] | None:
+    """The slowest and fastest turn rates [rad/s] (+ right) of the NLP's own envelope at ``h``
+    (its smooth boundary less its margin, :meth:`planner.envelope_constraint.EnvelopeConstraint.
+    value`: what the solver must keep to, a little inside the estimate's), over its airspeeds and
+    flight-path angles; None where it holds nothing there."""
+    env = problem.envelope
+    est = env.envelope
+    V = np.linspace(np.nanmin(est.V), np.nanmax(est.V), TURN_SAMPLES[0])
+    P = np.linspace(np.nanmin(est.psidot), np.nanmax(est.psidot), TURN_SAMPLES[1])
+    VV, GG, PP = (a.ravel() for a in np.meshgrid(V, est.gamma, P, indexing="ij"))
+    ok = env.value(np.full(VV.shape, float(h)), VV, GG, PP) >= 0
+    return (float(PP[ok].min()), float(PP[ok].max())) if ok.any() else None
+
+
 def other_way_rate(problem, h: float) -> float:
-    """The fastest turn [rad/s] the planning envelope holds at ``h`` (interpolated between its
-    altitudes, over all its flight-path angles) the other way from the way it turns best
-    (:func:`envelope_turn`); at most 0 where it cannot turn that way at all."""
-    env = problem.envelope.envelope
+    """The fastest turn [rad/s] the NLP's envelope holds at ``h`` (:func:`turn_range`) the other
+    way from the way it turns best (:func:`envelope_turn`); negative where it cannot even fly
+    straight (then minus its loosest turn), 0 where it holds nothing."""
+    rng = turn_range(problem, h)
+    if rng is None:
+        return 0.0
     sign, _ = envelope_turn(problem, h)
-    lim = env.limits()
-    other = -sign * (lim["psidot_max"] if sign < 0 else lim["psidot_min"])
-    per_h = np.array([row[ex].max() if ex.any() else np.nan for row, ex in zip(other, env.exists)])
-    ok = np.isfinite(per_h)
-    return float(np.interp(h, env.h[ok], per_h[ok])) if ok.any() else 0.0
+    return rng[1] if sign < 0 else -rng[0]

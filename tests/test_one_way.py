@@ -2,7 +2,8 @@
 turning one way only (at most 0.4 deg/s the other way, at every altitude), and a guess that turns
 both ways (a route's corners) is a topology IPOPT keeps and cannot fly: its guide failed from
 every state but one along the first hold. The one-way guess flies the route's corners the long
-way round (:func:`planner.guess.one_way_path`)."""
+way round (:func:`planner.guess.one_way_path`), and an aircraft that cannot fly straight either
+(a 16-deg jam turns at 1.25 deg/s at least) flies a trochoid."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -64,6 +65,24 @@ def test_a_last_point_inside_the_turning_circle_is_still_reached():
     assert len(P) < 4 * 2 * np.pi * R / 25.0                        # not circling for ever
 
 
+def test_an_aircraft_that_cannot_fly_straight_flies_a_trochoid():
+    """Turning left only, between 1 km and 3 km of radius (never straight: a 16-deg jam turns at
+    1.25 deg/s at least), 30 km to go: every step turns left, no looser than 3 km and no tighter
+    than 1 km; the path reaches the point, and is as long as the trochoid's analytic drift says
+    (2 (R_l - R) of way in each pi (R_l + R) of path) to 10 %. Control: free to fly straight, it is
+    hardly longer than the way."""
+    D, Rl = 30_000.0, 3_000.0
+    pts = np.array([[0.0, 0.0], [D, 0.0]])
+    P = one_way_path(pts, 0.0, -1.0, R, loose_radius=Rl)
+    dpsi = np.diff(_turning(P[:-1]))
+    assert np.all(dpsi <= -25.0 / Rl + 1e-9) and np.all(dpsi >= -25.0 / R - 1e-9)
+    assert np.hypot(*(P[-2] - pts[-1])) <= 25.0 + 1e-9
+    length = np.hypot(*np.diff(P, axis=0).T).sum()
+    assert length == pytest.approx(D * np.pi * (Rl + R) / (2 * (Rl - R)), rel=0.1)
+    straight = one_way_path(pts, 0.0, -1.0, R)
+    assert np.hypot(*np.diff(straight, axis=0).T).sum() < 1.01 * D
+
+
 @pytest.fixture(scope="module")
 def jams(gtm):
     """The paper's world with its jam at 15 deg and at 10 deg: (scenario, problem) each."""
@@ -82,7 +101,7 @@ def jams(gtm):
 
 
 def test_the_guide_tries_the_one_way_guess_first_where_the_envelope_turns_one_way(jams):
-    """15 deg: the envelope turns left only (the other way at most 0.4 deg/s), and the guide's
+    """15 deg: the NLP's envelope turns left only (straight at best, to 0.25 deg/s), and the guide's
     first guess is the one-way spiral and route, which never turns right by more than rounding and
     never in a corner's kink (a polyline's corner is a turn rate of tens of deg/s). Control: the
     10 deg jam turns right at 2.7 deg/s at 6000 m and keeps the three guesses it had."""
@@ -90,7 +109,7 @@ def test_the_guide_tries_the_one_way_guess_first_where_the_envelope_turns_one_wa
     from planner.piecewise import Piecewise
 
     sc, problem = jams[15.0]
-    assert 0.0 < other_way_rate(problem, sc.start.h) < np.deg2rad(0.4)
+    assert abs(other_way_rate(problem, sc.start.h)) <= np.deg2rad(0.3)       # the scan resolves 0.25 deg/s
     guesses = Piecewise(problem).guide.guesses(sc.start, sc.runway, sc.V0)
     assert guesses[0][0] == "a spiral and a route turning the envelope's way only" and len(guesses) == 4
     t, X, U, tf = guesses[0][2]()
