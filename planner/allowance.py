@@ -44,6 +44,8 @@ class PlanningClock:
     wall_s: float = 0.0              # all planning so far, wall time [s]
     cpu_s: float = 0.0               # the same in this process's CPU time [s]
     _deferred: tuple[float, float] = (0.0, 0.0)
+    _open: Mark | None = None        # the planning step begun last and not yet charged
+    _raised: bool = False            # the allowance has been reported spent (once)
 
     @property
     def fixed(self) -> bool:
@@ -54,13 +56,34 @@ class PlanningClock:
         """The clock the allowance counts."""
         return "CPU" if self.fixed else "wall"
 
-    @staticmethod
-    def mark() -> Mark:
-        return Mark(time.perf_counter(), time.process_time(), solves_so_far())
+    def mark(self) -> Mark:
+        """The clocks now: a planning step begins (charged by :meth:`charge`)."""
+        self._open = Mark(time.perf_counter(), time.process_time(), solves_so_far())
+        return self._open
+
+    def check(self) -> None:
+        """Before each NLP solve (:func:`planner.ocp.before_every_solve`): past the allowance, the
+        open step's time included, raise :class:`AllowanceSpent` (once), so that a planning call of
+        many solves (a guide's four guesses and their retries took one flight from under 480 s to
+        626 s) stops between them rather than at its end."""
+        if self._open is None or self._raised:
+            return
+        wall = self.wall_s + time.perf_counter() - self._open.wall_s + self._deferred[0]
+        cpu = self.cpu_s + time.process_time() - self._open.cpu_s + self._deferred[1]
+        spent = cpu if self.fixed else wall
+        if spent > self.allowance_s:          # the open step is charged to the record as it stands
+            self.wall_s, self.cpu_s, self._deferred, self._open, self._raised = wall, cpu, (0.0, 0.0), None, True
+            raise self._spent(spent)
+
+    def _spent(self, spent: float) -> AllowanceSpent:
+        return AllowanceSpent(f"no safe trajectory: the planner spent {spent:.0f} s of {self.clock} time on "
+                              f"this flight, past its allowance of {self.allowance_s:g} s ([flight] "
+                              "max_planning_wall_s), without a flyable plan to the runway")
 
     def defer(self, since: Mark) -> None:
         """Charge the time since ``since`` (no solve: the envelope and the problem) with the next step."""
         self._deferred = (time.perf_counter() - since.wall_s, time.process_time() - since.cpu_s)
+        self._open = None
 
     def charge(self, since: Mark) -> float:
         """The flight time the planning step begun at ``since`` costs: its wall time, or the fixed
@@ -70,12 +93,10 @@ class PlanningClock:
         wall = time.perf_counter() - since.wall_s + self._deferred[0]
         self.wall_s += wall
         self.cpu_s += time.process_time() - since.cpu_s + self._deferred[1]
-        self._deferred = (0.0, 0.0)
+        self._deferred, self._open = (0.0, 0.0), None
         spent = self.cpu_s if self.fixed else self.wall_s
         if spent > self.allowance_s:
-            raise AllowanceSpent(f"no safe trajectory: the planner spent {spent:.0f} s of {self.clock} time on "
-                                 f"this flight, past its allowance of {self.allowance_s:g} s ([flight] "
-                                 "max_planning_wall_s), without a flyable plan to the runway")
+            raise self._spent(spent)
         if not self.fixed:
             return wall
         return max(1, solves_so_far() - since.solves) * self.latency_s

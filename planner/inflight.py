@@ -36,7 +36,7 @@ from planner.allowance import AllowanceSpent, PlanningClock
 from planner.closedloop import ClosedLoop, Corrections, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
-from planner.ocp import State, solves_so_far
+from planner.ocp import State, before_every_solve, solves_so_far
 from planner.piecewise import Again, Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
@@ -302,7 +302,9 @@ def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: 
     """Co-simulate ``sc`` from its failure (see the module docstring): the result's verdict is
     the flight's, its ``histories`` everything commanded (on the flight's clock)."""
     ctx: dict = {}
-    res = _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx)
+    # the flight's planning allowance is checked before every solve, not only between planning calls
+    with before_every_solve(lambda: ctx["clock"].check() if "clock" in ctx else None):
+        res = _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx)
     return replace(res, problem=ctx.get("problem"))
 
 
@@ -323,7 +325,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                "planning_latency_mode": "measured" if fo.planning_latency_s is None else
                f"fixed {fo.planning_latency_s:g} s"}
 
-    clock = PlanningClock(fo.planning_latency_s, fo.max_planning_wall_s)
+    clock = ctx["clock"] = PlanningClock(fo.planning_latency_s, fo.max_planning_wall_s)
     charge = clock.charge
 
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre

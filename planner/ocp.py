@@ -19,6 +19,7 @@ runway enter through the variable bounds, the terminal target through the named 
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
@@ -251,6 +252,21 @@ def worst_rows(blocks: dict, g, lbg, ubg, w=None, lbx=None, ubx=None) -> tuple[s
 
 
 _SOLVES = [0]                 # NLP solves in this process: see solves_so_far
+
+
+_BEFORE_SOLVE: list = []      # checks run before every NLP solve (see before_every_solve)
+
+
+@contextmanager
+def before_every_solve(check):
+    """Run ``check()`` before every :meth:`OCP.solve` while the context lasts (a flight's planning
+    allowance, :meth:`planner.allowance.PlanningClock.check`: it may raise, and stop a planning
+    call between its solves)."""
+    _BEFORE_SOLVE.append(check)
+    try:
+        yield
+    finally:
+        _BEFORE_SOLVE.remove(check)
 
 
 def solves_so_far() -> int:
@@ -504,6 +520,8 @@ class OCP:
             lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
             x0[i] = lbx[i]
         t = time.perf_counter()
+        for check in _BEFORE_SOLVE:
+            check()
         _SOLVES[0] += 1
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t

@@ -5,6 +5,7 @@ failing holds a steady manoeuvre and says why, never an exception or a hang."""
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -380,6 +381,42 @@ def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(g
     assert res.flight is not None and res.flight.t[-1] > 30.0 and np.ptp(res.flight.phi) < np.deg2rad(40)
     ok = fly(480.0)
     assert "max_planning_wall_s" not in (ok.reason or "") and ok.summary["segments"] >= 1
+
+
+def test_the_allowance_stops_a_planning_call_between_its_solves(paper):
+    """The allowance is checked before every NLP solve (planner.ocp.before_every_solve), the open
+    step's time included: a planning call of many solves (one guide's four guesses and their
+    retries took a flight from under 480 s to 626 s) stops at its next solve, not at its end, with
+    the open step in the record; the check raises once, and nothing is checked outside a planning
+    step. Control: within the allowance the same solve goes ahead."""
+    from planner.allowance import AllowanceSpent, PlanningClock
+    from planner.continuation import MeshSolver
+    from planner.guess import first_guess
+    from planner.ocp import _BEFORE_SOLVE, before_every_solve, solves_so_far
+    from planner.roles import GUIDE
+
+    sc, problem = paper
+    guess = first_guess(problem, sc.start, sc.runway, sc.V0)
+    ms = MeshSolver(problem, GUIDE, 4)
+    mesh = ms.mesh(20)
+    clock = PlanningClock(latency_s=3.0, allowance_s=60.0)
+    with before_every_solve(clock.check):
+        clock.mark()
+        sol, _ = ms.solve_mesh(mesh, sc.start, sc.runway, guess, retry=False)     # control: goes ahead
+        assert sol.success
+        clock.charge(clock.mark())
+        clock.cpu_s = 59.9                         # the flight's planning so far: 0.1 s short of it
+        clock.mark()
+        t = time.process_time()
+        while time.process_time() - t < 0.3:
+            pass
+        n = solves_so_far()
+        with pytest.raises(AllowanceSpent, match="spent 60 s of CPU time on this flight, past its allowance of 60 s"):
+            ms.solve_mesh(mesh, sc.start, sc.runway, guess, retry=False)
+        assert solves_so_far() == n and clock.cpu_s >= 60.2          # stopped before it, and recorded
+        sol, _ = ms.solve_mesh(mesh, sc.start, sc.runway, guess, retry=False)     # once only
+        assert sol.success
+    assert clock.check not in _BEFORE_SOLVE                           # the context removed its check
 
 
 def test_a_fixed_latency_guards_its_solves_in_cpu_time_and_a_measured_one_on_the_wall_clock(paper, monkeypatch):
