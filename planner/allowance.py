@@ -5,12 +5,18 @@ charged on the flight's clock, and the allowance all of a flight's planning may 
   time, and the allowance (``[flight] max_planning_wall_s``) counts wall time: a slow or loaded
   computer flies as one.
 - **Fixed latency** (a reproducible run): a step is charged the fixed latency for each NLP it
-  solved (at least one), and the allowance counts the process's CPU time
-  (:func:`time.process_time`), as each solve's hang guard does (IPOPT's ``max_cpu_time``,
-  :class:`planner.ocp.OCP`). A second process on the same cores stretches the wall clock, not
-  this process's CPU time: the default campaign's 14.2 deg case 25 was refused by a wall-time
+  solved (at least one), and the allowance counts the planning thread's CPU time
+  (:func:`time.thread_time`). A second process on the same cores stretches the wall clock, not
+  this thread's CPU time: the default campaign's 14.2 deg case 25 was refused by a wall-time
   allowance after 485 s with a second campaign beside it, and its verdict must not depend on
-  what else the machine runs.
+  what else the machine runs. Not the process's (each solve's hang guard, IPOPT's
+  ``max_cpu_time``, counts that): CasADi's OpenBLAS starts a thread per core, and on these NLPs'
+  small fronts the second one mostly spins. Measured on the 2-core developers' machine, a 16-deg
+  jam's 76-node guide ran 60 iterations in 22.3 s of wall time and 43.9 s of process CPU time with
+  two BLAS threads, and 22.5 s and 22.5 s with one. One thread is not imposed: it changes the
+  iterates (MUMPS's sums in another order), and a segment's clearance repair in
+  ``tests/test_segments.py`` that converges in 42 iterations with two threads did not in 3000
+  with one.
 """
 from __future__ import annotations
 
@@ -58,7 +64,7 @@ class PlanningClock:
 
     def mark(self) -> Mark:
         """The clocks now: a planning step begins (charged by :meth:`charge`)."""
-        self._open = Mark(time.perf_counter(), time.process_time(), solves_so_far())
+        self._open = Mark(time.perf_counter(), time.thread_time(), solves_so_far())
         return self._open
 
     def check(self) -> None:
@@ -69,7 +75,7 @@ class PlanningClock:
         if self._open is None or self._raised:
             return
         wall = self.wall_s + time.perf_counter() - self._open.wall_s + self._deferred[0]
-        cpu = self.cpu_s + time.process_time() - self._open.cpu_s + self._deferred[1]
+        cpu = self.cpu_s + time.thread_time() - self._open.cpu_s + self._deferred[1]
         spent = cpu if self.fixed else wall
         if spent > self.allowance_s:          # the open step is charged to the record as it stands
             self.wall_s, self.cpu_s, self._deferred, self._open, self._raised = wall, cpu, (0.0, 0.0), None, True
@@ -82,7 +88,7 @@ class PlanningClock:
 
     def defer(self, since: Mark) -> None:
         """Charge the time since ``since`` (no solve: the envelope and the problem) with the next step."""
-        self._deferred = (time.perf_counter() - since.wall_s, time.process_time() - since.cpu_s)
+        self._deferred = (time.perf_counter() - since.wall_s, time.thread_time() - since.cpu_s)
         self._open = None
 
     def charge(self, since: Mark) -> float:
@@ -92,7 +98,7 @@ class PlanningClock:
         :class:`AllowanceSpent`."""
         wall = time.perf_counter() - since.wall_s + self._deferred[0]
         self.wall_s += wall
-        self.cpu_s += time.process_time() - since.cpu_s + self._deferred[1]
+        self.cpu_s += time.thread_time() - since.cpu_s + self._deferred[1]
         self._deferred, self._open = (0.0, 0.0), None
         spent = self.cpu_s if self.fixed else self.wall_s
         if spent > self.allowance_s:
