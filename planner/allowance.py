@@ -48,7 +48,7 @@ class PlanningClock:
     latency_s: float | None
     allowance_s: float
     wall_s: float = 0.0              # all planning so far, wall time [s]
-    cpu_s: float = 0.0               # the same in this process's CPU time [s]
+    cpu_s: float = 0.0               # the same in the planning thread's CPU time [s]
     _deferred: tuple[float, float] = (0.0, 0.0)
     _open: Mark | None = None        # the planning step begun last and not yet charged
     _raised: bool = False            # the allowance has been reported spent (once)
