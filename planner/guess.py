@@ -260,7 +260,8 @@ def _at_deepest_speed(problem, t, X, U, tf):
     EnvelopeConstraint.value`, over :data:`SPEED_SAMPLES` airspeeds across the envelope, smoothed
     over :data:`SPEED_SMOOTHING` points), its clock and turn rates recomputed along the same path.
     A one-way envelope is narrow (at 6000 m a 15-deg jam's spans 65-69 m/s) and holds straight
-    flight at a few airspeeds only: flown at V0, a third of the one-way guess lay outside it."""
+    flight at a few airspeeds only: flown at its centre airspeed, a third of the 15-deg jam's one-way
+    guess lay outside it (a tenth at these)."""
     env = problem.envelope
     Vs = np.linspace(np.nanmin(env.envelope.V), np.nanmax(env.envelope.V), SPEED_SAMPLES)
     n = len(t)
