@@ -70,8 +70,8 @@ class PlanningClock:
     def check(self) -> None:
         """Before each NLP solve (:func:`planner.ocp.before_every_solve`): past the allowance, the
         open step's time included, raise :class:`AllowanceSpent` (once), so that a planning call of
-        many solves (a guide's four guesses and their retries took one flight from under 480 s to
-        626 s) stops between them rather than at its end."""
+        many solves (one took the -15 deg jam's flight from under 480 s to 626 s, re-guides at the
+        envelope's corner) stops between them rather than at its end."""
         if self._open is None or self._raised:
             return
         wall = self.wall_s + time.perf_counter() - self._open.wall_s + self._deferred[0]

@@ -385,8 +385,8 @@ def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(g
 
 def test_the_allowance_stops_a_planning_call_between_its_solves(paper):
     """The allowance is checked before every NLP solve (planner.ocp.before_every_solve), the open
-    step's time included: a planning call of many solves (one guide's four guesses and their
-    retries took a flight from under 480 s to 626 s) stops at its next solve, not at its end, with
+    step's time included: a planning call of many solves (one took the -15 deg jam's flight
+    from under 480 s to 626 s) stops at its next solve, not at its end, with
     the open step in the record; the check raises once, and nothing is checked outside a planning
     step. Control: within the allowance the same solve goes ahead."""
     from planner.allowance import AllowanceSpent, PlanningClock
