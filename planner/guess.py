@@ -174,6 +174,7 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
 
 
 ONE_WAY_STEP_M = 25.0    # the step of a one-way path's kinematic integration
+ONE_WAY_MAX_FACTOR = 20.0   # a one-way path at most this many times its polyline (and a turn) long
 
 
 def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
@@ -195,10 +196,12 @@ def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
     p, psi = np.asarray(points[0], float).copy(), float(psi0)
     out, dpsi = [p.copy()], step / radius
     loose_radius = None if loose_radius is None else max(loose_radius, 2 * radius)
+    # never a hang: the path is cut (and the last point joined straight) past this many steps
+    budget = int(ONE_WAY_MAX_FACTOR * (np.hypot(*np.diff(points, axis=0).T).sum() + 2 * np.pi * radius) / step)
     for i, w in enumerate(points[1:], 1):
         last = i == len(points) - 1
         turned = 0.0
-        while True:
+        while len(out) < budget:
             d = w - p
             dist = float(np.hypot(*d))
             if dist <= step or (not last and dist <= radius):

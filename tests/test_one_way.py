@@ -83,6 +83,22 @@ def test_an_aircraft_that_cannot_fly_straight_flies_a_trochoid():
     assert np.hypot(*np.diff(straight, axis=0).T).sum() < 1.01 * D
 
 
+def test_a_one_way_path_always_ends(monkeypatch):
+    """A point 1.5 km off to the right of a vehicle that turns right only and cannot fly straight
+    (radii 1 km and 3 km): its steering circles the point for ever, loose ahead and tight behind,
+    never reaching it (found by a random search: 29 of 300 such points). The path is cut at 20 times
+    the way and a turn (ONE_WAY_MAX_FACTOR) and ends on the point: a guess, never a hang in the
+    planner. Control: at 200 times it runs to that bound too (it had not ended)."""
+    import planner.guess as guess
+
+    pts = np.array([[0.0, 0.0], [640.0, 1377.0]])
+    bound = (np.hypot(*pts[1]) + 2 * np.pi * R) / 25.0
+    P = one_way_path(pts, 0.0, 1.0, R, loose_radius=3_000.0)
+    assert P[-1] == pytest.approx(pts[-1]) and len(P) <= guess.ONE_WAY_MAX_FACTOR * bound + 2
+    monkeypatch.setattr(guess, "ONE_WAY_MAX_FACTOR", 200.0)
+    assert len(one_way_path(pts, 0.0, 1.0, R, loose_radius=3_000.0)) >= 199.0 * bound
+
+
 @pytest.fixture(scope="module")
 def jams(gtm):
     """The paper's world with its jam at 15 deg and at 10 deg: (scenario, problem) each."""
