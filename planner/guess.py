@@ -310,3 +310,22 @@ def other_way_rate(problem, h: float) -> float:
         return 0.0
     sign, _ = envelope_turn(problem, h)
     return rng[1] if sign < 0 else -rng[0]
+
+
+def moved_to(X: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """The path X (m, 4: x north, y east, h, psi) moved rigidly to start at ``state`` (x, y, h, psi):
+    turned about its first point by the heading difference (clockwise from north, as psi) and
+    translated. Paper eqs. 27-30 in still air are invariant under that motion, so the moved path
+    flies the same manoeuvres exactly (the wind, and the envelope's and the terrain's dependence
+    on where it is, break the symmetry only a little over a segment)."""
+    X = np.asarray(X, float)
+    s = np.asarray(state, float)
+    dpsi = s[3] - X[0, 3]
+    c, si = np.cos(dpsi), np.sin(dpsi)
+    rel = X[:, :2] - X[0, :2]
+    out = X.copy()
+    out[:, 0] = s[0] + c * rel[:, 0] - si * rel[:, 1]
+    out[:, 1] = s[1] + si * rel[:, 0] + c * rel[:, 1]
+    out[:, 2] = X[:, 2] + (s[2] - X[0, 2])
+    out[:, 3] = X[:, 3] + dpsi
+    return out

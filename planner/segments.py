@@ -22,6 +22,7 @@ import numpy as np
 
 from planner.collocation import Mesh
 from planner.dense import CLEARANCE_TOL_M, bad_intervals, clearance_margin, flown_path_mismatch
+from planner.guess import moved_to
 from planner.ocp import OCP, Problem, Runway, Solution, Target
 from planner.roles import APPROACH, SEGMENT, Role
 from planner.trimmable import TRIM_REPAIRS
@@ -83,7 +84,11 @@ class Leg:
         if previous is None:
             d = self.duration
             Xg, Ug = self.guide.states_at(self.t_guide + tau * d), self.guide.controls_at(self.t_guide + tau[:-1] * d)
-            Xg[0] = self.state
+            # moved to start where the aircraft is (planner.guess.moved_to: the same manoeuvres, flown
+            # from there). With only its first node moved, a start 20 m above the guide was a defect
+            # of 0.5 (scaled) in the first interval, and IPOPT's first steps took paper.toml's
+            # segment 28 into a loop: 329 iterations and 122 s for a 43 s stretch
+            Xg = moved_to(Xg, self.state)
             return Xg, Ug, self.t0 + d
         span = previous.tf - previous.t0
         return (previous.states_at(previous.t0 + tau * span), previous.controls_at(previous.t0 + tau[:-1] * span),

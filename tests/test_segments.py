@@ -8,6 +8,8 @@ import copy
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.test_planner import MINI
 
@@ -272,3 +274,54 @@ def test_again_plans_the_yielded_leg_once_more_from_the_later_state(monkeypatch)
     assert legs[-1].t_guide == legs[-2].t_guide                      # the same leg of the guide
     _, _, moved = run(np.array([5.0, 6.0, 7.0, 8.0, 51.0, 0.0, 0.0]))      # control: a plain send
     assert moved.index == 2 and legs[-1].t_guide > legs[-2].t_guide
+
+
+def _guide_leg(offset):
+    """A leg along the steady 3 deg/s turn of :func:`_steady_solution` (as its guide), from a state
+    ``offset`` (dx, dy, dh, dpsi) off the guide's at the stretch's start, and an object with a mesh."""
+    from types import SimpleNamespace
+
+    from planner.collocation import Mesh
+    from planner.ocp import Runway
+    from planner.segments import Leg
+
+    guide = _steady_solution(3, 10, np.deg2rad(3.0))
+    state = guide.states_at([30.0])[0] + np.asarray(offset, float)
+    leg = Leg(state, 0.0, None, guide, 30.0, 75.0, Runway(0.0, 0.0, 0.0), False)
+    return leg, SimpleNamespace(mesh=Mesh.uniform(1, 10))
+
+
+def test_a_segments_guess_flies_the_guides_manoeuvres_from_where_the_aircraft_is():
+    """A leg that starts off its guide (20 m above, 150 m aside, 10 deg off its heading) is guessed
+    as the guide's stretch moved rigidly to its start: the same steady turn, flown from there, to
+    the closed-form helix (planner.ocp.helix). Negative control: moving only the guess's first node
+    (the guess until the eighteenth stop, which took paper.toml's segment 28 into a 122 s loop for a
+    43 s stretch) leaves the next node 150 m off that helix."""
+    from planner.ocp import helix
+
+    leg, ocp = _guide_leg((0.0, 150.0, 20.0, np.deg2rad(10.0)))
+    X, U, tf = leg.guess_on(ocp, None)
+    t = (ocp.mesh.tau_states + 1) / 2 * leg.duration
+    truth = np.column_stack(helix(leg.state, (50.0, 0.0, np.deg2rad(3.0)), t))
+    assert np.allclose(X, truth, atol=1e-6)
+    assert np.allclose(U, [50.0, 0.0, np.deg2rad(3.0)]) and tf == pytest.approx(leg.duration)
+    first_only = leg.guide.states_at(leg.t_guide + t)
+    first_only[0] = leg.state
+    assert np.hypot(*(first_only[1, :2] - truth[1, :2])) > 100.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3), st.floats(-500.0, 500.0), st.floats(-np.pi, np.pi),
+       st.floats(30.0, 90.0), st.floats(-0.1, 0.1), st.floats(-0.1, 0.1))
+def test_a_moved_steady_manoeuvre_is_the_same_manoeuvre_from_the_new_start(dx, dy, dh, dpsi, V, gamma, psidot):
+    """planner.guess.moved_to is a symmetry of paper eqs. 27-30 in still air: any steady helix,
+    moved to any start, is the helix of the same manoeuvre from that start."""
+    from planner.guess import moved_to
+    from planner.ocp import helix
+
+    t = np.linspace(0.0, 120.0, 13)
+    a = np.array([1000.0, -2000.0, 3000.0, 0.4])
+    b = a + np.array([dx, dy, dh, dpsi])
+    u = (V, gamma, psidot)
+    moved = moved_to(np.column_stack(helix(a, u, t)), b)
+    assert np.allclose(moved, np.column_stack(helix(b, u, t)), atol=1e-6)
