@@ -84,11 +84,16 @@ class Leg:
         if previous is None:
             d = self.duration
             Xg, Ug = self.guide.states_at(self.t_guide + tau * d), self.guide.controls_at(self.t_guide + tau[:-1] * d)
-            # moved to start where the aircraft is (planner.guess.moved_to: the same manoeuvres, flown
-            # from there). With only its first node moved, a start 20 m above the guide was a defect
-            # of 0.5 (scaled) in the first interval, and IPOPT's first steps took paper.toml's
-            # segment 28 into a loop: 329 iterations and 122 s for a 43 s stretch
-            Xg = moved_to(Xg, self.state)
+            # a segment's (free end): moved to start where the aircraft is (planner.guess.moved_to: the
+            # same manoeuvres, flown from there). With only its first node moved, a start 20 m above
+            # the guide was a defect of 0.5 (scaled) in the first interval, and IPOPT's first steps
+            # took paper.toml's segment 28 into a loop: 329 iterations and 122 s for a 43 s stretch.
+            # The approach's end is fixed at the threshold, where a rigid move would take it (1 deg
+            # of heading is 120 m at 7 km): its offset fades from the start to none at the end
+            if self.final:
+                Xg += (1.0 - tau)[:, None] * (self.state - Xg[0])
+            else:
+                Xg = moved_to(Xg, self.state)
             return Xg, Ug, self.t0 + d
         span = previous.tf - previous.t0
         return (previous.states_at(previous.t0 + tau * span), previous.controls_at(previous.t0 + tau[:-1] * span),

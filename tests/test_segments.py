@@ -325,3 +325,21 @@ def test_a_moved_steady_manoeuvre_is_the_same_manoeuvre_from_the_new_start(dx, d
     u = (V, gamma, psidot)
     moved = moved_to(np.column_stack(helix(a, u, t)), b)
     assert np.allclose(moved, np.column_stack(helix(b, u, t)), atol=1e-6)
+
+
+def test_the_approachs_guess_starts_where_the_aircraft_is_and_ends_at_the_guides_end():
+    """The approach's end is fixed at the threshold: its guess (the guide's stretch, offset to the
+    leg's start, the offset fading to none at the end) starts at the leg's state and ends where the
+    guide does. Negative control: the segments' rigid move, turned by 10 deg about the start, ends
+    over 100 m from the guide's end (170 m here)."""
+    from dataclasses import replace
+
+    from planner.guess import moved_to
+
+    leg, ocp = _guide_leg((0.0, 150.0, 20.0, np.deg2rad(10.0)))
+    leg = replace(leg, final=True)
+    X, _, _ = leg.guess_on(ocp, None)
+    end = leg.guide.states_at([leg.t_guide_end])[0]
+    assert np.allclose(X[0], leg.state) and np.allclose(X[-1], end)
+    rigid = moved_to(leg.guide.states_at(leg.t_guide + (ocp.mesh.tau_states + 1) / 2 * leg.duration), leg.state)
+    assert np.hypot(*(rigid[-1, :2] - end[:2])) > 100.0
