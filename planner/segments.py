@@ -78,8 +78,8 @@ class Leg:
         return self.guide.states_at([self.t_guide_end])[0]
 
     def guess_on(self, ocp: OCP, previous: Solution | None):
-        """The guess on ``ocp``'s mesh: the guide's stretch from the leg's state (or ``previous``,
-        a coarser solution of the same leg)."""
+        """The guess on ``ocp``'s mesh: the guide's stretch moved to start at the leg's state (or
+        ``previous``, a coarser solution of the same leg)."""
         tau = (ocp.mesh.tau_states + 1) / 2
         if previous is None:
             d = self.duration
@@ -88,7 +88,7 @@ class Leg:
             # same manoeuvres, flown from there). With only its first node moved, a start 20 m above
             # the guide was a defect of 0.5 (scaled) in the first interval, and IPOPT's first steps
             # took paper.toml's segment 28 into a loop: 329 iterations and 122 s for a 43 s stretch.
-            # The approach's end is fixed at the threshold, where a rigid move would take it (1 deg
+            # The approach's end is fixed at the threshold, and a rigid move would take it away (1 deg
             # of heading is 120 m at 7 km): its offset fades from the start to none at the end
             if self.final:
                 Xg += (1.0 - tau)[:, None] * (self.state - Xg[0])
