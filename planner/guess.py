@@ -28,6 +28,7 @@ from planner.terrain import Clearance, Terrain
 
 GAMMA_D = np.deg2rad(3.5)
 GAMMA_STRAIGHT = np.deg2rad(4.5)   # steepest straight-in descent of a guess (the limit is 5 deg)
+GAMMA_SHALLOW = np.deg2rad(1.0)    # a one-way guess's descent low down, after its steep descent high up
 
 
 class NoRoute(RuntimeError):
@@ -105,7 +106,9 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     it takes (the fallback for an aircraft that can only turn one way, tightly), instead of one.
     ``one_way`` (with ``loop_radius``) flies the route too turning ``turn_sign``'s way only
     (:func:`one_way_path`, never straight where ``loose_radius`` is given): a corner the other way
-    becomes the long turn round; its loops are whole, at ``loop_radius``, and its descent even."""
+    becomes the long turn round; its loops are whole, at ``loop_radius``, and its descent at
+    :data:`GAMMA_STRAIGHT` from the start until it meets the line at :data:`GAMMA_SHALLOW` into the
+    runway (steep while high, shallow low down, as a one-way envelope's corner holds them)."""
     try:
         r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     except NoRoute:
@@ -163,6 +166,13 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     psi += np.round((start.psi - psi[0]) / (2 * np.pi)) * 2 * np.pi
     h = np.where(s <= L_loop, start.h - s * np.tan(gamma_l) if L_loop > 0 else start.h,
                  h_a - (s - L_loop) * np.tan(gamma_r))
+    if one_way:
+        # steep while high, shallow low down: a one-way envelope near its corner holds only steep
+        # descents high up (the 16.3-deg jam at 3500 m: none shallower than 2 deg, the widest at 5 deg)
+        # and shallower ones lower down; its long one-way route flown at its mean descent (1.6 deg)
+        # lay 70 % outside the envelope, and that guide failed
+        h = np.minimum(start.h, np.maximum(start.h - s * np.tan(GAMMA_STRAIGHT),
+                                           runway.h + (d[-1] - s) * np.tan(GAMMA_SHALLOW)))
     h = np.maximum(h, runway.h)
     h[-1] = runway.h
     gamma = np.arctan2(np.gradient(h), np.gradient(s))
