@@ -106,9 +106,8 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     it takes (the fallback for an aircraft that can only turn one way, tightly), instead of one.
     ``one_way`` (with ``loop_radius``) flies the route too turning ``turn_sign``'s way only
     (:func:`one_way_path`, never straight where ``loose_radius`` is given): a corner the other way
-    becomes the long turn round; its loops are whole, at ``loop_radius``, and its descent at
-    :data:`GAMMA_STRAIGHT` from the start until it meets the line at :data:`GAMMA_SHALLOW` into the
-    runway (steep while high, shallow low down, as a one-way envelope's corner holds them)."""
+    becomes the long turn round; its loops are whole, at ``loop_radius``, and its descent steep while
+    high and shallow low down (:func:`one_way_descent`)."""
     try:
         r = route(terrain, clearance, start, runway, gamma_d=gamma_d)
     except NoRoute:
@@ -167,12 +166,7 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     h = np.where(s <= L_loop, start.h - s * np.tan(gamma_l) if L_loop > 0 else start.h,
                  h_a - (s - L_loop) * np.tan(gamma_r))
     if one_way:
-        # steep while high, shallow low down: a one-way envelope near its corner holds only steep
-        # descents high up (the 16.3-deg jam at 3500 m: none shallower than 2 deg, the widest at 5 deg)
-        # and shallower ones lower down; its long one-way route flown at its mean descent (1.6 deg)
-        # lay 70 % outside the envelope, and that guide failed
-        h = np.minimum(start.h, np.maximum(start.h - s * np.tan(GAMMA_STRAIGHT),
-                                           runway.h + (d[-1] - s) * np.tan(GAMMA_SHALLOW)))
+        h = one_way_descent(s, start.h, runway.h)
     h = np.maximum(h, runway.h)
     h[-1] = runway.h
     gamma = np.arctan2(np.gradient(h), np.gradient(s))
@@ -181,6 +175,18 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     X = np.column_stack([x, y, h, psi])
     U = np.column_stack([np.full(n, V), gamma, psidot])
     return t, X, U, float(t[-1])
+
+
+def one_way_descent(s: np.ndarray, h0: float, h_runway: float) -> np.ndarray:
+    """A one-way guess's altitude [m] at distances ``s`` [m] along its path (``s[-1]`` at the
+    runway): :data:`GAMMA_STRAIGHT` from the start until the line at :data:`GAMMA_SHALLOW` into the
+    runway, never above the start. Steep while high, shallow low down: near its corner a one-way
+    envelope holds only steep descents high up (the 16.3-deg jam at 3500 m: none shallower than 2 deg,
+    the widest at 5 deg) and shallower ones lower down. The default campaign's case 9 (planned at
+    16.3 deg) flew its long one-way route at its mean descent, 1.6 deg, through altitudes where no
+    manoeuvre of the envelope descends that shallowly, and its guide failed at its CPU guard
+    (458 s); descending so, the same guide solves."""
+    return np.minimum(h0, np.maximum(h0 - s * np.tan(GAMMA_STRAIGHT), h_runway + (s[-1] - s) * np.tan(GAMMA_SHALLOW)))
 
 
 ONE_WAY_STEP_M = 25.0    # the step of a one-way path's kinematic integration

@@ -158,3 +158,45 @@ def test_the_one_way_guide_solves_where_the_two_way_guesses_did_not(jams):
     sol = guide.solve(start, sc.runway, 67.0)
     assert sol.success
     assert np.rad2deg(sol.U[:, 2]).max() < 0.5                          # it turns left only
+
+
+def test_a_one_way_guess_descends_steeply_high_up_where_its_envelope_holds_only_steep_descents(monkeypatch):
+    """A 16.3-deg jam (never straight) from 3800 m in the paper's world: high up its planning
+    envelope holds only steep descents (at 3500 m none shallower than 2 deg), and its one-way route
+    is long. Flown steeply while high and shallowly low down (planner.guess.one_way_descent), the
+    first guess's flight-path angle is one the NLP's envelope holds (some airspeed and turn rate
+    inside it) at every altitude along it. Control: the same guess descending evenly (its mean
+    descent, about 1.4 deg, as before the eighteenth stop): a quarter of it flies a path angle that
+    no manoeuvre of the envelope has at its altitude (in the default campaign such a guide failed:
+    case 9)."""
+    import tomllib
+
+    import planner.guess as guess
+    from planner.piecewise import Piecewise
+    from planner.plan import load_estimator, problem_for
+    from planner.scenario import Scenario
+
+    d = tomllib.loads((ROOT / "scenarios" / "paper.toml").read_text())
+    d = {**d, "failure": {**d["failure"], "degree_deg": 16.3}, "start": {**d["start"], "h_m": 3800.0}}
+    sc = Scenario.from_dict(d)
+    problem = problem_for(sc, load_estimator(sc).conservative())[0]
+    env, est = problem.envelope, problem.envelope.envelope
+    VV, PP = (a.ravel() for a in np.meshgrid(np.linspace(np.nanmin(est.V), np.nanmax(est.V), 21),
+                                             np.linspace(np.nanmin(est.psidot), np.nanmax(est.psidot), 41),
+                                             indexing="ij"))
+
+    def held() -> float:
+        """The share of the guess's points (200 of them) whose altitude and path angle the NLP's
+        envelope holds at some airspeed and turn rate."""
+        name, _, make = Piecewise(problem).guide.guesses(sc.start, sc.runway, sc.V0)[0]
+        assert name == "a spiral and a route turning the envelope's way only"
+        t, X, U, tf = make()
+        k = np.linspace(0, len(t) - 1, 200).astype(int)
+        val = env.value(np.repeat(X[k, 2], VV.size), np.tile(VV, len(k)), np.repeat(U[k, 1], VV.size),
+                        np.tile(PP, len(k))).reshape(len(k), -1)
+        return float((val.max(axis=1) >= 0).mean())
+
+    steep = held()
+    monkeypatch.setattr(guess, "one_way_descent", lambda s, h0, h_rw: h0 - s * (h0 - h_rw) / s[-1])
+    even = held()
+    assert steep >= 0.98 and even <= 0.85, (steep, even)
