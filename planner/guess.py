@@ -134,9 +134,7 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
         dh, turn = max(start.h - runway.h, 0.0), 2 * np.pi * loop_radius
         loops = max(0, int(round((dh / np.tan(gamma_d) - L_route) / turn)))
         loops += max(0, int(np.ceil((dh / np.tan(GAMMA_STRAIGHT) - L_route) / turn)) - loops)
-        L_loop = loops * turn
-        gamma_r = gamma_l = np.arctan2(dh, L_loop + L_route)
-        h_a = runway.h + L_route * np.tan(gamma_r)
+        L_loop = loops * turn          # the height itself is lost as one_way_descent says (below)
     elif start.h - runway.h <= L_route * np.tan(GAMMA_STRAIGHT):
         # straight in: the route itself loses the height, no loop (a loop in the guess stays a
         # loop in the optimum: IPOPT keeps the guess's topology)
@@ -163,10 +161,11 @@ def initial_guess(terrain, clearance, start: State, runway: Runway, V: float, tu
     x, y = np.interp(s, d, P[:, 0]), np.interp(s, d, P[:, 1])
     psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
     psi += np.round((start.psi - psi[0]) / (2 * np.pi)) * 2 * np.pi
-    h = np.where(s <= L_loop, start.h - s * np.tan(gamma_l) if L_loop > 0 else start.h,
-                 h_a - (s - L_loop) * np.tan(gamma_r))
     if one_way:
         h = one_way_descent(s, start.h, runway.h)
+    else:
+        h = np.where(s <= L_loop, start.h - s * np.tan(gamma_l) if L_loop > 0 else start.h,
+                     h_a - (s - L_loop) * np.tan(gamma_r))
     h = np.maximum(h, runway.h)
     h[-1] = runway.h
     gamma = np.arctan2(np.gradient(h), np.gradient(s))
