@@ -2,6 +2,9 @@
 PY      ?= python3.11
 VENV    ?= .venv
 BIN     := $(VENV)/bin
+# YAPSS, the side-by-side of benchmarks/bench_yapss.py (and tests/test_yapss.py): it pins casadi <= 3.7.2,
+# and runs on the project's 3.8.2, so it is installed without its dependencies (theirs are ours, and mpmath)
+YAPSS   := yapss==0.2.3
 DB_URL  := https://raw.githubusercontent.com/nasa/GTM_DesignSim/9717143270144aca1f5d38d7c24c0fce678d1589/gtm_design/config/T2_polynomial_aerodatabase.mat
 
 .PHONY: setup test bench database estimator promote-estimators figures plan montecarlo clean
@@ -14,6 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test,train]'
+	$(BIN)/python -m pip install -q --no-deps '$(YAPSS)'
 	touch $@
 
 test: setup
@@ -26,6 +30,7 @@ bench:
 	$(BIN)/python benchmarks/bench_planner.py
 	$(BIN)/python benchmarks/bench_realtime.py
 	$(BIN)/python benchmarks/bench_parametric_envelope.py
+	$(BIN)/python benchmarks/bench_yapss.py
 
 database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-f16.h5 data/mfe-damage.h5
 

@@ -325,6 +325,45 @@ class Rows:
         return np.concatenate(self.lower), np.concatenate(self.upper)
 
 
+@dataclass(frozen=True)
+class NodeRows:
+    """The per-node constraint rows of one role's NLPs, each an SX Function of one node, built once
+    and evaluated on every node in one mapped call (CasADi inlines it in C++; built node by node
+    in Python, the 400-node one-piece mesh's graph took 7 s, most of it the terrain's rows):
+
+    - ``envelope`` (h, V, gamma, psidot) -> the envelope rows (>= 0 inside the planning envelope);
+    - ``stall_margin`` (h, V, psidot) -> the stall margin's row (>= 0), or None where the problem has none;
+    - ``clearance`` (x, y, h) -> the terrain clearance rows (>= 0), the role's buffers in them.
+
+    :class:`OCP` builds its NLP from them, and ``benchmarks/bench_yapss.py`` gives the same Functions
+    to a second transcription, so that both solve one problem."""
+
+    envelope: ca.Function
+    stall_margin: ca.Function | None
+    clearance: ca.Function
+
+
+def node_rows(problem: Problem, role: Role) -> NodeRows:
+    """The per-node rows of ``role``'s NLPs on ``problem`` (:class:`NodeRows`)."""
+    env, ter, cl = problem.envelope, problem.terrain, problem.clearance
+    hs, Vs, gs, ps = (ca.SX.sym(a) for a in "hVgp")
+    env_fn = ca.Function("envelope_row", [hs, Vs, gs, ps], [env.expr(hs, Vs, gs, ps)])
+    floor_fn = (None if problem.speed_floor is None else
+                ca.Function("stall_margin_row", [hs, Vs, ps], [problem.speed_floor.row(hs, Vs, ps)]))
+
+    def clearance_at(x, y, h) -> list:
+        # the buffer tapers in the approach zone as the required clearance does (a constant
+        # one would hold the aircraft above the threshold until the last node)
+        taper = cl.required_expr(x, y) / cl.h_cl if cl.h_cl > 0 else 1.0
+        lateral = role.lateral_buffer_m * taper if role.lateral_buffer_m else 0.0
+        return [(c - role.clearance_buffer_m(problem.tracking_buffer_m) * taper) / 100.0
+                for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
+
+    xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
+    clear_fn = ca.Function("clearance_rows", [xs, ys, hs], [ca.vertcat(*clearance_at(xs, ys, hs))])
+    return NodeRows(env_fn, floor_fn, clear_fn)
+
+
 class OCP:
     """One NLP for one ``role`` (:mod:`planner.roles`) on one ``mesh``, built once; :meth:`solve`
     takes start, runway, target and guess. Variables: the scaled states X (4, n+1) and controls
@@ -359,27 +398,11 @@ class OCP:
         defect = (D @ X.T - dt * f) @ ca.DM(np.diag(1 / SCALE_X))              # n x 4
         rows = Rows()
         rows.add("defects", ca.vertsplit(ca.vec(defect.T)), 0.0, 0.0)
-        env, ter, cl = problem.envelope, problem.terrain, problem.clearance
-        # each per-node row is an SX Function of the node built once and evaluated on every node in one
-        # mapped call (CasADi inlines it in C++): built node by node in Python, the 400-node one-piece
-        # mesh's graph took 7 s, most of it the terrain's rows (benchmarks/bench_realtime.py)
-        hs, Vs, gs, ps = (ca.SX.sym(a) for a in "hVgp")
-        env_fn = ca.Function("envelope_row", [hs, Vs, gs, ps], [env.expr(hs, Vs, gs, ps)])
-        rows.add("envelope", ca.horzsplit(env_fn.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :])), 0.0, np.inf)
-        if problem.speed_floor is not None:    # the stall margin, in a turn as level (planner.speed_floor)
-            floor_fn = ca.Function("stall_margin_row", [hs, Vs, ps], [problem.speed_floor.row(hs, Vs, ps)])
-            rows.add("stall margin", ca.horzsplit(floor_fn.map(n)(X[2, :n], U[0, :], U[2, :])), 0.0, np.inf)
-
-        def clearance_at(x, y, h) -> list:
-            # the buffer tapers in the approach zone as the required clearance does (a constant
-            # one would hold the aircraft above the threshold until the last node)
-            taper = cl.required_expr(x, y) / cl.h_cl if cl.h_cl > 0 else 1.0
-            lateral = role.lateral_buffer_m * taper if role.lateral_buffer_m else 0.0
-            return [(c - role.clearance_buffer_m(problem.tracking_buffer_m) * taper) / 100.0
-                    for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
-
-        xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
-        clear_fn = ca.Function("clearance_rows", [xs, ys, hs], [ca.vertcat(*clearance_at(xs, ys, hs))])
+        nr = node_rows(problem, role)
+        rows.add("envelope", ca.horzsplit(nr.envelope.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :])), 0.0, np.inf)
+        if nr.stall_margin is not None:    # the stall margin, in a turn as level (planner.speed_floor)
+            rows.add("stall margin", ca.horzsplit(nr.stall_margin.map(n)(X[2, :n], U[0, :], U[2, :])), 0.0, np.inf)
+        clear_fn = nr.clearance
 
         def clearances(x, y, h) -> list:
             """The clearance rows at the points (x, y, h) (rows of equal length), point by point."""
