@@ -464,3 +464,77 @@ def test_a_fixed_latency_allowance_counts_cpu_time_and_a_measured_one_wall_time(
         pass
     with pytest.raises(AllowanceSpent, match="of CPU time"):
         busy.charge(mark)
+
+
+def test_the_divergence_watch_stops_only_a_run_of_diverged_multipliers():
+    """planner.ocp.DivergenceWatch, fed iterates by hand: multipliers past DIVERGED_LAMBDA for
+    DIVERGED_ITERATIONS - 1 iterations, then one under it, do not stop the solve; as many in a row
+    do, at the iteration that completes the run; a NaN counts as past; reset starts afresh."""
+    from planner.ocp import DIVERGED_ITERATIONS, DIVERGED_LAMBDA, DivergenceWatch
+
+    w = DivergenceWatch(3, 2, 1)
+
+    def step(lam: float) -> int:
+        args = [np.zeros(3), 0.0, np.zeros(2), np.zeros(3), np.array([1.0, lam]), np.zeros(1)]
+        return int(np.asarray(w.eval([np.asarray(a, float).reshape(-1, 1) for a in args])[0]))
+
+    big = 10 * DIVERGED_LAMBDA
+    assert [step(big) for _ in range(DIVERGED_ITERATIONS - 1)] + [step(1.0)] == [0] * DIVERGED_ITERATIONS
+    assert w.tripped_at is None
+    runs = [step(big) for _ in range(DIVERGED_ITERATIONS - 1)] + [step(np.nan)]
+    assert runs == [0] * (DIVERGED_ITERATIONS - 1) + [1] and w.tripped_at == 2 * DIVERGED_ITERATIONS - 1
+    w.reset()
+    assert w.tripped_at is None and step(big) == 0
+
+
+def test_a_guide_whose_multipliers_diverge_is_solved_from_a_limited_memory_warm_up(gtm):
+    """The default campaign's case 40 (a 16.5-deg jam from 3304 m: an envelope that turns left only,
+    its slices 0.4-2 m/s wide at the start's altitude). Its first guide solve diverges: IPOPT
+    regularises the Hessian by 1e10-1e13, each iteration took 0.3-0.55 s, one solve ran 234 s and the
+    flight's planning allowance was spent before any segment (the eighteenth stop's refusal). The
+    watch stops it within 30 iterations, and the solve from a limited-memory warm-up succeeds.
+    Control: the first solve alone, stopped, has no solution."""
+    from envelope.trim import Trimmer
+    from pipelines import montecarlo as mc
+    from planner.piecewise import Piecewise
+    from planner.plan import load_estimator, problem_for
+    from planner.scenario import Scenario
+
+    sc = Scenario.from_dict(mc.Campaign.load(ROOT / "configs" / "montecarlo.toml").scenario(40))
+    trimmer = Trimmer(gtm, sc.failure(planned=True), jit=False)
+    problem = problem_for(sc, load_estimator(sc).conservative(), trimmer=trimmer)[0]
+    problem = dataclasses.replace(problem, iteration_budgets=True)
+    guide = Piecewise(problem, sc.options).guide
+    name, nodes, make = guide.guesses(sc.start, sc.runway, 66.0)[0]       # 66 m/s: the flight's hold
+    mesh = guide.meshes.mesh(nodes)
+    sol, step = guide.meshes.solve_mesh(mesh, sc.start, sc.runway, make(), retry=False)
+    assert sol.success, sol.status
+    assert "after a limited-memory warm-up" in sol.status and "multipliers diverged" in sol.status
+    ocp, _ = guide.meshes.ocp(mesh)
+    lbx, ubx = ocp.bounds(sc.start, sc.runway)
+    first = ocp.solve(lbx, ubx, guide.meshes.guess_on(mesh, make()), heading=sc.runway.heading)
+    assert first.diverged and not first.success and first.iterations < 30              # control
+
+
+def test_the_divergence_watch_does_not_change_a_solve_it_does_not_stop(gtm):
+    """paper.toml's guide, built with and without the watch: the same iterate to the bit (the
+    callback only reads), and its multipliers never came near the limit."""
+    from planner.ocp import OCP
+    from planner.piecewise import Piecewise
+    from planner.plan import load_estimator, problem_for
+    from planner.roles import GUIDE
+    from planner.scenario import Scenario
+
+    sc = Scenario.load(ROOT / "scenarios" / "paper.toml")
+    problem = problem_for(sc, load_estimator(sc).conservative())[0]
+    guide = Piecewise(problem, sc.options).guide
+    name, nodes, make = guide.guesses(sc.start, sc.runway, sc.V0)[0]
+    mesh = guide.meshes.mesh(nodes)
+    out = []
+    for role in (GUIDE, dataclasses.replace(GUIDE, stop_diverged=False)):
+        ocp = OCP(problem, mesh, role)
+        assert (ocp.watch is not None) == role.stop_diverged
+        lbx, ubx = ocp.bounds(sc.start, sc.runway)
+        out.append(ocp.solve(lbx, ubx, guide.meshes.guess_on(mesh, make()), heading=sc.runway.heading))
+    assert out[0].success and out[0].status == out[1].status
+    assert np.array_equal(out[0].X, out[1].X) and np.array_equal(out[0].U, out[1].U)
