@@ -76,7 +76,9 @@ ITERATIONS = {"segment": 600, "approach": 1500, "guide": 2500, "one-piece": 3000
 # The limited-memory warm-up of a solve stopped for diverging multipliers (planner.ocp.DIVERGED_LAMBDA):
 # this many IPOPT iterations with a quasi-Newton Hessian, which cannot go indefinite, before the exact
 # Hessian takes over from its last iterate. Measured on the default campaign's case 40 (16.5 deg, the
-# envelope's corner; docs/main-job.md): 500 iterations in 2.8 s of CPU time, then 414 exact ones in 3.0 s
+# envelope's corner; docs/planner.md): 500 iterations in 2.8 s of CPU time, to a violation of 2e-2 from
+# the guess's 2.4; from there the exact Hessian converged in 414 and 1377 iterations (3 and 12 s) in two
+# runs whose warm-ups ended a rounding apart
 WARMUP_ITERATIONS = 500
 WALL_GUARD = 20.0
 WALL_GUARD_MAX_S = 600.0
@@ -95,7 +97,7 @@ class Role:
                               # (planner.ocp.IPOPT_RETRY): the reference one-piece meshes, where IPOPT
                               # otherwise corrects its Hessian's inertia many times per iteration
     safe_tail_s: float = 0.0  # the last manoeuvre, held on from a free end, clears the terrain this long [s]
-    stop_diverged: bool = False  # a solve whose multipliers diverge is stopped at once and solved again
+    stop_diverged: bool = False  # a solve whose multipliers diverge is stopped and solved again
                                  # from a limited-memory warm-up (planner.continuation.MeshSolver.solve_mesh)
 
     @property
