@@ -16,7 +16,9 @@ library) solves both. The same problem, by construction:
   20 -> 400 nodes, each solution interpolated into the next mesh's guess, then the dense-check
   refinement), with YAPSS's NLP in place of the project's on every mesh;
 - the same IPOPT options (tolerances, barrier strategy, MUMPS, the one-piece role's slow
-  regularisation decay); the scalings differ, as they do in use: the project's NLP is scaled
+  regularisation decay, and its deadline: YAPSS's solves get the role's wall-clock seconds, and a
+  solve stopped by them does not seed the next mesh, the project's rule for a solve stopped without a
+  usable iterate); the scalings differ, as they do in use: the project's NLP is scaled
   by its own variable scales and IPOPT's gradient-based row scaling, YAPSS's by its user
   scaling, given the project's variable and defect scales.
 
@@ -62,6 +64,7 @@ NOT_OPTIONS = ("ipopt.print_level", "ipopt.sb", "ipopt.linear_solver")   # set b
 # state's scale per time scale; "none": YAPSS's default, no scaling. Measured on paper.toml:
 # 18.1, 37.6 and 38.7 s (project/YAPSS 0.48, 0.25, 0.24), so "project", YAPSS's best, is the default
 SCALINGS = ("project", "rates", "none")
+DEADLINE_CODES = (-4, -5)      # IPOPT's Maximum_CpuTime_Exceeded, Maximum_WallTime_Exceeded
 ITERATIONS = re.compile(r"Number of Iterations\.*:\s*(\d+)")
 
 
@@ -195,6 +198,10 @@ class YapssMeshSolver(MeshSolver):
         X, U = np.asarray(ph.state).T, np.asarray(ph.control).T
         status = str(res.nlp_info.ipopt_status_message)
         ok = res.nlp_info.ipopt_status in (0, 1)
+        if res.nlp_info.ipopt_status in DEADLINE_CODES:
+            # the project's rule for a solve stopped by its deadline without a usable iterate
+            # (Solution.timed_out_failed): it does not seed the next mesh; YAPSS's iterate is not checked
+            status = f"deadline of {self.options['max_wall_time']:g} s (YAPSS: {status})"
         sol = Solution(mesh, 0.0, float(ph.final_time), X, U, float(res.objective), ok, status,
                        int(m.group(1)) if m else -1, wall)
         return sol, Step(mesh.n_nodes, wall, 0.0, sol.iterations, status, sol.cost)

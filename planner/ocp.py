@@ -393,10 +393,11 @@ class DivergenceWatch(ca.Callback):
         self._sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_}
         self.tripped_at: int | None = None      # the iteration it stopped (None: not stopped)
         self._iteration, self._run = 0, 0
+        self.enabled = True                     # False: it watches, and stops nothing
         self.construct("divergence_watch", {})
 
-    def reset(self) -> None:
-        self.tripped_at, self._iteration, self._run = None, 0, 0
+    def reset(self, enabled: bool = True) -> None:
+        self.tripped_at, self._iteration, self._run, self.enabled = None, 0, 0, enabled
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -417,7 +418,7 @@ class DivergenceWatch(ca.Callback):
         lam = np.abs(np.asarray(arg[4], float))
         past = bool(lam.size) and not np.all(lam <= DIVERGED_LAMBDA)     # a NaN counts too
         self._run = self._run + 1 if past else 0
-        stop = self._run >= DIVERGED_ITERATIONS
+        stop = self.enabled and self._run >= DIVERGED_ITERATIONS
         if stop and self.tripped_at is None:
             self.tripped_at = self._iteration
         self._iteration += 1
@@ -583,12 +584,13 @@ class OCP:
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], target: Target | None = None,
               heading: float | None = None, t0: float = 0.0, end_fixed: bool = False,
-              repair: np.ndarray | None = None) -> Solution:
+              repair: np.ndarray | None = None, stop_diverged: bool = True) -> Solution:
         """Solve from a guess (states (n+1, 4), controls (n, 3), tf) toward ``target`` (default:
         none); ``heading``: the landing heading, imposed; ``end_fixed`` drops the end clearance
         rows of a final state fixed at the runway (checked by the scenario); ``repair``: the
         Lagrange weights (m, n+1) of m <= ``repair_points`` points whose clearance is constrained
-        (:meth:`planner.collocation.Mesh.interpolate_states` of the identity)."""
+        (:meth:`planner.collocation.Mesh.interpolate_states` of the identity); ``stop_diverged``: False
+        lets the :class:`DivergenceWatch` of a role that has one stop nothing (the solve as without it)."""
         X0, U0, tf0 = guess
         x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
                              [tf0 / SCALE_T]])
@@ -616,7 +618,7 @@ class OCP:
             check()
         _SOLVES[0] += 1
         if self.watch is not None:
-            self.watch.reset()
+            self.watch.reset(enabled=stop_diverged)
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t
         raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed

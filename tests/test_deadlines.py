@@ -538,3 +538,34 @@ def test_the_divergence_watch_does_not_change_a_solve_it_does_not_stop(gtm):
         out.append(ocp.solve(lbx, ubx, guide.meshes.guess_on(mesh, make()), heading=sc.runway.heading))
     assert out[0].success and out[0].status == out[1].status
     assert np.array_equal(out[0].X, out[1].X) and np.array_equal(out[0].U, out[1].U)
+
+
+def test_a_solve_the_watch_stops_is_never_lost_to_it(gtm, monkeypatch):
+    """Where the warm-up does not give a solution either, the solve is run once more without the
+    stop: exactly the solve the watch had stopped (the default campaign's case 9, 16.0 deg, converges
+    slowly through diverged multipliers, and was refused when only the warm-up was tried). Here on
+    paper.toml's guide with the watch's limit lowered to 1e-3, so that it stops every solve: the
+    answer is the unwatched solve's, to the bit. Control: the first solve alone is stopped."""
+    import planner.ocp as ocp_module
+    from planner.continuation import MeshSolver
+    from planner.ocp import OCP
+    from planner.piecewise import Piecewise
+    from planner.plan import load_estimator, problem_for
+    from planner.roles import GUIDE
+    from planner.scenario import Scenario
+
+    sc = Scenario.load(ROOT / "scenarios" / "paper.toml")
+    problem = problem_for(sc, load_estimator(sc).conservative())[0]
+    name, nodes, make = Piecewise(problem, sc.options).guide.guesses(sc.start, sc.runway, sc.V0)[0]
+    ms = MeshSolver(problem, GUIDE, 4)
+    mesh = ms.mesh(nodes)
+    plain = OCP(problem, mesh, dataclasses.replace(GUIDE, stop_diverged=False))
+    lbx, ubx = plain.bounds(sc.start, sc.runway)
+    want = plain.solve(lbx, ubx, ms.guess_on(mesh, make()), heading=sc.runway.heading)
+    monkeypatch.setattr(ocp_module, "DIVERGED_LAMBDA", 1e-3)
+    sol, step = ms.solve_mesh(mesh, sc.start, sc.runway, make())
+    assert "without the divergence stop" in sol.status and sol.success
+    assert np.array_equal(sol.X, want.X) and np.array_equal(sol.U, want.U) and sol.tf == want.tf
+    ocp, _ = ms.ocp(mesh)
+    first = ocp.solve(lbx, ubx, ms.guess_on(mesh, make()), heading=sc.runway.heading)
+    assert first.diverged and not first.success                                        # control
