@@ -46,15 +46,13 @@ class MeshSolver:
         """The time spent building the NLPs so far [s]."""
         return sum(b for _, b in self._ocps.values())
 
-    def ocp(self, mesh: Mesh, retry: bool = False, warmup: bool = False) -> tuple[OCP, float]:
-        """The mesh's NLP (``retry``: with IPOPT's retry options, :data:`planner.ocp.IPOPT_RETRY`;
-        ``warmup``: the limited-memory warm-up, :class:`planner.ocp.OCP`) and the time its build took
-        now (0 when it was built before)."""
-        key = (mesh, retry, warmup)
+    def ocp(self, mesh: Mesh, retry: bool = False) -> tuple[OCP, float]:
+        """The mesh's NLP (``retry``: with IPOPT's retry options, :data:`planner.ocp.IPOPT_RETRY`)
+        and the time its build took now (0 when it was built before)."""
+        key = (mesh, retry)
         if key not in self._ocps:
             t = time.perf_counter()
-            self._ocps[key] = (OCP(self.problem, mesh, self.role, self.max_wall_s, retry, warmup=warmup),
-                               time.perf_counter() - t)
+            self._ocps[key] = (OCP(self.problem, mesh, self.role, self.max_wall_s, retry), time.perf_counter() - t)
             return self._ocps[key]
         return self._ocps[key][0], 0.0
 
@@ -77,50 +75,23 @@ class MeshSolver:
 
     def solve_mesh(self, mesh: Mesh, start: State, runway: Runway, src, retry: bool = True
                    ) -> tuple[Solution, Step]:
-        """From ``start`` to the runway threshold on ``mesh``, from the guess ``src``.
-
-        - A solve stopped because its multipliers diverged (a role with ``stop_diverged``,
-          :data:`planner.ocp.DIVERGED_LAMBDA`) is solved again: first a limited-memory warm-up from
-          the same guess (:data:`planner.roles.WARMUP_ITERATIONS` iterations), then the exact Hessian
-          from the warm-up's last iterate. Where that fails too, the solve is run once more from the
-          guess without the stop: exactly the solve the watch had stopped, to its own budgets, so that
-          a solve that converges slowly through its divergence (the default campaign's case 9, 16.0 deg)
-          is never lost to the watch.
-        - With ``retry``, a failed solve (IPOPT's failure, or its deadline without a usable iterate)
-          is retried once from the same guess with IPOPT's retry options (:data:`planner.ocp.IPOPT_RETRY`),
-          without the stop: a solve that succeeds is exactly what it was, and the retry never starts
-          from a stopped iterate."""
+        """From ``start`` to the runway threshold on ``mesh``, from the guess ``src``. With
+        ``retry``, a failed solve (IPOPT's failure, or its deadline without a usable iterate) is
+        retried once from the same guess with IPOPT's retry options (:data:`planner.ocp.IPOPT_RETRY`):
+        a solve that succeeds is exactly what it was, and the retry never starts from a stopped
+        iterate."""
         guess = self.guess_on(mesh, src)
         ocp, build_s = self.ocp(mesh)
         lbx, ubx = ocp.bounds(start, runway)
         sol = ocp.solve(lbx, ubx, guess, heading=runway.heading)
-        solve_s, iterations = sol.solve_s, sol.iterations
-        if sol.diverged:
-            stopped = sol
-            warm, b = self.ocp(mesh, warmup=True)
-            w = warm.solve(lbx, ubx, guess, heading=runway.heading)
-            build_s, solve_s, iterations = build_s + b, solve_s + w.solve_s, iterations + w.iterations
-            again = None
-            if np.all(np.isfinite(w.X)) and np.all(np.isfinite(w.U)) and np.isfinite(w.tf):
-                again = ocp.solve(lbx, ubx, (w.X, w.U, w.tf), heading=runway.heading)
-                solve_s, iterations = solve_s + again.solve_s, iterations + again.iterations
-            if again is not None and again.success:
-                sol = replace(again, status=f"{again.status} (after a limited-memory warm-up of {w.iterations} "
-                                            f"iterations; the first solve: {stopped.status})")
-            else:
-                plain = ocp.solve(lbx, ubx, guess, heading=runway.heading, stop_diverged=False)
-                solve_s, iterations = solve_s + plain.solve_s, iterations + plain.iterations
-                from_warm = "no usable iterate" if again is None else again.status
-                sol = replace(plain, status=f"{plain.status} (without the divergence stop; its warm-up gave "
-                                            f"'{from_warm}')")
         if sol.success or not retry or self.role.slow_decay:     # (a slow-decay role solved with the retry's options)
-            return sol, Step(mesh.n_nodes, solve_s, build_s, iterations, sol.status, sol.cost)
+            return sol, Step(mesh.n_nodes, sol.solve_s, build_s, sol.iterations, sol.status, sol.cost)
         first = sol
         again, retry_build_s = self.ocp(mesh, retry=True)
-        sol = again.solve(lbx, ubx, guess, heading=runway.heading, stop_diverged=False)
+        sol = again.solve(lbx, ubx, guess, heading=runway.heading)
         sol = replace(sol, status=f"{sol.status} (retried after '{first.status}')")
-        return sol, Step(mesh.n_nodes, solve_s + sol.solve_s, build_s + retry_build_s,
-                         iterations + sol.iterations, sol.status, sol.cost)
+        return sol, Step(mesh.n_nodes, first.solve_s + sol.solve_s, build_s + retry_build_s,
+                         first.iterations + sol.iterations, sol.status, sol.cost)
 
     def refine(self, sol: Solution, start: State, runway: Runway, rounds: int, steps: list | None = None,
                envelope: bool = True, retry: bool = True) -> Solution:

@@ -30,7 +30,7 @@ from models.outputs import raise_if_interrupted
 from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
-from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, WALL_GUARD_MAX_S, WARMUP_ITERATIONS, Role
+from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, WALL_GUARD_MAX_S, Role
 from planner.terrain import Clearance, Terrain
 
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
@@ -61,19 +61,6 @@ IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.
 # iterations (the planner's test scenarios and paper.toml: 281 s against 66 s in all), so it is
 # the retry, not the default.
 IPOPT_RETRY = {"ipopt.perturb_dec_fact": 0.9}
-# A solve whose constraint multipliers pass this is stopped (roles with ``stop_diverged``): IPOPT is then
-# regularising an indefinite Hessian by 1e10-1e13, and MUMPS, pivoting on that matrix, factorises it
-# nearly dense. Measured on the default campaign's case 40 (16.5 deg, a one-way-turning envelope whose
-# slices narrow to 0.4-2 m/s; docs/main-job.md): its first guide's multipliers reached 5e6 by iteration
-# 10, 1e10 by 20 and 4e13 by 50, and its iterations went from 4 ms to 0.3-0.55 s; one such solve ran
-# 234 s, and a flight's planning allowance (480 s) was spent before any segment. paper.toml's guides
-# keep theirs under 1e2. The same guide solved from its warm-up converged (1377 iterations) with its
-# multipliers past 1e8 in 7 iterations, 5 of them in a row, and never past 1e10: hence 1e10, and
-# DIVERGED_ITERATIONS in a row. The stopped solve is solved again from a limited-memory warm-up
-# (planner.continuation.MeshSolver.solve_mesh).
-DIVERGED_LAMBDA = 1e10
-DIVERGED_ITERATIONS = 5
-DIVERGED_STATUS = "multipliers diverged"
 
 
 @dataclass(frozen=True)
@@ -157,11 +144,6 @@ class Solution:
         differ from run to run (measured on paper.toml: touchdown -151, -143 and +11 m along
         the runway in three runs with the same fixed latency)."""
         return not self.success and self.status.startswith("deadline")
-
-    @property
-    def diverged(self) -> bool:
-        """Stopped because its multipliers diverged (:class:`DivergenceWatch`)."""
-        return self.status.startswith(DIVERGED_STATUS)
 
     @property
     def t(self) -> np.ndarray:
@@ -382,66 +364,20 @@ def node_rows(problem: Problem, role: Role) -> NodeRows:
     return NodeRows(env_fn, floor_fn, clear_fn)
 
 
-class DivergenceWatch(ca.Callback):
-    """IPOPT's iteration callback (CasADi's ``iteration_callback``) that stops a solve once its largest
-    constraint multiplier has been past :data:`DIVERGED_LAMBDA` for :data:`DIVERGED_ITERATIONS`
-    iterations in a row. It only reads the iterate: a solve it does not stop is exactly the solve
-    without it."""
-
-    def __init__(self, nx: int, ng: int, np_: int):
-        ca.Callback.__init__(self)
-        self._sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_}
-        self.tripped_at: int | None = None      # the iteration it stopped (None: not stopped)
-        self._iteration, self._run = 0, 0
-        self.enabled = True                     # False: it watches, and stops nothing
-        self.construct("divergence_watch", {})
-
-    def reset(self, enabled: bool = True) -> None:
-        self.tripped_at, self._iteration, self._run, self.enabled = None, 0, 0, enabled
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "stop"
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 1), 1)
-
-    def eval(self, arg):
-        lam = np.abs(np.asarray(arg[4], float))
-        past = bool(lam.size) and not np.all(lam <= DIVERGED_LAMBDA)     # a NaN counts too
-        self._run = self._run + 1 if past else 0
-        stop = self.enabled and self._run >= DIVERGED_ITERATIONS
-        if stop and self.tripped_at is None:
-            self.tripped_at = self._iteration
-        self._iteration += 1
-        return [1 if stop else 0]
-
-
 class OCP:
     """One NLP for one ``role`` (:mod:`planner.roles`) on one ``mesh``, built once; :meth:`solve`
     takes start, runway, target and guess. Variables: the scaled states X (4, n+1) and controls
     U (3, n), column by column, then tf; parameters: :data:`PARAMETERS`."""
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
-                 retry: bool = False, repair_points: int = 0, warmup: bool = False):
+                 retry: bool = False, repair_points: int = 0):
         """``max_wall_s``: the solve's wall-clock budget (default: the role's seconds; with the
         problem's iteration budgets the role's iterations bound the solve, and the process's CPU
         time, not the wall clock, guards it at :data:`planner.roles.WALL_GUARD` times the role's
         seconds, so that a loaded machine cannot change where a reproducible run stops); ``retry``: IPOPT's options
         for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this many extra
         clearance constraints, each at a point between the nodes that a solve names (:meth:`solve`'s
-        ``repair``; unnamed ones are inert); ``warmup``: the limited-memory warm-up of a solve stopped
-        for diverging multipliers (IPOPT's quasi-Newton Hessian, :data:`planner.roles.WARMUP_ITERATIONS`
-        iterations). A role with ``stop_diverged`` (and not a warm-up) stops a solve whose multipliers
-        pass :data:`DIVERGED_LAMBDA` (:class:`DivergenceWatch`)."""
+        ``repair``; unnamed ones are inert)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
         n = mesh.n_nodes
         self.n = n
@@ -522,18 +458,12 @@ class OCP:
             self.max_wall_s = min(WALL_GUARD * role.max_wall_s, WALL_GUARD_MAX_S)
         else:
             self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
-        self.max_iter = (WARMUP_ITERATIONS if warmup else
-                         role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"])
-        self.warmup = warmup
+        self.max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
         self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
                         "ipopt.max_iter": self.max_iter,
-                        ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s,
-                        **({"ipopt.hessian_approximation": "limited-memory"} if warmup else {})}
-        x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr)
-        self.watch = (DivergenceWatch(x_all.numel(), rows.size, p_all.numel())
-                      if role.stop_diverged and not warmup else None)
-        self.solver = ca.nlpsol("ocp", "ipopt", {"x": x_all, "f": J, "g": rows.g(), "p": p_all},
-                                {**self.options, **({"iteration_callback": self.watch} if self.watch else {})})
+                        ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s}
+        self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
+                                                 "g": rows.g(), "p": ca.vertcat(p, pr)}, self.options)
         self.lbg, self.ubg = rows.bounds()
 
     def state_index(self, node: int, i: int) -> int:
@@ -584,13 +514,12 @@ class OCP:
 
     def solve(self, lbx, ubx, guess: tuple[np.ndarray, np.ndarray, float], target: Target | None = None,
               heading: float | None = None, t0: float = 0.0, end_fixed: bool = False,
-              repair: np.ndarray | None = None, stop_diverged: bool = True) -> Solution:
+              repair: np.ndarray | None = None) -> Solution:
         """Solve from a guess (states (n+1, 4), controls (n, 3), tf) toward ``target`` (default:
         none); ``heading``: the landing heading, imposed; ``end_fixed`` drops the end clearance
         rows of a final state fixed at the runway (checked by the scenario); ``repair``: the
         Lagrange weights (m, n+1) of m <= ``repair_points`` points whose clearance is constrained
-        (:meth:`planner.collocation.Mesh.interpolate_states` of the identity); ``stop_diverged``: False
-        lets the :class:`DivergenceWatch` of a role that has one stop nothing (the solve as without it)."""
+        (:meth:`planner.collocation.Mesh.interpolate_states` of the identity)."""
         X0, U0, tf0 = guess
         x0 = np.concatenate([(X0.T / SCALE_X[:, None]).ravel(order="F"), (U0.T / SCALE_U[:, None]).ravel(order="F"),
                              [tf0 / SCALE_T]])
@@ -617,17 +546,12 @@ class OCP:
         for check in _BEFORE_SOLVE:
             check()
         _SOLVES[0] += 1
-        if self.watch is not None:
-            self.watch.reset(enabled=stop_diverged)
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s = time.perf_counter() - t
         raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()
         success, status = bool(st["success"]), str(st["return_status"])
-        if self.watch is not None and self.watch.tripped_at is not None:
-            success, status = False, (f"{DIVERGED_STATUS}: past {DIVERGED_LAMBDA:g} for {DIVERGED_ITERATIONS} "
-                                      f"iterations, stopped at iteration {self.watch.tripped_at}")
         g = np.array(r["g"]).ravel()
         if not success:                     # which constraints the last iterate violates most
             worst, most = worst_rows(self.rows, g, lbg, ubg, w, lbx, ubx)

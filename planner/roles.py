@@ -73,13 +73,6 @@ WALL_S = {"segment": 3.0, "approach": 6.0, "guide": 10.0, "one-piece": 120.0}
 # once and flown unsafe once, by the load beside it; with 20 it was flown safely (+0 m, 655 m of
 # clearance) beside a test suite, its solves ending on their iterations.
 ITERATIONS = {"segment": 600, "approach": 1500, "guide": 2500, "one-piece": 3000}
-# The limited-memory warm-up of a solve stopped for diverging multipliers (planner.ocp.DIVERGED_LAMBDA):
-# this many IPOPT iterations with a quasi-Newton Hessian, which cannot go indefinite, before the exact
-# Hessian takes over from its last iterate. Measured on the default campaign's case 40 (16.5 deg, the
-# envelope's corner; docs/planner.md): 500 iterations in 2.8 s of CPU time, to a violation of 2e-2 from
-# the guess's 2.4; from there the exact Hessian converged in 414 and 1377 iterations (3 and 12 s) in two
-# runs whose warm-ups ended a rounding apart
-WARMUP_ITERATIONS = 500
 WALL_GUARD = 20.0
 WALL_GUARD_MAX_S = 600.0
 
@@ -97,8 +90,6 @@ class Role:
                               # (planner.ocp.IPOPT_RETRY): the reference one-piece meshes, where IPOPT
                               # otherwise corrects its Hessian's inertia many times per iteration
     safe_tail_s: float = 0.0  # the last manoeuvre, held on from a free end, clears the terrain this long [s]
-    stop_diverged: bool = False  # a solve whose multipliers diverge is stopped and solved again
-                                 # from a limited-memory warm-up (planner.continuation.MeshSolver.solve_mesh)
 
     @property
     def max_wall_s(self) -> float:
@@ -121,6 +112,6 @@ class Role:
 
 ONE_PIECE = Role("one-piece", terminal_cost=False, flown=False, budget="one-piece", slow_decay=True)
 FLOWN_ONE_PIECE = Role("flown one-piece", terminal_cost=False, flown=True, budget="one-piece")
-GUIDE = Role("guide", terminal_cost=False, flown=True, budget="guide", stop_diverged=True)
+GUIDE = Role("guide", terminal_cost=False, flown=True, budget="guide")
 SEGMENT = Role("segment", terminal_cost=True, flown=True, budget="segment", safe_tail_s=SAFE_TAIL_S)
 APPROACH = Role("approach", terminal_cost=True, flown=True, budget="approach")
