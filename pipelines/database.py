@@ -330,4 +330,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    if code == ExitCode.INTERRUPTED:
+        # every finished slab is saved; exit now. A worker terminated while it was sending its result
+        # leaves the pool's manager thread blocked reading the half-sent message, and the interpreter's
+        # exit joins that thread forever: seen once in CI under load (tests/test_reliability.py's
+        # two-worker interruption, the message printed and the process never exiting)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(code))
+    raise SystemExit(code)
