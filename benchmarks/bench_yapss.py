@@ -48,10 +48,9 @@ import time
 import numpy as np
 
 from envelope.estimator import Estimator, shipped_path
-from models.atmosphere import H_RANGE_M
 from planner.continuation import MeshSolver, Step
-from planner.ocp import TF_MAX_S, Problem, Runway, Solution, State, dynamics, final_heading, node_rows, \
-    running_cost, IPOPT, IPOPT_RETRY
+from planner.ocp import (IPOPT, IPOPT_RETRY, SCALE_T, SCALE_U, SCALE_X, TF_MAX_S, Problem, Runway, Solution, State,
+                         box_bounds, dynamics, final_heading, node_rows, running_cost)
 from planner.onepiece import OnePiece
 from planner.plan import envelope_for, problem_for
 from planner.refusal import NoSafeTrajectory
@@ -116,24 +115,20 @@ class YapssMeshSolver(MeshSolver):
     def yapss_problem(self, mesh, start: State, runway: Runway, guess):
         """The YAPSS problem of one mesh, with the project's bounds and guess."""
         import yapss
-        from planner.ocp import SCALE_T, SCALE_U, SCALE_X
-        prob, env = self.problem, self.problem.envelope
+        prob = self.problem
         ocp = yapss.Problem(name="mfeplan one-piece", nx=[4], nu=[3], nq=[1], nh=[self.n_path])
         ocp.functions.objective = lambda arg: setattr(arg, "objective", arg.phase[0].integral[0])
         ocp.functions.continuous = self._continuous
         b = ocp.bounds.phase[0]
         b.initial_time.lower = b.initial_time.upper = 0.0
         b.final_time.lower, b.final_time.upper = 1.0, TF_MAX_S
-        b.state.lower[:] = (-1e7, -1e7, H_RANGE_M[0], -1e4)
-        b.state.upper[:] = (1e7, 1e7, prob.h_max, 1e4)
+        (b.state.lower[:], b.state.upper[:]), (b.control.lower[:], b.control.upper[:]) = box_bounds(prob)
         b.initial_state.lower[:] = b.initial_state.upper[:] = start.array()
         X0, U0, tf0 = guess
         end = [runway.x, runway.y, runway.h]
         b.final_state.lower[:3] = b.final_state.upper[:3] = end
         if runway.heading is not None:
             b.final_state.lower[3] = b.final_state.upper[3] = final_heading(runway.heading, X0[-1, 3])
-        b.control.lower[:] = (env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0])
-        b.control.upper[:] = (env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1])
         b.path.lower[:] = 0.0
         s = ocp.scale.phase[0]
         if self.scaling != "none":

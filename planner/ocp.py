@@ -343,6 +343,17 @@ class NodeRows:
     clearance: ca.Function
 
 
+def box_bounds(problem: Problem) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """((state lower, state upper), (control lower, control upper)) at every node, unscaled: x, y within
+    10 000 km, h from the atmosphere's floor to the problem's ceiling, psi within 10^4 rad; V, gamma,
+    psidot within the planning envelope's ranges. :meth:`OCP.bounds` and ``benchmarks/bench_yapss.py``."""
+    env = problem.envelope
+    states = (np.array([-1e7, -1e7, H_RANGE_M[0], -1e4]), np.array([1e7, 1e7, problem.h_max, 1e4]))
+    controls = (np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]]),
+                np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]]))
+    return states, controls
+
+
 def node_rows(problem: Problem, role: Role) -> NodeRows:
     """The per-node rows of ``role``'s NLPs on ``problem`` (:class:`NodeRows`)."""
     env, ter, cl = problem.envelope, problem.terrain, problem.clearance
@@ -477,17 +488,17 @@ class OCP:
         the first control within udot_max * u0_dt of ``u0`` (continuity with the previous segment)."""
         n = self.n
         prob = self.problem
-        env = prob.envelope
-        xlo = np.tile(np.array([-1e7, -1e7, H_RANGE_M[0], -1e4])[:, None], (1, n + 1))
-        xhi = np.tile(np.array([1e7, 1e7, prob.h_max, 1e4])[:, None], (1, n + 1))
+        (slo, shi), (clo, chi) = box_bounds(prob)
+        xlo = np.tile(slo[:, None], (1, n + 1))
+        xhi = np.tile(shi[:, None], (1, n + 1))
         s = start.array() if isinstance(start, State) else np.asarray(start, float)
         xlo[:, 0] = xhi[:, 0] = s
         if runway is not None and not final_free:
             xlo[0:3, n] = xhi[0:3, n] = (runway.x, runway.y, runway.h)
         if final_h is not None:           # end no lower than final_h[0], no higher than final_h[1]
             xlo[2, n], xhi[2, n] = final_h
-        ulo = np.tile(np.array([env.V_bounds[0], env.gamma_bounds[0], env.psidot_bounds[0]])[:, None], (1, n))
-        uhi = np.tile(np.array([env.V_bounds[1], env.gamma_bounds[1], env.psidot_bounds[1]])[:, None], (1, n))
+        ulo = np.tile(clo[:, None], (1, n))
+        uhi = np.tile(chi[:, None], (1, n))
         if u0 is not None:
             span = np.array(prob.udot_max) * max(u0_dt, 0.0) + 1e-9
             ulo[:, 0] = np.maximum(ulo[:, 0], np.minimum(u0 - span, uhi[:, 0]))
