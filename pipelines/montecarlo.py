@@ -290,10 +290,16 @@ def run_case(scenario: dict) -> dict:
             i = len(res.flight.t) - 1 if t_event is None else int(np.searchsorted(res.flight.t, t_event))
             worst = (float(res.flight.x[i]), float(res.flight.y[i]))
         td = s.get("sim_touchdown_error_m") or {}
+        ledger = s.get("solves") or {"by_role": {}, "slowest": None}
+        slowest = ledger["slowest"] or {}
         row.update(verdict_class=res.verdict, reason=res.reason, cause=res.cause,
                    time_to_first_command_ms=s.get("time_to_first_command_ms"),
                    planning_latency_s=s.get("planning_latency_s"), planning_wall_s=s.get("planning_wall_s"),
                    planning_cpu_s=s.get("planning_cpu_s"),
+                   solves=sum(r["solves"] for r in ledger["by_role"].values()),
+                   solves_failed=sum(r["failed"] for r in ledger["by_role"].values()),
+                   slowest_solve_role=slowest.get("role"), slowest_solve_cpu_s=slowest.get("cpu_s"),
+                   slowest_solve_status=slowest.get("status"),
                    replans=s.get("replans"),
                    segments=s.get("segments"), sim_min_clearance_m=s.get("sim_min_clearance_m"),
                    sim_max_tracking_error_m=s.get("sim_max_tracking_error_m"),

@@ -42,6 +42,7 @@ from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
 from planner.retrim import retrim
 from planner.roles import SAFE_TAIL_S
+from planner import solve_log
 from planner.simulate import Flight, diverged, flight_from_samples
 from planner.sites import rank_runways
 
@@ -303,9 +304,9 @@ def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: 
     the flight's, its ``histories`` everything commanded (on the flight's clock)."""
     ctx: dict = {}
     # the flight's planning allowance is checked before every solve, not only between planning calls
-    with before_every_solve(lambda: ctx["clock"].check() if "clock" in ctx else None):
+    with before_every_solve(lambda: ctx["clock"].check() if "clock" in ctx else None), solve_log.recording() as solves:
         res = _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx)
-    return replace(res, problem=ctx.get("problem"))
+    return res.adding(figures={"solves": solve_log.summary(solves)}, problem=ctx.get("problem"))
 
 
 def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanResult:

@@ -31,6 +31,7 @@ from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
 from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, WALL_GUARD_MAX_S, Role
+from planner.solve_log import SolveRecord, record
 from planner.terrain import Clearance, Terrain
 
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
@@ -557,8 +558,9 @@ class OCP:
         for check in _BEFORE_SOLVE:
             check()
         _SOLVES[0] += 1
+        cpu = time.process_time()
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
-        solve_s = time.perf_counter() - t
+        solve_s, cpu_s = time.perf_counter() - t, time.process_time() - cpu
         raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()
@@ -582,8 +584,9 @@ class OCP:
         X = (w[: 4 * (n + 1)].reshape(n + 1, 4) * SCALE_X)
         U = (w[4 * (n + 1): 4 * (n + 1) + 3 * n].reshape(n, 3) * SCALE_U)
         tf = float(w[-1] * SCALE_T)
-        return Solution(self.mesh, t0, tf, X, U, float(r["f"]), success, status,
-                        int(st.get("iter_count", -1)), solve_s)
+        iterations = int(st.get("iter_count", -1))
+        record(SolveRecord(self.role.name, self.mesh.n_nodes, iterations, cpu_s, success, status))
+        return Solution(self.mesh, t0, tf, X, U, float(r["f"]), success, status, iterations, solve_s)
 
 
 def running_cost(problem: Problem, sol: Solution) -> float:

@@ -379,8 +379,15 @@ def test_a_flight_whose_planning_outlasts_its_allowance_is_refused_and_says_so(g
     assert "no segment flown, 0 spiral(s) down" in res.reason                 # where the planning had come to
     assert res.summary["planning_wall_s"] > 1e-3
     assert res.flight is not None and res.flight.t[-1] > 30.0 and np.ptp(res.flight.phi) < np.deg2rad(40)
+    from planner.ocp import solves_so_far
+
+    before = solves_so_far()
     ok = fly(480.0)
     assert "max_planning_wall_s" not in (ok.reason or "") and ok.summary["segments"] >= 1
+    # the flight's ledger (planner.solve_log) counts what the process's own counter counted
+    ledger = ok.summary["solves"]
+    assert sum(r["solves"] for r in ledger["by_role"].values()) == solves_so_far() - before
+    assert {"guide", "segment"} <= set(ledger["by_role"]) and ledger["slowest"]["cpu_s"] > 0
 
 
 def test_the_allowance_stops_a_planning_call_between_its_solves(paper):

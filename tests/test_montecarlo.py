@@ -68,6 +68,11 @@ def test_campaign_classifies_every_case(campaign):
     df = pd.read_csv(out / "cases.csv")
     assert len(df) == CASES and set(df.verdict_class) <= set(mc.CLASSES)
     assert df.reason.notna().all()
+    # where each case's planning went (planner.solve_log): a case that planned names its slowest solve
+    planned = df[df.solves > 0]
+    assert len(planned) >= 1
+    assert (planned.solves_failed <= planned.solves).all() and planned.slowest_solve_role.notna().all()
+    assert (planned.slowest_solve_cpu_s > 0).all()
     for f in ("verdicts.png", "map.png", "distributions.png"):
         assert (out / f).is_file()
 
