@@ -190,6 +190,9 @@ def one_way_descent(s: np.ndarray, h0: float, h_runway: float) -> np.ndarray:
 
 ONE_WAY_STEP_M = 25.0    # the step of a one-way path's kinematic integration
 ONE_WAY_MAX_FACTOR = 20.0   # a one-way path at most this many times its polyline (and a turn) long
+ONE_WAY_OPEN_UP = 1.5       # a point behind is opened on the loosest turn until this many tightest radii from
+                            # the tightest turn's centre (then the tight turn brings it abeam 2.5 radii away,
+                            # and the arc through it, of 1.25 radii, is flown)
 
 
 def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
@@ -207,12 +210,31 @@ def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
     ahead on its turning side and that arc's radius lies between the two; otherwise it turns
     loosely while the point is ahead of it (within 90 deg of its heading) and at ``radius`` while it
     is behind: a trochoid, which makes 2 (loose_radius - radius) of way toward the point in each
-    full turn of pi (loose_radius + radius) of path."""
+    full turn of pi (loose_radius + radius) of path. Where that never reaches the last point, the
+    path is flown again with a point behind and within :data:`ONE_WAY_OPEN_UP` tightest radii of
+    the tightest turn's centre opened on the loosest turn first."""
+    path, reached = _one_way_steered(points, psi0, sign, radius, step, loose_radius)
+    if not reached and loose_radius is not None:
+        # never reached within its budget: an aircraft that cannot fly straight circles for ever a
+        # point that lies inside its tightest turn, turning loosely while the point is ahead and
+        # tightly once it falls behind (the default campaign's case 85, a 15-deg jam: 716 km of
+        # circles 2 km round the runway, a guess of 74 loops and 3.4 h that no guide solved). Flown
+        # again, such a point is first put outside the tightest turn, on the loosest one; a path
+        # that reached its points is kept as it was
+        path, _ = _one_way_steered(points, psi0, sign, radius, step, loose_radius, open_up=True)
+    return path
+
+
+def _one_way_steered(points, psi0, sign, radius, step, loose_radius, open_up: bool = False
+                     ) -> tuple[np.ndarray, bool]:
+    """:func:`one_way_path`'s steering, and whether it reached the last point within its step
+    budget; ``open_up``: a point behind and inside the tightest turn is opened on the loosest."""
     p, psi = np.asarray(points[0], float).copy(), float(psi0)
     out, dpsi = [p.copy()], step / radius
     loose_radius = None if loose_radius is None else max(loose_radius, 2 * radius)
     # never a hang: the path is cut (and the last point joined straight) past this many steps
     budget = int(ONE_WAY_MAX_FACTOR * (np.hypot(*np.diff(points, axis=0).T).sum() + 2 * np.pi * radius) / step)
+    reached = False
     for i, w in enumerate(points[1:], 1):
         last = i == len(points) - 1
         turned = 0.0
@@ -220,12 +242,16 @@ def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
             d = w - p
             dist = float(np.hypot(*d))
             if dist <= step or (not last and dist <= radius):
+                reached = last
                 break
             e = (np.arctan2(d[1], d[0]) - psi + np.pi) % (2 * np.pi) - np.pi
             through = dist / (2 * np.sin(sign * e)) if 0 < sign * e <= np.pi / 2 else np.inf
             if loose_radius is not None and radius <= through <= loose_radius:   # the arc through it
                 psi, turned = psi + sign * step / through, 0.0
             elif loose_radius is not None and abs(e) <= np.pi / 2:              # ahead: the loosest turn
+                psi, turned = psi + sign * step / loose_radius, 0.0
+            elif open_up and np.hypot(*(w - p - sign * radius * np.array([-np.sin(psi), np.cos(psi)]))) \
+                    < ONE_WAY_OPEN_UP * radius:                                  # within the tightest turn
                 psi, turned = psi + sign * step / loose_radius, 0.0
             elif loose_radius is None and abs(e) <= dpsi:
                 psi, turned = psi + e, 0.0
@@ -243,7 +269,7 @@ def one_way_path(points: np.ndarray, psi0: float, sign: float, radius: float,
             p = p + step * np.array([np.cos(psi), np.sin(psi)])
             out.append(p.copy())
     out.append(np.asarray(points[-1], float))
-    return np.array(out)
+    return np.array(out), reached
 
 
 MIN_TURN_RATE = np.deg2rad(1.0)   # [rad/s] a slower envelope centre is taken as 1 deg/s for a loop's radius

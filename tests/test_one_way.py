@@ -83,20 +83,52 @@ def test_an_aircraft_that_cannot_fly_straight_flies_a_trochoid():
     assert np.hypot(*np.diff(straight, axis=0).T).sum() < 1.01 * D
 
 
-def test_a_one_way_path_always_ends(monkeypatch):
-    """A point 1.5 km off to the right of a vehicle that turns right only and cannot fly straight
-    (radii 1 km and 3 km): its steering circles the point for ever, loose ahead and tight behind,
-    never reaching it (found by a random search: 29 of 300 such points). The path is cut at 20 times
-    the way and a turn (ONE_WAY_MAX_FACTOR) and ends on the point: a guess, never a hang in the
-    planner. Control: at 200 times it runs to that bound too (it had not ended)."""
+def _random_points(n: int = 300, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    r, a = rng.uniform(0.0, 5_000.0, n), rng.uniform(-np.pi, np.pi, n)
+    return np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+
+def test_a_point_inside_the_tightest_turn_is_opened_up_and_reached():
+    """A vehicle that turns right only and cannot fly straight (radii 1 km and 3 km) circles for
+    ever a point that lies inside its tightest turn, loose while the point is ahead and tight once it
+    is behind: 28 of 300 random points within 5 km (the default campaign's case 85, a 15-deg jam,
+    circled the runway 2 km round for 716 km, a guess of 74 loops that no guide solved). Flown again,
+    a point behind is first opened on the loosest turn: every one of the 300 is reached, each step
+    turning right between the two radii, within 35 times the way to it. Control: the first pass
+    alone runs those 28 to its step budget without reaching them."""
     import planner.guess as guess
 
-    pts = np.array([[0.0, 0.0], [640.0, 1377.0]])
-    bound = (np.hypot(*pts[1]) + 2 * np.pi * R) / 25.0
+    Rl = 3_000.0
+    never = 0
+    for w in _random_points():
+        pts = np.array([[0.0, 0.0], w])
+        P = one_way_path(pts, 0.0, 1.0, R, loose_radius=Rl)
+        assert np.hypot(*(P[-2] - w)) <= 25.0 + 1e-9, w                     # arrives there, not jumps there
+        dpsi = np.diff(_turning(P[:-1]))
+        assert np.all(dpsi >= 25.0 / Rl - 1e-9) and np.all(dpsi <= 25.0 / R + 1e-9)
+        assert len(P) <= 35 * (np.hypot(*w) + 2 * np.pi * R) / 25.0
+        first, reached = guess._one_way_steered(pts, 0.0, 1.0, R, 25.0, Rl)
+        never += not reached
+        if reached:                                                      # a path that reached is kept as it was
+            assert np.array_equal(first, P)
+    assert never == 28
+
+
+def test_a_one_way_path_always_ends(monkeypatch):
+    """However its steering goes, a path is cut at ONE_WAY_MAX_FACTOR times the way and a turn and
+    ends on its last point: a guess, never a hang in the planner. With the factor lowered to 1 a
+    point 30 km away is cut at that bound and joined; control: at the default it is reached."""
+    import planner.guess as guess
+
+    pts = np.array([[0.0, 0.0], [30_000.0, 0.0]])
+    bound = (30_000.0 + 2 * np.pi * R) / 25.0
+    full = one_way_path(pts, 0.0, 1.0, R, loose_radius=3_000.0)
+    assert np.hypot(*(full[-2] - pts[-1])) <= 25.0 + 1e-9
+    monkeypatch.setattr(guess, "ONE_WAY_MAX_FACTOR", 1.0)
     P = one_way_path(pts, 0.0, 1.0, R, loose_radius=3_000.0)
-    assert P[-1] == pytest.approx(pts[-1]) and len(P) <= guess.ONE_WAY_MAX_FACTOR * bound + 2
-    monkeypatch.setattr(guess, "ONE_WAY_MAX_FACTOR", 200.0)
-    assert len(one_way_path(pts, 0.0, 1.0, R, loose_radius=3_000.0)) >= 199.0 * bound
+    assert P[-1] == pytest.approx(pts[-1]) and len(P) <= bound + 2
+    assert np.hypot(*(P[-2] - pts[-1])) > 1_000.0                          # cut, not reached
 
 
 @pytest.fixture(scope="module")
