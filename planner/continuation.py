@@ -84,7 +84,9 @@ class MeshSolver:
         ocp, build_s = self.ocp(mesh)
         lbx, ubx = ocp.bounds(start, runway)
         sol = ocp.solve(lbx, ubx, guess, heading=runway.heading)
-        if sol.success or not retry or self.role.slow_decay:     # (a slow-decay role solved with the retry's options)
+        # a slow-decay role solved with the retry's options; a solve stopped by its hang guard ran away
+        # (the default campaign's case 85: its retry met the guard too, 283 + 290 s of CPU time)
+        if sol.success or not retry or self.role.slow_decay or sol.guard_stopped:
             return sol, Step(mesh.n_nodes, sol.solve_s, build_s, sol.iterations, sol.status, sol.cost)
         first = sol
         again, retry_build_s = self.ocp(mesh, retry=True)

@@ -147,6 +147,12 @@ class Solution:
         return not self.success and self.status.startswith("deadline")
 
     @property
+    def guard_stopped(self) -> bool:
+        """Stopped by its hang guard (a fixed latency's CPU-time bound, :data:`GUARD_STATUS`) without
+        a usable iterate: its iterations cost hundreds of times a normal one's."""
+        return not self.success and self.status.startswith("CPU-time guard")
+
+    @property
     def t(self) -> np.ndarray:
         return self.t0 + (self.mesh.tau_states + 1) * (self.tf - self.t0) / 2
 

@@ -445,6 +445,38 @@ def test_a_fixed_latency_guards_its_solves_in_cpu_time_and_a_measured_one_on_the
         assert not sol.success and sol.status.startswith(f"{stopped}: no feasible iterate"), sol.status
 
 
+def test_a_guide_solve_stopped_by_its_hang_guard_is_not_tried_again_on_its_guess(paper, monkeypatch):
+    """A guide solve that meets its CPU-time guard ran away (the default campaign's cases 40 and 85:
+    iterations of 0.3-4.5 s, against milliseconds, MUMPS factorising a regularised KKT matrix nearly
+    dense), and its retry with the slow decay met the guard again (case 85: 283 + 290 s), as would a
+    mesh twice as fine: the guide goes on to its next guess at once. Every guess guard-stopped, the
+    guide is refused after one solve a guess, naming the guard. Negative control: a first guess that
+    fails otherwise (its iteration budget) is retried, then solved on twice the nodes."""
+    import planner.roles as roles
+    from planner.guide import Guide
+    from planner.ocp import solves_so_far
+    from planner.refusal import NoSafeTrajectory
+
+    sc, measured = paper
+    fixed = dataclasses.replace(measured, iteration_budgets=True)
+
+    def solves_to_refusal():
+        guide = Guide(fixed, 4)
+        before = solves_so_far()
+        with pytest.raises(NoSafeTrajectory) as refused:
+            guide.solve(sc.start, sc.runway, sc.V0)
+        return solves_so_far() - before, len(guide.guesses(sc.start, sc.runway, sc.V0)), str(refused.value)
+
+    with monkeypatch.context() as m:
+        m.setitem(roles.WALL_S, "guide", 1e-9)
+        n, guesses, reason = solves_to_refusal()
+    assert n == guesses and reason.count("CPU-time guard of 2e-08 s") == guesses
+    with monkeypatch.context() as m:
+        m.setitem(roles.ITERATIONS, "guide", 1)
+        n, guesses, reason = solves_to_refusal()
+    assert n == guesses + 2 and "iteration budget of 1" in reason and "CPU-time guard" not in reason
+
+
 def test_a_fixed_latency_allowance_counts_cpu_time_and_a_measured_one_wall_time():
     """The allowance of a reproducible run (a fixed latency) counts the process's CPU time, so
     that time the process waits for a core (here: asleep) does not bring its refusal nearer;
