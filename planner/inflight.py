@@ -32,6 +32,7 @@ import numpy as np
 from envelope.reserve import CONTROLS, travel_left
 from envelope.trim import CONVERGED, Trimmer
 from models.atmosphere import H_RANGE_M
+from planner import solve_log
 from planner.allowance import AllowanceSpent, PlanningClock
 from planner.closedloop import ClosedLoop, Corrections, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
@@ -42,7 +43,6 @@ from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
 from planner.retrim import retrim
 from planner.roles import SAFE_TAIL_S
-from planner import solve_log
 from planner.simulate import Flight, diverged, flight_from_samples
 from planner.sites import rank_runways
 
