@@ -18,6 +18,7 @@ runway enter through the variable bounds, the terminal target through the named 
 """
 from __future__ import annotations
 
+import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -258,29 +259,37 @@ def worst_rows(blocks: dict, g, lbg, ubg, w=None, lbx=None, ubx=None) -> tuple[s
     return worst
 
 
-_SOLVES = [0]                 # NLP solves in this process: see solves_so_far
+# Per thread: the NLP solves it has made (solves_so_far) and the checks run before each of its solves
+# (before_every_solve). A flight plans in the thread that flies it, and flights flown side by side in one
+# process (a Dask worker's threads) must neither charge each other's solves nor run each other's
+# allowance checks.
+_THREAD = threading.local()
 
 
-_BEFORE_SOLVE: list = []      # checks run before every NLP solve (see before_every_solve)
+def _this_thread():
+    if not hasattr(_THREAD, "checks"):
+        _THREAD.checks, _THREAD.solves = [], 0
+    return _THREAD
 
 
 @contextmanager
 def before_every_solve(check):
-    """Run ``check()`` before every :meth:`OCP.solve` while the context lasts (a flight's planning
-    allowance, :meth:`planner.allowance.PlanningClock.check`: it may raise, and stop a planning
-    call between its solves)."""
-    _BEFORE_SOLVE.append(check)
+    """Run ``check()`` before every :meth:`OCP.solve` this thread makes while the context lasts (a
+    flight's planning allowance, :meth:`planner.allowance.PlanningClock.check`: it may raise, and stop
+    a planning call between its solves)."""
+    checks = _this_thread().checks
+    checks.append(check)
     try:
         yield
     finally:
-        _BEFORE_SOLVE.remove(check)
+        checks.remove(check)
 
 
 def solves_so_far() -> int:
-    """How many NLPs this process has solved (every :meth:`OCP.solve`, a retry and a trim repair
+    """How many NLPs this thread has solved (every :meth:`OCP.solve`, a retry and a trim repair
     included). A fixed-latency flight charges each solve of a planning call
     (:mod:`planner.inflight`), counted as the difference of two readings."""
-    return _SOLVES[0]
+    return _this_thread().solves
 
 
 PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0")
@@ -561,9 +570,10 @@ class OCP:
             lbx[i] = ubx[i] = final_heading(heading, X0[-1, 3]) / SCALE_X[3]
             x0[i] = lbx[i]
         t = time.perf_counter()
-        for check in _BEFORE_SOLVE:
+        here = _this_thread()
+        for check in list(here.checks):
             check()
-        _SOLVES[0] += 1
+        here.solves += 1
         cpu = time.process_time()
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s, cpu_s = time.perf_counter() - t, time.process_time() - cpu

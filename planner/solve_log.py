@@ -9,6 +9,7 @@ profile.
 """
 from __future__ import annotations
 
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -26,23 +27,33 @@ class SolveRecord:
     status: str
 
 
-_OPEN: list[list[SolveRecord]] = []     # the ledgers being recorded (nested recordings each get every solve)
+# the ledgers being recorded, per thread (nested recordings each get every solve; flights flown side by
+# side in one process, a Dask worker's threads, each get their own)
+_THREAD = threading.local()
+
+
+def _open() -> list[list[SolveRecord]]:
+    if not hasattr(_THREAD, "ledgers"):
+        _THREAD.ledgers = []
+    return _THREAD.ledgers
 
 
 @contextmanager
 def recording():
-    """A list that receives a :class:`SolveRecord` for every solve made while the context lasts."""
+    """A list that receives a :class:`SolveRecord` for every solve this thread makes while the
+    context lasts."""
     records: list[SolveRecord] = []
-    _OPEN.append(records)
+    ledgers = _open()
+    ledgers.append(records)
     try:
         yield records
     finally:
-        _OPEN.remove(records)
+        ledgers.remove(records)
 
 
 def record(rec: SolveRecord) -> None:
-    """Append ``rec`` to every open ledger (called by :meth:`planner.ocp.OCP.solve`)."""
-    for records in _OPEN:
+    """Append ``rec`` to every ledger this thread has open (called by :meth:`planner.ocp.OCP.solve`)."""
+    for records in _open():
         records.append(rec)
 
 

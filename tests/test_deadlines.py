@@ -399,7 +399,7 @@ def test_the_allowance_stops_a_planning_call_between_its_solves(paper):
     from planner.allowance import AllowanceSpent, PlanningClock
     from planner.continuation import MeshSolver
     from planner.guess import first_guess
-    from planner.ocp import _BEFORE_SOLVE, before_every_solve, solves_so_far
+    from planner.ocp import _this_thread, before_every_solve, solves_so_far
     from planner.roles import GUIDE
 
     sc, problem = paper
@@ -423,7 +423,7 @@ def test_the_allowance_stops_a_planning_call_between_its_solves(paper):
         assert solves_so_far() == n and clock.cpu_s >= 60.2          # stopped before it, and recorded
         sol, _ = ms.solve_mesh(mesh, sc.start, sc.runway, guess, retry=False)     # once only
         assert sol.success
-    assert clock.check not in _BEFORE_SOLVE                           # the context removed its check
+    assert clock.check not in _this_thread().checks                   # the context removed its check
 
 
 def test_a_fixed_latency_guards_its_solves_in_cpu_time_and_a_measured_one_on_the_wall_clock(paper, monkeypatch):

@@ -598,7 +598,7 @@ def test_a_late_segment_is_flown_from_the_point_of_its_plan_the_aircraft_has_rea
                 except StopIteration:
                     return
                 if sent == 1:
-                    ocp._SOLVES[0] += extra[0]           # segment 1 took this many solves more than it did
+                    ocp._this_thread().solves += extra[0]   # segment 1 took this many solves more than it did
                 if sent == 2:                            # the flight ends after the segment that follows
                     x = replace(x, final=True)
         return proxy()

@@ -45,3 +45,33 @@ def test_a_recording_gets_only_the_solves_made_while_it_is_open(paper):
     r = outer[0]
     assert (r.role, r.nodes, r.iterations, r.success) == ("guide", mesh.n_nodes, sol.iterations, sol.success)
     assert r.status == sol.status and r.cpu_s > 0
+
+
+def test_a_flight_sees_only_the_solves_of_its_own_thread(paper):
+    """Flights flown side by side in one process (a Dask worker's threads) keep apart: a solve made in
+    another thread while a flight's ledger, allowance check and solve count are open reaches none of
+    them. Control: the same solve made in the flight's own thread reaches all three."""
+    import threading
+
+    from planner.continuation import MeshSolver
+    from planner.guess import first_guess
+    from planner.ocp import before_every_solve, solves_so_far
+    from planner.roles import GUIDE
+
+    sc, problem = paper
+    ms = MeshSolver(problem, GUIDE, 4)
+    guess = first_guess(problem, sc.start, sc.runway, sc.V0)
+    mesh = ms.mesh(20)
+
+    def solve():
+        ms.solve_mesh(mesh, sc.start, sc.runway, guess, retry=False)
+
+    checked = []
+    with solve_log.recording() as ledger, before_every_solve(lambda: checked.append(1)):
+        before = solves_so_far()
+        other = threading.Thread(target=solve)
+        other.start()
+        other.join()
+        assert (len(ledger), len(checked), solves_so_far() - before) == (0, 0, 0)
+        solve()                                                              # control: this thread's
+        assert (len(ledger), len(checked), solves_so_far() - before) == (1, 1, 1)
