@@ -46,13 +46,16 @@ class MeshSolver:
         """The time spent building the NLPs so far [s]."""
         return sum(b for _, b in self._ocps.values())
 
-    def ocp(self, mesh: Mesh, retry: bool = False) -> tuple[OCP, float]:
-        """The mesh's NLP (``retry``: with IPOPT's retry options, :data:`planner.ocp.IPOPT_RETRY`)
-        and the time its build took now (0 when it was built before)."""
-        key = (mesh, retry)
+    def ocp(self, mesh: Mesh, retry: bool = False, resolve_diverged: bool = False) -> tuple[OCP, float]:
+        """The mesh's NLP (``retry``: with IPOPT's retry options, :data:`planner.ocp.IPOPT_RETRY`;
+        ``resolve_diverged``: MUMPS pivoting for sparsity, the monotone barrier,
+        :data:`planner.ocp.RESOLVE_DIVERGED`) and the time its build took now (0 when it was built
+        before)."""
+        key = (mesh, retry, resolve_diverged)
         if key not in self._ocps:
             t = time.perf_counter()
-            self._ocps[key] = (OCP(self.problem, mesh, self.role, self.max_wall_s, retry), time.perf_counter() - t)
+            self._ocps[key] = (OCP(self.problem, mesh, self.role, self.max_wall_s, retry,
+                                   resolve_diverged=resolve_diverged), time.perf_counter() - t)
             return self._ocps[key]
         return self._ocps[key][0], 0.0
 
@@ -75,25 +78,37 @@ class MeshSolver:
 
     def solve_mesh(self, mesh: Mesh, start: State, runway: Runway, src, retry: bool = True
                    ) -> tuple[Solution, Step]:
-        """From ``start`` to the runway threshold on ``mesh``, from the guess ``src``. With
-        ``retry``, a failed solve (IPOPT's failure, or its deadline without a usable iterate) is
-        retried once from the same guess with IPOPT's retry options (:data:`planner.ocp.IPOPT_RETRY`):
-        a solve that succeeds is exactly what it was, and the retry never starts from a stopped
-        iterate."""
+        """From ``start`` to the runway threshold on ``mesh``, from the guess ``src``.
+
+        - A solve stopped because its multipliers diverged (a role with ``stop_diverged``:
+          :class:`planner.ocp.DivergenceWatch`) is solved again from the same guess, MUMPS pivoting
+          for sparsity and the barrier monotone (:data:`planner.ocp.RESOLVE_DIVERGED`). A solve the
+          watch does not stop is exactly what it was.
+        - With ``retry``, a failed solve (IPOPT's failure, or its deadline without a usable iterate)
+          is retried once from the same guess with IPOPT's retry options
+          (:data:`planner.ocp.IPOPT_RETRY`); the retry never starts from a stopped iterate. A solve
+          that ran away (:attr:`planner.ocp.Solution.ran_away`) is not retried."""
         guess = self.guess_on(mesh, src)
         ocp, build_s = self.ocp(mesh)
         lbx, ubx = ocp.bounds(start, runway)
         sol = ocp.solve(lbx, ubx, guess, heading=runway.heading)
+        solve_s, iterations = sol.solve_s, sol.iterations
+        if sol.diverged:
+            sparse, b = self.ocp(mesh, resolve_diverged=True)
+            first, sol = sol, sparse.solve(lbx, ubx, guess, heading=runway.heading)
+            build_s, solve_s, iterations = build_s + b, solve_s + sol.solve_s, iterations + sol.iterations
+            sol = replace(sol, status=f"{sol.status} (solved again pivoting for sparsity, barrier monotone, "
+                                      f"after '{first.status}')")
         # a slow-decay role solved with the retry's options; a solve stopped by its hang guard ran away
         # (the default campaign's case 85: its retry met the guard too, 283 + 290 s of CPU time)
-        if sol.success or not retry or self.role.slow_decay or sol.guard_stopped:
-            return sol, Step(mesh.n_nodes, sol.solve_s, build_s, sol.iterations, sol.status, sol.cost)
+        if sol.success or not retry or self.role.slow_decay or sol.ran_away:
+            return sol, Step(mesh.n_nodes, solve_s, build_s, iterations, sol.status, sol.cost)
         first = sol
         again, retry_build_s = self.ocp(mesh, retry=True)
         sol = again.solve(lbx, ubx, guess, heading=runway.heading)
         sol = replace(sol, status=f"{sol.status} (retried after '{first.status}')")
-        return sol, Step(mesh.n_nodes, first.solve_s + sol.solve_s, build_s + retry_build_s,
-                         first.iterations + sol.iterations, sol.status, sol.cost)
+        return sol, Step(mesh.n_nodes, solve_s + sol.solve_s, build_s + retry_build_s,
+                         iterations + sol.iterations, sol.status, sol.cost)
 
     def refine(self, sol: Solution, start: State, runway: Runway, rounds: int, steps: list | None = None,
                envelope: bool = True, retry: bool = True) -> Solution:

@@ -68,9 +68,10 @@ class Guide:
             # only the first guess's first solve is retried with IPOPT's retry options: each retry
             # can cost a deadline more, and a refusal must not take twice as long (MeshSolver)
             sol, _ = ms.solve_mesh(ms.mesh(nodes), start, runway, make(), retry=not tried)
-            # a guess whose solve met its hang guard is given up: its retry ran away too (Monte Carlo
-            # case 85: 283 + 290 s), and a mesh twice as fine would cost more an iteration
-            if not sol.success and not tried and not sol.guard_stopped:
+            # a guess whose solve ran away (met its hang guard, or diverged and failed again with
+            # planner.ocp.RESOLVE_DIVERGED) is given up: its retry ran away too (Monte Carlo case 85:
+            # 283 + 290 s), and a mesh twice as fine would cost more an iteration
+            if not sol.success and not tried and not sol.ran_away:
                 # a deadline-stopped iterate never seeds another solve (Solution.timed_out_failed)
                 sol, _ = ms.solve_mesh(ms.mesh(2 * nodes), start, runway, make() if sol.timed_out_failed else sol,
                                        retry=False)

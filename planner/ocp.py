@@ -63,6 +63,28 @@ IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.
 # iterations (the planner's test scenarios and paper.toml: 281 s against 66 s in all), so it is
 # the retry, not the default.
 IPOPT_RETRY = {"ipopt.perturb_dec_fact": 0.9}
+# With ``[planner] resolve_diverged_guides`` (Problem.resolve_diverged; off by default, see
+# planner.options), a solve whose constraint multipliers pass DIVERGED_LAMBDA for DIVERGED_ITERATIONS
+# iterations in a row is stopped (a role with ``stop_diverged``: DivergenceWatch) and solved again
+# from the same guess with RESOLVE_DIVERGED (planner.continuation.MeshSolver): MUMPS pivoting for
+# sparsity and IPOPT's monotone barrier. Such a solve's IPOPT regularises an indefinite Hessian by
+# 1e10-1e14, and MUMPS's threshold pivoting (IPOPT's default mumps_pivtol 1e-6) on that matrix delays
+# pivot after pivot until its fronts are nearly dense: 0.3-0.5 s an iteration on 650 variables, most of
+# it in the factorisation, where 4 ms is usual; without pivoting the same iterations cost
+# milliseconds. The adaptive barrier meanwhile rises to 1e6 (docs/main-job.md, twenty-first stop;
+# benchmarks/bench_pivoting.py). Measured on the developers' 2-core machine, from the same start and
+# guess, the default campaign's case 40 (16.5 deg), its first guide: 60 iterations in 31.8 s with
+# 1e-6 (24.7 s of it in the kernel), 0.49 s with 0; solved in 943 iterations and 112 s with the
+# monotone barrier alone, in 955 and 7.1 s with both, never with the adaptive one. Case 9 (16.0 deg),
+# its two guides the watch stops: solved in 769 and 787 iterations, 5.7 and 7.2 s (unwatched with
+# the default options, 1007 and 507 iterations, 50-82 and 8.6 s). Pivoting for sparsity in every
+# solve was tried and not kept: every flight changed, and the campaign's case 9 was refused. Multipliers: case
+# 40's guide reached 5e6 by iteration 10, 1e10 by 20 and 4e13 by 50; paper.toml's guides keep
+# theirs under 1e2 (the nineteenth stop's watch, whose second solve was a limited-memory warm-up).
+DIVERGED_LAMBDA = 1e10
+DIVERGED_ITERATIONS = 5
+DIVERGED_STATUS = "multipliers diverged"
+RESOLVE_DIVERGED = {"ipopt.mumps_pivtol": 0.0, "ipopt.mu_strategy": "monotone"}
 
 
 @dataclass(frozen=True)
@@ -121,6 +143,7 @@ class Problem:
     trim_check: object = None    # planner.trimmable.TrimCheck: every flown piece re-trimmed before it is
                                  # returned, and repaired where a manoeuvre does not trim (None: not checked)
     tracking_buffer_m: float = SEGMENT_BUFFER_M  # the flown roles' clearance buffer ([planner] tracking_buffer_m)
+    resolve_diverged: bool = False   # the roles with stop_diverged are watched ([planner] resolve_diverged_guides)
 
 
 @dataclass(frozen=True)
@@ -152,6 +175,18 @@ class Solution:
         """Stopped by its hang guard (a fixed latency's CPU-time bound, :data:`GUARD_STATUS`) without
         a usable iterate: its iterations cost hundreds of times a normal one's."""
         return not self.success and self.status.startswith("CPU-time guard")
+
+    @property
+    def diverged(self) -> bool:
+        """Stopped because its multipliers diverged (:class:`DivergenceWatch`)."""
+        return not self.success and self.status.startswith(DIVERGED_STATUS)
+
+    @property
+    def ran_away(self) -> bool:
+        """Failed after running away: stopped by its hang guard, or stopped for diverging
+        multipliers (and solved again with :data:`RESOLVE_DIVERGED`, in vain): a retry of its guess, or the
+        guess on a finer mesh, runs away too (the default campaign's cases 40 and 85)."""
+        return self.guard_stopped or (not self.success and DIVERGED_STATUS in self.status)
 
     @property
     def t(self) -> np.ndarray:
@@ -391,21 +426,68 @@ def node_rows(problem: Problem, role: Role) -> NodeRows:
     return NodeRows(env_fn, floor_fn, clear_fn)
 
 
+class DivergenceWatch(ca.Callback):
+    """IPOPT's iteration callback (CasADi's ``iteration_callback``) that stops a solve once its largest
+    constraint multiplier has been past :data:`DIVERGED_LAMBDA` for :data:`DIVERGED_ITERATIONS`
+    iterations in a row (a NaN counts as past). It only reads the iterate: a solve it does not stop
+    is exactly the solve without it."""
+
+    def __init__(self, nx: int, ng: int, np_: int):
+        ca.Callback.__init__(self)
+        self._sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_}
+        self.tripped_at: int | None = None      # the iteration it stopped at (None: not stopped)
+        self._iteration, self._run = 0, 0
+        self.construct("divergence_watch", {})
+
+    def reset(self) -> None:
+        self.tripped_at, self._iteration, self._run = None, 0, 0
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "stop"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 1), 1)
+
+    def eval(self, arg):
+        lam = np.abs(np.asarray(arg[ca.nlpsol_out().index("lam_g")], float))
+        past = bool(lam.size) and not np.all(lam <= DIVERGED_LAMBDA)
+        self._run = self._run + 1 if past else 0
+        stop = self._run >= DIVERGED_ITERATIONS
+        if stop and self.tripped_at is None:
+            self.tripped_at = self._iteration
+        self._iteration += 1
+        return [1 if stop else 0]
+
+
 class OCP:
     """One NLP for one ``role`` (:mod:`planner.roles`) on one ``mesh``, built once; :meth:`solve`
     takes start, runway, target and guess. Variables: the scaled states X (4, n+1) and controls
     U (3, n), column by column, then tf; parameters: :data:`PARAMETERS`."""
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
-                 retry: bool = False, repair_points: int = 0):
+                 retry: bool = False, repair_points: int = 0, resolve_diverged: bool = False):
         """``max_wall_s``: the solve's wall-clock budget (default: the role's seconds; with the
         problem's iteration budgets the role's iterations bound the solve, and the process's CPU
         time, not the wall clock, guards it at :data:`planner.roles.WALL_GUARD` times the role's
         seconds, so that a loaded machine cannot change where a reproducible run stops); ``retry``: IPOPT's options
         for the retry of a failed solve (:data:`IPOPT_RETRY`); ``repair_points``: this many extra
         clearance constraints, each at a point between the nodes that a solve names (:meth:`solve`'s
-        ``repair``; unnamed ones are inert)."""
+        ``repair``; unnamed ones are inert); ``resolve_diverged``: MUMPS pivoting for sparsity and the
+        monotone barrier (:data:`RESOLVE_DIVERGED`), the second solve of one stopped for diverging
+        multipliers. With the problem's ``resolve_diverged``, a role with ``stop_diverged`` (and not
+        ``resolve_diverged``) stops a solve whose multipliers pass
+        :data:`DIVERGED_LAMBDA` (:class:`DivergenceWatch`)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
+        self.resolve_diverged = resolve_diverged
         n = mesh.n_nodes
         self.n = n
         Xs = ca.SX.sym("X", 4, n + 1)
@@ -487,10 +569,14 @@ class OCP:
             self.max_wall_s = float(role.max_wall_s if max_wall_s is None else max_wall_s)
         self.max_iter = role.max_iter if problem.iteration_budgets else IPOPT["ipopt.max_iter"]
         self.options = {**IPOPT, **(IPOPT_RETRY if retry or role.slow_decay else {}),
+                        **(RESOLVE_DIVERGED if resolve_diverged else {}),
                         "ipopt.max_iter": self.max_iter,
                         ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s}
-        self.solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), "f": J,
-                                                 "g": rows.g(), "p": ca.vertcat(p, pr)}, self.options)
+        x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr)
+        self.watch = (DivergenceWatch(x_all.numel(), rows.size, p_all.numel())
+                      if role.stop_diverged and problem.resolve_diverged and not resolve_diverged else None)
+        self.solver = ca.nlpsol("ocp", "ipopt", {"x": x_all, "f": J, "g": rows.g(), "p": p_all},
+                                {**self.options, **({"iteration_callback": self.watch} if self.watch else {})})
         self.lbg, self.ubg = rows.bounds()
 
     def state_index(self, node: int, i: int) -> int:
@@ -575,12 +661,17 @@ class OCP:
             check()
         here.solves += 1
         cpu = time.process_time()
+        if self.watch is not None:
+            self.watch.reset()
         r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
         solve_s, cpu_s = time.perf_counter() - t, time.process_time() - cpu
         raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed
         st = self.solver.stats()
         w = np.array(r["x"]).ravel()
         success, status = bool(st["success"]), str(st["return_status"])
+        if self.watch is not None and self.watch.tripped_at is not None:
+            success, status = False, (f"{DIVERGED_STATUS}: past {DIVERGED_LAMBDA:g} for {DIVERGED_ITERATIONS} "
+                                      f"iterations, stopped at iteration {self.watch.tripped_at}")
         g = np.array(r["g"]).ravel()
         if not success:                     # which constraints the last iterate violates most
             worst, most = worst_rows(self.rows, g, lbg, ubg, w, lbx, ubx)

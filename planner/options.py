@@ -31,3 +31,9 @@ class PlannerOptions:
                                                # working control's travel (models.limits); 0 = the plain MFE
     tracking_buffer_m: float = SEGMENT_BUFFER_M   # clearance kept above the required on every flown plan, for
                                                   # the 6-DoF aircraft's tracking error (planner.roles)
+    resolve_diverged_guides: bool = False   # a guide solve whose multipliers diverge is stopped and solved again,
+                                            # MUMPS pivoting for sparsity with the monotone barrier
+                                            # (planner.ocp.RESOLVE_DIVERGED). Off by default: in the default
+                                            # campaign it took case 40 from 478 to 95 s of planning CPU time and
+                                            # the 121 flights with a hold from 3120 to 2637 s, but case 120 was
+                                            # refused in flight (docs/main-job.md, twenty-first stop)

@@ -85,7 +85,8 @@ def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer |
                     udot_max=rates.used if rates else UDOT_MAX, rate_limits=rates,
                     iteration_budgets=sc.flight.planning_latency_s is not None,
                     trim_check=TrimCheck(trimmer, ec) if trimmer is not None else None,
-                    tracking_buffer_m=sc.options.tracking_buffer_m), env,
+                    tracking_buffer_m=sc.options.tracking_buffer_m,
+                    resolve_diverged=sc.options.resolve_diverged_guides), env,
             time.perf_counter() - t)
 
 

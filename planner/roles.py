@@ -68,7 +68,9 @@ WALL_S = {"segment": 3.0, "approach": 6.0, "guide": 10.0, "one-piece": 120.0}
 # guides at most 645. The budget in seconds stays, WALL_GUARD times the role's (at most
 # WALL_GUARD_MAX_S), against a hang only, in the process's CPU time (IPOPT's max_cpu_time), which
 # a second process on the same cores does not spend. Where the plans ride an envelope corner an iteration
-# costs 20-60 ms (MUMPS's pivoting: docs/main-job.md, "±15°, diagnosed"): the sweep's -12.5 deg
+# costs 20-60 ms (MUMPS's pivoting: docs/main-job.md, "±15°, diagnosed"; with [planner]
+# resolve_diverged_guides a guide whose multipliers diverge is solved again without it,
+# planner.ocp.RESOLVE_DIVERGED): the sweep's -12.5 deg
 # jam (paper.toml, 3 s latency) met a guard of 4 x 3 s in segments 21-22, and was refused in flight
 # once and flown unsafe once, by the load beside it; with 20 it was flown safely (+0 m, 655 m of
 # clearance) beside a test suite, its solves ending on their iterations.
@@ -90,6 +92,9 @@ class Role:
                               # (planner.ocp.IPOPT_RETRY): the reference one-piece meshes, where IPOPT
                               # otherwise corrects its Hessian's inertia many times per iteration
     safe_tail_s: float = 0.0  # the last manoeuvre, held on from a free end, clears the terrain this long [s]
+    stop_diverged: bool = False  # with [planner] resolve_diverged_guides, a solve whose multipliers diverge
+                                 # is stopped and solved again, MUMPS pivoting for sparsity, barrier
+                                 # monotone (planner.ocp.DivergenceWatch, planner.ocp.RESOLVE_DIVERGED)
 
     @property
     def max_wall_s(self) -> float:
@@ -112,6 +117,6 @@ class Role:
 
 ONE_PIECE = Role("one-piece", terminal_cost=False, flown=False, budget="one-piece", slow_decay=True)
 FLOWN_ONE_PIECE = Role("flown one-piece", terminal_cost=False, flown=True, budget="one-piece")
-GUIDE = Role("guide", terminal_cost=False, flown=True, budget="guide")
+GUIDE = Role("guide", terminal_cost=False, flown=True, budget="guide", stop_diverged=True)
 SEGMENT = Role("segment", terminal_cost=True, flown=True, budget="segment", safe_tail_s=SAFE_TAIL_S)
 APPROACH = Role("approach", terminal_cost=True, flown=True, budget="approach")

@@ -14,7 +14,9 @@ x_m, y_m, height_m, sx_m, sy_m; base_m) or "dem" (path: .npz/.tif or sample:NAME
 continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_margin, control_reserve
 (the envelope whose trims keep that fraction of every working control's travel: 0.15 by default,
 0 for the plain MFE; a shipped estimator must have learned it), tracking_buffer_m (the clearance
-kept above the required on flown plans for the tracking error: 30 m by default, the GTM's).
+kept above the required on flown plans for the tracking error: 30 m by default, the GTM's),
+resolve_diverged_guides (a guide solve whose multipliers diverge solved again, MUMPS pivoting for
+sparsity with the monotone barrier: false by default).
 
 Every key is validated once, here: its type (a number is never a boolean or a string, a count
 never a float), its range, and unknown keys in any section are errors naming the key.
@@ -290,7 +292,9 @@ class Scenario:
             control_reserve=V.number("planner", "control_reserve", p.get("control_reserve", dflt.control_reserve),
                                      E, 0.0, 0.45),
             tracking_buffer_m=V.number("planner", "tracking_buffer_m",
-                                       p.get("tracking_buffer_m", dflt.tracking_buffer_m), E, 0.0, 500.0))
+                                       p.get("tracking_buffer_m", dflt.tracking_buffer_m), E, 0.0, 500.0),
+            resolve_diverged_guides=V.boolean("planner", "resolve_diverged_guides",
+                                              p.get("resolve_diverged_guides", dflt.resolve_diverged_guides), E))
         name = V.text("", "name", d.get("name", default_name), E)
         wind = Wind(V.number("wind", "speed_mps", wd.get("speed_mps", 0.0), E, 0.0, 50.0),
                     V.number("wind", "from_deg", wd.get("from_deg", 0.0), E, -360.0, 360.0),

@@ -503,3 +503,70 @@ def test_a_fixed_latency_allowance_counts_cpu_time_and_a_measured_one_wall_time(
         pass
     with pytest.raises(AllowanceSpent, match="of CPU time"):
         busy.charge(mark)
+
+
+def test_the_divergence_watch_stops_a_solve_after_its_multipliers_stay_past_the_bound():
+    """planner.ocp.DivergenceWatch stops a solve (returns 1) at the DIVERGED_ITERATIONS-th iteration
+    in a row whose largest constraint multiplier is past DIVERGED_LAMBDA, a NaN counting as past,
+    and says at which. Negative controls: one iteration under the bound in the run starts it again;
+    a reset forgets it."""
+    from planner.ocp import DIVERGED_ITERATIONS, DIVERGED_LAMBDA, DivergenceWatch
+
+    watch = DivergenceWatch(2, 3, 0)
+
+    def iterate(lam_max: float) -> int:
+        return int(watch(np.zeros(2), 0.0, np.zeros(3), np.zeros(2), np.array([0.0, lam_max, 1.0]), np.zeros(0)))
+
+    big = 2 * DIVERGED_LAMBDA
+    assert [iterate(big) for _ in range(DIVERGED_ITERATIONS - 1)] == [0] * (DIVERGED_ITERATIONS - 1)
+    assert iterate(DIVERGED_LAMBDA) == 0 and watch.tripped_at is None     # at the bound is not past: the run ends
+    assert [iterate(big) for _ in range(DIVERGED_ITERATIONS - 1)] == [0] * (DIVERGED_ITERATIONS - 1)
+    assert iterate(np.nan) == 1 and watch.tripped_at == 2 * DIVERGED_ITERATIONS - 1
+    watch.reset()
+    assert watch.tripped_at is None and iterate(big) == 0
+
+
+def test_a_guide_solve_whose_multipliers_diverge_is_solved_again_pivoting_for_sparsity(paper, monkeypatch):
+    """With ``[planner] resolve_diverged_guides`` (Problem.resolve_diverged), a guide solve the
+    divergence watch stops is solved once more from the same guess, MUMPS pivoting for sparsity,
+    the barrier monotone (planner.ocp.RESOLVE_DIVERGED), and not retried with the slow decay after
+    it. Here the watch's bound is lowered to 0, so that it stops the first solve. A solve it does
+    not stop is the same to the bit as one without the watch (control: paper.toml's 20-node guide,
+    whose multipliers stay far under the bound); without the option (the default) nothing is
+    watched, so even the lowered bound stops nothing (control)."""
+    import planner.ocp as ocp
+    from planner.continuation import MeshSolver
+    from planner.guess import first_guess
+    from planner.roles import GUIDE
+
+    sc, default = paper
+    problem = dataclasses.replace(default, resolve_diverged=True)
+    guess = first_guess(problem, sc.start, sc.runway, sc.V0)
+    seen = []
+    real = ocp.OCP.solve
+
+    def solve(self, *a, **k):
+        sol = real(self, *a, **k)
+        seen.append((self.resolve_diverged, self.retry, sol.status))
+        return sol
+
+    monkeypatch.setattr(ocp.OCP, "solve", solve)
+    plain, _ = MeshSolver(problem, dataclasses.replace(GUIDE, stop_diverged=False), 4).solve_mesh(
+        MeshSolver(problem, GUIDE, 4).mesh(20), sc.start, sc.runway, guess)
+    watched, _ = MeshSolver(problem, GUIDE, 4).solve_mesh(MeshSolver(problem, GUIDE, 4).mesh(20), sc.start,
+                                                          sc.runway, guess)
+    assert plain.success and watched.status == plain.status and watched.iterations == plain.iterations
+    assert np.array_equal(watched.X, plain.X) and np.array_equal(watched.U, plain.U) and watched.tf == plain.tf
+    seen.clear()
+    monkeypatch.setattr(ocp, "DIVERGED_LAMBDA", 0.0)
+    ms = MeshSolver(problem, GUIDE, 4)
+    sol, step = ms.solve_mesh(ms.mesh(20), sc.start, sc.runway, guess)
+    assert [(sp, r) for sp, r, _ in seen] == [(False, False), (True, False)]
+    assert seen[0][2].startswith(ocp.DIVERGED_STATUS) and f"for {ocp.DIVERGED_ITERATIONS} iterations" in seen[0][2]
+    again = f"solved again pivoting for sparsity, barrier monotone, after '{ocp.DIVERGED_STATUS}"
+    assert sol.success and again in sol.status
+    assert step.iterations > sol.iterations                     # the stopped solve's iterations are counted too
+    seen.clear()
+    off, _ = MeshSolver(default, GUIDE, 4).solve_mesh(ms.mesh(20), sc.start, sc.runway, guess)
+    assert [(sp, r) for sp, r, _ in seen] == [(False, False)] and off.success and ocp.DIVERGED_STATUS not in off.status
+    assert np.array_equal(off.X, plain.X)

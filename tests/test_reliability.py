@@ -214,6 +214,8 @@ def test_runway_beyond_the_dem_is_refused():
     ({"planner": {**MINI["planner"], "segment_drop_m": -200.0}}, r"\[planner\] segment_drop_m"),
     ({"planner": {**MINI["planner"], "degree": 4.5}}, r"\[planner\] degree must be a whole number"),
     ({"planner": {**MINI["planner"], "frozen_envelope": "no"}}, r"\[planner\] frozen_envelope must be true"),
+    ({"planner": {**MINI["planner"], "resolve_diverged_guides": 1}},
+     r"\[planner\] resolve_diverged_guides must be true"),
     ({"planner": {**MINI["planner"], "continuation": [100, 20]}}, r"\[planner\] continuation must increase"),
     ({"terrain": {**MINI["terrain"], "path": "x.npz"}}, r"do not apply to kind = 'gaussians'"),
     ({"terrain": {"kind": "dem", "path": "sample:topobathy.npz", "outside": "clamp"}}, r"\[terrain\] outside"),
