@@ -11,7 +11,9 @@ the case index): a Max-Set-of-Gaussians world built to be plainly feasible (no p
 heading, the jam degree and its sign, the wind, the turbulence level, the aerodynamic
 dispersion and the error of the failure estimate. ``[campaign] planning_latency_s`` charges every
 solve that fixed time instead of its measured wall time: a campaign whose verdicts do not depend
-on the machine's load (each case then flies the same way run after run). It is flown by
+on the machine's load (each case then flies the same way run after run);
+``[campaign] resolve_diverged_guides`` (or ``--resolve-diverged-guides``) flies every case with
+``[planner] resolve_diverged_guides = true``. A case is flown by
 :func:`planner.inflight.fly_from_failure` in a process of its own, bounded by ``timeout_s``.
 Every case ends in one of three classes -- *flown safely*, *no safe trajectory* (the reason),
 *unsafe* (the reason) -- or is counted as a program error or a timeout, which are bugs.
@@ -103,6 +105,7 @@ class Campaign:
     dispersion: float = 0.10                   # each of longitudinal, lateral, control within +-
     estimate_error_deg: float = 1.0            # uniform within +-
     planning_latency_s: float | None = None    # None: every case charges its measured planning time
+    resolve_diverged_guides: bool = False      # every case's [planner] resolve_diverged_guides (planner.options)
 
     @classmethod
     def load(cls, path: Path) -> "Campaign":
@@ -121,7 +124,8 @@ class Campaign:
     def from_dict(cls, d: dict) -> "Campaign":
         E = CampaignError
         V.table("", d, ("campaign", "world", "start", "failure", "air"), E)
-        c = V.table("campaign", d.get("campaign", {}), ("cases", "seed", "timeout_s", "planning_latency_s"), E)
+        c = V.table("campaign", d.get("campaign", {}), ("cases", "seed", "timeout_s", "planning_latency_s",
+                                                        "resolve_diverged_guides"), E)
         w = V.table("world", d.get("world", {}), ("peaks", "peak_height_m", "peak_width_m",
                                                   "min_peak_distance_to_runway_m", "runway_heading_given"), E)
         s = V.table("start", d.get("start", {}), ("distance_m", "h_m", "min_height_above_ground_m", "V_mps"), E)
@@ -192,14 +196,18 @@ class Campaign:
             turbulence=turb,
             dispersion=V.number("air", "dispersion", a.get("dispersion", dflt.dispersion), E, 0, 0.5),
             planning_latency_s=None if c.get("planning_latency_s") is None else
-            V.number("campaign", "planning_latency_s", c["planning_latency_s"], E, 0.0, 600.0))
+            V.number("campaign", "planning_latency_s", c["planning_latency_s"], E, 0.0, 600.0),
+            resolve_diverged_guides=V.boolean("campaign", "resolve_diverged_guides",
+                                              c.get("resolve_diverged_guides", dflt.resolve_diverged_guides), E))
 
     def digest(self) -> str:
-        """The campaign's identity for a resume; a measured latency (the default) is left out, so
-        that campaigns started before the key existed resume."""
+        """The campaign's identity for a resume; a measured latency and guides not resolved (the
+        defaults) are left out, so that campaigns started before those keys existed resume."""
         d = asdict(self)
         if d["planning_latency_s"] is None:
             del d["planning_latency_s"]
+        if not d["resolve_diverged_guides"]:
+            del d["resolve_diverged_guides"]
         if self.kind != "damage":         # a jam campaign's identity is what it was before damage cases
             del d["damage_cases"]
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
@@ -253,6 +261,7 @@ class Campaign:
             "dispersion": disp,
             "flight": {"seed": int(rng.integers(0, 2**31)),
                        **({} if self.planning_latency_s is None else {"planning_latency_s": self.planning_latency_s})},
+            **({"planner": {"resolve_diverged_guides": True}} if self.resolve_diverged_guides else {}),
         }
 
 
@@ -545,6 +554,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--planning-latency-s", type=float, metavar="S", help="charge every solve S seconds "
                     "instead of its measured time ([campaign] planning_latency_s): verdicts that do not depend "
                     "on the machine's load")
+    ap.add_argument("--resolve-diverged-guides", action="store_true", help="every case with [planner] "
+                    "resolve_diverged_guides = true ([campaign] resolve_diverged_guides)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes (default: one per core)")
     ap.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler to run the cases on")
     ap.add_argument("--no-progress", action="store_true")
@@ -563,6 +574,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.planning_latency_s is not None:
             camp = Campaign(**{**camp.__dict__, "planning_latency_s": V.number(
                 "", "--planning-latency-s", args.planning_latency_s, CampaignError, 0.0, 600.0)})
+        if args.resolve_diverged_guides:
+            camp = Campaign(**{**camp.__dict__, "resolve_diverged_guides": True})
         out = check_output_dir(args.out)
         out.mkdir(parents=True, exist_ok=True)
         stamp = out / "campaign.json"

@@ -338,3 +338,24 @@ def test_a_damage_campaign_draws_nasas_cases_as_scenarios():
     # the worlds and start positions are the jam campaign's: the failure, and what is drawn after it, differ
     assert all(camp.scenario(3)["start"][k] == jam.scenario(3)["start"][k] for k in ("x_m", "y_m", "h_m"))
     assert camp.scenario(3)["terrain"] == jam.scenario(3)["terrain"]
+
+
+def test_a_campaign_can_fly_every_case_with_its_guides_resolved():
+    """``[campaign] resolve_diverged_guides = true`` writes ``[planner] resolve_diverged_guides = true``
+    into every case's scenario, which the scenario loader accepts, and is part of the campaign's
+    identity; false (the default) changes neither the scenarios nor the identity, so that a
+    campaign begun before the key existed resumes (control: the key given as false)."""
+    from planner.scenario import Scenario
+
+    base = {"campaign": {"cases": 3, "planning_latency_s": 3.0}}
+    default = mc.Campaign.from_dict(base)
+    off = mc.Campaign.from_dict({"campaign": {**base["campaign"], "resolve_diverged_guides": False}})
+    on = mc.Campaign.from_dict({"campaign": {**base["campaign"], "resolve_diverged_guides": True}})
+    assert off.digest() == default.digest() and on.digest() != default.digest()
+    assert "planner" not in default.scenario(1) and off.scenario(1) == default.scenario(1)
+    d = on.scenario(1)
+    assert d["planner"] == {"resolve_diverged_guides": True}
+    assert {k: v for k, v in d.items() if k != "planner"} == default.scenario(1)
+    assert Scenario.from_dict(d).options.resolve_diverged_guides
+    with pytest.raises(mc.CampaignError, match=r"\[campaign\] resolve_diverged_guides must be true"):
+        mc.Campaign.from_dict({"campaign": {"resolve_diverged_guides": "yes"}})
