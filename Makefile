@@ -31,6 +31,7 @@ bench:
 	$(BIN)/python benchmarks/bench_realtime.py
 	$(BIN)/python benchmarks/bench_parametric_envelope.py
 	$(BIN)/python benchmarks/bench_yapss.py
+	$(BIN)/python benchmarks/bench_pivoting.py
 
 database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-f16.h5 data/mfe-damage.h5
 
