@@ -76,8 +76,8 @@ IPOPT_RETRY = {"ipopt.perturb_dec_fact": 0.9}
 # guess, the default campaign's case 40 (16.5 deg), its first guide: 60 iterations in 31.8 s with
 # 1e-6 (24.7 s of it in the kernel), 0.49 s with 0; solved in 943 iterations and 112 s with the
 # monotone barrier alone, in 955 and 7.1 s with both, never with the adaptive one. Case 9 (16.0 deg),
-# its two guides the watch stops: solved in 769 and 787 iterations, 5.7 and 7.2 s (unwatched with
-# the default options, 1007 and 507 iterations, 50-82 and 8.6 s). Pivoting for sparsity in every
+# its two guides the watch stops: solved in 769 and 787 iterations, 5.7 and 7.2 s (the first,
+# unwatched with the default options: 1007 iterations, 50-82 s). Pivoting for sparsity in every
 # solve was tried and not kept: every flight changed, and the campaign's case 9 was refused. Multipliers: case
 # 40's guide reached 5e6 by iteration 10, 1e10 by 20 and 4e13 by 50; paper.toml's guides keep
 # theirs under 1e2 (the nineteenth stop's watch, whose second solve was a limited-memory warm-up).
