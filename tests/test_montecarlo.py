@@ -140,7 +140,8 @@ def test_a_fixed_planning_latency_reaches_every_case_and_keeps_old_digests():
     fa, ma = fixed.scenario(2), measured.scenario(2)
     assert {k: v for k, v in fa.items() if k != "flight"} == {k: v for k, v in ma.items() if k != "flight"}
     assert fixed.digest() != measured.digest()
-    legacy = {k: v for k, v in mc.asdict(measured).items() if k not in ("planning_latency_s", "damage_cases")}
+    legacy = {k: v for k, v in mc.asdict(measured).items()     # the fields before these keys existed
+              if k not in ("planning_latency_s", "damage_cases", "resolve_diverged_guides")}
     assert measured.digest() == mc.hashlib.sha256(mc.json.dumps(legacy, sort_keys=True, default=str)
                                                   .encode()).hexdigest()
     with pytest.raises(mc.CampaignError, match="planning_latency_s"):
