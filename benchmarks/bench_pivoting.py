@@ -75,6 +75,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="scenarios/corner.toml")
     ap.add_argument("--iterations", type=int, default=60)
     args = ap.parse_args(argv)
+    if args.iterations < 1:
+        ap.error("--iterations must be >= 1")
     nlp, a, k = first_guide(args.scenario)
     print(f"{args.scenario}: first guide, {nlp.mesh.n_nodes} nodes, {args.iterations} IPOPT iterations")
     walls = {}
