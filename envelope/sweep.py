@@ -43,6 +43,8 @@ class SlabTask:
     threads: int = 2
     control_reserve: float = CONTROL_RESERVE
     aircraft: str = "gtm"               # models.aircraft.AIRCRAFT
+    retry_limits: bool = False          # the repair's options (envelope.trim.Trimmer.trim_grid)
+    mirror_seeds: bool = False
 
     @property
     def key(self) -> str:
@@ -80,7 +82,7 @@ def run_slab(task: SlabTask) -> dict[str, np.ndarray]:
     tr = trimmer(task.failure, task.jit, task.threads, task.aircraft)
     free, travel = tr.structure.free_groups, tr.aircraft.flown_travel
     gam, psi, V = (np.asarray(a, float) for a in (task.gamma, task.psidot, task.V))
-    b = tr.trim_grid(np.array([task.h]), V, gam, psi)
+    b = tr.trim_grid(np.array([task.h]), V, gam, psi, retry_limits=task.retry_limits, mirror_seeds=task.mirror_seeds)
     shape = (len(gam), len(psi), len(V))
     member = in_mfe(b.status, b.stable, b.controllable).reshape(shape)
     member_r = member & reserve.keeps_reserve(b.g, free, task.control_reserve, travel).reshape(shape)

@@ -50,6 +50,8 @@ __all__ = ["Trimmer", "TrimProblem", "Structure", "Manoeuvre", "TrimInputError",
 STEP_X8 = np.array([0.003, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4])
 STEP_G = np.array([0.01 * DEG, 0.01 * DEG, 0.01 * DEG, 0.001])
 REPAIR_ROUNDS = None     # trim_grid's repair: rounds of its flood fill (None: until a round fixes nothing)
+# the unknowns whose sign the mirror image (left for right: psidot, beta, phi, p, r negated) flips
+MIRRORED = frozenset({"beta", "phi", "aileron", "rudder"})
 
 
 class TrimInputError(ValueError):
@@ -249,10 +251,20 @@ class Trimmer:
         return LinearModels.from_columns(*self.problem.linearise(X8, G, PJ))
 
 
-    def _finish(self, h, V, gamma, psidot, Z, R, its) -> TrimBatch:
-        """Assemble states, grouped controls, limits, status and the linear analysis."""
-        P = self._params(h, V, gamma, psidot)
-        n = len(h)
+    def _violations(self, X8: np.ndarray, G: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+        """(N, len(VIOLATION_NAMES)): which of the aircraft's trim limits (SPEC §10) each point
+        (states X8 8 x N, grouped controls G 4 x N, a lost group's its jam value) violates."""
+        vals = {"elevator": G[0], "aileron": G[1], "rudder": G[2], "phi": X8[6], "alpha": X8[1],
+                "gamma": gamma, "throttle": G[3]}
+        viol = np.zeros((X8.shape[1], len(VIOLATION_NAMES)), bool)
+        for j, name in enumerate(VIOLATION_NAMES):
+            lo, hi = self.aircraft.trim_limits[name]
+            viol[:, j] = (vals[name] < lo - 1e-9) | (vals[name] > hi + 1e-9)   # 1e-9: round-off
+        return viol
+
+    def _grouped(self, Z: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States X8 (8 x N) and grouped controls G (4 x N) of unknowns Z at parameters P, a lost
+        group reporting its jam value."""
         X8, G = self.problem.point(Z, P)
         for k, name in enumerate(COMMANDS[:3]):      # a lost group reports its jam value
             if name not in self.structure.free_groups:
@@ -261,14 +273,16 @@ class Trimmer:
                 seg, sign = next((s, sg) for s, sg in segs if s in jams) if any(
                     s in jams for s, _ in segs) else (None, 1)
                 G[k] = sign * jams[seg] if seg else 0.0
+        return X8, G
+
+    def _finish(self, h, V, gamma, psidot, Z, R, its) -> TrimBatch:
+        """Assemble states, grouped controls, limits, status and the linear analysis."""
+        P = self._params(h, V, gamma, psidot)
+        n = len(h)
+        X8, G = self._grouped(Z, P)
         norm = np.abs(R).max(axis=0)
         conv = np.isfinite(norm) & (norm <= TOL)
-        vals = {"elevator": G[0], "aileron": G[1], "rudder": G[2], "phi": X8[6], "alpha": X8[1],
-                "gamma": gamma, "throttle": G[3]}
-        viol = np.zeros((n, len(VIOLATION_NAMES)), bool)
-        for j, name in enumerate(VIOLATION_NAMES):
-            lo, hi = self.aircraft.trim_limits[name]
-            viol[:, j] = conv & ((vals[name] < lo - 1e-9) | (vals[name] > hi + 1e-9))   # 1e-9: round-off
+        viol = conv[:, None] & self._violations(X8, G, gamma)
         status = np.where(~conv, NOT_CONVERGED, np.where(viol.any(axis=1), LIMITS_VIOLATED, CONVERGED))
         eig = np.full((n, 8), np.nan + 0j)
         stable, marginal, ctrb = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
@@ -303,7 +317,8 @@ class Trimmer:
         return self.trim_points(h, V, gamma, psidot, guess=z0).result(0)
 
 
-    def trim_grid(self, h, V, gamma, psidot, progress=None) -> TrimBatch:
+    def trim_grid(self, h, V, gamma, psidot, progress=None, retry_limits: bool = False,
+                  mirror_seeds: bool = False) -> TrimBatch:
         """Trim the full grid h x gamma x psidot x V (1-D SI arrays) by continuation.
 
         Anchor: the V nearest the median and the psidot nearest 0, solved cold for every
@@ -363,35 +378,66 @@ class Trimmer:
         # early: false holes that split a slice's envelope into islands.) Each point is retried
         # only from a neighbour that converged in the previous round, so the cost stays about
         # four trims per point fixed.
-        fresh = np.abs(R).max(axis=0) <= TOL                 # round 1: from every converged point
-        for _ in range(npsi + nv if REPAIR_ROUNDS is None else REPAIR_ROUNDS):
-            conv = np.abs(R).max(axis=0) <= TOL
-            before = conv.copy()
-            fixed = 0
-            for axis in (2, 3):
-                for step in (1, -1):
-                    nb_conv = np.roll(fresh, step, axis=axis)
-                    edge = [slice(None)] * 4
-                    edge[axis] = 0 if step == 1 else -1
-                    nb_conv[tuple(edge)] = False
-                    todo = np.flatnonzero((~conv & nb_conv).ravel())
-                    if todo.size == 0:
-                        continue
-                    nb = np.unravel_index(todo, shape)
-                    src = list(nb)
-                    src[axis] = src[axis] - step
-                    z0 = Z.reshape(6, -1)[:, np.ravel_multi_index(src, shape)]
-                    Pi = P.reshape(P.shape[0], -1)[:, todo]
-                    z, r, _, it = self.solve(Pi, z0)
-                    good = np.abs(r).max(axis=0) <= TOL
-                    Zf, Rf = Z.reshape(6, -1), R.reshape(6, -1)
-                    Zf[:, todo[good]], Rf[:, todo[good]] = z[:, good], r[:, good]
-                    its.reshape(-1)[todo] += it
-                    conv = np.abs(R).max(axis=0) <= TOL
-                    fixed += int(good.sum())
-            if fixed == 0:
-                break
-            fresh = conv & ~before
+        flat_p = P.reshape(P.shape[0], -1)
+        Zf, Rf = Z.reshape(6, -1), R.reshape(6, -1)
+        # the mirror image of each psidot row (-1: not on the grid) and of the unknowns
+        mirror_row = np.array([int(np.argmin(np.abs(ps + p))) if np.isclose(ps, -p, rtol=0, atol=1e-12).any()
+                               else -1 for p in ps])
+        flip = np.array([-1.0 if u in MIRRORED else 1.0 for u in self.structure.unknowns])[:, None]
+
+        def flood(strict: bool, mirror: bool) -> None:
+            """The flood fill; ``strict``: a point counts as trimmed only within the trim limits (so a
+            root that violates them is retried, and replaced by one that does not); ``mirror``: also
+            from the mirror image of a point fixed in the last round."""
+            def settled(z, r, idx):
+                good = np.abs(r).max(axis=0) <= TOL
+                if strict and good.any():
+                    k = np.flatnonzero(good)
+                    X8, G = self._grouped(z[:, k], flat_p[:, idx[k]])
+                    good[k] = ~self._violations(X8, G, flat_p[2, idx[k]]).any(axis=1)
+                return good
+
+            conv = settled(Zf, Rf, np.arange(Zf.shape[1])).reshape(shape)
+
+            def retry(todo, src, sign=1.0) -> int:
+                """Points todo (flat) from the unknowns at src (times ``sign``); how many it fixed."""
+                if todo.size == 0:
+                    return 0
+                z, r, _, it = self.solve(flat_p[:, todo], Zf[:, src] * sign)
+                good = settled(z, r, todo)
+                Zf[:, todo[good]], Rf[:, todo[good]] = z[:, good], r[:, good]
+                its.reshape(-1)[todo] += it
+                conv.reshape(-1)[todo[good]] = True
+                return int(good.sum())
+
+            fresh = conv.copy()                              # round 1: from every converged point
+            for _ in range(npsi + nv if REPAIR_ROUNDS is None else REPAIR_ROUNDS):
+                before = conv.copy()
+                fixed = 0
+                for axis in (2, 3):
+                    for step in (1, -1):
+                        nb_conv = np.roll(fresh, step, axis=axis)
+                        edge = [slice(None)] * 4
+                        edge[axis] = 0 if step == 1 else -1
+                        nb_conv[tuple(edge)] = False
+                        todo = np.flatnonzero((~conv & nb_conv).ravel())
+                        src = list(np.unravel_index(todo, shape))
+                        src[axis] = src[axis] - step
+                        fixed += retry(todo, np.ravel_multi_index(src, shape))
+                if mirror:
+                    has = mirror_row >= 0
+                    seen = np.zeros(shape, bool)
+                    seen[:, :, has] = fresh[:, :, mirror_row[has]]
+                    todo = np.flatnonzero((~conv & seen).ravel())
+                    ih, ig, ip, iv = np.unravel_index(todo, shape)
+                    fixed += retry(todo, np.ravel_multi_index((ih, ig, mirror_row[ip], iv), shape), flip)
+                if fixed == 0:
+                    break
+                fresh = conv & ~before
+
+        flood(strict=False, mirror=False)
+        if retry_limits or mirror_seeds:
+            flood(strict=retry_limits, mirror=mirror_seeds)
         Zf = np.where(np.isfinite(Z), Z, 0.0).reshape(6, -1)
         batch = self._finish(H.ravel(), Vs.ravel(), Gm.ravel(), Ps.ravel(), Zf, R.reshape(6, -1), its.ravel())
         return batch

@@ -23,6 +23,10 @@
 
     [solver]
     jit = true                           # compile the trim Functions to C
+    retry_limits = false                 # the repair retries a root outside the trim limits from
+                                         # neighbours within them (envelope.trim.Trimmer.trim_grid)
+    mirror_seeds = false                 # ... and from each point's mirror image (psidot, beta,
+                                         # phi, aileron, rudder negated): for a left-right symmetric failure
 
     [aircraft]
     name = "gtm"                         # models.aircraft.AIRCRAFT: gtm (default) or f16
@@ -46,7 +50,7 @@ from models.units import DEG
 
 SECTIONS = {"failure": {"kind", "degrees_deg", "cases", "unimpaired"},
             "grid": {"h_m", "gamma_deg", "psidot_degps", "V_mps"},
-            "boundary": {"K", "refine_steps", "control_reserve"}, "solver": {"jit"}, "aircraft": {"name"}}
+            "boundary": {"K", "refine_steps", "control_reserve"}, "solver": {"jit", "retry_limits", "mirror_seeds"}, "aircraft": {"name"}}
 
 
 class ConfigError(ValueError):
@@ -114,6 +118,8 @@ class DatabaseConfig:
     jit: bool = True
     control_reserve: float = CONTROL_RESERVE
     aircraft: str = "gtm"
+    retry_limits: bool = False
+    mirror_seeds: bool = False
 
     @classmethod
     def from_dict(cls, d: dict) -> "DatabaseConfig":
@@ -140,7 +146,8 @@ class DatabaseConfig:
                   jit=V.boolean("solver", "jit", s.get("jit", True), E),
                   control_reserve=V.number("boundary", "control_reserve", b.get("control_reserve", CONTROL_RESERVE),
                                            E, 0.0, 0.45),
-                  aircraft=name)
+                  aircraft=name, retry_limits=V.boolean("solver", "retry_limits", s.get("retry_limits", False), E),
+                  mirror_seeds=V.boolean("solver", "mirror_seeds", s.get("mirror_seeds", False), E))
         cfg.validate()
         return cfg
 
@@ -208,9 +215,13 @@ class DatabaseConfig:
         return len(self.failures) * len(self.h_m) * len(self.gamma_deg) * len(self.psidot_degps) * len(self.V_mps)
 
     def to_json(self) -> str:
-        """The resolved config as stored in the database; the default aircraft is left out, so that
-        databases built before the key existed still match their config (``--resume``)."""
+        """The resolved config as stored in the database; the default aircraft and the repair's
+        options when off are left out, so that databases built before the keys existed still match
+        their config (``--resume``)."""
         d = asdict(self)
         if d["aircraft"] == "gtm":
             del d["aircraft"]
+        for key in ("retry_limits", "mirror_seeds"):
+            if not d[key]:
+                del d[key]
         return json.dumps(d, sort_keys=True)

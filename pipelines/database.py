@@ -42,7 +42,7 @@ RATE_PER_CORE = 3000.0     # trims per second per core, grid + boundary refineme
 def tasks(cfg: DatabaseConfig, threads: int = 1) -> list[SlabTask]:
     """Slabs in (failure, h) order: index i = failure * n_h + h."""
     return [SlabTask(f, h, tuple(cfg.gamma), tuple(cfg.psidot), cfg.V_mps, cfg.K, cfg.refine_steps, cfg.jit, threads,
-                     cfg.control_reserve, cfg.aircraft)
+                     cfg.control_reserve, cfg.aircraft, cfg.retry_limits, cfg.mirror_seeds)
             for f in cfg.failures for h in cfg.h_m]
 
 

@@ -149,6 +149,7 @@ def test_dry_run(capsys):
      "travel"),
     ("[grid]\nh_m=[0]\ngamma_deg=[0]\npsidot_degps=[0,1]\nV_mps=[40,50]\nspeed=3\n", "unknown key"),
     ("[grid\n", "not valid TOML"),
+    ("[grid]\nh_m=[0]\ngamma_deg=[0]\npsidot_degps=[0,1]\nV_mps=[40,50]\n[solver]\nmirror_seeds=1\n", "mirror_seeds"),
 ])
 def test_bad_config(tmp_path, capsys, text, match):
     p = tmp_path / "c.toml"
@@ -157,6 +158,20 @@ def test_bad_config(tmp_path, capsys, text, match):
         DatabaseConfig.load(p)
     assert database.main(["--config", str(p), "--dry-run"]) == 1
     assert match.split()[0] in capsys.readouterr().err
+
+
+def test_repair_options_reach_the_slabs_and_leave_other_configs_as_they_were():
+    """``[solver] retry_limits`` and ``mirror_seeds`` reach every slab (envelope.sweep.SlabTask);
+    off, they are left out of the stored config, so a database built before the keys existed still
+    matches its config (``--resume``). The elevator's config turns both on. Control: on, they are
+    stored."""
+    plain = DatabaseConfig.load(SMOKE)
+    assert "retry_limits" not in plain.to_json() and "mirror_seeds" not in plain.to_json()
+    assert not any(t.retry_limits or t.mirror_seeds for t in database.tasks(plain))
+    elevator = DatabaseConfig.load(SMOKE.parent / "database-elevator.toml")
+    assert elevator.retry_limits and elevator.mirror_seeds
+    assert all(t.retry_limits and t.mirror_seeds for t in database.tasks(elevator)[:3])
+    assert '"mirror_seeds": true' in elevator.to_json() and '"retry_limits": true' in elevator.to_json()
 
 
 def _content(path):

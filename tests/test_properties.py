@@ -106,7 +106,8 @@ def db_configs(draw):
             "grid": {"h_m": [0, 3048], "gamma_deg": {"start": -2, "stop": 2, "step": 2},
                      "psidot_degps": {"start": -3, "stop": 3, "step": 1.5}, "V_mps": {"start": 30, "stop": 90,
                                                                                       "step": 5}},
-            "boundary": {"K": 32, "refine_steps": 4}, "solver": {"jit": False}}
+            "boundary": {"K": 32, "refine_steps": 4},
+            "solver": {"jit": False, "retry_limits": True, "mirror_seeds": False}}
     return base if draw(st.booleans()) else _mutate(base, draw)
 
 

@@ -198,3 +198,45 @@ def test_grid_repair_floods_until_nothing_more_converges(trimmer, monkeypatch):
     n3, area3 = slice_area(3)
     assert n >= 500 and area > 9.0 and n == n_good             # the flood recovers what a good guess gives
     assert n3 < 0.6 * n and area3 < 0.6 * area
+
+
+def test_grid_repair_retries_roots_outside_the_limits(tables, trimmer):
+    """With the elevator jammed the trim has many roots: marching along V, trim_grid often lands on
+    one with 30-50 deg of sideslip and bank where one within the limits exists, and the plain repair
+    (which retries only the points that did not converge) keeps it. ``retry_limits`` retries such a
+    root from neighbours within the limits, ``mirror_seeds`` from each point's mirror image. On the
+    0 deg jam at 3000 m, level: the slice's MFE grows from the plain repair's false holes (51 points,
+    44 of them without their mirror image) to a band of 209 that is mirror-symmetric in psidot to
+    within 12 points, as a left-right symmetric failure's must nearly be (the plain repair's
+    asymmetry is the negative control). Every point gained is a trim: the plain 6-DoF Function
+    gives u_dot..r_dot < 1e-8 there. On the unimpaired aircraft, whose march finds the right roots,
+    the options change nothing."""
+    from envelope.membership import in_mfe
+
+    V, P = np.arange(26, 101, 2.0), np.arange(-12, 12.25, 0.5) * DEG
+
+    def slab(failure, **opts):
+        b = trimmer(failure).trim_grid(np.array([3000.0]), V, np.array([0.0]), P, **opts)
+        return b, in_mfe(b.status, b.stable, b.controllable).reshape(len(P), len(V))
+
+    def mirror_mismatch(m):
+        return int((m != m[::-1]).sum())        # P is symmetric: row i's mirror is row -1 - i
+
+    _, plain = slab("elevator-jam:0")
+    b, full = slab("elevator-jam:0", retry_limits=True, mirror_seeds=True)
+    _, limits_only = slab("elevator-jam:0", retry_limits=True)
+    assert full.sum() > 2.5 * plain.sum() and limits_only.sum() > 1.5 * plain.sum()
+    assert plain[~full].sum() == 0                                  # nothing the plain repair had is lost
+    # the GTM is not exactly symmetric: where the aileron is near its limit, the mirror image of a
+    # trim may need more than its travel (12 of 209 points here)
+    assert mirror_mismatch(full) <= 0.1 * full.sum()
+    assert mirror_mismatch(plain) > 0.5 * plain.sum()              # the control: false holes, one-sided
+    gained = np.flatnonzero((full & ~plain).ravel())
+    for i in gained[:: max(1, len(gained) // 6)]:
+        r = b.result(int(i))
+        assert r.status == T.CONVERGED
+        assert np.abs(xdot_at(tables, "elevator-jam:0", r)[0:6]).max() < 1e-8
+    a0, _ = slab("none")
+    a1, _ = slab("none", retry_limits=True, mirror_seeds=True)
+    np.testing.assert_array_equal(a0.status, a1.status)
+    np.testing.assert_array_equal(a0.x8, a1.x8)
