@@ -37,6 +37,12 @@ from envelope.estimator import Estimator, EstimatorError
 from models.exit_codes import ExitCode
 
 FILE = "slices.npz"         # a slice-table estimator directory: slices.npz + meta.json
+# The kinds whose speeds a table interpolates as a shape about each slice's mean speed, that mean linear in
+# 1/V^2 (SliceTable.speed_range). With the elevator jammed the pitching moment's balance holds alpha, and so
+# the lift coefficient, nearly fixed by the jam: each slice is a band of speeds that moves with the jam as
+# 1/sqrt(C_L) (lift = weight n), and its neighbours' bands hardly overlap. Linear in V, the
+# table put a held-out jam's band between its neighbours' and too wide (docs/failures.md).
+SPEED_SCALED = frozenset({"elevator"})
 BOUND = 0.005               # the conservative margin's false-safe bound (as envelope.train's default)
 
 
@@ -51,6 +57,9 @@ class SliceTable:
     degree: np.ndarray
     y: np.ndarray
     discrete: bool = True       # damage cases: exactly one of the degrees; jams: linear between them
+    speed_range: tuple | None = None  # (V_lo, V_hi) [m/s] of the normalised speeds: each slice's speeds are
+                                      # interpolated as a shape about its mean speed, the mean linear in 1/V^2
+                                      # (SPEED_SCALED kinds); None: the speeds linear, as the other outputs
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """x (m, 3) normalised (h, gamma, degree) -> (K + 1, m, 2), the interface of
@@ -69,13 +78,27 @@ class SliceTable:
                                    (i1, j1, wh * wg))]
         out = np.zeros((x.shape[0], self.y.shape[3], 2))
         area = np.full(x.shape[0], np.inf)
+        shape, inv_mean2 = np.zeros((x.shape[0], self.y.shape[3] - 1)), np.zeros((x.shape[0], 1))
         for d, i, j, w in corners:
             yc = self.y[d, i, j]                                       # (m, K + 1, 2)
             out += w[:, None, None] * yc
             area = np.where(w > 1e-12, np.minimum(area, yc[:, -1, 0]), area)
+            if self.speed_range is not None:
+                V = self._speed(yc[:, :-1, 0])
+                mean = V.mean(axis=1, keepdims=True)
+                shape += w[:, None] * V / mean
+                inv_mean2 += w[:, None] / mean**2
+        if self.speed_range is not None:
+            lo, hi = self.speed_range
+            out[:, :-1, 0] = 2 * (shape / np.sqrt(inv_mean2) - lo) / (hi - lo) - 1
         out[:, -1, 0] = area                                           # the smallest area around: an empty
         out[:, -1, 1] = 0.0                                            # neighbour empties the cell
         return out.transpose(1, 0, 2)
+
+    def _speed(self, y: np.ndarray) -> np.ndarray:
+        """Speeds [m/s] of normalised outputs; an empty slice's (y 0) are the range's middle."""
+        lo, hi = self.speed_range
+        return lo + (y + 1) / 2 * (hi - lo)
 
 
 def _bracket(axis: np.ndarray, v: np.ndarray):
@@ -123,7 +146,8 @@ def table(b: store.Boundaries, ih=None, ig=None, degrees=None) -> Estimator:
             "input_lo": lo.tolist(), "input_hi": hi.tolist(), "V_range": vr, "psidot_range": pr,
             "h": h.tolist(), "gamma": g.tolist(), "train_degrees_deg": degrees, "held_out_degrees_deg": [],
             "db_sha256": b.sha256, "envelope": b.envelope, "control_reserve": b.control_reserve}
-    return Estimator(SliceTable(*norm, y.astype(np.float32), kind == "damage"), meta)
+    return Estimator(SliceTable(*norm, y.astype(np.float32), kind == "damage",
+                                tuple(vr) if kind in SPEED_SCALED else None), meta)
 
 
 def held_out_pairs(b: store.Boundaries) -> list[tuple[Estimator, np.ndarray]]:
@@ -210,7 +234,8 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=()) -> Estimator:
 def save(est: Estimator, path: Path) -> None:
     t = est.weights
     path.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path / FILE, h=t.h, gamma=t.gamma, degree=t.degree, y=t.y, discrete=t.discrete)
+    extra = {} if t.speed_range is None else {"speed_range": np.asarray(t.speed_range, float)}
+    np.savez_compressed(path / FILE, h=t.h, gamma=t.gamma, degree=t.degree, y=t.y, discrete=t.discrete, **extra)
     (path / "meta.json").write_text(json.dumps(est.meta, indent=1, sort_keys=True))
 
 
@@ -234,7 +259,9 @@ def _replace(est: Estimator, out: Path) -> None:
 def load(path: Path) -> SliceTable:
     try:
         with np.load(path / FILE) as z:
-            return SliceTable(*(np.asarray(z[k], float) for k in ("h", "gamma", "degree", "y")), bool(z["discrete"]))
+            speed = tuple(float(v) for v in z["speed_range"]) if "speed_range" in z.files else None
+            return SliceTable(*(np.asarray(z[k], float) for k in ("h", "gamma", "degree", "y")), bool(z["discrete"]),
+                              speed)
     except (OSError, KeyError, ValueError) as exc:
         raise EstimatorError(f"cannot load a slice table from {path}: {exc}; rebuild it with "
                              "`python -m envelope.slices`") from None

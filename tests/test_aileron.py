@@ -28,9 +28,13 @@ def test_the_scenario_kind_picks_the_estimator(aileron, tmp_path):
     with pytest.raises(EstimatorError, match="does not cover aileron failures"):
         Estimator.load(shipped_path(CONTROL_RESERVE)).check_covers("aileron", 10.0)
     with pytest.raises(EstimatorError, match="shipped: .*aileron jams at control reserve 0.15"):
-        shipped_path(CONTROL_RESERVE, "elevator")
-    with pytest.raises(EstimatorError, match="no shipped estimator covers elevator failures"):
-        load_estimator(Scenario.load("scenarios/elevator.toml"))         # refused, naming what is shipped
+        shipped_path(CONTROL_RESERVE, "elevator-left")
+    one_sided = tmp_path / "one-sided.toml"              # one elevator side jammed: no estimator learned it
+    one_sided.write_text(open("scenarios/elevator.toml").read().replace('kind = "elevator"',
+                                                                        'kind = "elevator-left"'))
+    with pytest.raises(EstimatorError, match="no shipped estimator covers elevator-left failures"):
+        load_estimator(Scenario.load(one_sided))         # refused, naming what is shipped
+    assert load_estimator(Scenario.load("scenarios/elevator.toml")).kind == "elevator"      # control
 
 
 def test_negative_jam_is_the_mirror_image(aileron):
