@@ -228,9 +228,9 @@ def _run_dask(address: str, all_tasks, todo, parts, bar, stop: threading.Event) 
 def report(path: Path) -> dict:
     """Physics sanity of a database (paper Figs. 1 and 3): containment of the 10 deg jam MFE
     in the unimpaired one, area against jam angle at 10 000 ft and gamma = -5 deg, and the
-    level-flight (gamma = 0, psidot = 0) speed range in the MFE at sea level and 6000 m; and the
+    level-flight (gamma = 0, psidot = 0) speed range in the MFE at sea level and 6000 m; the
     slices suspected of false holes (:meth:`envelope.store.Boundaries.suspect_holes`), plain and
-    reserved."""
+    reserved; and each failure's mirror asymmetry (:func:`mirror_asymmetry`)."""
     import h5py
 
     b = store.read_boundaries(path)
@@ -260,7 +260,23 @@ def report(path: Path) -> dict:
     # a broken continuation leaves a slice far smaller than its gamma neighbours (false holes)
     out["suspect_holes"] = {env: store.read_boundaries(path, env).suspect_holes()
                             for env in store.BOUNDARY_PREFIXES}
+    out["mirror_asymmetry_fraction"] = mirror_asymmetry(member, b.psidot_axis, b.failure_label)
     return out
+
+
+def mirror_asymmetry(member: np.ndarray, psidot: np.ndarray, labels) -> dict[str, float]:
+    """Per failure, the fraction of MFE points (V, psidot) whose mirror image (V, -psidot) is on the
+    grid but not in the MFE. A left-right symmetric failure (the unimpaired aircraft, the elevator jammed)
+    must come out near 0 (the GTM is not exactly symmetric: a few per cent where a surface is near its
+    limit); a large one means trims the grid continuation missed on one side (docs/trim.md). A jam of
+    the rudder or the ailerons is asymmetric by nature. ``member`` (failure, h, gamma, psidot, V)."""
+    rows = np.array([int(np.argmin(np.abs(psidot + p))) if np.isclose(psidot, -p, rtol=0, atol=1e-9).any() else -1
+                     for p in psidot])
+    has = rows >= 0
+    own, image = member[:, :, :, has], member[:, :, :, rows[has]]
+    n = own.sum(axis=(1, 2, 3, 4))
+    return {str(lb): float((own & ~image).sum(axis=(1, 2, 3)).sum(axis=-1)[i] / n[i]) if n[i] else 0.0
+            for i, lb in enumerate(labels)}
 
 
 def main(argv: list[str] | None = None) -> int:

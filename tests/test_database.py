@@ -257,3 +257,22 @@ def test_suspect_holes_are_reported(smoke_db):
     big[1, 0, 1] = 1.0                                        # planted: one slice a fifth of its neighbours'
     holes = dataclasses.replace(three, area=big).suspect_holes()
     assert len(holes) == 1 and holes[0]["failure"] == b.failure_label[1] and holes[0]["area"] == 1.0
+
+
+def test_the_report_measures_each_failures_mirror_asymmetry(smoke_db):
+    """The unimpaired aircraft is left-right symmetric: its MFE points' mirror images (psidot
+    negated) are in its MFE too (the fraction without is under 1 %); a 20 deg rudder jam's are not
+    (the control: it turns one way better than the other). A planted one-sided hole is measured."""
+    import h5py
+
+    from envelope import store
+    from pipelines.database import mirror_asymmetry, report
+
+    r = report(smoke_db)["mirror_asymmetry_fraction"]
+    assert r["none"] < 0.01 and r["rudder-jam:20"] > 0.1, r
+    b = store.read_boundaries(smoke_db)
+    with h5py.File(smoke_db, "r") as f:
+        member = f["in_mfe"][()] == 1
+    i = b.index("none")
+    member[i, :, :, b.psidot_axis > 0] = False                      # planted: every right turn lost
+    assert mirror_asymmetry(member, b.psidot_axis, b.failure_label)["none"] > 0.4
