@@ -54,6 +54,14 @@ REPAIR_ROUNDS = None     # trim_grid's repair: rounds of its flood fill (None: u
 MIRRORED = frozenset({"beta", "phi", "aileron", "rudder"})
 
 
+def mirror_rows(psidot: np.ndarray) -> np.ndarray:
+    """For each turn rate of the axis ``psidot`` [rad/s], the index of its mirror image -psidot on
+    the axis (-1 where it has none)."""
+    psidot = np.asarray(psidot, float)
+    return np.array([int(np.argmin(np.abs(psidot + p))) if np.isclose(psidot, -p, rtol=0, atol=1e-9).any()
+                     else -1 for p in psidot])
+
+
 class TrimInputError(ValueError):
     """A manoeuvre that cannot be trimmed as asked (NaN, V <= 0, |gamma| >= 90 deg, ...)."""
 
@@ -253,7 +261,7 @@ class Trimmer:
 
     def _violations(self, X8: np.ndarray, G: np.ndarray, gamma: np.ndarray) -> np.ndarray:
         """(N, len(VIOLATION_NAMES)): which of the aircraft's trim limits (SPEC §10) each point
-        (states X8 8 x N, grouped controls G 4 x N, a lost group's its jam value) violates."""
+        (states X8 8 x N, grouped controls G 4 x N, a lost group at its jam value) violates."""
         vals = {"elevator": G[0], "aileron": G[1], "rudder": G[2], "phi": X8[6], "alpha": X8[1],
                 "gamma": gamma, "throttle": G[3]}
         viol = np.zeros((X8.shape[1], len(VIOLATION_NAMES)), bool)
@@ -327,6 +335,13 @@ class Trimmer:
         failed are retried from converged grid neighbours, round after round from the points the
         last round fixed (a flood fill), until no more converge. Points are returned flattened
         in C order over (h, gamma, psidot, V).
+
+        Then, with ``retry_limits``, the flood fill again with a root outside the trim limits counted
+        as not trimmed: retried from neighbours within them, replaced only by a root within them; with
+        ``mirror_seeds``, each point also from the mirror image of its mirror point's unknowns
+        (:data:`MIRRORED`), for a left-right symmetric failure. A failure can have several roots at a
+        manoeuvre, and the march stays on the branch it is on: the elevator jam's false holes
+        (docs/trim.md). Every point returned is still a root of its own failure's equations.
         """
         hs, gs, ps, vs = (np.atleast_1d(np.asarray(a, float)) for a in (h, gamma, psidot, V))
         H, Gm, Ps, Vs = np.meshgrid(hs, gs, ps, vs, indexing="ij")
@@ -380,9 +395,7 @@ class Trimmer:
         # four trims per point fixed.
         flat_p = P.reshape(P.shape[0], -1)
         Zf, Rf = Z.reshape(6, -1), R.reshape(6, -1)
-        # the mirror image of each psidot row (-1: not on the grid) and of the unknowns
-        mirror_row = np.array([int(np.argmin(np.abs(ps + p))) if np.isclose(ps, -p, rtol=0, atol=1e-12).any()
-                               else -1 for p in ps])
+        mirror_row = mirror_rows(ps)         # the mirror image of each psidot row, and of the unknowns
         flip = np.array([-1.0 if u in MIRRORED else 1.0 for u in self.structure.unknowns])[:, None]
 
         def flood(strict: bool, mirror: bool) -> None:
@@ -394,7 +407,7 @@ class Trimmer:
                 if strict and good.any():
                     k = np.flatnonzero(good)
                     X8, G = self._grouped(z[:, k], flat_p[:, idx[k]])
-                    good[k] = ~self._violations(X8, G, flat_p[2, idx[k]]).any(axis=1)
+                    good[k] = ~self._violations(X8, G, flat_p[2, idx[k]]).any(axis=1)   # row 2: gamma
                 return good
 
             conv = settled(Zf, Rf, np.arange(Zf.shape[1])).reshape(shape)

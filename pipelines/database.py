@@ -270,13 +270,13 @@ def mirror_asymmetry(member: np.ndarray, psidot: np.ndarray, labels) -> dict[str
     must come out near 0 (the GTM is not exactly symmetric: a few per cent where a surface is near its
     limit); a large one means trims the grid continuation missed on one side (docs/trim.md). A jam of
     the rudder or the ailerons is asymmetric by nature. ``member`` (failure, h, gamma, psidot, V)."""
-    rows = np.array([int(np.argmin(np.abs(psidot + p))) if np.isclose(psidot, -p, rtol=0, atol=1e-9).any() else -1
-                     for p in psidot])
+    from envelope.trim import mirror_rows
+
+    rows = mirror_rows(psidot)
     has = rows >= 0
     own, image = member[:, :, :, has], member[:, :, :, rows[has]]
-    n = own.sum(axis=(1, 2, 3, 4))
-    return {str(lb): float((own & ~image).sum(axis=(1, 2, 3)).sum(axis=-1)[i] / n[i]) if n[i] else 0.0
-            for i, lb in enumerate(labels)}
+    n, lone = own.sum(axis=(1, 2, 3, 4)), (own & ~image).sum(axis=(1, 2, 3, 4))
+    return {str(lb): float(lone[i] / n[i]) if n[i] else 0.0 for i, lb in enumerate(labels)}
 
 
 def main(argv: list[str] | None = None) -> int:
