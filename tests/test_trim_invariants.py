@@ -205,10 +205,10 @@ def test_grid_repair_retries_roots_outside_the_limits(tables, trimmer):
     one with 30-50 deg of sideslip and bank where one within the limits exists, and the plain repair
     (which retries only the points that did not converge) keeps it. ``retry_limits`` retries such a
     root from neighbours within the limits, ``mirror_seeds`` from each point's mirror image. On the
-    0 deg jam at 3000 m, level: the slice's MFE grows from the plain repair's false holes (51 points,
-    44 of them without their mirror image) to a band of 209 that is mirror-symmetric in psidot to
-    within 12 points, as a left-right symmetric failure's must nearly be (the plain repair's
-    asymmetry is the negative control). Every point gained is a trim: the plain 6-DoF Function
+    0 deg jam at 3000 m, level: the slice's MFE grows from the plain repair's false holes (51 points;
+    44 grid points whose mirror image's membership differs) to a band of 209 that is mirror-symmetric
+    in psidot but for 12 grid points, as a left-right symmetric failure's must nearly be (the plain
+    repair's asymmetry is the negative control). Every point gained is a trim: the plain 6-DoF Function
     gives u_dot..r_dot < 1e-8 there. On the unimpaired aircraft, whose march finds the right roots,
     the options change nothing."""
     from envelope.membership import in_mfe
@@ -228,7 +228,7 @@ def test_grid_repair_retries_roots_outside_the_limits(tables, trimmer):
     assert full.sum() > 2.5 * plain.sum() and limits_only.sum() > 1.5 * plain.sum()
     assert plain[~full].sum() == 0                                  # nothing the plain repair had is lost
     # the GTM is not exactly symmetric: where the aileron is near its limit, the mirror image of a
-    # trim may need more than its travel (12 of 209 points here)
+    # trim may need more than its travel (12 grid points differ here)
     assert mirror_mismatch(full) <= 0.1 * full.sum()
     assert mirror_mismatch(plain) > 0.5 * plain.sum()              # the control: false holes, one-sided
     gained = np.flatnonzero((full & ~plain).ravel())
