@@ -50,6 +50,10 @@ __all__ = ["Trimmer", "TrimProblem", "Structure", "Manoeuvre", "TrimInputError",
 STEP_X8 = np.array([0.003, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4])
 STEP_G = np.array([0.01 * DEG, 0.01 * DEG, 0.01 * DEG, 0.001])
 REPAIR_ROUNDS = None     # trim_grid's repair: rounds of its flood fill (None: until a round fixes nothing)
+# the neighbours the repair's second flood fill (retry_limits, mirror_seeds) seeds from: 1 gamma, 2 psidot,
+# 3 V. With psidot and V only, whole gamma slices stayed on a wrong branch (the elevator jam of 1.25 deg
+# at sea level: 94 and 100 MFE points at gamma 1 and 2 deg, where its other slices have 246-271)
+SECOND_REPAIR_AXES = (1, 2, 3)
 # the unknowns whose sign the mirror image (left for right: psidot, beta, phi, p, r negated) flips
 MIRRORED = frozenset({"beta", "phi", "aileron", "rudder"})
 
@@ -398,10 +402,11 @@ class Trimmer:
         mirror_row = mirror_rows(ps)         # the mirror image of each psidot row, and of the unknowns
         flip = np.array([-1.0 if u in MIRRORED else 1.0 for u in self.structure.unknowns])[:, None]
 
-        def flood(strict: bool, mirror: bool) -> None:
-            """The flood fill; ``strict``: a point counts as trimmed only within the trim limits (so a
-            root that violates them is retried, and replaced by one that does not); ``mirror``: also
-            from the mirror image of a point fixed in the last round."""
+        def flood(strict: bool, mirror: bool, axes=(2, 3)) -> None:
+            """The flood fill from neighbours along ``axes`` (2 psidot, 3 V; 1 gamma); ``strict``: a point
+            counts as trimmed only within the trim limits (so a root that violates them is retried, and
+            replaced by one that does not); ``mirror``: also from the mirror image of a point fixed in
+            the last round."""
             def settled(z, r, idx):
                 good = np.abs(r).max(axis=0) <= TOL
                 if strict and good.any():
@@ -427,7 +432,7 @@ class Trimmer:
             for _ in range(npsi + nv if REPAIR_ROUNDS is None else REPAIR_ROUNDS):
                 before = conv.copy()
                 fixed = 0
-                for axis in (2, 3):
+                for axis in axes:
                     for step in (1, -1):
                         nb_conv = np.roll(fresh, step, axis=axis)
                         edge = [slice(None)] * 4
@@ -450,7 +455,7 @@ class Trimmer:
 
         flood(strict=False, mirror=False)
         if retry_limits or mirror_seeds:
-            flood(strict=retry_limits, mirror=mirror_seeds)
+            flood(strict=retry_limits, mirror=mirror_seeds, axes=SECOND_REPAIR_AXES)
         Zf = np.where(np.isfinite(Z), Z, 0.0).reshape(6, -1)
         batch = self._finish(H.ravel(), Vs.ravel(), Gm.ravel(), Ps.ravel(), Zf, R.reshape(6, -1), its.ravel())
         return batch

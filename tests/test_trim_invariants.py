@@ -240,3 +240,23 @@ def test_grid_repair_retries_roots_outside_the_limits(tables, trimmer):
     a1, _ = slab("none", retry_limits=True, mirror_seeds=True)
     np.testing.assert_array_equal(a0.status, a1.status)
     np.testing.assert_array_equal(a0.x8, a1.x8)
+
+
+def test_the_second_repair_seeds_from_neighbouring_flight_path_angles(trimmer, monkeypatch):
+    """The elevator jammed at 1.25 deg at sea level: seeded from psidot and V neighbours only, the
+    slices at gamma 1 and 2 deg keep 94 and 100 MFE points where those around them keep 244-260 (whole
+    slices on a wrong branch: the negative control). Seeded from the neighbouring flight-path angles
+    too (envelope.trim.SECOND_REPAIR_AXES), every slice keeps 248-260, falling smoothly with gamma."""
+    from envelope.membership import in_mfe
+
+    V, P, G = np.arange(26, 101, 2.0), np.arange(-12, 12.25, 0.5) * DEG, np.arange(-1, 4.5, 1.0) * DEG
+
+    def per_gamma(axes):
+        monkeypatch.setattr(T, "SECOND_REPAIR_AXES", axes)
+        b = trimmer("elevator-jam:1.25").trim_grid(np.array([0.0]), V, G, P, retry_limits=True, mirror_seeds=True)
+        return in_mfe(b.status, b.stable, b.controllable).reshape(len(G), len(P), len(V)).sum(axis=(1, 2))
+
+    within = per_gamma((2, 3))
+    across = per_gamma((1, 2, 3))
+    assert within[2:4].max() < 0.5 * within[[1, 4]].min()
+    assert across.min() > 0.9 * across.max() and (across >= within).all()
