@@ -343,6 +343,25 @@ def test_a_damage_campaign_draws_nasas_cases_as_scenarios():
     assert camp.scenario(3)["terrain"] == jam.scenario(3)["terrain"]
 
 
+def test_the_elevator_campaign_draws_one_sign_within_its_table():
+    """configs/montecarlo-elevator.toml draws elevator jams of 0 .. 3.75 deg, one sign (an elevator
+    jam at -d is not the mirror image of +d), planned within 0.25 deg of the jam and within the
+    table's 5 deg; each case loads as a scenario of that failure."""
+    from planner.scenario import Scenario
+
+    camp = mc.Campaign.load(ROOT / "configs" / "montecarlo-elevator.toml")
+    degrees = []
+    for i in range(40):
+        d = camp.scenario(i)
+        f = d["failure"]
+        assert f["kind"] == "elevator" and 0.0 <= f["degree_deg"] <= 3.75 and abs(f["estimate_error_deg"]) <= 0.25
+        assert 55.0 <= d["start"]["V_mps"] <= 80.0
+        degrees.append(f["degree_deg"])
+        assert Scenario.from_dict(d).failure_label.startswith("elevator-jam:")
+    assert min(degrees) < 1.0 and max(degrees) > 2.75            # the range is drawn, not one jam
+    assert mc.trained_limit_deg("elevator") == 5.0
+
+
 def test_a_campaign_can_fly_every_case_with_its_guides_resolved():
     """``[campaign] resolve_diverged_guides = true`` writes ``[planner] resolve_diverged_guides = true``
     into every case's scenario, which the scenario loader accepts, and is part of the campaign's
