@@ -50,6 +50,8 @@ __all__ = ["Trimmer", "TrimProblem", "Structure", "Manoeuvre", "TrimInputError",
 STEP_X8 = np.array([0.003, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4])
 STEP_G = np.array([0.01 * DEG, 0.01 * DEG, 0.01 * DEG, 0.001])
 REPAIR_ROUNDS = None     # trim_grid's repair: rounds of its flood fill (None: until a round fixes nothing)
+CONTINUED_FROM_MPS = 55.0  # a cold single trim that does not converge is continued in V from here ...
+CONTINUED_STEP_MPS = 2.0   # ... in steps of at most this (Trimmer.trim)
 # the neighbours the repair's second flood fill (retry_limits, mirror_seeds) seeds from: 1 gamma, 2 psidot,
 # 3 V. With psidot and V only, whole gamma slices stayed on a wrong branch (the elevator jam of 1.25 deg
 # at sea level: 94 and 100 MFE points at gamma 1 and 2 deg, where its other slices have 246-271)
@@ -324,9 +326,23 @@ class Trimmer:
 
     def trim(self, h: float, V: float, gamma: float, psidot: float,
              guess: TrimResult | None = None) -> TrimResult:
-        """Trim one manoeuvre (SI); ``guess`` (a nearby TrimResult) makes it a fast re-trim."""
+        """Trim one manoeuvre (SI); ``guess`` (a nearby TrimResult) makes it a fast re-trim. Without
+        one, a cold trim that does not converge is continued in V from :data:`CONTINUED_FROM_MPS`
+        in steps of at most :data:`CONTINUED_STEP_MPS`, each from the last (where that march
+        breaks, the cold trim's answer stands): the cold guess misses trims that exist, e.g. the
+        unimpaired aircraft level at 77, 79 and 81 m/s at 6000 m (tests/test_trim_invariants.py)."""
         z0 = None if guess is None or not guess.unknowns else np.array(guess.unknowns)[:, None]
-        return self.trim_points(h, V, gamma, psidot, guess=z0).result(0)
+        cold = self.trim_points(h, V, gamma, psidot, guess=z0).result(0)
+        if guess is not None or cold.status != NOT_CONVERGED:
+            return cold
+        n = int(np.ceil(abs(V - CONTINUED_FROM_MPS) / CONTINUED_STEP_MPS))
+        r = None
+        for v in np.linspace(CONTINUED_FROM_MPS, V, n + 1):
+            z = None if r is None else np.array(r.unknowns)[:, None]
+            r = self.trim_points(h, v, gamma, psidot, guess=z).result(0)
+            if r.status == NOT_CONVERGED:
+                return cold
+        return r
 
 
     def trim_grid(self, h, V, gamma, psidot, progress=None, retry_limits: bool = False,

@@ -260,3 +260,17 @@ def test_the_second_repair_seeds_from_neighbouring_flight_path_angles(trimmer, m
     across = per_gamma((1, 2, 3))
     assert within[2:4].max() < 0.5 * within[[1, 4]].min()
     assert across.min() > 0.9 * across.max() and (across >= within).all()
+
+
+def test_a_cold_trim_that_does_not_converge_is_continued_in_speed(tables, trimmer):
+    """The unimpaired aircraft level at 6000 m and 79 m/s: from the cold guess Newton does not
+    converge (the control: trim_points alone), though the trim exists. Trimmer.trim continues it in V
+    from 55 m/s, and its answer is a trim of the plain 6-DoF Function (u_dot..r_dot < 1e-8) within
+    every limit. Before, the main job refused such a start: "the unimpaired aircraft cannot trim the
+    start manoeuvre" (the elevator campaign's case 1, at 5931 m and 79.6 m/s)."""
+    tr = trimmer("none")
+    assert tr.trim_points(6000.0, 79.0, 0.0, 0.0).status[0] == T.NOT_CONVERGED
+    r = tr.trim(6000.0, 79.0, 0.0, 0.0)
+    assert r.status == T.CONVERGED and r.V == 79.0
+    assert np.abs(xdot_at(tables, "none", r)[0:6]).max() < 1e-8
+    assert tr.trim(6000.0, 95.0, 0.0, 0.0).status != T.CONVERGED      # beyond the throttle: still none
