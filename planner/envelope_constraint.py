@@ -77,6 +77,7 @@ class EnvelopeConstraint:
             self._set_radius(r, h, g)
             over, theta = self._excess(*pts)
             rounds += 1
+        object.__setattr__(self, "radius_data", r)   # (h, gamma, theta) normalised: the spline's data, corrected
         object.__setattr__(self, "bulge", float(max(over.max(), 0.0)))
         object.__setattr__(self, "correction_rounds", rounds)
         object.__setattr__(self, "V_bounds", (float(env.V[ok].min()), float(env.V[ok].max())))
