@@ -508,7 +508,7 @@ class OCP:
         rows = Rows()
         rows.add("defects", ca.vertsplit(ca.vec(defect.T)), 0.0, 0.0)
         nr = node_rows(problem, role)
-        rows.add("envelope", ca.horzsplit(nr.envelope.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :])), 0.0, np.inf)
+        rows.add("envelope", ca.vertsplit(ca.vec(nr.envelope.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :]))), 0.0, np.inf)
         if nr.stall_margin is not None:    # the stall margin, in a turn as level (planner.speed_floor)
             rows.add("stall margin", ca.horzsplit(nr.stall_margin.map(n)(X[2, :n], U[0, :], U[2, :])), 0.0, np.inf)
         clear_fn = nr.clearance
