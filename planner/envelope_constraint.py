@@ -211,6 +211,13 @@ class EnvelopeConstraint:
     def rows_per_node(self) -> int:
         return 4 if self.form == "band" else 1
 
+    def as_dict(self) -> dict:
+        """The summary's ``envelope_constraint``: its form, why, and what its bulge correction left."""
+        return {"form": self.form, "polar_excess": self.polar_excess, "polar_tolerance": POLAR_TOLERANCE,
+                "rows_per_node": self.rows_per_node, "bulge": self.bulge, "correction_rounds": self.correction_rounds,
+                "margin": self.margin, "units": "normalised by the MFE database's V and psidot ranges; polar_excess "
+                                                "a fraction of the worst slice's area"}
+
     def _expr(self, hh, V, gg, psidot):
         hg = ca.vertcat(hh, gg)
         u = (V - self._cV(hg)) / self._scale[0]
@@ -251,15 +258,13 @@ def polar_excess(env: Envelope, r: np.ndarray, theta: np.ndarray, scale: tuple[f
     slice's centroid) outside the slice's own polygon, as a fraction of the slice's area: about 0
     for a slice star-shaped about its centroid (the resampling), large for a curved band."""
     ok = env.exists
-    (sV, sP), out = scale, []
-    for ih, ig in zip(*np.nonzero(ok)):
-        V, P = env.V[ih, ig], env.psidot[ih, ig]
-        u, w = (V - V.mean()) / sV, (P - P.mean()) / sP
-        true = shapely.make_valid(shapely.Polygon(np.column_stack([u, w])))
-        rr = r[ih, ig]
-        polar = shapely.make_valid(shapely.Polygon(np.column_stack([rr * np.cos(theta), rr * np.sin(theta)])))
-        out.append(shapely.difference(polar, true).area / max(true.area, 1e-12))
-    return np.array(out)
+    sV, sP = scale
+    V, P = env.V[ok], env.psidot[ok]                                   # (slices, K)
+    true = shapely.make_valid(shapely.polygons(np.stack([(V - V.mean(axis=1, keepdims=True)) / sV,
+                                                         (P - P.mean(axis=1, keepdims=True)) / sP], axis=-1)))
+    rr = r[ok]
+    polar = shapely.make_valid(shapely.polygons(np.stack([rr * np.cos(theta), rr * np.sin(theta)], axis=-1)))
+    return shapely.area(shapely.difference(polar, true)) / np.maximum(shapely.area(true), 1e-12)
 
 
 def band_data(env: Envelope, scale: tuple[float, float]):

@@ -361,6 +361,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     env = envelope_for(sc, estimator)                       # every slice: charged to the first plan
     env_s = time.perf_counter() - setup.wall_s
     problem, env, _ = problem_for(sc, estimator, env, trimmer)
+    summary["envelope_constraint"] = problem.envelope.as_dict()
     ctx["problem"] = problem
     sc0, problem0 = sc, problem               # the candidates' scenario and problem, before a runway is chosen
     clock.defer(setup)

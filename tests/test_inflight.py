@@ -81,6 +81,8 @@ def test_summary_states_the_air_and_the_clock(job_out):
     assert s["turbulence"]["level"] == "none" and s["estimate_error_deg"] == 0.0
     assert set(s["sim_min_control_reserve"]) == {"elevator", "aileron", "rudder", "throttle"}
     assert {"sim_touchdown_speed_mps", "sim_touchdown_sink_mps", "sim_touchdown_gamma_deg", "sim_touchdown_bank_deg"} <= set(s)
+    ec = s["envelope_constraint"]           # the rudder's slices are star-shaped: the polar form
+    assert ec["form"] == "polar" and ec["rows_per_node"] == 1 and 0.0 <= ec["polar_excess"] <= ec["polar_tolerance"]
 
 
 @pytest.fixture(scope="module")
