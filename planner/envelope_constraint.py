@@ -12,8 +12,8 @@ is left, normalised).
 The polar form is valid for slices star-shaped about their centroid. Not every slice is: with the
 elevator jammed a slice is a thin band of speeds, a few m/s wide, curved over the turn rates, whose
 centroid can lie outside it; the polar form of such a slice admitted manoeuvres outside the estimate
-(10.6 % of the points sampled about the slices of a 1.25 deg elevator jam at 4000 m, none for the
-rudder's). Each slice's polar data are therefore compared with its polygon (:func:`polar_excess`):
+(15.6 % of the points sampled about the planning slices of a 1.25 deg elevator jam at 4000 m, none
+for paper.toml's rudder jam). Each slice's polar data are therefore compared with its polygon (:func:`polar_excess`):
 where any slice's lie outside it by more than POLAR_TOLERANCE of its area, the envelope takes the
 *band* form instead. A slice is then its turn-rate extent, centre q(h, gamma) and half-width
 e(h, gamma), and at each fraction s of that extent the interval of speeds c(s, h, gamma) +- w(s, h,
@@ -40,9 +40,10 @@ EDGE_SAMPLES = 2          # boundary points checked per polygon edge in the bulg
 CORRECTION_ROUNDS = 6
 CORRECTION_TOL = 1e-4     # normalised
 # The polar form is kept where no slice's polar data lie outside the slice by more than this
-# fraction of its area. Measured on the shipped estimators' planning envelopes (16th-22nd stops'
-# scenarios): the rudder's, the aileron pair's, the damage case's and the F-16's at most 1.5 % (the
-# 72-angle resampling); one aileron's 29 % (4 slices over 5 %); the elevator's to 290 %.
+# fraction of its area. Measured on the planning envelopes as flown (the conservative estimate less
+# the flight margin), the worst slice's: the rudder's 0.4-3.8 % at most jams, but 102 % at 14.5 deg
+# and 19 % at 17.5 deg; the aileron pair's 1.7-3.4 %, but 8.6 % at 5 deg and 11 % at 15 deg; one
+# aileron's 0.5-0.6 %; the damage cases' 0.5-2.2 %; the F-16's 0.7 %; the elevator's 141-3750 %.
 POLAR_TOLERANCE = 0.05
 FORMS = ("polar", "band")
 N_BAND = 33               # band form: speed intervals at this many fractions of a slice's turn-rate extent
