@@ -9,7 +9,8 @@ and take the weights z as parameters. A datum off the span by e moves the row by
 (a B-spline's basis is a partition of unity), so the row would have to be lowered by that much
 to stay conservative. This benchmark measures, in one process, for the scenario's failure kind:
 
-* the radius data of the planning envelope (its margins, its bulge correction) at degrees
+* the polar radius data of the planning envelope (its margins, its bulge correction; the polar form
+  at every degree, also where the planner takes the band form) at degrees
   ``--start .. --stop`` in ``--step`` (a degree whose envelope is empty ends the sweep);
 * the largest and rms residual of the data off their first m principal directions (all degrees
   in the basis, and each degree left out of it), and of linear interpolation between neighbours
@@ -48,7 +49,7 @@ def radius_data(scenario: str, degrees: np.ndarray) -> tuple[np.ndarray, np.ndar
             print(f"  {d:g} deg: the planning envelope is empty; the sweep ends here")
             break
         t = time.perf_counter()
-        ec = EnvelopeConstraint(env, margin=m.constraint)
+        ec = EnvelopeConstraint(env, margin=m.constraint, form="polar")   # the polar radius data, at every degree
         rows.append(ec.radius_data.ravel())
         done.append(d)
         print(f"  {d:6.2f} deg: {int(env.exists.sum())} slices, built in {time.perf_counter() - t:.2f} s", flush=True)
