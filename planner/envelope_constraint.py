@@ -14,14 +14,14 @@ elevator jammed a slice is a thin band of speeds, a few m/s wide, curved over th
 centroid can lie outside it; the polar form of such a slice admitted manoeuvres outside the estimate
 (15.6 % of the points sampled about the planning slices of a 1.25 deg elevator jam at 4000 m, none
 for paper.toml's rudder jam). Each slice's polar data are therefore compared with its polygon
-(:func:`polar_excess`): where any slice's lie outside it by more than POLAR_TOLERANCE of its area, the
-envelope takes the *band* form instead. A slice is then its turn-rate extent, centre q(h, gamma)
-and half-width e(h, gamma), and at each fraction s of that extent the interval of speeds c(s, h, gamma) +- w(s, h,
-gamma) where the line of constant turn rate crosses it (the widest such interval where it crosses
-more than once): four rows per node, e -+ (psidot - q) >= margin and w -+ (V - c) >= margin,
-corrected under their bulges like the polar radius. A slice the estimator marks empty gets r = 0
-(polar) or negative half-widths (band). ``frozen_h`` evaluates the envelope at one altitude (the
-paper's choice).
+(:func:`polar_excess`): where any slice's lie outside it by more than POLAR_TOLERANCE of its area,
+the envelope takes the *band* form instead. A slice is then its turn-rate extent, centre q(h, gamma)
+and half-width e(h, gamma), and at each fraction s of that extent the interval of speeds c(s, h,
+gamma) +- w(s, h, gamma) where the line of constant turn rate crosses it (the widest such interval
+where it crosses more than once): four rows per node, e -+ (psidot - q) >= margin and w -+ (V - c)
+>= margin, corrected under their bulges like the polar radius. A slice the estimator marks empty
+gets r = 0 (polar) or negative half-widths (band). ``frozen_h`` evaluates the envelope at one
+altitude (the paper's choice).
 """
 from __future__ import annotations
 
