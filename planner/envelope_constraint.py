@@ -62,6 +62,9 @@ class EnvelopeConstraint:
         if self.form not in (None, *FORMS):
             raise ValueError(f"envelope constraint form must be one of {FORMS} or None, got {self.form!r}")
         env = self.envelope
+        if not np.any(env.exists):
+            raise ValueError(f"the estimated envelope of degree {env.degree:g} has no manoeuvre at any altitude "
+                             "or flight-path angle: there is nothing to plan in")
         (v0, v1), (p0, p1) = env.estimator.meta["V_range"], env.estimator.meta["psidot_range"]
         sV, sP = v1 - v0, p1 - p0
         h, g, ok = env.h, env.gamma, env.exists

@@ -110,6 +110,16 @@ def test_a_star_shaped_slice_keeps_the_polar_form_exactly():
     assert outside == 0.0 and inside > 0.8
 
 
+def test_an_empty_envelope_is_refused_with_a_reason():
+    from dataclasses import replace
+
+    from planner.envelope_constraint import EnvelopeConstraint
+
+    env, _ = envelope_of(ellipse)
+    with pytest.raises(ValueError, match="no manoeuvre at any altitude"):
+        EnvelopeConstraint(replace(env, exists=np.zeros_like(env.exists)))
+
+
 def test_an_unknown_form_is_refused():
     from planner.envelope_constraint import EnvelopeConstraint
 
