@@ -87,8 +87,10 @@ class PlanningClock:
                               "max_planning_wall_s), without a flyable plan to the runway")
 
     def defer(self, since: Mark) -> None:
-        """Charge the time since ``since`` (no solve: the envelope and the problem) with the next step."""
-        self._deferred = (time.perf_counter() - since.wall_s, time.thread_time() - since.cpu_s)
+        """Charge the time since ``since`` (no solve: the envelope and the problem, the gust check) with the
+        next step, on top of what was deferred before it."""
+        self._deferred = (self._deferred[0] + time.perf_counter() - since.wall_s,
+                          self._deferred[1] + time.thread_time() - since.cpu_s)
         self._open = None
 
     def charge(self, since: Mark) -> float:

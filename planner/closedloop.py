@@ -260,6 +260,7 @@ class ClosedLoop:
         self.i_int = 18 + self.nj + N_TURB             # first integrator state
         self.n_ref = self.n_in * 8 + 8 + 4 + 5
         self.xdot, self._step, self._chunk, self._loops = self._build()
+        self._jacobians = None
 
     # -- the closed loop, symbolically
     def _build(self):
@@ -455,10 +456,12 @@ class ClosedLoop:
         return g
 
     # -- flying
-    def parameters(self, schedule: Schedule, i: int, j: int, h: float) -> np.ndarray:
-        """The compiled loop's parameter vector between schedule nodes i and j at altitude h."""
+    def parameters(self, schedule: Schedule, i: int, j: int, h: float,
+                   turbulence: Turbulence | None = None) -> np.ndarray:
+        """The compiled loop's parameter vector between schedule nodes i and j at altitude h, in this
+        loop's turbulence (or ``turbulence``'s: planner.gust_response's design turbulence)."""
         rows = schedule.rows()
-        turbulence = self.turbulence.parameters(h, self.model.dynamic_scale)
+        turbulence = (turbulence or self.turbulence).parameters(h, self.model.dynamic_scale)
         return np.r_[schedule.t[i], schedule.t[j], rows[i], rows[j], turbulence]
 
     def fly(self, state: FlownState, schedule: Schedule, t_end: float, rng: np.random.Generator) -> np.ndarray:
@@ -513,6 +516,17 @@ class ClosedLoop:
             P[rows] = self.parameters(schedule, k if j > k else max(k - 1, 0), j, float(samples[rows][0, 9]))
         out = np.array(self._loops.map(len(samples))(samples[:, 1:].T, samples[:, 0][None, :], P.T)).T
         return Corrections(samples[:, 0], *out.T)
+
+    def jacobians(self, X, t: float, P, eta) -> tuple:
+        """The loop's exact Jacobians (d xdot / d X, d xdot / d eta) at (X, t, P, eta), built on
+        first use (planner.gust_response)."""
+        if self._jacobians is None:
+            Xs, Es = ca.SX.sym("X", self.n_x), ca.SX.sym("eta", 4)
+            Ts, Ps = ca.SX.sym("t"), ca.SX.sym("P", 2 + 2 * self.n_ref + 6)
+            f = self.xdot(Xs, Ts, Ps, Es)
+            self._jacobians = ca.Function("closed_loop_jacobians", [Xs, Ts, Ps, Es],
+                                          [ca.jacobian(f, Xs), ca.jacobian(f, Es)])
+        return self._jacobians(X, t, P, eta)
 
     def height_above_ground(self, X) -> float:
         """[m] the turbulence's height: above the terrain beneath (outside a DEM, or without

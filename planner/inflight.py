@@ -6,7 +6,9 @@ One co-simulation on one clock, t = 0 at the failure:
    At t = 0 the surface jams: it runs at its servo rate to the jam angle (the flown aircraft
    has the true failure degree; the planner knows the estimate, degree + ``estimate_error_deg``).
 2. The first command is the *hold* (:mod:`planner.hold`), chosen in milliseconds: the
-   controller flies it while the first plan is computed.
+   controller flies it while the first plan is computed. Where the tracking loop could not hold
+   it in the design turbulence (``[planner] design_turbulence``, :mod:`planner.gust_response`),
+   the failure is refused there, with the figures that say why.
 3. The first segment is planned from the hold's state predicted ``hold_s`` ahead. Its planning
    time is charged to the clock (the measured wall time, or ``planning_latency_s``): if it is
    not ready by then, the aircraft keeps holding and the first segment is planned again from
@@ -36,6 +38,8 @@ from planner import solve_log
 from planner.allowance import AllowanceSpent, PlanningClock
 from planner.closedloop import ClosedLoop, Corrections, FlownState, Schedule
 from planner.dense import CLEARANCE_TOL_M
+from planner.disturbances import Turbulence
+from planner.gust_response import gust_response
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
 from planner.ocp import State, before_every_solve, solves_so_far
 from planner.piecewise import Again, Piecewise
@@ -318,8 +322,8 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
     trimmer = trimmer or Trimmer(aircraft, plan_failure, jit=False)
     loop = ClosedLoop(aircraft, true_failure, sc.wind, sc.turbulence, sc.dispersion, terrain=sc.terrain)
     # the planner's own model of the flight, to predict the state at a switch (see _predicted)
-    predictor = ClosedLoop(aircraft, plan_failure, sc.wind, terrain=sc.terrain)
-    predictor = predictor if predictor.n_x == loop.n_x else None
+    model_loop = ClosedLoop(aircraft, plan_failure, sc.wind, terrain=sc.terrain)
+    predictor = model_loop if model_loop.n_x == loop.n_x else None
     summary = {"failure_time_s": 0.0, "failure": true_failure.label, "planned_failure": plan_failure.label,
                "estimate_error_deg": sc.estimate_error_deg, "wind": sc.wind.as_dict(),
                "turbulence": sc.turbulence.as_dict(), "dispersion": sc.dispersion.as_dict(),
@@ -425,6 +429,18 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
         X = np.vstack([chunk[:, 1:], state.X[None, :]]) if len(chunk) else state.X[None, :]
         if not np.all(np.isfinite(state.X)) or diverged(X[:, 8], loop.airspeed(X)).any():
             raise _Diverged
+
+    # the hold is only as good as the loop that holds it: in the design turbulence (planner.gust_response)
+    summary["gust_response"] = None
+    if sc.options.design_turbulence != "none":
+        mark = clock.mark()
+        gust = gust_response(model_loop, sched, hold.u,
+                             Turbulence(sc.options.design_turbulence, scaling=sc.turbulence.scaling))
+        clock.defer(mark)
+        summary["gust_response"] = gust.as_dict()
+        if not gust.acceptable:
+            replans, segs, sols = 0, [], []
+            return finish(NO_SAFE_TRAJECTORY, f"no safe trajectory: {gust.reason()}", "turbulence")
 
     # 3.-4. planning and flying, within the flight's planning allowance (a refusal past it, never a hang)
     try:

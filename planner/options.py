@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from models.limits import CONTROL_RESERVE
+from planner.gust_response import DESIGN_TURBULENCE
 from planner.roles import SEGMENT_BUFFER_M
 
 
@@ -37,3 +38,6 @@ class PlannerOptions:
                                             # campaign it took case 40 from 478 to 95 s of planning CPU time and
                                             # the 121 flights with a hold from 3120 to 2637 s, but case 120 was
                                             # refused in flight (docs/main-job.md, twenty-first stop)
+    design_turbulence: str = DESIGN_TURBULENCE   # the air the planner assumes: a failure whose first hold the
+                                                 # tracking loop cannot hold in it is refused at the failure
+                                                 # (planner.gust_response); "none" turns the check off

@@ -27,6 +27,9 @@ REFUSAL_CAUSES = {
     "start": "the start is not flyable: the unimpaired aircraft cannot trim it, or it is inside the terrain",
     "no-hold": "no steady manoeuvre of the planning envelope is safe to hold at the failure: none at that "
                "altitude, none well inside the envelope, or none clear of the terrain ahead (planner.hold)",
+    "turbulence": "the tracking loop could not hold the first steady manoeuvre in the design turbulence "
+                  "([planner] design_turbulence; planner.gust_response): the failure leaves an aircraft that "
+                  "holds its manoeuvres in still air only",
     "no-plan": "no plan to the runway was found within the envelope and the terrain clearance, from the first "
                "plan's altitudes (spiralling down in between)",
     "late": "the first plan was never ready before the aircraft reached its start, or its hold could not be "
@@ -35,7 +38,7 @@ REFUSAL_CAUSES = {
     "allowance": "the flight's planning allowance ([flight] max_planning_wall_s: wall time, or CPU time at a fixed latency) was spent",
     "check": "the plan failed its dense check or left the terrain data (python -m planner)",
 }
-BEFORE_PLANNING = ("coverage", "start", "no-hold")
+BEFORE_PLANNING = ("coverage", "start", "no-hold", "turbulence")
 
 
 class Stopwatch:

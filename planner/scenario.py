@@ -16,7 +16,9 @@ continuation, degree, segment_drop_m, segment_nodes, frozen_envelope, flight_mar
 0 for the plain MFE; a shipped estimator must have learned it), tracking_buffer_m (the clearance
 kept above the required on flown plans for the tracking error: 30 m by default, the GTM's),
 resolve_diverged_guides (a guide solve whose multipliers diverge solved again, MUMPS pivoting for
-sparsity with the monotone barrier: false by default).
+sparsity with the monotone barrier: false by default), design_turbulence (none | light | moderate |
+severe, the air the planner assumes: an aircraft whose first hold its tracking loop cannot hold in
+it is refused at the failure, :mod:`planner.gust_response`; moderate by default, none turns it off).
 
 Every key is validated once, here: its type (a number is never a boolean or a string, a count
 never a float), its range, and unknown keys in any section are errors naming the key.
@@ -294,7 +296,9 @@ class Scenario:
             tracking_buffer_m=V.number("planner", "tracking_buffer_m",
                                        p.get("tracking_buffer_m", dflt.tracking_buffer_m), E, 0.0, 500.0),
             resolve_diverged_guides=V.boolean("planner", "resolve_diverged_guides",
-                                              p.get("resolve_diverged_guides", dflt.resolve_diverged_guides), E))
+                                              p.get("resolve_diverged_guides", dflt.resolve_diverged_guides), E),
+            design_turbulence=V.choice("planner", "design_turbulence",
+                                       p.get("design_turbulence", dflt.design_turbulence), LEVELS, E))
         name = V.text("", "name", d.get("name", default_name), E)
         wind = Wind(V.number("wind", "speed_mps", wd.get("speed_mps", 0.0), E, 0.0, 50.0),
                     V.number("wind", "from_deg", wd.get("from_deg", 0.0), E, -360.0, 360.0),

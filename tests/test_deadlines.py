@@ -570,3 +570,23 @@ def test_a_guide_solve_whose_multipliers_diverge_is_solved_again_pivoting_for_sp
     off, _ = MeshSolver(default, GUIDE, 4).solve_mesh(ms.mesh(20), sc.start, sc.runway, guess)
     assert [(sp, r) for sp, r, _ in seen] == [(False, False)] and off.success and ocp.DIVERGED_STATUS not in off.status
     assert np.array_equal(off.X, plain.X)
+
+
+def test_deferred_planning_time_adds_up(monkeypatch):
+    """The envelope and problem set-up and the gust check are two deferred steps before the first
+    plan (planner.inflight): both are charged with it. (Before, the second deferral replaced the
+    first, and the set-up's time went uncharged.) Time is the clock's own, advanced by hand."""
+    import planner.allowance as al
+
+    now = {"t": 0.0}
+    monkeypatch.setattr(al.time, "perf_counter", lambda: now["t"])
+    monkeypatch.setattr(al.time, "thread_time", lambda: now["t"])
+    clock = al.PlanningClock(latency_s=None, allowance_s=100.0)
+    for step_s in (2.0, 0.5):                      # the set-up, then the check
+        m = clock.mark()
+        now["t"] += step_s
+        clock.defer(m)
+    m = clock.mark()
+    now["t"] += 1.0                                # the first plan's own time
+    assert clock.charge(m) == pytest.approx(3.5)
+    assert clock.wall_s == pytest.approx(3.5) and clock.cpu_s == pytest.approx(3.5)
