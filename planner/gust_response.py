@@ -26,6 +26,9 @@ Method (a linear covariance analysis of the loop as flown):
   (:func:`planner.simulate.assess`: |phi| and the upper alpha of ``trim_limits``) is the sum over
   their levels, and the probability of passing one within an exposure T is 1 - exp(-nu T)
   (crossings as a Poisson stream: the same approximation).
+* The gust inputs are independent, so the bank's variance splits into their shares (one Lyapunov
+  solve each): without its fin the GTM's bank spread is the side gusts' (99.8-100 %), which the
+  airframe no longer weathercocks into and the ailerons answer by banking.
 
 It is linear and Gaussian: it says whether the loop holds the manoeuvre in small gusts, not what a
 saturated surface or a departure does after the first exceedance. The flight judges that.
@@ -47,6 +50,7 @@ DESIGN_TURBULENCE = "moderate"   # the air the planner assumes ([planner] design
 EXPOSURE_S = 600.0               # the time a manoeuvre is held for in the probability below
 P_MAX = 0.01                     # largest accepted probability of passing a limit within EXPOSURE_S
 PHI, ALPHA_U, ALPHA_W = 9, 0, 2  # closed-loop state indices: bank; body velocity u, w (alpha = atan2(w, u))
+GUSTS = ("longitudinal (u)", "side (v)", "vertical (w)", "rolling (p)")   # the loop's noise inputs eta, in order
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,7 @@ class GustResponse:
     phi_margin_deg: float            # from the trim's bank to the nearer bank limit
     alpha_margin_deg: float          # from the trim's alpha to the alpha limit
     exceedance_rate_per_s: float     # mean rate of passing |phi| or alpha's limit (Rice)
+    phi_variance_share: tuple = ()   # the bank's variance from each of GUSTS (independent inputs: shares add to 1)
     exposure_s: float = EXPOSURE_S
 
     @property
@@ -86,9 +91,16 @@ class GustResponse:
                 f"loop holding {self.V_mps:.1f} m/s, {self.gamma_deg:+.1f} deg, {self.psidot_degps:+.2f} deg/s at "
                 f"{self.h_m:.0f} m would pass a limit of the flight with probability {self.probability:.2f} within "
                 f"{self.exposure_s:.0f} s (largest accepted {P_MAX:g}; planner.gust_response): bank sigma "
-                f"{self.sigma_phi_deg:.1f} deg against {self.phi_margin_deg:.1f} deg to its limit, alpha sigma "
-                f"{self.sigma_alpha_deg:.2f} deg against {self.alpha_margin_deg:.1f} deg, one exceedance every "
+                f"{self.sigma_phi_deg:.1f} deg{self._dominant()} against {self.phi_margin_deg:.1f} deg to its limit, "
+                f"alpha sigma {self.sigma_alpha_deg:.2f} deg against {self.alpha_margin_deg:.1f} deg, one exceedance every "
                 f"{1.0 / max(self.exceedance_rate_per_s, 1e-300):.3g} s on average")
+
+    def _dominant(self) -> str:
+        """Which gusts the bank's spread comes from, where one input gives most of it."""
+        if not self.phi_variance_share:
+            return ""
+        k = int(np.argmax(self.phi_variance_share))
+        return f" ({self.phi_variance_share[k]:.0%} of its variance from the {GUSTS[k]} gusts)"
 
     def as_dict(self) -> dict:
         return {"level": self.level, "V_mps": self.V_mps, "gamma_deg": self.gamma_deg,
@@ -96,6 +108,7 @@ class GustResponse:
                 "slowest_decay_per_s": self.slowest_decay_per_s, "sigma_phi_deg": self.sigma_phi_deg,
                 "sigma_alpha_deg": self.sigma_alpha_deg, "phi_margin_deg": self.phi_margin_deg,
                 "alpha_margin_deg": self.alpha_margin_deg, "exceedance_rate_per_s": self.exceedance_rate_per_s,
+                "phi_variance_share": dict(zip(GUSTS, self.phi_variance_share)),
                 "exposure_s": self.exposure_s, "probability": self.probability, "p_max": P_MAX,
                 "acceptable": self.acceptable}
 
@@ -157,7 +170,9 @@ def gust_response(loop: ClosedLoop, schedule: Schedule, u, turbulence: Turbulenc
     c_alpha[ALPHA_U], c_alpha[ALPHA_W] = -w_b / (u_b**2 + w_b**2), u_b / (u_b**2 + w_b**2)
 
     (s_phi, sd_phi), (s_alpha, sd_alpha) = (output_moments(A, G, c[kept]) for c in (c_phi, c_alpha))
+    share = tuple(output_moments(A, G[:, [k]], c_phi[kept])[0] ** 2 / s_phi**2 if s_phi > 0 else 0.0
+                  for k in range(G.shape[1]))
     rate = (crossing_rate(s_phi, sd_phi, [phi_hi - phi0, phi0 - phi_lo])
             + crossing_rate(s_alpha, sd_alpha, [alpha_hi - alpha0]))
     return GustResponse(**common, stationary=True, sigma_phi_deg=deg(s_phi), sigma_alpha_deg=deg(s_alpha),
-                        exceedance_rate_per_s=rate)
+                        exceedance_rate_per_s=rate, phi_variance_share=share)

@@ -91,6 +91,9 @@ def test_the_vertical_tail_off_cannot_be_held_in_moderate_turbulence(gtm):
     assert fin_off.stationary and not fin_off.acceptable
     assert fin_off.sigma_phi_deg > 10.0 and fin_off.probability > 0.99
     assert "bank sigma" in fin_off.reason() and "design_turbulence" in fin_off.reason()
+    # what it comes from: the side gusts (an airframe with no fin does not weathercock into them)
+    assert fin_off.phi_variance_share[1] > 0.9 and "from the side (v) gusts" in fin_off.reason()
+    assert sum(fin_off.phi_variance_share) == pytest.approx(1.0, abs=1e-6)
     for failure in ("none", "rudder-jam:10"):
         g = _response(gtm, failure, 60.0, -2.0, 1.0, 6000.0)
         assert g.acceptable and g.probability < 1e-6 and g.sigma_phi_deg < 3.0
