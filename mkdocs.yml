@@ -39,6 +39,7 @@ nav:
   - Monte Carlo: montecarlo.md
   - File formats: formats.md
   - Layout: layout.md
+  - Results by stop: history.md
   - API:
       - The aircraft seam: api/models-aircraft.md
       - The F-16: api/models-f16-model.md
