@@ -242,6 +242,18 @@ def test_the_summary_counts_refusals_by_cause_and_the_rate_where_a_hold_existed(
     assert old["refusals_without_cause"] == 1 and old["cases_with_hold"] == 6
 
 
+def test_a_hold_the_loop_cannot_hold_in_turbulence_is_a_refusal_before_planning():
+    """The gust check's refusal (cause "turbulence": planner.gust_response) comes before any
+    planning, as "no-hold" does, and leaves the rate where a hold could be held; an in-flight
+    refusal stays in it (control)."""
+    rows = ([{"verdict_class": "flown safely"}] * 2
+            + [{"verdict_class": "no safe trajectory", "cause": "turbulence"},
+               {"verdict_class": "no safe trajectory", "cause": "in-flight"}])
+    s = mc.summarise(rows, mc.Campaign.from_dict({"campaign": {"cases": 4}}), 4)
+    assert s["refusal_causes"]["turbulence"] == 1
+    assert s["cases_with_hold"] == 3 and s["success_rate_with_hold"] == pytest.approx(2 / 3)
+
+
 @pytest.mark.parametrize("vals", [[1e20], [float("inf")], [5.0, 5.0], [-9e54, 600.0, 700.0]])
 def test_figures_survive_a_diverged_flight(tmp_path, vals):
     """A diverged case's figures (infinite or absurd) must not break the campaign's report."""
