@@ -150,8 +150,11 @@ def gust_response(loop: ClosedLoop, schedule: Schedule, u, turbulence: Turbulenc
     h, t = float(path[2]), float(schedule.t[node])
     state = loop.trimmed_state(t, float(path[0]), float(path[1]), h, float(path[3]), x8, g)
     j = min(node + 1, len(schedule.t) - 1)
-    A, G, kept = linearised(loop, state.X, t, loop.parameters(schedule, node if j > node else max(node - 1, 0), j,
-                                                               h, turbulence))
+    # the turbulence of the height above the ground beneath, as the flown loop takes it (MIL-F-8785C's low-altitude
+    # model below 1000 ft)
+    P = loop.parameters(schedule, node if j > node else max(node - 1, 0), j, loop.height_above_ground(state.X),
+                        turbulence)
+    A, G, kept = linearised(loop, state.X, t, P)
     lim = loop.model.trim_limits
     phi0, alpha0 = float(x8[6]), float(x8[1])
     (phi_lo, phi_hi), alpha_hi = lim["phi"], lim["alpha"][1]

@@ -173,3 +173,23 @@ def test_design_turbulence_is_validated():
 
     with pytest.raises(ScenarioError, match="design_turbulence"):
         _damage_scenario(1, design_turbulence="stormy")
+
+
+def test_the_check_takes_the_turbulence_of_the_height_above_the_ground(gtm):
+    """As the flown loop does (ClosedLoop.height_above_ground): 300 m above a 2700 m plateau is the
+    low-altitude model's air (MIL-F-8785C below 1000 ft), not the 3000 m altitude's. Control: the same
+    hold over sea-level ground."""
+    from planner.closedloop import ClosedLoop
+    from planner.disturbances import Turbulence
+    from planner.gust_response import gust_response
+    from planner.terrain import GaussianTerrain
+
+    hold, _, sched = _hold(gtm, "rudder-jam:10", 60.0, 0.0, 0.5, 3000.0, 60.0)
+
+    def sigma(base_m):
+        loop = ClosedLoop(gtm, "rudder-jam:10", terrain=GaussianTerrain((), base=base_m))
+        return gust_response(loop, sched, hold.u, Turbulence("moderate")).sigma_phi_deg
+
+    low, high = sigma(2700.0), sigma(0.0)
+    assert high == pytest.approx(_response(gtm, "rudder-jam:10", 60.0, 0.0, 0.5, 3000.0).sigma_phi_deg, rel=1e-9)
+    assert abs(low - high) > 0.05 * high
