@@ -41,9 +41,9 @@ def default_path() -> Path:
     return Path(str(resources.files("envelope") / "estimator_data" / DEFAULT_DIR))
 
 
-MIRRORED_KINDS = ("rudder", "aileron", "rudder-upper")   # jams whose -d is the left-right mirror image of +d
-                                         # (the pair of ailerons: AILR = +d, AILL = -d mirrors to AILR = -d,
-                                         # AILL = +d; one rudder segment: both lie on the centreline)
+# jams whose -d is the left-right mirror image of +d (the pair of ailerons: AILR = +d, AILL = -d mirrors to
+# AILR = -d, AILL = +d; one rudder segment: both lie on the centreline)
+MIRRORED_KINDS = ("rudder", "aileron", "rudder-upper", "rudder-lower")
 # Kinds answered by the mirror image of another kind's estimator: the right aileron jammed at d
 # (TE down positive, as the left) is the left one jammed at d seen in a mirror, psidot negated.
 MIRROR_IMAGES = {"aileron-right": "aileron-left"}

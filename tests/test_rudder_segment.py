@@ -1,0 +1,76 @@
+"""One rudder segment jammed (issue 13 item 3: every failure the model has): the upper or the lower
+rudder alone jammed, the other still working. Each has its shipped slice table, the one a scenario of
+that kind gets; a jam of -d is answered as the mirror image of +d (both segments lie on the
+centreline), tested against real trims of the -d case; what the table calls inside, the impaired
+aircraft trims (the independent truth). One elevator side alone has no table and is refused, naming
+what is shipped."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envelope.estimator import EstimatorError, load_shipped
+from models.limits import CONTROL_RESERVE
+from models.units import DEG
+
+
+SEGMENTS = ("rudder-upper", "rudder-lower")
+
+
+@pytest.fixture(scope="module", params=SEGMENTS)
+def segment(request):
+    return request.param, load_shipped(CONTROL_RESERVE, request.param)
+
+
+def test_the_scenario_kind_picks_the_table_and_one_elevator_side_is_refused(segment, tmp_path):
+    from planner.plan import load_estimator
+    from planner.scenario import Scenario
+
+    kind, est = segment
+    assert est.kind == kind and est.is_table and est.mirrors
+    assert est.degree_range == (0.0, 25.0) and est.control_reserve == CONTROL_RESERVE
+    assert load_estimator(Scenario.load(f"scenarios/{kind}.toml")).kind == kind
+    side = tmp_path / "elevator-left.toml"
+    side.write_text(open(f"scenarios/{kind}.toml").read().replace(f'kind = "{kind}"', 'kind = "elevator-left"'))
+    with pytest.raises(EstimatorError, match=f"no shipped estimator covers elevator-left failures.*{kind}"):
+        load_estimator(Scenario.load(side))
+
+
+def test_a_negative_jam_is_the_mirror_image(segment):
+    _, est = segment
+    V, P, ok = est.boundary(3000.0, -2 * DEG, 6.9)
+    Vm, Pm, okm = est.boundary(3000.0, -2 * DEG, -6.9)
+    assert bool(ok[0]) and bool(okm[0])
+    np.testing.assert_allclose(Vm[0], V[0, ::-1])
+    np.testing.assert_allclose(Pm[0], -P[0, ::-1])
+    assert not np.allclose(Pm[0], P[0])                    # negative control: the envelope is not symmetric
+
+
+@pytest.mark.parametrize("jam_deg", [6.9, -6.9])
+def test_inside_the_table_the_aircraft_trims_with_its_reserve(segment, trimmer, jam_deg):
+    """At 6.9 deg (between the table's jams) and its mirror -6.9 deg, at 3500 m and -2.5 deg (between
+    its slices): manoeuvres well inside the conservative envelope trim the aircraft with that rudder
+    segment at the jam as reserved-MFE members. Negative controls: a manoeuvre far outside (fast, in a
+    tight turn against the jam) does not trim so; the same manoeuvres asked of a 25 deg jam, where the
+    table has far less envelope, do not all trim so."""
+    from envelope.membership import in_mfe
+    from envelope.reserve import keeps_reserve
+
+    kind, est = segment
+    cons = est.conservative()
+    h, g = 3500.0, -2.5 * DEG
+    bV, bP, ok = cons.boundary(h, g, jam_deg)
+    assert bool(ok[0])
+    cV, cP = bV[0].mean(), bP[0].mean()
+    V, P = cV + 0.6 * (bV[0] - cV)[::8], cP + 0.6 * (bP[0] - cP)[::8]
+    far = (95.0, np.sign(jam_deg) * 15 * DEG)
+
+    def good(failure, V, P):
+        tr = trimmer(failure)
+        b = tr.trim_points(np.full(V.size, h), V, np.full(V.size, g), P)
+        return in_mfe(b.status, b.stable, b.controllable) & keeps_reserve(b.g, tr.structure.free_groups,
+                                                                          CONTROL_RESERVE, tr.aircraft.flown_travel)
+
+    inside = good(f"{kind}-jam:{jam_deg}", np.r_[V, far[0]], np.r_[P, far[1]])
+    assert inside[:-1].all() and not inside[-1]
+    assert not good(f"{kind}-jam:{25.0 * np.sign(jam_deg)}", V, P).all()
