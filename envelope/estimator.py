@@ -45,8 +45,9 @@ def default_path() -> Path:
 # AILR = -d, AILL = +d; one rudder segment: both lie on the centreline)
 MIRRORED_KINDS = ("rudder", "aileron", "rudder-upper", "rudder-lower")
 # Kinds answered by the mirror image of another kind's estimator: the right aileron jammed at d
-# (TE down positive, as the left) is the left one jammed at d seen in a mirror, psidot negated.
-MIRROR_IMAGES = {"aileron-right": "aileron-left"}
+# (TE down positive, as the left) is the left one jammed at d seen in a mirror, psidot negated; the
+# right elevator pair likewise the left one.
+MIRROR_IMAGES = {"aileron-right": "aileron-left", "elevator-right": "elevator-left"}
 
 
 def shipped(aircraft: str = "gtm") -> dict[Path, tuple[str, float]]:

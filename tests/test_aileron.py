@@ -28,12 +28,12 @@ def test_the_scenario_kind_picks_the_estimator(aileron, tmp_path):
     with pytest.raises(EstimatorError, match="does not cover aileron failures"):
         Estimator.load(shipped_path(CONTROL_RESERVE)).check_covers("aileron", 10.0)
     with pytest.raises(EstimatorError, match="shipped: .*aileron jams at control reserve 0.15"):
-        shipped_path(CONTROL_RESERVE, "elevator-left")
-    one_sided = tmp_path / "one-sided.toml"              # one elevator side jammed: no estimator learned it
-    one_sided.write_text(open("scenarios/elevator.toml").read().replace('kind = "elevator"',
-                                                                        'kind = "elevator-left"'))
-    with pytest.raises(EstimatorError, match="no shipped estimator covers elevator-left failures"):
-        load_estimator(Scenario.load(one_sided))         # refused, naming what is shipped
+        shipped_path(0.3, "aileron")
+    reserve = tmp_path / "reserve.toml"                  # a control reserve no elevator table learned
+    reserve.write_text(open("scenarios/elevator.toml").read().replace("[planner]\n",
+                                                                      "[planner]\ncontrol_reserve = 0.3\n"))
+    with pytest.raises(EstimatorError, match="no shipped estimator covers elevator failures"):
+        load_estimator(Scenario.load(reserve))           # refused, naming what is shipped
     assert load_estimator(Scenario.load("scenarios/elevator.toml")).kind == "elevator"      # control
 
 

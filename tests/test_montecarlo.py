@@ -345,11 +345,12 @@ def test_a_damage_campaign_draws_nasas_cases_as_scenarios():
     jam = mc.Campaign.load(ROOT / "configs" / "montecarlo.toml")
     assert set(jam.scenario(0)["failure"]) == {"kind", "degree_deg", "estimate_error_deg"}
     assert "damage_cases" not in json.dumps(jam.digest()) and camp.digest() != jam.digest()
-    # a kind no estimator covers (one elevator side) still makes its cases, each to be refused as not
-    # covered; the elevator's table answers jams to 5 deg either way
+    # one elevator side makes its cases; its table answers jams to 20 deg either way, the elevator's to 5;
+    # a kind no estimator covers keeps every degree (each case to be refused as not covered)
     one_side = mc.Campaign.from_dict({"failure": {"kind": "elevator-left", "degree_deg": [0, 2]}})
     assert one_side.scenario(0)["failure"]["kind"] == "elevator-left"
-    assert mc.trained_limit_deg("elevator-left") == math.inf and mc.trained_limit_deg("elevator") == 5.0
+    assert mc.trained_limit_deg("elevator-left") == 20.0 and mc.trained_limit_deg("elevator") == 5.0
+    assert mc.trained_limit_deg("no-such-kind") == math.inf
     # the worlds and start positions are the jam campaign's: the failure, and what is drawn after it, differ
     assert all(camp.scenario(3)["start"][k] == jam.scenario(3)["start"][k] for k in ("x_m", "y_m", "h_m"))
     assert camp.scenario(3)["terrain"] == jam.scenario(3)["terrain"]

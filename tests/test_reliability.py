@@ -136,13 +136,14 @@ def test_failure_kind_the_estimator_does_not_cover_is_refused():
 
 
 def test_failure_kind_refused_by_the_main_job(tmp_path):
-    """One elevator side jammed, which no shipped estimator covers: one line naming what is shipped."""
-    scen = tmp_path / "elev.toml"
-    scen.write_text(_toml({**MINI, "failure": {"kind": "elevator-left", "degree_deg": 2.5}}))
+    """The F-16's ailerons jammed, which no shipped estimator covers (the F-16's is of its rudder): one
+    line naming what is shipped for it. (Every failure kind of the GTM has a shipped table now.)"""
+    scen = tmp_path / "f16-aileron.toml"
+    scen.write_text(_toml({**MINI, "aircraft": {"name": "f16"}, "failure": {"kind": "aileron", "degree_deg": 2.5}}))
     p = _py("pipelines.emergency", "--scenario", str(scen), "--out", str(tmp_path / "out"), timeout=120)
     line = _one_line_error(p)
-    assert p.returncode == ExitCode.BAD_INPUT and "elevator-left" in line and "rudder jams" in line
-    assert "aileron jams" in line and "elevator jams" in line
+    assert p.returncode == ExitCode.BAD_INPUT and "aileron failures of the f16" in line and "rudder jams" in line
+    assert "for the f16" in line
     assert not (tmp_path / "out").exists()
 
 

@@ -97,7 +97,7 @@ def test_shipped_estimators_and_the_scenario_key(tmp_path):
     with pytest.raises(EstimatorError, match=r"shipped: .*rudder jams at control reserve 0 \(plain\), rudder jams "
                                               r"at control reserve 0.15 \(reserved\)"):
         shipped_path(0.1)
-    with pytest.raises(EstimatorError, match="no shipped estimator covers elevator-left failures"):
-        shipped_path(CONTROL_RESERVE, "elevator-left")
+    with pytest.raises(EstimatorError, match="no shipped estimator covers aileron failures of the f16"):
+        shipped_path(CONTROL_RESERVE, "aileron", aircraft="f16")
     with pytest.raises(EstimatorError, match="control reserve of 0, the scenario asks 0.15"):
         Estimator.load(shipped_path(0.0)).check_reserve(0.15)

@@ -2,8 +2,8 @@
 rudder alone jammed, the other still working. Each has its shipped slice table, the one a scenario of
 that kind gets; a jam of -d is answered as the mirror image of +d (both segments lie on the
 centreline), tested against real trims of the -d case; what the table calls inside, the impaired
-aircraft trims (the independent truth). One elevator side alone has no table and is refused, naming
-what is shipped."""
+aircraft trims (the independent truth). A control reserve no table learned is refused, naming what is
+shipped."""
 from __future__ import annotations
 
 import numpy as np
@@ -22,7 +22,7 @@ def segment(request):
     return request.param, load_shipped(CONTROL_RESERVE, request.param)
 
 
-def test_the_scenario_kind_picks_the_table_and_one_elevator_side_is_refused(segment, tmp_path):
+def test_the_scenario_kind_picks_the_table_and_another_reserve_is_refused(segment, tmp_path):
     from planner.plan import load_estimator
     from planner.scenario import Scenario
 
@@ -30,10 +30,11 @@ def test_the_scenario_kind_picks_the_table_and_one_elevator_side_is_refused(segm
     assert est.kind == kind and est.is_table and est.mirrors
     assert est.degree_range == (0.0, 25.0) and est.control_reserve == CONTROL_RESERVE
     assert load_estimator(Scenario.load(f"scenarios/{kind}.toml")).kind == kind
-    side = tmp_path / "elevator-left.toml"
-    side.write_text(open(f"scenarios/{kind}.toml").read().replace(f'kind = "{kind}"', 'kind = "elevator-left"'))
-    with pytest.raises(EstimatorError, match=f"no shipped estimator covers elevator-left failures.*{kind}"):
-        load_estimator(Scenario.load(side))
+    reserve = tmp_path / "reserve.toml"                  # a control reserve no table of this kind learned
+    text = open(f"scenarios/{kind}.toml").read()
+    reserve.write_text(text.replace("[planner]\n", "[planner]\ncontrol_reserve = 0.3\n"))
+    with pytest.raises(EstimatorError, match=f"no shipped estimator covers {kind} failures.*{kind} jams"):
+        load_estimator(Scenario.load(reserve))
 
 
 def test_a_negative_jam_is_the_mirror_image(segment):
