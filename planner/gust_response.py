@@ -5,8 +5,9 @@ limits would be passed (issue 11: the verdict must not be easier than the world)
 Why: a failure can leave an aircraft that trims and holds its manoeuvres in still air and cannot be
 held in real air. Without its fin (NASA damage case 2, SPEC §11) the GTM's lateral airframe diverges,
 doubling in 0.15-0.22 s, and the one lateral control left holds the sideslip and the bank together.
-Flown from the trim of its own hold, in light turbulence, it passes 30 deg of bank within 1-20 s
-(docs/failures.md). Nothing in the envelope says so: every manoeuvre of it trims.
+Flown from the trim of its own hold in light turbulence, it passed 30 deg of bank 0.4-20 s later in
+most seeds, and held in still air (docs/failures.md). Nothing in the envelope says so: every manoeuvre
+of it trims.
 
 Method (a linear covariance analysis of the loop as flown):
 
