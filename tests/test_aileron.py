@@ -10,6 +10,7 @@ from envelope.estimator import Estimator, EstimatorError, shipped_path
 from models.limits import CONTROL_RESERVE
 
 from models.units import DEG
+from tests.table_checks import assert_mirror_image, assert_one_sided_pair, reserved_members, well_inside
 
 
 @pytest.fixture(scope="module")
@@ -39,12 +40,7 @@ def test_the_scenario_kind_picks_the_estimator(aileron, tmp_path):
 
 def test_negative_jam_is_the_mirror_image(aileron):
     """The aileron pair jammed at -d (AILR -d, AILL +d) is the mirror image of +d: psidot negated."""
-    V, P, ok = aileron.boundary(3000.0, -2 * DEG, 10.0)
-    Vm, Pm, okm = aileron.boundary(3000.0, -2 * DEG, -10.0)
-    assert bool(ok[0]) and bool(okm[0])
-    np.testing.assert_allclose(Vm[0], V[0, ::-1])
-    np.testing.assert_allclose(Pm[0], -P[0, ::-1])
-    assert not np.allclose(Pm[0], P[0])                   # negative control: the envelope is not symmetric
+    assert_mirror_image(aileron, 3000.0, -2 * DEG, 10.0)
 
 
 def test_inside_the_estimate_the_aircraft_trims_with_its_reserve(aileron, trimmer):
@@ -80,19 +76,11 @@ def test_a_one_sided_jam_has_its_own_table_and_the_other_side_is_its_mirror_imag
     from tests.test_planner import MINI
 
     left = load_estimator(Scenario.load("scenarios/aileron-left.toml"))
-    assert left.kind == "aileron-left" and left.is_table and not left.mirrors and left.mirror_of is None
-    assert left.degree_range == (-20.0, 20.0)
-    V, P, ok = left.boundary(3000.0, -2 * DEG, 6.9)
-    Vm, Pm, okm = left.boundary(3000.0, -2 * DEG, -6.9)
-    assert bool(ok[0]) and bool(okm[0])
-    assert not np.allclose(Pm[0], -P[0, ::-1], atol=0.002)     # answered from its own slices, not mirrored
     right = load_estimator(Scenario.from_dict({**MINI, "failure": {"kind": "aileron-right", "degree_deg": 6.9}}))
-    assert right.kind == "aileron-right" and right.mirror_of == "aileron-left"
+    assert left.kind == "aileron-left" and left.degree_range == (-20.0, 20.0) and right.kind == "aileron-right"
     assert load_estimator(Scenario.load("scenarios/aileron-right.toml")).mirror_of == "aileron-left"
-    Vr, Pr, okr = right.conservative().boundary(3000.0, -2 * DEG, 6.9)
-    Vl, Pl, _ = left.conservative().boundary(3000.0, -2 * DEG, 6.9)
-    np.testing.assert_allclose(Vr[0], Vl[0, ::-1])
-    np.testing.assert_allclose(Pr[0], -Pl[0, ::-1])
+    assert_one_sided_pair(left, right, 3000.0, -2 * DEG, 6.9)
+    assert_one_sided_pair(left.conservative(), right.conservative(), 3000.0, -2 * DEG, 6.9)
     with pytest.raises(EstimatorError, match="not the mirror image"):
         left.mirror("aileron")
     with pytest.raises(EstimatorError, match="does not cover aileron-left failures"):
@@ -107,22 +95,11 @@ def test_the_right_aileron_trims_inside_the_mirrored_table(trimmer):
     reserved envelope, do not. (The one-sided jam's envelope is nearly its own mirror image: at
     6.9 deg the left and right tables differ by 5 of 2210 points of a 1 m/s x 0.25 deg/s grid.)"""
     from envelope.estimator import load_shipped
-    from envelope.membership import in_mfe
-    from envelope.reserve import keeps_reserve
 
     right = load_shipped(CONTROL_RESERVE, "aileron-right").conservative()
     h, g = 3500.0, -2.5 * DEG
-    bV, bP, ok = right.boundary(h, g, 6.9)
-    assert bool(ok[0]) and not right.boundary(h, g, 18.0)[2][0]
-    cV, cP = bV[0].mean(), bP[0].mean()
-    V, P = cV + 0.6 * (bV[0] - cV)[::8], cP + 0.6 * (bP[0] - cP)[::8]
-
-    def good(failure, V, P):
-        tr = trimmer(failure)
-        b = tr.trim_points(np.full(V.size, h), V, np.full(V.size, g), P)
-        return in_mfe(b.status, b.stable, b.controllable) & keeps_reserve(b.g, tr.structure.free_groups,
-                                                                          CONTROL_RESERVE, tr.aircraft.flown_travel)
-
-    inside = good("aileron-right-jam:6.9", np.r_[V, 95.0], np.r_[P, 15 * DEG])
+    assert not right.boundary(h, g, 18.0)[2][0]
+    V, P = well_inside(right, h, g, 6.9)
+    inside = reserved_members(trimmer, "aileron-right-jam:6.9", h, g, np.r_[V, 95.0], np.r_[P, 15 * DEG])
     assert inside[:-1].all() and not inside[-1]
-    assert not good("aileron-right-jam:18", V, P).all()
+    assert not reserved_members(trimmer, "aileron-right-jam:18", h, g, V, P).all()

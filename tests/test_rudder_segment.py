@@ -12,6 +12,7 @@ import pytest
 from envelope.estimator import EstimatorError, load_shipped
 from models.limits import CONTROL_RESERVE
 from models.units import DEG
+from tests.table_checks import assert_mirror_image, reserved_members, well_inside
 
 
 SEGMENTS = ("rudder-upper", "rudder-lower")
@@ -38,13 +39,7 @@ def test_the_scenario_kind_picks_the_table_and_another_reserve_is_refused(segmen
 
 
 def test_a_negative_jam_is_the_mirror_image(segment):
-    _, est = segment
-    V, P, ok = est.boundary(3000.0, -2 * DEG, 6.9)
-    Vm, Pm, okm = est.boundary(3000.0, -2 * DEG, -6.9)
-    assert bool(ok[0]) and bool(okm[0])
-    np.testing.assert_allclose(Vm[0], V[0, ::-1])
-    np.testing.assert_allclose(Pm[0], -P[0, ::-1])
-    assert not np.allclose(Pm[0], P[0])                    # negative control: the envelope is not symmetric
+    assert_mirror_image(segment[1], 3000.0, -2 * DEG, 6.9)
 
 
 @pytest.mark.parametrize("jam_deg", [6.9, -6.9])
@@ -54,24 +49,10 @@ def test_inside_the_table_the_aircraft_trims_with_its_reserve(segment, trimmer, 
     segment at the jam as reserved-MFE members. Negative controls: a manoeuvre far outside (fast, in a
     tight turn against the jam) does not trim so; the same manoeuvres asked of a 25 deg jam, where the
     table has far less envelope, do not all trim so."""
-    from envelope.membership import in_mfe
-    from envelope.reserve import keeps_reserve
-
     kind, est = segment
-    cons = est.conservative()
     h, g = 3500.0, -2.5 * DEG
-    bV, bP, ok = cons.boundary(h, g, jam_deg)
-    assert bool(ok[0])
-    cV, cP = bV[0].mean(), bP[0].mean()
-    V, P = cV + 0.6 * (bV[0] - cV)[::8], cP + 0.6 * (bP[0] - cP)[::8]
+    V, P = well_inside(est.conservative(), h, g, jam_deg)
     far = (95.0, np.sign(jam_deg) * 15 * DEG)
-
-    def good(failure, V, P):
-        tr = trimmer(failure)
-        b = tr.trim_points(np.full(V.size, h), V, np.full(V.size, g), P)
-        return in_mfe(b.status, b.stable, b.controllable) & keeps_reserve(b.g, tr.structure.free_groups,
-                                                                          CONTROL_RESERVE, tr.aircraft.flown_travel)
-
-    inside = good(f"{kind}-jam:{jam_deg}", np.r_[V, far[0]], np.r_[P, far[1]])
+    inside = reserved_members(trimmer, f"{kind}-jam:{jam_deg}", h, g, np.r_[V, far[0]], np.r_[P, far[1]])
     assert inside[:-1].all() and not inside[-1]
-    assert not good(f"{kind}-jam:{25.0 * np.sign(jam_deg)}", V, P).all()
+    assert not reserved_members(trimmer, f"{kind}-jam:{25.0 * np.sign(jam_deg)}", h, g, V, P).all()
