@@ -50,6 +50,10 @@ N_BAND = 33               # band form: speed intervals at this many fractions of
 EMPTY_HALF_WIDTH = -0.05  # band form: an empty slice's half-widths (normalised), so that no point is inside
 
 
+class EmptyEnvelope(ValueError):
+    """An envelope with no manoeuvre at any altitude or flight-path angle: nothing to plan in."""
+
+
 @dataclass(frozen=True, eq=False)
 class EnvelopeConstraint:
     envelope: Envelope
@@ -63,8 +67,8 @@ class EnvelopeConstraint:
             raise ValueError(f"envelope constraint form must be one of {FORMS} or None, got {self.form!r}")
         env = self.envelope
         if not np.any(env.exists):
-            raise ValueError(f"the estimated envelope of degree {env.degree:g} has no manoeuvre at any altitude "
-                             "or flight-path angle: there is nothing to plan in")
+            raise EmptyEnvelope(f"the estimated envelope of degree {env.degree:g} has no manoeuvre at any altitude "
+                                "or flight-path angle: there is nothing to plan in")
         (v0, v1), (p0, p1) = env.estimator.meta["V_range"], env.estimator.meta["psidot_range"]
         sV, sP = v1 - v0, p1 - p0
         h, g, ok = env.h, env.gamma, env.exists
@@ -92,6 +96,7 @@ class EnvelopeConstraint:
             self._build_band()
             return
         fast = {"algorithm": "smooth_linear"}     # a cubic B-spline on the data (no global solve: ms, not s)
+        object.__setattr__(self, "centroid_data", (cV, cP))   # (h, gamma) each: m/s, rad/s
         object.__setattr__(self, "_cV", ca.interpolant("env_cV", "bspline", [h, g], cV.ravel(order="F"), fast))
         object.__setattr__(self, "_cP", ca.interpolant("env_cP", "bspline", [h, g], cP.ravel(order="F"), fast))
         # The smoothing spline is not interpolating: between its data it bulges past the boundary
