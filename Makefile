@@ -30,6 +30,7 @@ bench:
 	$(BIN)/python benchmarks/bench_planner.py
 	$(BIN)/python benchmarks/bench_realtime.py
 	$(BIN)/python benchmarks/bench_parametric_envelope.py
+	$(BIN)/python benchmarks/bench_prebuilt.py
 	$(BIN)/python benchmarks/bench_yapss.py
 	$(BIN)/python benchmarks/bench_pivoting.py
 

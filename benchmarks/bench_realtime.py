@@ -11,8 +11,12 @@ not timed; its solve is (the median of ``--calib-runs``). It writes eqs. 27-30 a
 again on purpose rather than through ``planner.ocp``: a yardstick must not move when the planner
 it measures changes.
 
-Then, on the scenario, from the failure (its degree known, nothing built before it: every
-NLP in these figures is built after the failure, and its build is part of the time):
+Then, on the scenario, from the failure (its degree known), twice in the same process: first
+with every NLP built after the failure, its build part of the time; then with the NLPs built
+before it (:func:`planner.plan.prebuild`, on another failure's envelope: the estimator's middle
+trained degree), as the main job flies by default. The NLPs the second run still builds after the
+failure (refinement meshes) are counted and their builds are in its time. The last line is the
+second run's:
 
 - ``first_command_ms``: what the flight does first (planner.inflight.first_command): the
   envelope estimate at the start's altitude and the hold manoeuvre, terrain-clear and trimmed by
@@ -29,13 +33,14 @@ NLP in these figures is built after the failure, and its build is part of the ti
 - ``segment_median_ms`` / ``segment_max_ms``: every later segment (the last, the approach,
   includes its NLP's build).
 
-The ratios to calib_s are printed against issue 12's targets; the last line is:
+The ratios to calib_s (the second run's) are printed against issue 12's targets; the last line is:
 first_command_ms= first_segment_s= one_piece_s= segment_median_ms= segment_max_ms= calib_s=
 """
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -48,7 +53,9 @@ from planner.inflight import first_command, first_plan_lead_s
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise
 from planner.refusal import NoSafeTrajectory
-from planner.plan import envelope_for, problem_for
+from planner.ocp import builds_so_far, clear_built
+from planner.plan import envelope_for, prebuild, problem_for
+from planner.roles import ONE_PIECE
 from planner.scenario import Scenario
 
 # --- the reference NLP: fixed forever (changing it breaks every recorded ratio)
@@ -119,21 +126,32 @@ def calibrate(runs: int = 3) -> tuple[float, str, int]:
     return float(np.median(times)), str(st["return_status"]), int(st["iter_count"])
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenario", default="scenarios/paper.toml")
-    ap.add_argument("--calib-runs", type=int, default=1)
-    args = ap.parse_args(argv)
-    calib_s, calib_status, calib_iter = calibrate(args.calib_runs)
-    print(f"calibration NLP (400 nodes, no envelope): {calib_s:.3f} s, {calib_status}, {calib_iter} iterations")
-    if calib_status != "Solve_Succeeded":
-        print("the reference NLP did not converge: its time is no calibration")
-        return 1
+@dataclass(frozen=True)
+class Figures:
+    """One run from the failure: its times [s] and how many NLPs it built."""
 
-    sc = Scenario.load(args.scenario)
-    est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
-    trimmer = Trimmer(load_aircraft(sc.aircraft), sc.failure(planned=True), jit=False)
-    # -- the failure: the first command, as the flight chooses it
+    first_command_s: float
+    first_segment_s: float
+    first_build_s: float
+    later: np.ndarray
+    segments: int
+    slowest: str
+    one_piece_s: float
+    one_piece: str
+    nlps_built: int
+
+    def report(self) -> None:
+        print(f"  piecewise: {self.segments} segments; first segment {self.first_segment_s:.2f} s after the failure "
+              f"(NLP builds {self.first_build_s:.2f} s of it); "
+              f"later segments median {1e3 * np.median(self.later):.0f} ms, "
+              f"max {1e3 * self.later.max():.0f} ms ({self.slowest})")
+        print(f"  one-piece: {self.one_piece}")
+        print(f"  NLPs built after the failure: {self.nlps_built}")
+
+
+def from_the_failure(sc: Scenario, est: Estimator, trimmer: Trimmer) -> Figures:
+    """The first command, the piecewise plan and the one-piece plan from the failure, timed."""
+    n_built = builds_so_far()
     t_fail = time.perf_counter()
     hold = first_command(sc, est, trimmer, first_plan_lead_s(sc)[1])
     first_command_s = time.perf_counter() - t_fail
@@ -148,26 +166,55 @@ def main(argv=None) -> int:
     segs = [first] + list(gen)
     later = np.array([s.plan_s for s in segs[1:]]) if len(segs) > 1 else np.array([np.nan])
     slow = segs[1 + int(np.nanargmax(later))] if len(segs) > 1 else first
-    print(f"piecewise: {len(segs)} segments; first segment {first_segment_s:.2f} s after the failure "
-          f"(NLP builds {first_build_s:.2f} s of it); later segments median {1e3 * np.median(later):.0f} ms, "
-          f"max {1e3 * later.max():.0f} ms (segment {slow.index}{', the approach' if slow.final else ''}, "
-          f"{slow.solution.mesh.n_nodes} nodes, {slow.solution.iterations} iterations in its last solve)")
-    # -- the one-piece plan (its own NLPs: built after the failure, timed)
+    slowest = (f"segment {slow.index}{', the approach' if slow.final else ''}, {slow.solution.mesh.n_nodes} nodes, "
+               f"{slow.solution.iterations} iterations in its last solve")
+    # -- the one-piece plan
     t = time.perf_counter()
     problem1, _, _ = problem_for(sc, est, env)
     op = OnePiece(problem1, sc.options)
     try:
         sol, steps = op.solve(sc.start, sc.runway, sc.V0)
         one_piece_s = time.perf_counter() - t
-        one_build_s = sum(s.build_s for s in steps)
-        print(f"one-piece: {sol.mesh.n_nodes} nodes, {one_piece_s:.2f} s (NLP builds {one_build_s:.2f} s, "
-              f"solves {sum(s.solve_s for s in steps):.2f} s), cost {sol.cost:.2f}")
+        one = (f"{sol.mesh.n_nodes} nodes, {one_piece_s:.2f} s (NLP builds {sum(s.build_s for s in steps):.2f} s, "
+               f"solves {sum(s.solve_s for s in steps):.2f} s), cost {sol.cost:.2f}")
     except NoSafeTrajectory as exc:           # reported, not hidden: its time is no plan's
         one_piece_s = float("nan")
-        print(f"one-piece: refused after {time.perf_counter() - t:.1f} s: {exc}")
-    figures = {"first_command_ms": 1e3 * first_command_s, "first_segment_s": first_segment_s,
-               "one_piece_s": one_piece_s, "segment_median_ms": 1e3 * float(np.median(later)),
-               "segment_max_ms": 1e3 * float(later.max()), "calib_s": calib_s}
+        one = f"refused after {time.perf_counter() - t:.1f} s: {exc}"
+    return Figures(first_command_s, first_segment_s, first_build_s, later, len(segs), slowest, one_piece_s, one,
+                   builds_so_far() - n_built)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="scenarios/paper.toml")
+    ap.add_argument("--calib-runs", type=int, default=1)
+    args = ap.parse_args(argv)
+    calib_s, calib_status, calib_iter = calibrate(args.calib_runs)
+    print(f"calibration NLP (400 nodes, no envelope): {calib_s:.3f} s, {calib_status}, {calib_iter} iterations")
+    if calib_status != "Solve_Succeeded":
+        print("the reference NLP did not converge: its time is no calibration")
+        return 1
+
+    sc = Scenario.load(args.scenario)
+    est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
+    aircraft = load_aircraft(sc.aircraft)
+    trimmer = Trimmer(aircraft, sc.failure(planned=True), jit=False)
+    clear_built()
+    after = from_the_failure(sc, est, trimmer)
+    print("every NLP built after the failure:")
+    after.report()
+    clear_built()
+    pre = prebuild(sc, est, Trimmer(aircraft, "none", jit=False))
+    pre_one = prebuild(sc, est, None, "one-piece", ONE_PIECE)      # the reference plan's, as timed here
+    print(f"built before the failure (planner.plan.prebuild, on the {pre.degree_deg:g} deg envelope): "
+          f"{pre.nlps} NLPs in {pre.seconds:.2f} s for the piecewise plan, {pre_one.nlps} in {pre_one.seconds:.2f} s "
+          "for the one-piece plan")
+    before = from_the_failure(sc, est, trimmer)
+    print("NLPs built before the failure:")
+    before.report()
+    figures = {"first_command_ms": 1e3 * before.first_command_s, "first_segment_s": before.first_segment_s,
+               "one_piece_s": before.one_piece_s, "segment_median_ms": 1e3 * float(np.median(before.later)),
+               "segment_max_ms": 1e3 * float(before.later.max()), "calib_s": calib_s}
     targets = {"first_segment_s": 0.2, "one_piece_s": 2.0, "segment_median_ms": 0.01, "segment_max_ms": 0.05}
     for k, target in targets.items():
         v = figures[k] / (1e3 if k.endswith("_ms") else 1.0) / calib_s

@@ -52,7 +52,7 @@ from planner.continuation import MeshSolver, Step
 from planner.ocp import (IPOPT, IPOPT_RETRY, SCALE_T, SCALE_U, SCALE_X, TF_MAX_S, Problem, Runway, Solution, State,
                          box_bounds, dynamics, final_heading, node_rows, running_cost)
 from planner.onepiece import OnePiece
-from planner.plan import envelope_for, problem_for
+from planner.plan import envelope_for, prebuild, problem_for
 from planner.refusal import NoSafeTrajectory
 from planner.roles import ONE_PIECE, Role
 from planner.scenario import Scenario
@@ -102,7 +102,7 @@ class YapssMeshSolver(MeshSolver):
         sx = [a[0]._value for a in (x, y, h, psi, V, g, r)]          # the SX symbols YAPSS traces with
         out = [self.rows.envelope(sx[2], sx[4], sx[5], sx[6])]
         if self.rows.stall_margin is not None:
-            out.append(self.rows.stall_margin(sx[2], sx[4], sx[6]))
+            out.append(self.rows.stall_margin(sx[2], sx[4], sx[6], self.problem.speed_floor.eas))
         out.append(self.rows.clearance(sx[0], sx[1], sx[2]))
         arg.phase[0].path[:] = tuple(sx_array([SXW(e[i])]) for e in out for i in range(e.numel()))
 
@@ -216,6 +216,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="scenarios/paper.toml")
     ap.add_argument("--cold", action="store_true", help="also both solved once on the finest mesh, no continuation")
     ap.add_argument("--yapss-scaling", choices=SCALINGS, default="project", help="YAPSS's user scaling (SCALINGS)")
+    ap.add_argument("--prebuilt", action="store_true", help="the project's NLPs built before the failure, on another "
+                    "failure's envelope (planner.plan.prebuild), as the main job flies: its time from the failure")
     args = ap.parse_args(argv)
     try:
         import yapss
@@ -230,6 +232,9 @@ def main(argv=None) -> int:
     problem, _, _ = problem_for(sc, est, env)
     envelope_s = time.perf_counter() - t
     print(f"{sc.name}: the failure's planning envelope and problem, shared by both: {envelope_s:.2f} s")
+    if args.prebuilt:
+        pre = prebuild(sc, est, None, "one-piece", ONE_PIECE)
+        print(f"project: {pre.nlps} NLPs built before the failure in {pre.seconds:.2f} s (not timed)")
     results = {}
     for name in ("project", "yapss"):
         op = OnePiece(problem, sc.options)

@@ -41,7 +41,7 @@ from planner.dense import CLEARANCE_TOL_M
 from planner.disturbances import Turbulence
 from planner.gust_response import gust_response
 from planner.hold import Hold, NoHold, choose_hold, descent_hold, escape_hold
-from planner.ocp import State, before_every_solve, solves_so_far
+from planner.ocp import State, before_every_solve, builds_so_far, solves_so_far
 from planner.piecewise import Again, Piecewise
 from planner.refusal import NoSafeTrajectory, bare_reason
 from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, UNSAFE, PlanResult
@@ -314,7 +314,7 @@ def fly_from_failure(sc, estimator, aircraft, mode: str = "piecewise", trimmer: 
 
 
 def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanResult:
-    from planner.plan import envelope_for, margins_for, problem_for
+    from planner.plan import envelope_for, margins_for, prebuild, problem_for
 
     fo = sc.flight
     rng = np.random.default_rng(fo.seed)
@@ -330,11 +330,15 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
                "planning_latency_mode": "measured" if fo.planning_latency_s is None else
                f"fixed {fo.planning_latency_s:g} s"}
 
+    # 0. before the failure: the planner's NLPs, built for the world (planner.plan.prebuild)
+    unimpaired = Trimmer(aircraft, "none", jit=False)
+    summary["prebuilt"] = prebuild(sc, estimator, unimpaired, mode).as_dict() if fo.prebuild else None
+    ctx["builds_at_failure"] = builds_so_far()
     clock = ctx["clock"] = PlanningClock(fo.planning_latency_s, fo.max_planning_wall_s)
     charge = clock.charge
 
     # 1. before the failure: the unimpaired aircraft, trimmed in its start manoeuvre
-    pre = Trimmer(aircraft, "none", jit=False).trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
+    pre = unimpaired.trim(sc.start.h, sc.V0, sc.gamma0, sc.turn_rate0)
     if pre.status != CONVERGED:
         return PlanResult(sc.name, mode, NO_SAFE_TRAJECTORY, f"no safe trajectory: the unimpaired aircraft cannot "
                           f"trim the start manoeuvre (h {sc.start.h:.0f} m, V {sc.V0:.1f} m/s)", summary,
@@ -416,7 +420,7 @@ def _fly(sc, estimator, aircraft, mode, trimmer, progress, debug, ctx) -> PlanRe
             esc = escape(REFUSED_FLOWN_S)
             if esc is not None:
                 take(esc, REFUSED_FLOWN_S + TAIL_S)
-        summary.update(clock.as_dict())
+        summary.update(clock.as_dict(), nlps_built_after_failure=builds_so_far() - ctx["builds_at_failure"])
         return _finish(loop, state, samples, sched, planned_parts, refs, summary, sc, segs, sols, replans, klass,
                        reason, cause, rng, env, mode)
 

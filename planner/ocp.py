@@ -31,6 +31,7 @@ from models.outputs import raise_if_interrupted
 from models.units import DEG
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
+from planner.parametric_envelope import HESS_PAIRS, parametric_rows, supports
 from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, WALL_GUARD_MAX_S, Role
 from planner.solve_log import SolveRecord, record
 from planner.terrain import Clearance, Terrain
@@ -303,7 +304,7 @@ _THREAD = threading.local()
 
 def _this_thread():
     if not hasattr(_THREAD, "checks"):
-        _THREAD.checks, _THREAD.solves = [], 0
+        _THREAD.checks, _THREAD.solves, _THREAD.builds = [], 0, 0
     return _THREAD
 
 
@@ -328,6 +329,9 @@ def solves_so_far() -> int:
 
 
 PARAMETERS = ("target_x", "target_y", "target_h", "target_psi", "w_position", "w_heading", "t0")
+# the failure's own numbers in every NLP, parameters so that an NLP serves any failure: the
+# transition limits (V, gamma, psidot) [m/s^2, rad/s, rad/s^2] and the stall margin's floor V_E* [m/s]
+FAILURE_PARAMETERS = ("udot_V", "udot_gamma", "udot_psidot", "floor_eas")
 
 
 @dataclass(frozen=True)
@@ -383,7 +387,8 @@ class NodeRows:
     in Python, the 400-node one-piece mesh's graph took 7 s, most of it the terrain's rows):
 
     - ``envelope`` (h, V, gamma, psidot) -> the envelope rows (>= 0 inside the planning envelope);
-    - ``stall_margin`` (h, V, psidot) -> the stall margin's row (>= 0), or None where the problem has none;
+    - ``stall_margin`` (h, V, psidot, V_E*) -> the stall margin's row (>= 0) with the floor's equivalent
+      airspeed V_E* (a parameter: the failure's), or None where the problem has none;
     - ``clearance`` (x, y, h) -> the terrain clearance rows (>= 0), the role's buffers in them.
 
     :class:`OCP` builds its NLP from them, and ``benchmarks/bench_yapss.py`` gives the same Functions
@@ -410,8 +415,9 @@ def node_rows(problem: Problem, role: Role) -> NodeRows:
     env, ter, cl = problem.envelope, problem.terrain, problem.clearance
     hs, Vs, gs, ps = (ca.SX.sym(a) for a in "hVgp")
     env_fn = ca.Function("envelope_row", [hs, Vs, gs, ps], [env.expr(hs, Vs, gs, ps)])
+    eas = ca.SX.sym("eas")
     floor_fn = (None if problem.speed_floor is None else
-                ca.Function("stall_margin_row", [hs, Vs, ps], [problem.speed_floor.row(hs, Vs, ps)]))
+                ca.Function("stall_margin_row", [hs, Vs, ps, eas], [problem.speed_floor.row(hs, Vs, ps, eas)]))
 
     def clearance_at(x, y, h) -> list:
         # the buffer tapers in the approach zone as the required clearance does (a constant
@@ -468,13 +474,95 @@ class DivergenceWatch(ca.Callback):
         return [1 if stop else 0]
 
 
+BUILT_MAX = 128               # built NLPs kept per thread, the least recently used forgotten first: a flight's
+                              # prebuild is 19 per candidate runway (7 MB an approach NLP, 47 MB the 400-node
+                              # one-piece mesh, measured)
+
+
+@dataclass(frozen=True, eq=False)
+class _Built:
+    """One built NLP and its solver, shared by every :class:`OCP` of the same structure."""
+
+    SHARED = ("n", "parametric", "repair_points", "rows_per_point", "rows", "cpu_guard", "max_wall_s", "max_iter",
+              "options", "watch", "solver", "lbg", "ubg")
+    world: tuple              # the terrain, clearance and wind it was built on (kept alive: a DEM keys by its id)
+    baked: object             # the envelope constraint baked in (band form; kept alive: it keys by its id), or None
+    n: int
+    parametric: object
+    repair_points: int
+    rows_per_point: int
+    rows: dict
+    cpu_guard: bool
+    max_wall_s: float
+    max_iter: int
+    options: dict
+    watch: object
+    solver: object
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+    def serves(self, problem: Problem) -> bool:
+        return (all(a is b or (_hashable(a) and a == b) for a, b in zip(self.world, _world(problem)))
+                and (self.baked is None or self.baked is problem.envelope))
+
+
+# Built NLPs by structure: everything an NLP bakes in. The failure is not part of it: its envelope's
+# spline data (either form), its transition limits and its stall margin are parameters, and its
+# envelope's ranges bounds, so that a solver built before the failure, or for another failure, is
+# the one a failure's plan uses (issue 12). The world (terrain, clearance, wind)
+# keys by value where it is hashable (Gaussian peaks, a clearance, a wind), else by identity (a DEM).
+# Per thread, as the solve counts are: flights flown side by side in one process (a Dask worker's
+# threads) never share a solver, whose memory and divergence watch one solve at a time may use.
+_BUILT = threading.local()
+
+
+def _built() -> dict:
+    if not hasattr(_BUILT, "nlps"):
+        _BUILT.nlps = {}
+    return _BUILT.nlps
+
+
+def _hashable(obj) -> bool:
+    try:
+        hash(obj)
+    except TypeError:
+        return False
+    return True
+
+
+def _world(problem: Problem) -> tuple:
+    return problem.terrain, problem.clearance, problem.wind
+
+
+def _structure(problem: Problem, mesh: Mesh, role: Role, max_wall_s, retry: bool, repair_points: int,
+               resolve_diverged: bool, parametric: bool) -> tuple:
+    world = tuple(w if _hashable(w) else ("id", id(w)) for w in _world(problem))
+    envelope = parametric_rows(problem.envelope).key if parametric else ("baked", id(problem.envelope))
+    return (world, problem.weights, problem.tracking_buffer_m, problem.iteration_budgets, problem.resolve_diverged,
+            problem.speed_floor is None, envelope, mesh, role, role.max_wall_s, role.max_iter, max_wall_s, retry,
+            repair_points, resolve_diverged, TAIL_POINTS)
+
+
+def builds_so_far() -> int:
+    """NLPs built (not found built) in this thread."""
+    return _this_thread().builds
+
+
+def clear_built() -> None:
+    """Forget every NLP this thread built: the next of each structure is built anew."""
+    _built().clear()
+
+
 class OCP:
-    """One NLP for one ``role`` (:mod:`planner.roles`) on one ``mesh``, built once; :meth:`solve`
+    """One NLP for one ``role`` (:mod:`planner.roles`) on one ``mesh``, built once, or found built
+    for the same structure (another failure's, before the failure: see ``_BUILT``); :meth:`solve`
     takes start, runway, target and guess. Variables: the scaled states X (4, n+1) and controls
-    U (3, n), column by column, then tf; parameters: :data:`PARAMETERS`."""
+    U (3, n), column by column, then tf; parameters (:meth:`parameter_vector`): :data:`PARAMETERS`,
+    the repair points' weights, :data:`FAILURE_PARAMETERS` and the envelope's data."""
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
-                 retry: bool = False, repair_points: int = 0, resolve_diverged: bool = False):
+                 retry: bool = False, repair_points: int = 0, resolve_diverged: bool = False,
+                 parametric: bool | None = None):
         """``max_wall_s``: the solve's wall-clock budget (default: the role's seconds; with the
         problem's iteration budgets the role's iterations bound the solve, and the process's CPU
         time, not the wall clock, guards it at :data:`planner.roles.WALL_GUARD` times the role's
@@ -488,6 +576,31 @@ class OCP:
         :data:`DIVERGED_LAMBDA` (:class:`DivergenceWatch`)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
         self.resolve_diverged = resolve_diverged
+        if parametric is None:             # the envelope's data are parameters (planner.parametric_envelope)
+            parametric = supports(problem.envelope)
+        key = _structure(problem, mesh, role, max_wall_s, retry, repair_points, resolve_diverged, parametric)
+        table = _built()
+        built = table.pop(key, None)
+        if built is None or not built.serves(problem):
+            self._build(max_wall_s, repair_points, parametric)
+            built = _Built(world=_world(problem), baked=None if parametric else problem.envelope,
+                           **{k: getattr(self, k) for k in _Built.SHARED})
+            _this_thread().builds += 1
+            while len(table) >= BUILT_MAX:
+                del table[next(iter(table))]            # the least recently used first
+        else:
+            for k in _Built.SHARED:
+                setattr(self, k, getattr(built, k))
+        table[key] = built                              # the most recently used last
+        self.envelope_data = (self.parametric.data(problem.envelope) if self.parametric is not None
+                              else np.zeros(0))
+
+    def _build(self, max_wall_s: float | None, repair_points: int, parametric: bool) -> None:
+        """The NLP and its IPOPT solver: everything of the problem that is not a parameter (the
+        world, the weights, the envelope's structure) baked in; the failure's transition limits,
+        stall margin and envelope data parameters (:meth:`parameter_vector`)."""
+        problem, mesh, role = self.problem, self.mesh, self.role
+        retry, resolve_diverged = self.retry, self.resolve_diverged
         n = mesh.n_nodes
         self.n = n
         Xs = ca.SX.sym("X", 4, n + 1)
@@ -496,6 +609,7 @@ class OCP:
         p = ca.SX.sym("p", len(PARAMETERS))
         P = dict(zip(PARAMETERS, ca.vertsplit(p)))
         pr = ca.SX.sym("repair", repair_points * (n + 1))   # each point's weights on the n + 1 states
+        pf = dict(zip(FAILURE_PARAMETERS, ca.vertsplit(ca.SX.sym("failure", len(FAILURE_PARAMETERS)))))
         X = ca.diag(ca.DM(SCALE_X)) @ Xs
         U = ca.diag(ca.DM(SCALE_U)) @ Us
         tf = Ts * SCALE_T
@@ -508,9 +622,15 @@ class OCP:
         rows = Rows()
         rows.add("defects", ca.vertsplit(ca.vec(defect.T)), 0.0, 0.0)
         nr = node_rows(problem, role)
-        rows.add("envelope", ca.vertsplit(ca.vec(nr.envelope.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :]))), 0.0, np.inf)
+        # parametric: the envelope's rows are stand-ins E here, their values and derivatives the
+        # parametric rows' (planner.parametric_envelope), their data NLP parameters
+        self.parametric = parametric_rows(problem.envelope) if parametric else None
+        E = ca.SX.sym("E", n * self.parametric.rows_per_node) if parametric else None
+        rows.add("envelope", ca.vertsplit(E) if parametric else
+                 ca.vertsplit(ca.vec(nr.envelope.map(n)(X[2, :n], U[0, :], U[1, :], U[2, :]))), 0.0, np.inf)
         if nr.stall_margin is not None:    # the stall margin, in a turn as level (planner.speed_floor)
-            rows.add("stall margin", ca.horzsplit(nr.stall_margin.map(n)(X[2, :n], U[0, :], U[2, :])), 0.0, np.inf)
+            rows.add("stall margin", ca.horzsplit(nr.stall_margin.map(n)(X[2, :n], U[0, :], U[2, :], pf["floor_eas"])),
+                     0.0, np.inf)
         clear_fn = nr.clearance
 
         def clearances(x, y, h) -> list:
@@ -529,7 +649,7 @@ class OCP:
             rows.add("safe tail", clearances(*(ca.horzcat(*[pt[i] for pt in tail]) for i in range(3))), 0.0, np.inf)
         # repair points: the state polynomial at a point between the nodes is linear in the nodes'
         # states (its Lagrange weights, parameters), so its clearance is a row like a node's
-        self.repair_points = repair_points
+        self.repair_points, self.rows_per_point = repair_points, 0
         if repair_points:
             at = X @ ca.reshape(pr, n + 1, repair_points)                      # 4 x points
             self.rows_per_point = clear_fn.size1_out(0)
@@ -538,7 +658,8 @@ class OCP:
         # |u_{k+1} - u_k| <= udot_max (t_{k+1} - t_k)  (linear in U and tf), on every flown role
         dtau = np.diff(mesh.tau)
         steps = []
-        for j, rate in enumerate(problem.udot_max if role.flown else ()):
+        for j in range(3 if role.flown else 0):
+            rate = pf[FAILURE_PARAMETERS[j]]
             for k in range(n - 1):
                 span = rate * dt * dtau[k]
                 steps.append((span - (U[j, k + 1] - U[j, k])) / SCALE_U[j])
@@ -572,12 +693,84 @@ class OCP:
                         **(RESOLVE_DIVERGED if resolve_diverged else {}),
                         "ipopt.max_iter": self.max_iter,
                         ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s}
-        x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr)
-        self.watch = (DivergenceWatch(x_all.numel(), rows.size, p_all.numel())
+        x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr, *pf.values())
+        n_p = p_all.numel() + (self.parametric.size if parametric else 0)
+        self.watch = (DivergenceWatch(x_all.numel(), rows.size, n_p)
                       if role.stop_diverged and problem.resolve_diverged and not resolve_diverged else None)
-        self.solver = ca.nlpsol("ocp", "ipopt", {"x": x_all, "f": J, "g": rows.g(), "p": p_all},
-                                {**self.options, **({"iteration_callback": self.watch} if self.watch else {})})
+        callback = {"iteration_callback": self.watch} if self.watch else {}
+        if parametric:
+            nlp, derivatives = self._parametric_nlp(x_all, p_all, E, J, rows)
+            self.solver = ca.nlpsol("ocp", "ipopt", nlp, {**self.options, **derivatives, **callback})
+        else:
+            self.solver = ca.nlpsol("ocp", "ipopt", {"x": x_all, "f": J, "g": rows.g(), "p": p_all},
+                                    {**self.options, **callback})
         self.lbg, self.ubg = rows.bounds()
+
+    def parameter_vector(self, target: Target | None = None, t0: float = 0.0,
+                         repair_weights: np.ndarray | None = None) -> np.ndarray:
+        """The NLP's parameters: the target's (:data:`PARAMETERS`), the repair points' weights
+        (default: none named), the failure's (:data:`FAILURE_PARAMETERS`, from the problem) and its
+        envelope's spline data (planner.parametric_envelope; none where they are baked in)."""
+        weights = np.zeros((self.repair_points, self.n + 1)) if repair_weights is None else repair_weights
+        floor = self.problem.speed_floor
+        return np.r_[(target or Target()).parameters(t0), np.ravel(weights), np.asarray(self.problem.udot_max, float),
+                     floor.eas if floor is not None else 1.0, self.envelope_data]
+
+    def _parametric_nlp(self, x_all, p_all, E, J, rows: Rows) -> tuple[dict, dict]:
+        """The NLP with the envelope's rows from its parametric rows, and its derivatives assembled
+        from the SX body's own and the rows' (planner.parametric_envelope): (nlp, nlpsol's
+        ``grad_f``, ``jac_g`` and ``hess_lag``)."""
+        pr = self.parametric
+        n, nx, ng, R = self.n, x_all.numel(), rows.size, pr.rows_per_node
+        g = rows.g()
+        env = self.rows["envelope"]
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ng)
+        body = ca.Function("body", [x_all, p_all, E], [J, g])
+        body_grad = ca.Function("body_grad", [x_all, p_all], [J, ca.gradient(J, x_all)])
+        body_jac = ca.Function("body_jac", [x_all, p_all, E], [g, ca.jacobian(g, x_all)])
+        hess_body = ca.Function("body_hess", [x_all, p_all, E, lam_f, lam_g],
+                                [ca.triu(ca.hessian(lam_f * J + ca.dot(lam_g, g), x_all)[0])])
+        x, p = ca.MX.sym("x", nx), ca.MX.sym("p", p_all.numel() + pr.size)
+        lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+        pb, at = p[: p_all.numel()], p_all.numel()
+        # each node's (h, V, gamma, psidot): their indices in x, and their scales
+        iu = 4 * (n + 1) + 3 * np.arange(n)
+        idx = np.stack([4 * np.arange(n) + 2, iu, iu + 1, iu + 2])              # (4, n)
+        scale = np.array([SCALE_X[2], SCALE_U[0], SCALE_U[1], SCALE_U[2]])
+        Z = ca.reshape(x[list(idx.T.ravel())], 4, n) * ca.repmat(ca.DM(scale), 1, n)
+        f0, g0 = body(x, pb, ca.vec(pr.rows(Z, p, at, order=0)[0]))
+        f1, gf = body_grad(x, pb)
+        val, grad = pr.rows(Z, p, at, order=1)
+        g1, Jb = body_jac(x, pb, ca.vec(val))
+        tri = pr.rows(Z, p, at, order=2)[2]
+        # the rows' Jacobian: row env.start + R k + i, columns idx[:, k], where the row depends on the
+        # variable structurally (pr.patterns); nonzeros in column-major order
+        grad_on, hess_on = pr.patterns
+        r = env.start + np.repeat(np.arange(n * R), 4)                         # node k, row i, variable a
+        c = np.repeat(idx.T, R, axis=0).ravel()
+        keep = np.flatnonzero(np.tile(grad_on.ravel(), n))
+        order = keep[np.lexsort((r[keep], c[keep]))]
+        Jsp = ca.Sparsity.triplet(ng, nx, list(map(int, r[order])), list(map(int, c[order])))
+        Je = ca.MX(Jsp, ca.vec(grad * ca.repmat(ca.DM(np.tile(scale, R)), 1, n))[list(map(int, order))])
+        # their Hessians, weighted by their multipliers: the upper triangle of each node's 4 x 4 block
+        pairs = np.array(HESS_PAIRS)
+        hr, hc = idx[pairs[:, 0]].T.ravel(), idx[pairs[:, 1]].T.ravel()
+        keep = np.flatnonzero(np.tile(hess_on.any(axis=0), n))
+        horder = keep[np.lexsort((hr[keep], hc[keep]))]
+        Hsp = ca.Sparsity.triplet(nx, nx, list(map(int, hr[horder])), list(map(int, hc[horder])))
+        weight = ca.DM(scale[pairs[:, 0]] * scale[pairs[:, 1]])
+        lam = ca.reshape(lg[env.start: env.stop], R, n)                          # each row's multiplier
+        node = sum(tri[10 * i: 10 * (i + 1), :] * ca.repmat(lam[i, :], len(pairs), 1) for i in range(R))
+        He = ca.MX(Hsp, ca.vec(node * ca.repmat(weight, 1, n))[list(map(int, horder))])
+        nlp = {"x": x, "p": p, "f": f0, "g": g0}
+        # the body's rows are linear in the stand-ins E, so its Lagrangian's Hessian in x holds none of them
+        derivatives = {
+            "grad_f": ca.Function("grad_f", [x, p], [f1, gf], ["x", "p"], ["f", "grad_f_x"]),
+            "jac_g": ca.Function("jac_g", [x, p], [g1, Jb + Je], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function("hess_lag", [x, p, lf, lg], [hess_body(x, pb, ca.DM.zeros(n * R), lf, lg) + He],
+                                    ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
+        }
+        return nlp, derivatives
 
     def state_index(self, node: int, i: int) -> int:
         """The index of state ``i`` (x, y, h, psi) at ``node`` in the NLP's variables."""
@@ -663,7 +856,7 @@ class OCP:
         cpu = time.process_time()
         if self.watch is not None:
             self.watch.reset()
-        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=np.r_[target.parameters(t0), weights.ravel()])
+        r = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=self.parameter_vector(target, t0, weights))
         solve_s, cpu_s = time.perf_counter() - t, time.process_time() - cpu
         raise_if_interrupted()           # a Ctrl-C or SIGTERM the solver swallowed
         st = self.solver.stats()

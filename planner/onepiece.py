@@ -30,6 +30,12 @@ class OnePiece:
         self.problem, self.options, self.role = problem, options, role
         self.meshes = MeshSolver(problem, role, options.degree, max_wall_s)
 
+    def prebuild(self) -> None:
+        """Build the NLPs of the continuation's schedule before the failure (its refinements are
+        built when needed): they serve any failure of the same envelope structure (planner.ocp)."""
+        for nodes in self.options.continuation:
+            self.meshes.ocp(self.meshes.mesh(nodes))
+
     def solve(self, start: State, runway: Runway, V0: float, refine_rounds: int = REFINE_ROUNDS,
               guess=None) -> tuple[Solution, list[Step]]:
         """The plan from ``start`` to the runway at about ``V0`` [m/s] (the first guess's speed),

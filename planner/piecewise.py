@@ -25,7 +25,7 @@ from planner.guide import Guide
 from planner.ocp import Problem, Runway, Solution, State, running_cost
 from planner.options import PlannerOptions
 from planner.refusal import NoSafeTrajectory, bare_reason
-from planner.segments import Approach, Leg, Segments
+from planner.segments import APPROACH_INTERVALS, SEGMENT_INTERVALS, Approach, Leg, Segments
 
 MAX_SEGMENT_S = 150.0     # a segment follows at most this long a stretch of the guide (level stretches split)
 GUIDE_SAMPLES = 400       # the guide is searched for a segment's end altitude at this many times
@@ -98,6 +98,20 @@ class Piecewise:
         self.build_s = time.perf_counter() - t
         self.approach = Approach(problem, options.segment_nodes)
         self.guide = Guide(problem, options.degree)
+
+    def prebuild(self) -> None:
+        """Build the NLPs a flight plans on first (issue 12): the guide's first mesh and its retry
+        on twice the nodes, each segment mesh's repair NLP and every approach's first mesh (the
+        segments' own are built with the planner). Built before the failure on another failure's
+        envelope, they serve the failure's plan (:mod:`planner.ocp` shares NLPs by structure); the
+        rest are built when first needed."""
+        ms = self.guide.meshes
+        for nodes in (self.guide.nodes, 2 * self.guide.nodes):
+            ms.ocp(ms.mesh(nodes))
+        for k in SEGMENT_INTERVALS:
+            self.segments.repair_ocp(self.segments.ocp(k))
+        for m in range(APPROACH_INTERVALS[0], APPROACH_INTERVALS[1] + 1):
+            self.approach.ocp(m)
 
     def leg(self, guide: Solution, at: Progress, runway: Runway) -> Leg:
         """The next piece's leg: to the guide's time one drop below ``at``'s altitude (capped in

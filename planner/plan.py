@@ -3,13 +3,15 @@ re-trim of every manoeuvre, dense verification; results as a summary and histori
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, replace
+
 import numpy as np
 
 from envelope.estimator import Estimator
 from envelope.trim import Trimmer
-from planner.envelope_constraint import EnvelopeConstraint
+from planner.envelope_constraint import EmptyEnvelope, EnvelopeConstraint
 from planner.margins import PlanningMargins
-from planner.ocp import UDOT_MAX, Problem
+from planner.ocp import UDOT_MAX, Problem, builds_so_far
 from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise, concatenate
 from planner.refusal import NoSafeTrajectory, bare_reason
@@ -54,27 +56,80 @@ def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
     return PlanningMargins(estimator.margin, sc.options.flight_margin)
 
 
-def envelope_for(sc: Scenario, estimator: Estimator, h=None):
-    """The planning envelope: the estimate for the degree the planner believes, its slices
-    eroded by the estimator's margin and the scenario's flight margin (:mod:`planner.margins`);
-    on the database's grid, or at the altitudes ``h`` [m] only (Estimator.envelope)."""
+def envelope_for(sc: Scenario, estimator: Estimator, h=None, degree_deg: float | None = None):
+    """The planning envelope: the estimate for the degree the planner believes (or
+    ``degree_deg``), its slices eroded by the estimator's margin and the scenario's flight margin
+    (:mod:`planner.margins`); on the database's grid, or at the altitudes ``h`` [m] only
+    (Estimator.envelope)."""
     check_scenario(sc, estimator)
     m = margins_for(sc, estimator)
     if m.flight:
         estimator = estimator.conservative(m.boundary)
-    return estimator.envelope(sc.planned_degree_deg, h=h)   # the planner knows the estimate, not the truth
+    # the planner knows the estimate, not the truth
+    return estimator.envelope(sc.planned_degree_deg if degree_deg is None else degree_deg, h=h)
 
 
-def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None
-                ) -> tuple[Problem, object, float]:
+@dataclass(frozen=True)
+class Prebuilt:
+    """What was built before the failure (:func:`prebuild`): the seconds it took, the NLPs built,
+    the failure degree whose envelope they were built on, and the envelope constraint's forms."""
+
+    seconds: float
+    nlps: int
+    degree_deg: float
+    forms: tuple[str, ...]
+
+    def as_dict(self) -> dict:
+        return {"seconds": self.seconds, "nlps": self.nlps, "built_on_degree_deg": self.degree_deg,
+                "envelope_forms": list(self.forms)}
+
+
+def prebuild(sc: Scenario, estimator: Estimator, trimmer: Trimmer | None, mode: str = "piecewise",
+             role=None) -> Prebuilt:
+    """Before any failure (issue 12): the NLPs the planner in ``mode`` plans on first, for every
+    candidate runway of ``sc`` (:meth:`planner.piecewise.Piecewise.prebuild`; one-piece, the
+    continuation's meshes, :meth:`planner.onepiece.OnePiece.prebuild`), in both forms of the
+    envelope constraint (the failure's is known only at the failure), built for the world on the
+    envelope of the estimator's middle trained degree (or the nearest with a manoeuvre), with
+    ``trimmer``'s (the unimpaired aircraft's) transition limits and stall margin (None: the
+    problem without them, as ``problem_for`` makes it). The failure's own envelope data,
+    transition limits and stall margin are parameters of those NLPs (:mod:`planner.ocp`), so the
+    failure's plan is solved on them; the rest are built when first needed, after the failure.
+    ``role``: the one-piece plan's (default the flown one's, :data:`planner.roles.FLOWN_ONE_PIECE`)."""
+    from planner.roles import FLOWN_ONE_PIECE
+
+    t = time.perf_counter()
+    degrees = np.asarray(estimator.meta["train_degrees_deg"], float)
+    mid = len(degrees) // 2
+    for degree in sorted(map(float, degrees), key=lambda d: abs(list(degrees).index(d) - mid)):
+        try:     # each form, whatever that envelope's own: only the structure is kept, never the plans
+            problem, _, _ = problem_for(sc, estimator, envelope_for(sc, estimator, degree_deg=degree), trimmer,
+                                        form="polar")
+            break
+        except EmptyEnvelope:            # no manoeuvre at all at that degree: the next one out
+            continue
+    else:
+        return Prebuilt(time.perf_counter() - t, 0, float("nan"), ())
+    before = builds_so_far()
+    for ec in (problem.envelope, replace(problem.envelope, form="band")):
+        for name, _ in sc.candidates:
+            p = replace(problem, envelope=ec, clearance=sc.for_runway(name).clearance)
+            one_piece = mode == "one-piece"
+            (OnePiece(p, sc.options, role or FLOWN_ONE_PIECE) if one_piece else Piecewise(p, sc.options)).prebuild()
+    return Prebuilt(time.perf_counter() - t, builds_so_far() - before, degree, ("polar", "band"))
+
+
+def problem_for(sc: Scenario, estimator: Estimator, env=None, trimmer: Trimmer | None = None,
+                form: str | None = None) -> tuple[Problem, object, float]:
     """The planner's problem; with the planning ``trimmer``, the stall margin of
     ``[planner] trim_alpha_margin_deg`` on the airspeed (planner.speed_floor), the transition
     limits of the authority left (planner.transitions.rate_limits) and the re-trim check of every
-    flown piece (planner.trimmable)."""
+    flown piece (planner.trimmable). ``form``: the envelope constraint's, forced (default: the one
+    that represents the envelope faithfully, planner.envelope_constraint)."""
     t = time.perf_counter()
     env = env if env is not None else envelope_for(sc, estimator)
     ec = EnvelopeConstraint(env, frozen_h=sc.start.h if sc.options.frozen_envelope else None,
-                            margin=margins_for(sc, estimator).constraint)
+                            margin=margins_for(sc, estimator).constraint, form=form)
     floor, rates = None, None
     if trimmer is not None and sc.options.trim_alpha_margin_deg > 0:
         floor = SpeedFloor.compute(trimmer, env.h, ec.V_bounds, np.deg2rad(sc.options.trim_alpha_margin_deg))

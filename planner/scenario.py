@@ -32,7 +32,9 @@ model, or full-scale intensities on the model); ``[dispersion]`` longitudinal, l
 error of the flown aircraft, relative); ``[flight]`` planning_latency_s (default: the measured
 wall time), hold_s, replan_error_m, seed, max_planning_wall_s (default 480: the time a
 flight's planning may take in all; wall time, or with a fixed latency the process's CPU time,
-:mod:`planner.allowance`).
+:mod:`planner.allowance`), prebuild (default true: the planner's NLPs are built before the
+failure, for the world, :func:`planner.plan.prebuild`; false: when first needed, after it, their
+builds charged as planning time).
 """
 from __future__ import annotations
 
@@ -90,6 +92,7 @@ class FlightOptions:
     max_planning_wall_s: float = 480.0       # the time all of a flight's planning may take: past it the
                                              # planner stops and says so (a refusal, never a hang). Wall time;
                                              # with a fixed latency the process's CPU time (planner.allowance)
+    prebuild: bool = True                    # the planner's NLPs built before the failure (planner.plan.prebuild)
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,7 +317,8 @@ class Scenario:
                                         5000.0),
                                V.integer("flight", "seed", fo.get("seed", 0), E, 0, 2**32 - 1),
                                V.number("flight", "max_planning_wall_s", fo.get("max_planning_wall_s", 480.0), E,
-                                        1e-3, 86400.0))
+                                        1e-3, 86400.0),
+                               V.boolean("flight", "prebuild", fo.get("prebuild", True), E))
         turb = Turbulence(turb.level, flight.seed, turb.scaling)
         kind = V.text("failure", "kind", f.get("kind", "rudder"), E)
         sc = cls(name, kind, _failure_degree(kind, f), start, V0, runway, terrain, clearance, opts,

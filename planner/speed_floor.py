@@ -56,10 +56,12 @@ class SpeedFloor:
             V = base * (1.0 + (V * psidot / G0) ** 2) ** 0.25
         return float(V)
 
-    def row(self, h, V, psidot):
-        """The margin's constraint row (>= 0 where kept), in units of V_E*^2: CasADi or numbers."""
+    def row(self, h, V, psidot, eas=None):
+        """The margin's constraint row (>= 0 where kept), in units of V_E*^2: CasADi or numbers;
+        ``eas``: V_E* [m/s] (default this floor's; an NLP's takes a parameter, planner.ocp)."""
+        eas = self.eas if eas is None else eas
         sigma = atmosphere(h).sqrt_sigma ** 2
-        return (V**2 * sigma - self.eas**2 * ca.sqrt(1 + (V * psidot / G0) ** 2)) / self.eas**2
+        return (V**2 * sigma - eas**2 * ca.sqrt(1 + (V * psidot / G0) ** 2)) / eas**2
 
     def as_dict(self, aircraft) -> dict:
         """The summary's ``stall_margin``: the margin, the trim alpha it plans to at most, and the floor."""

@@ -62,7 +62,7 @@ def test_each_role_builds_the_rows_its_table_says(problem):
 
     def clearance_rows(name):
         o = seen[name]
-        g = np.asarray(o.solver.get_function("nlp_g")(x, np.zeros(7))).ravel()
+        g = np.asarray(o.solver.get_function("nlp_g")(x, o.parameter_vector())).ravel()
         return g[o.rows["clearance"]]
 
     assert np.allclose(clearance_rows("one-piece") - clearance_rows("guide"), 0.25, atol=1e-3)   # taper ~1 here
@@ -118,7 +118,7 @@ def test_a_segment_may_not_end_heading_into_a_hill_it_cannot_clear(problem):
     def tail_rows(heading):
         X = np.tile([3000.0, 3000.0, 1500.0, heading], (n + 1, 1))
         x = np.r_[(X / SCALE_X).ravel(), (np.tile([55.0, 0.0, 0.0], (n, 1)) / SCALE_U).ravel(), 300.0 / SCALE_T]
-        return np.asarray(g(x, np.zeros(7))).ravel()[ocp.rows["safe tail"]]
+        return np.asarray(g(x, ocp.parameter_vector())).ravel()[ocp.rows["safe tail"]]
 
     assert tail_rows(0.0).min() < 0          # toward the peak at (6000, 3000)
     assert tail_rows(np.pi).min() > 0        # away from it
@@ -137,7 +137,7 @@ def _tail_margin_m(problem, monkeypatch, points: int) -> float:
     g = ocp.solver.get_function("nlp_g")
     X = np.tile([4625.0, 3000.0, 3300.0, 0.0], (ocp.n + 1, 1))
     x = np.r_[(X / po.SCALE_X).ravel(), (np.tile([55.0, 0.0, 0.0], (ocp.n, 1)) / po.SCALE_U).ravel(), 300.0 / po.SCALE_T]
-    return 100.0 * float(np.asarray(g(x, np.zeros(7))).ravel()[ocp.rows["safe tail"]].min())
+    return 100.0 * float(np.asarray(g(x, ocp.parameter_vector())).ravel()[ocp.rows["safe tail"]].min())
 
 
 def test_the_safe_tail_is_checked_densely_enough_to_see_a_ridge_between_samples(problem, monkeypatch):
@@ -208,7 +208,7 @@ def test_the_nlps_clearance_rows_are_the_terrains_clearance_node_by_node(problem
     w = np.r_[(X / SCALE_X).ravel(), (U / SCALE_U).ravel(), 300.0 / SCALE_T]
     for role in (SEGMENT, ONE_PIECE):
         ocp = OCP(prob, mesh, role)
-        g = np.asarray(ocp.solver.get_function("nlp_g")(w, np.zeros(7))).ravel()[ocp.rows["clearance"]]
+        g = np.asarray(ocp.solver.get_function("nlp_g")(w, ocp.parameter_vector())).ravel()[ocp.rows["clearance"]]
         rows = g.reshape(n - 1, -1)                                  # nodes 1 .. n-1, each node's rows
         assert rows.shape[1] == (1 if terrain == "dem" else 1 + len(prob.terrain.peaks))
         nodes = X[1:n]

@@ -84,7 +84,7 @@ def test_every_planning_nlp_carries_the_margin_row_by_row(trimmer):
     U = np.tile([55.0, -0.05, np.deg2rad(3.0)], (n, 1))
     U[1, 0] = prob.speed_floor.at(2500.0, U[1, 2]) - 1.0                 # one node 1 m/s under the floor
     x = np.r_[(X / SCALE_X).ravel(), (U / SCALE_U).ravel(), 300.0 / SCALE_T]
-    g = np.asarray(ocp.solver.get_function("nlp_g")(x, np.zeros(ocp.solver.size1_in(1)))).ravel()[rows]
+    g = np.asarray(ocp.solver.get_function("nlp_g")(x, ocp.parameter_vector())).ravel()[rows]
     assert g == pytest.approx([float(prob.speed_floor.row(2500.0, V, p)) for V, _, p in U])
     assert g[1] < 0 < g[0]
     plain = OCP(dataclasses.replace(prob, speed_floor=None), mesh, SEGMENT)
