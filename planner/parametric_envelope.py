@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from planner.envelope_constraint import N_BAND
-from planner.smooth_spline import ROW, WINDOW, SmoothSpline, local_value
+from planner.smooth_spline import ROW, WINDOW, SmoothSpline, SplineAxis, local_value
 
 _DATA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()   # each envelope constraint's parameter vector
 PAD = 4            # periodic pad of the polar angle on each side (EnvelopeConstraint._set_radius)
@@ -258,9 +258,16 @@ class BandRows(_Rows):
 
 def supports(ec) -> bool:
     """Whether ``ec`` has parametric rows: a grid of at least WINDOW altitudes and flight-path
-    angles (else its NLPs bake it in, planner.ocp)."""
+    angles, each axis representable (:attr:`planner.smooth_spline.SplineAxis.representable`; else
+    its NLPs bake it in, planner.ocp)."""
     env = ec.envelope
-    return min(len(env.h), len(env.gamma)) >= WINDOW
+    return (min(len(env.h), len(env.gamma)) >= WINDOW
+            and all(_axis(tuple(map(float, g))).representable for g in (env.h, env.gamma)))
+
+
+@lru_cache(maxsize=64)
+def _axis(nodes: tuple) -> SplineAxis:
+    return SplineAxis(np.array(nodes))
 
 
 def parametric_rows(ec) -> _Rows:
@@ -268,7 +275,7 @@ def parametric_rows(ec) -> _Rows:
     object per structure (its splines' tables and Functions are built once)."""
     if not supports(ec):
         raise ValueError(f"an envelope on {len(ec.envelope.h)} altitudes and {len(ec.envelope.gamma)} flight-path "
-                         f"angles has no parametric rows (at least {WINDOW} of each)")
+                         f"angles has no parametric rows (at least {WINDOW} of each, each axis representable)")
     env = ec.envelope
     common = (tuple(map(float, env.h)), tuple(map(float, env.gamma)))
     rest = (tuple(map(float, ec.scale)), float(ec.margin), ec.frozen_h)

@@ -43,6 +43,26 @@ def test_a_spline_axis_refuses_a_grid_it_cannot_represent():
     for bad in ([0.0, 1.0, 1.0, 2.0], [0.0, 1.0]):
         with pytest.raises(ValueError, match="at least 3 strictly increasing"):
             SplineAxis(np.array(bad))
+    # three nodes weigh on every knot span, on uneven grids too (spacings 0.01 to 3 here)
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        assert SplineAxis(np.cumsum(rng.uniform(0.01, 3.0, rng.integers(3, 40)))).representable
+    assert SplineAxis(np.array([0.0, 1000, 2000, 3000, 3048, 4000, 5000, 6000])).representable
+
+
+def test_a_grid_the_window_cannot_represent_keeps_its_data_baked_in(monkeypatch):
+    """Negative control of the window: with two nodes a span (too few), the grid is not
+    represented, and an envelope on it is not parametric (its NLPs bake it in)."""
+    import planner.parametric_envelope as pe
+    import planner.smooth_spline as ss
+    from planner.envelope_constraint import EnvelopeConstraint
+
+    monkeypatch.setattr(ss, "WINDOW", 2)
+    monkeypatch.setattr(ss, "ROW", 3 + 4 * 2)
+    pe._axis.cache_clear()
+    assert not ss.SplineAxis(np.linspace(0.0, 6000.0, 7)).representable
+    assert not pe.supports(EnvelopeConstraint(envelope_of(ellipse)[0], form="polar"))
+    pe._axis.cache_clear()
 
 
 def _node_derivatives(ec, Z):
