@@ -314,3 +314,34 @@ def test_the_main_job_plans_on_nlps_built_before_the_failure(paper_job):
     s = json.loads((out / "summary.json").read_text())
     assert s["prebuilt"]["nlps"] >= 2 * 19 and s["prebuilt"]["envelope_forms"] == ["polar", "band"]
     assert s["nlps_built_after_failure"] <= 2          # a refinement's mesh at most
+
+
+def test_the_prebuild_skips_a_template_degree_with_no_manoeuvre(monkeypatch):
+    """The template is the estimator's middle trained degree, or the nearest one out with a
+    manoeuvre; where none has one, nothing is built (the failure's NLPs are then built after it).
+    Control: the middle degree itself where it has manoeuvres."""
+    import planner.plan as plan
+    from envelope.estimator import Estimator
+    from planner.envelope_constraint import EmptyEnvelope
+    from planner.piecewise import Piecewise
+    from planner.scenario import Scenario
+
+    sc, est = Scenario.from_dict(MINI), Estimator.load().conservative()
+    degrees = list(est.meta["train_degrees_deg"])
+    middle = degrees[len(degrees) // 2]
+    monkeypatch.setattr(Piecewise, "prebuild", lambda self: None)        # the template's choice only
+    real = plan.problem_for
+    assert plan.prebuild(sc, est, None).degree_deg == middle
+    empty = {middle}
+
+    def problem_for(sc_, est_, env, trimmer=None, form=None):
+        if env.degree in empty:
+            raise EmptyEnvelope("no manoeuvre")
+        return real(sc_, est_, env, trimmer, form)
+
+    monkeypatch.setattr(plan, "problem_for", problem_for)
+    chosen = plan.prebuild(sc, est, None).degree_deg
+    assert chosen != middle and abs(degrees.index(chosen) - degrees.index(middle)) == 1
+    empty.update(degrees)
+    none = plan.prebuild(sc, est, None)
+    assert none.nlps == 0 and none.forms == () and np.isnan(none.degree_deg)
