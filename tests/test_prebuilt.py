@@ -323,13 +323,19 @@ def test_the_prebuild_skips_a_template_degree_with_no_manoeuvre(monkeypatch):
     import planner.plan as plan
     from envelope.estimator import Estimator
     from planner.envelope_constraint import EmptyEnvelope
-    from planner.piecewise import Piecewise
     from planner.scenario import Scenario
 
     sc, est = Scenario.from_dict(MINI), Estimator.load().conservative()
     degrees = list(est.meta["train_degrees_deg"])
     middle = degrees[len(degrees) // 2]
-    monkeypatch.setattr(Piecewise, "prebuild", lambda self: None)        # the template's choice only
+    class NoBuild:                                                        # the template's choice only
+        def __init__(self, *args):
+            pass
+
+        def prebuild(self):
+            pass
+
+    monkeypatch.setattr(plan, "Piecewise", NoBuild)
     real = plan.problem_for
     assert plan.prebuild(sc, est, None).degree_deg == middle
     empty = {middle}
