@@ -5,6 +5,7 @@ of the baked NLP (two methods), and a solver built for the failure against one b
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -340,11 +341,17 @@ def test_the_prebuild_skips_a_template_degree_with_no_manoeuvre(monkeypatch):
     assert plan.prebuild(sc, est, None).degree_deg == middle
     empty = {middle}
 
+    real_envelope = plan.envelope_for
+
+    def envelope_for(sc_, est_, degree_deg=None):        # an empty degree's envelope is never computed
+        return SimpleNamespace(degree=degree_deg) if degree_deg in empty else real_envelope(sc_, est_, degree_deg=degree_deg)
+
     def problem_for(sc_, est_, env, trimmer=None, form=None):
         if env.degree in empty:
             raise EmptyEnvelope("no manoeuvre")
         return real(sc_, est_, env, trimmer, form)
 
+    monkeypatch.setattr(plan, "envelope_for", envelope_for)
     monkeypatch.setattr(plan, "problem_for", problem_for)
     chosen = plan.prebuild(sc, est, None).degree_deg
     assert chosen != middle and abs(degrees.index(chosen) - degrees.index(middle)) == 1
