@@ -29,12 +29,14 @@ import numpy as np
 from models.atmosphere import H_RANGE_M
 from models.outputs import raise_if_interrupted
 from models.units import DEG
+from planner import world as worlds
 from planner.collocation import Mesh
 from planner.envelope_constraint import EnvelopeConstraint
 from planner.parametric_envelope import HESS_PAIRS, parametric_rows, supports
 from planner.roles import SEGMENT_BUFFER_M, WALL_GUARD, WALL_GUARD_MAX_S, Role
 from planner.solve_log import SolveRecord, record
 from planner.terrain import Clearance, Terrain
+from planner.world import ParametricWorld
 
 SCALE_X = np.array([1e4, 1e4, 1e3, 1.0])           # x, y, h, psi
 SCALE_U = np.array([100.0, 0.1, 0.1])              # V, gamma, psidot
@@ -389,7 +391,8 @@ class NodeRows:
     - ``envelope`` (h, V, gamma, psidot) -> the envelope rows (>= 0 inside the planning envelope);
     - ``stall_margin`` (h, V, psidot, V_E*) -> the stall margin's row (>= 0) with the floor's equivalent
       airspeed V_E* (a parameter: the failure's), or None where the problem has none;
-    - ``clearance`` (x, y, h) -> the terrain clearance rows (>= 0), the role's buffers in them.
+    - ``clearance`` (x, y, h) -> the terrain clearance rows (>= 0), the role's buffers in them; with
+      a parametric world (:mod:`planner.world`), (x, y, h, world) with the world's parameters.
 
     :class:`OCP` builds its NLP from them, and ``benchmarks/bench_yapss.py`` gives the same Functions
     to a second transcription, so that both solve one problem."""
@@ -410,9 +413,14 @@ def box_bounds(problem: Problem) -> tuple[tuple[np.ndarray, np.ndarray], tuple[n
     return states, controls
 
 
-def node_rows(problem: Problem, role: Role) -> NodeRows:
-    """The per-node rows of ``role``'s NLPs on ``problem`` (:class:`NodeRows`)."""
+def node_rows(problem: Problem, role: Role, world: ParametricWorld | None = None) -> NodeRows:
+    """The per-node rows of ``role``'s NLPs on ``problem`` (:class:`NodeRows`); their terrain,
+    clearance and buffer the symbolic ``world``'s where one is given (:mod:`planner.world`)."""
     env, ter, cl = problem.envelope, problem.terrain, problem.clearance
+    zone = cl.h_cl > 0                      # structure: the numbers' (a parametric world's are symbols)
+    buffer = role.clearance_buffer_m(problem.tracking_buffer_m)
+    if world is not None:
+        ter, cl, buffer = world.terrain, world.clearance, role.clearance_buffer_m(world.tracking_buffer_m)
     hs, Vs, gs, ps = (ca.SX.sym(a) for a in "hVgp")
     env_fn = ca.Function("envelope_row", [hs, Vs, gs, ps], [env.expr(hs, Vs, gs, ps)])
     eas = ca.SX.sym("eas")
@@ -422,13 +430,13 @@ def node_rows(problem: Problem, role: Role) -> NodeRows:
     def clearance_at(x, y, h) -> list:
         # the buffer tapers in the approach zone as the required clearance does (a constant
         # one would hold the aircraft above the threshold until the last node)
-        taper = cl.required_expr(x, y) / cl.h_cl if cl.h_cl > 0 else 1.0
+        taper = cl.required_expr(x, y) / cl.h_cl if zone else 1.0
         lateral = role.lateral_buffer_m * taper if role.lateral_buffer_m else 0.0
-        return [(c - role.clearance_buffer_m(problem.tracking_buffer_m) * taper) / 100.0
-                for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
+        return [(c - buffer * taper) / 100.0 for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
 
     xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
-    clear_fn = ca.Function("clearance_rows", [xs, ys, hs], [ca.vertcat(*clearance_at(xs, ys, hs))])
+    clear_fn = ca.Function("clearance_rows", [xs, ys, hs] + ([world.symbols] if world is not None else []),
+                           [ca.vertcat(*clearance_at(xs, ys, hs))])
     return NodeRows(env_fn, floor_fn, clear_fn)
 
 
@@ -483,12 +491,14 @@ BUILT_MAX = 128               # built NLPs kept per thread, the least recently u
 class _Built:
     """One built NLP and its solver, shared by every :class:`OCP` of the same structure."""
 
-    SHARED = ("n", "parametric", "repair_points", "rows_per_point", "rows", "cpu_guard", "max_wall_s", "max_iter",
+    SHARED = ("n", "parametric", "symbolic_world", "repair_points", "rows_per_point", "rows", "cpu_guard", "max_wall_s", "max_iter",
               "options", "watch", "solver", "lbg", "ubg")
-    world: tuple              # the terrain, clearance and wind it was built on (kept alive: a DEM keys by its id)
+    world: tuple              # the terrain, clearance and wind it was built on (kept alive: a DEM keys by its id);
+                              # () where they are parameters (planner.world)
     baked: object             # the envelope constraint baked in (band form; kept alive: it keys by its id), or None
     n: int
     parametric: object
+    symbolic_world: object
     repair_points: int
     rows_per_point: int
     rows: dict
@@ -502,15 +512,16 @@ class _Built:
     ubg: np.ndarray
 
     def serves(self, problem: Problem) -> bool:
-        return (all(a is b or (_hashable(a) and a == b) for a, b in zip(self.world, _world(problem)))
+        return ((not self.world or all(a is b or (_hashable(a) and a == b) for a, b in zip(self.world, _world(problem))))
                 and (self.baked is None or self.baked is problem.envelope))
 
 
 # Built NLPs by structure: everything an NLP bakes in. The failure is not part of it: its envelope's
 # spline data (either form), its transition limits and its stall margin are parameters, and its
 # envelope's ranges bounds, so that a solver built before the failure, or for another failure, is
-# the one a failure's plan uses (issue 12). The world (terrain, clearance, wind)
-# keys by value where it is hashable (Gaussian peaks, a clearance, a wind), else by identity (a DEM).
+# the one a failure's plan uses (issue 12). A Max-Set-of-Gaussians world's numbers are parameters
+# too (planner.world), so that it keys by its structure only (the number of peaks, the clearance
+# zone, the wind's form); a DEM's world keys by identity.
 # Per thread, as the solve counts are: flights flown side by side in one process (a Dask worker's
 # threads) never share a solver, whose memory and divergence watch one solve at a time may use.
 _BUILT = threading.local()
@@ -535,10 +546,12 @@ def _world(problem: Problem) -> tuple:
 
 
 def _structure(problem: Problem, mesh: Mesh, role: Role, max_wall_s, retry: bool, repair_points: int,
-               resolve_diverged: bool, parametric: bool) -> tuple:
-    world = tuple(w if _hashable(w) else ("id", id(w)) for w in _world(problem))
+               resolve_diverged: bool, parametric: bool, parametric_world: bool) -> tuple:
+    world = (("parametric", worlds.key(problem)) if parametric_world else
+             tuple(w if _hashable(w) else ("id", id(w)) for w in _world(problem)))
     envelope = parametric_rows(problem.envelope).key if parametric else ("baked", id(problem.envelope))
-    return (world, problem.weights, problem.tracking_buffer_m, problem.iteration_budgets, problem.resolve_diverged,
+    buffer = None if parametric_world else problem.tracking_buffer_m          # a parametric world's is a parameter
+    return (world, problem.weights, buffer, problem.iteration_budgets, problem.resolve_diverged,
             problem.speed_floor is None, envelope, mesh, role, role.max_wall_s, role.max_iter, max_wall_s, retry,
             repair_points, resolve_diverged, TAIL_POINTS)
 
@@ -558,7 +571,8 @@ class OCP:
     for the same structure (another failure's, before the failure: see ``_BUILT``); :meth:`solve`
     takes start, runway, target and guess. Variables: the scaled states X (4, n+1) and controls
     U (3, n), column by column, then tf; parameters (:meth:`parameter_vector`): :data:`PARAMETERS`,
-    the repair points' weights, :data:`FAILURE_PARAMETERS` and the envelope's data."""
+    the repair points' weights, :data:`FAILURE_PARAMETERS`, the world's (:mod:`planner.world`) and
+    the envelope's data."""
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
                  retry: bool = False, repair_points: int = 0, resolve_diverged: bool = False,
@@ -573,17 +587,21 @@ class OCP:
         monotone barrier (:data:`RESOLVE_DIVERGED`), the second solve of one stopped for diverging
         multipliers. With the problem's ``resolve_diverged``, a role with ``stop_diverged`` (and not
         ``resolve_diverged``) stops a solve whose multipliers pass
-        :data:`DIVERGED_LAMBDA` (:class:`DivergenceWatch`)."""
+        :data:`DIVERGED_LAMBDA` (:class:`DivergenceWatch`). ``parametric``: the envelope's data
+        (:mod:`planner.parametric_envelope`) and the world's numbers (:mod:`planner.world`) are
+        parameters where each can be (None, the default), or neither (False)."""
         self.problem, self.mesh, self.role, self.retry = problem, mesh, role, retry
         self.resolve_diverged = resolve_diverged
-        if parametric is None:             # the envelope's data are parameters (planner.parametric_envelope)
+        parametric_world = parametric is not False and worlds.supports(problem)
+        if parametric is None:
             parametric = supports(problem.envelope)
-        key = _structure(problem, mesh, role, max_wall_s, retry, repair_points, resolve_diverged, parametric)
+        key = _structure(problem, mesh, role, max_wall_s, retry, repair_points, resolve_diverged, parametric,
+                         parametric_world)
         table = _built()
         built = table.pop(key, None)
         if built is None or not built.serves(problem):
-            self._build(max_wall_s, repair_points, parametric)
-            built = _Built(world=_world(problem), baked=None if parametric else problem.envelope,
+            self._build(max_wall_s, repair_points, parametric, parametric_world)
+            built = _Built(world=() if parametric_world else _world(problem), baked=None if parametric else problem.envelope,
                            **{k: getattr(self, k) for k in _Built.SHARED})
             _this_thread().builds += 1
             while len(table) >= BUILT_MAX:
@@ -594,11 +612,12 @@ class OCP:
         table[key] = built                              # the most recently used last
         self.envelope_data = (self.parametric.data(problem.envelope) if self.parametric is not None
                               else np.zeros(0))
+        self.world_values = worlds.values(problem) if self.symbolic_world is not None else np.zeros(0)
 
-    def _build(self, max_wall_s: float | None, repair_points: int, parametric: bool) -> None:
-        """The NLP and its IPOPT solver: everything of the problem that is not a parameter (the
-        world, the weights, the envelope's structure) baked in; the failure's transition limits,
-        stall margin and envelope data parameters (:meth:`parameter_vector`)."""
+    def _build(self, max_wall_s: float | None, repair_points: int, parametric: bool, parametric_world: bool) -> None:
+        """The NLP and its IPOPT solver: everything of the problem that is not a parameter (a DEM,
+        the weights, the envelope's structure) baked in; the failure's transition limits, stall
+        margin and envelope data, and a Gaussian world's numbers, parameters (:meth:`parameter_vector`)."""
         problem, mesh, role = self.problem, self.mesh, self.role
         retry, resolve_diverged = self.retry, self.resolve_diverged
         n = mesh.n_nodes
@@ -610,18 +629,20 @@ class OCP:
         P = dict(zip(PARAMETERS, ca.vertsplit(p)))
         pr = ca.SX.sym("repair", repair_points * (n + 1))   # each point's weights on the n + 1 states
         pf = dict(zip(FAILURE_PARAMETERS, ca.vertsplit(ca.SX.sym("failure", len(FAILURE_PARAMETERS)))))
+        # the world's twin, its numbers symbols (planner.world), or None: the world baked in
+        self.symbolic_world = worlds.symbolic(problem) if parametric_world else None
+        wind = self.symbolic_world.wind if self.symbolic_world is not None else problem.wind
         X = ca.diag(ca.DM(SCALE_X)) @ Xs
         U = ca.diag(ca.DM(SCALE_U)) @ Us
         tf = Ts * SCALE_T
         dt = (tf - P["t0"]) / 2
         D = ca.DM(mesh.D)
-        f = ca.vertcat(*[ca.horzcat(*dynamics([X[i, k] for i in range(4)], [U[j, k] for j in range(3)],
-                                              problem.wind))
+        f = ca.vertcat(*[ca.horzcat(*dynamics([X[i, k] for i in range(4)], [U[j, k] for j in range(3)], wind))
                          for k in range(n)])                                   # n x 4
         defect = (D @ X.T - dt * f) @ ca.DM(np.diag(1 / SCALE_X))              # n x 4
         rows = Rows()
         rows.add("defects", ca.vertsplit(ca.vec(defect.T)), 0.0, 0.0)
-        nr = node_rows(problem, role)
+        nr = node_rows(problem, role, self.symbolic_world)
         # parametric: the envelope's rows are stand-ins E here, their values and derivatives the
         # parametric rows' (planner.parametric_envelope), their data NLP parameters
         self.parametric = parametric_rows(problem.envelope) if parametric else None
@@ -632,10 +653,11 @@ class OCP:
             rows.add("stall margin", ca.horzsplit(nr.stall_margin.map(n)(X[2, :n], U[0, :], U[2, :], pf["floor_eas"])),
                      0.0, np.inf)
         clear_fn = nr.clearance
+        world_args = [self.symbolic_world.symbols] if self.symbolic_world is not None else []
 
         def clearances(x, y, h) -> list:
             """The clearance rows at the points (x, y, h) (rows of equal length), point by point."""
-            return ca.vertsplit(ca.vec(clear_fn.map(x.numel())(x, y, h)))
+            return ca.vertsplit(ca.vec(clear_fn.map(x.numel())(x, y, h, *world_args)))
 
         # the fixed start (and a fixed end at the runway) is checked by the scenario; a free end is constrained
         rows.add("clearance", clearances(X[0, 1:n], X[1, 1:n], X[2, 1:n]), 0.0, np.inf)
@@ -644,7 +666,7 @@ class OCP:
         # the safe tail: the last manoeuvre, held on from the free end (as it is flown should the
         # next plan be late, or none come), clears the terrain for the role's tail
         if role.safe_tail_s > 0:
-            tail = [helix([X[i, n] for i in range(4)], [U[j, n - 1] for j in range(3)], t, problem.wind)
+            tail = [helix([X[i, n] for i in range(4)], [U[j, n - 1] for j in range(3)], t, wind)
                     for t in np.linspace(0, role.safe_tail_s, TAIL_POINTS + 1)[1:]]
             rows.add("safe tail", clearances(*(ca.horzcat(*[pt[i] for pt in tail]) for i in range(3))), 0.0, np.inf)
         # repair points: the state polynomial at a point between the nodes is linear in the nodes'
@@ -693,7 +715,7 @@ class OCP:
                         **(RESOLVE_DIVERGED if resolve_diverged else {}),
                         "ipopt.max_iter": self.max_iter,
                         ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s}
-        x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr, *pf.values())
+        x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr, *pf.values(), *world_args)
         n_p = p_all.numel() + (self.parametric.size if parametric else 0)
         self.watch = (DivergenceWatch(x_all.numel(), rows.size, n_p)
                       if role.stop_diverged and problem.resolve_diverged and not resolve_diverged else None)
@@ -709,12 +731,13 @@ class OCP:
     def parameter_vector(self, target: Target | None = None, t0: float = 0.0,
                          repair_weights: np.ndarray | None = None) -> np.ndarray:
         """The NLP's parameters: the target's (:data:`PARAMETERS`), the repair points' weights
-        (default: none named), the failure's (:data:`FAILURE_PARAMETERS`, from the problem) and its
-        envelope's spline data (planner.parametric_envelope; none where they are baked in)."""
+        (default: none named), the failure's (:data:`FAILURE_PARAMETERS`, from the problem), its
+        world's numbers (planner.world) and its envelope's spline data (planner.parametric_envelope);
+        none of the last two where they are baked in."""
         weights = np.zeros((self.repair_points, self.n + 1)) if repair_weights is None else repair_weights
         floor = self.problem.speed_floor
         return np.r_[(target or Target()).parameters(t0), np.ravel(weights), np.asarray(self.problem.udot_max, float),
-                     floor.eas if floor is not None else 1.0, self.envelope_data]
+                     floor.eas if floor is not None else 1.0, self.world_values, self.envelope_data]
 
     def _parametric_nlp(self, x_all, p_all, E, J, rows: Rows) -> tuple[dict, dict]:
         """The NLP with the envelope's rows from its parametric rows, and its derivatives assembled

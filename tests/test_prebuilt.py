@@ -250,8 +250,8 @@ def test_a_solver_built_for_another_failure_plans_the_failure_as_one_built_for_i
 
 def test_a_changed_formulation_builds_its_own_nlp(mini):
     """An NLP is shared only by problems it serves: the same structure (another failure) shares
-    it; another margin, another terrain, another mesh or the other form build their own, and so
-    does every envelope an NLP bakes in."""
+    it, and so does another peak height (planner.world); another margin, another mesh or the other
+    form build their own, and so does every envelope an NLP bakes in."""
     from planner.collocation import Mesh
     from planner.envelope_constraint import EnvelopeConstraint
     from planner.ocp import OCP, builds_so_far, clear_built
@@ -276,7 +276,7 @@ def test_a_changed_formulation_builds_its_own_nlp(mini):
     assert isinstance(t, GaussianTerrain)
     higher = dataclasses.replace(t.peaks[0], height=t.peaks[0].height + 100.0)
     hill = dataclasses.replace(prob, terrain=dataclasses.replace(t, peaks=(higher, *t.peaks[1:])))
-    assert builds(hill) == 1
+    assert builds(hill) == 0                                  # a world's numbers are parameters (tests/test_world.py)
     assert builds(prob, Mesh.uniform(2, 5)) == 1
     band = dataclasses.replace(prob, envelope=EnvelopeConstraint(env.envelope, form="band"))
     assert builds(band) == 1 and builds(band) == 0

@@ -1,0 +1,115 @@
+"""The world's numbers as NLP parameters (issue 12, item 1: solvers independent of the world).
+
+An NLP of :mod:`planner.ocp` builds its clearance rows, and its dynamics' wind, from a *symbolic
+twin* of the problem's world: a :class:`planner.terrain.GaussianTerrain` whose peaks' centres,
+heights and widths and whose base are CasADi symbols, a :class:`planner.terrain.Clearance` whose
+clearance, approach zone and runway position are symbols, a wind whose speed, shear and direction
+are symbols, and the flown roles' clearance buffer (``[planner] tracking_buffer_m``). The twin's
+rows are the very formulas of those classes (``clearance_exprs``, ``required_expr``,
+:meth:`planner.disturbances.Wind.expr`), evaluated on symbols instead of numbers, so a world's plan
+on an NLP built for another world is the plan on one built for it (``tests/test_world.py``).
+
+What stays structure, and so keys the NLP (:attr:`ParametricWorld.key`): the number of peaks (one
+clearance row per peak and one for the base), whether a clearance is required at all (h_cl > 0:
+the buffer's taper divides by it), and whether the wind is calm, steady or sheared (a calm wind
+adds no term; a steady one no dependence on altitude: the Jacobian's sparsity is the baked one's).
+A DEM (:class:`planner.terrain.GridTerrain`) keeps its spline's data baked in: its NLPs key by the
+DEM's identity, as before.
+
+The parameter vector (:func:`values`), in order: the base [m]; per peak its north, east [m],
+height [m] and widths sx, sy [m]; the clearance h_cl [m], its runway north, east [m] and approach
+radius [m]; the wind's speed [m/s], shear [m/s per km] and the unit vector it blows toward (north,
+east); the tracking buffer [m].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner.terrain import Clearance, GaussianTerrain, Peak
+
+PEAK_FIELDS = ("x", "y", "height", "sx", "sy")
+WIND_FIELDS = ("speed_mps", "shear_mps_per_km", "toward_north", "toward_east")
+
+
+def wind_form(wind) -> str:
+    """The wind's structure: "calm" (no term), "steady" (no change with altitude) or "sheared"."""
+    if wind is None or wind.calm:
+        return "calm"
+    return "steady" if wind.shear_mps_per_km == 0.0 else "sheared"
+
+
+@dataclass(frozen=True)
+class SymbolicWind:
+    """A wind whose numbers are symbols: :meth:`planner.disturbances.Wind.expr`'s formula, the
+    direction as the unit vector the air moves toward (-cos, -sin of where it blows from)."""
+
+    speed_mps: object
+    shear_mps_per_km: object
+    toward_north: object
+    toward_east: object
+    sheared: bool
+
+    calm = False
+
+    def expr(self, h):
+        s = ca.fmax(self.speed_mps + self.shear_mps_per_km * h / 1000.0 if self.sheared else self.speed_mps, 0.0)
+        return s * self.toward_north, s * self.toward_east
+
+
+@dataclass(frozen=True)
+class ParametricWorld:
+    """A problem's world as symbols (see the module docstring): ``key`` its structure,
+    ``symbols`` the NLP's world parameters, and the twins the NLP's rows are built from."""
+
+    key: tuple
+    symbols: object            # ca.SX column
+    terrain: GaussianTerrain
+    clearance: Clearance
+    wind: object               # SymbolicWind, or None (calm)
+    tracking_buffer_m: object
+
+
+def supports(problem) -> bool:
+    """Whether ``problem``'s world can be parameters: a Max-Set-of-Gaussians terrain (a DEM's
+    spline keeps its data baked in)."""
+    return isinstance(problem.terrain, GaussianTerrain)
+
+
+def key(problem) -> tuple:
+    """The structure an NLP built on ``problem``'s world has (see the module docstring)."""
+    return ("gaussian", len(problem.terrain.peaks), problem.clearance.h_cl > 0, wind_form(problem.wind))
+
+
+def symbolic(problem) -> ParametricWorld:
+    """The symbolic twin of ``problem``'s world (:func:`supports` must hold)."""
+    k = key(problem)
+    n_peaks, form = k[1], k[3]
+    size = 1 + len(PEAK_FIELDS) * n_peaks + 4 + len(WIND_FIELDS) + 1
+    w = ca.SX.sym("world", size)
+    parts = iter(ca.vertsplit(w))
+    base = next(parts)
+    peaks = tuple(Peak(*(next(parts) for _ in PEAK_FIELDS)) for _ in range(n_peaks))
+    h_cl, rx, ry, radius = (next(parts) for _ in range(4))
+    wind = [next(parts) for _ in WIND_FIELDS]
+    buffer = next(parts)
+    terrain = GaussianTerrain(peaks, base, problem.terrain.bounds)
+    clearance = Clearance(h_cl, (rx, ry), radius)
+    return ParametricWorld(k, w, terrain, clearance,
+                           None if form == "calm" else SymbolicWind(*wind, sheared=form == "sheared"), buffer)
+
+
+def values(problem) -> np.ndarray:
+    """``problem``'s world parameters, in :func:`symbolic`'s order."""
+    ter, cl, wind = problem.terrain, problem.clearance, problem.wind
+    peaks = [getattr(p, f) for p in ter.peaks for f in PEAK_FIELDS]
+    if wind is None:
+        air = [0.0, 0.0, 0.0, 0.0]
+    else:
+        a = math.radians(wind.from_deg)
+        air = [wind.speed_mps, wind.shear_mps_per_km, -math.cos(a), -math.sin(a)]
+    return np.array([ter.base, *peaks, cl.h_cl, *cl.runway_xy, cl.approach_radius, *air, problem.tracking_buffer_m],
+                    float)
