@@ -14,7 +14,9 @@ solve that fixed time instead of its measured wall time: a campaign whose verdic
 on the machine's load (each case then flies the same way run after run);
 ``[campaign] resolve_diverged_guides`` (or ``--resolve-diverged-guides``) flies every case with
 ``[planner] resolve_diverged_guides = true``. A case is flown by
-:func:`planner.inflight.fly_from_failure` in a process of its own, bounded by ``timeout_s``.
+:func:`planner.inflight.fly_from_failure` in a case worker, a process that flies cases one
+after another (what one case built, the next of the same structure uses), bounded by
+``timeout_s``: a case past it is killed with its worker.
 Every case ends in one of three classes -- *flown safely*, *no safe trajectory* (the reason),
 *unsafe* (the reason) -- or is counted as a program error or a timeout, which are bugs.
 
@@ -337,42 +339,107 @@ def _case_in_process(scenario: dict, path: str) -> None:
     os.replace(tmp, path)
 
 
-def _run_local(camp: Campaign, todo: list[int], cases_dir: Path, workers: int, bar) -> None:
-    """Each case in a process of its own (spawned), at most ``workers`` at a time, killed at
-    its timeout (a hang inside a solver cannot be interrupted any other way)."""
+def _serve_cases(conn, fly) -> None:
+    """A case worker's loop: ``fly`` each case sent (it writes the case's row), answer its index;
+    until told to stop."""
+    while True:
+        try:
+            job = conn.recv()
+        except EOFError:
+            return
+        if job is None:
+            return
+        i, scenario, path = job
+        fly(scenario, path)
+        conn.send(i)
+
+
+class _CaseWorker:
+    """A spawned process that flies cases one after another, so that what one case built serves
+    the next: the planner's NLPs are shared by structure (planner.ocp; a Gaussian world's numbers
+    are parameters, planner.world), and the modules, tables and estimator are loaded once. A case
+    is flown exactly as in a fresh process (tests/test_world.py: a plan on NLPs built for another
+    world is the plan on its own). A worker past a case's timeout is killed, and another started.
+    ``fly(scenario, path)``: what flies a case and writes its row (a module's function)."""
+
+    def __init__(self, ctx, fly):
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_serve_cases, args=(child, fly), daemon=True)
+        self.process.start()
+        child.close()
+        self.case: int | None = None
+        self.started = 0.0
+
+    def send(self, i: int, scenario: dict, path: Path) -> None:
+        self.conn.send((i, scenario, str(path)))
+        self.case, self.started = i, time.monotonic()
+
+    def done(self) -> bool:
+        """Whether the case sent has been answered (its row written)."""
+        try:
+            if self.conn.poll():
+                self.conn.recv()
+                self.case = None
+                return True
+        except (EOFError, OSError):
+            pass
+        return False
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.process.join()
+        self.conn.close()
+
+
+def _run_local(camp: Campaign, todo: list[int], cases_dir: Path, workers: int, bar, fly=_case_in_process) -> None:
+    """The cases on at most ``workers`` case workers (spawned processes, :class:`_CaseWorker`),
+    each case killed with its worker at its timeout (a hang inside a solver cannot be
+    interrupted any other way) and a process that dies recorded as a program error."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
-    running: dict[int, tuple] = {}
+    pool: list[_CaseWorker] = []
     queue = list(todo)
+
+    def finish(w: _CaseWorker, row: dict | None) -> None:
+        if row is not None:
+            _write_row(cases_dir, w.case, {"case": f"case-{w.case:05d}", **row})
+        w.case = None
+        bar.update(1)
+
     try:
-        while queue or running:
-            while queue and len(running) < workers:
-                i = queue.pop(0)
-                p = ctx.Process(target=_case_in_process, args=(camp.scenario(i), str(_case_path(cases_dir, i))),
-                                daemon=True)
-                p.start()
-                running[i] = (p, time.monotonic())
+        while queue or any(w.case is not None for w in pool):
+            while len(pool) < min(workers, len(pool) + len(queue)):
+                pool.append(_CaseWorker(ctx, fly))
+            for k, w in enumerate(pool):
+                if w.case is None and queue:
+                    if not w.process.is_alive():            # gone while idle: another in its place
+                        w.kill()
+                        pool[k] = w = _CaseWorker(ctx, fly)
+                    i = queue.pop(0)
+                    w.send(i, camp.scenario(i), _case_path(cases_dir, i))
             time.sleep(0.2)
-            for i, (p, t0) in list(running.items()):
-                if not p.is_alive():
-                    p.join()
-                    if not _case_path(cases_dir, i).is_file():
-                        _write_row(cases_dir, i, {"case": f"case-{i:05d}", "verdict_class": "error",
-                                                  "reason": f"the case process died (exit {p.exitcode})"})
-                    del running[i]
+            for k, w in enumerate(pool):
+                if w.case is None:
+                    continue
+                i = w.case
+                if w.done():
                     bar.update(1)
-                elif time.monotonic() - t0 > camp.timeout_s:
-                    p.kill()
-                    p.join()
-                    _write_row(cases_dir, i, {"case": f"case-{i:05d}", "verdict_class": "timeout",
-                                              "reason": f"no answer within {camp.timeout_s:g} s"})
-                    del running[i]
-                    bar.update(1)
+                elif not w.process.is_alive():
+                    w.kill()
+                    finish(w, None if _case_path(cases_dir, i).is_file() else
+                           {"verdict_class": "error", "reason": f"the case process died (exit {w.process.exitcode})"})
+                    pool[k] = _CaseWorker(ctx, fly)
+                elif time.monotonic() - w.started > camp.timeout_s:
+                    w.kill()
+                    finish(w, {"verdict_class": "timeout", "reason": f"no answer within {camp.timeout_s:g} s"})
+                    pool[k] = _CaseWorker(ctx, fly)
+        for w in pool:
+            if w.process.is_alive():
+                w.conn.send(None)
     finally:
-        for p, _ in running.values():
-            p.kill()
-            p.join()
+        for w in pool:
+            w.kill()
 
 
 def _run_dask(address: str, camp: Campaign, todo: list[int], cases_dir: Path, bar) -> None:

@@ -296,6 +296,37 @@ def test_an_unsafe_case_is_placed_where_it_first_went_wrong(monkeypatch):
     assert mc.run_case(camp.scenario(0))["worst_x_m"] == 3000.0
 
 
+def _stand_in_case(scenario: dict, path: str) -> None:
+    """A case worker's stand-in flight (module level: a spawned worker imports it): case 1 hangs,
+    case 2 kills its process, the others write a row naming the process that flew them."""
+    import os
+    import time
+
+    i = scenario["i"]
+    if i == 1:
+        time.sleep(600)
+    if i == 2:
+        os._exit(3)
+    Path(path).write_text(json.dumps({"case": f"case-{i:05d}", "verdict_class": "flown safely", "pid": os.getpid()}))
+
+
+def test_case_workers_fly_cases_one_after_another_and_are_replaced_when_a_case_hangs_or_dies(tmp_path):
+    """One case worker: cases 0, 3 and 4 flown (3 and 4 by the same process: what one case built
+    serves the next), case 1 past its timeout (killed, its worker replaced), case 2's process
+    dead (a program error, named, its worker replaced). Control: case 0's process is not case 3's."""
+    from types import SimpleNamespace
+
+    camp = SimpleNamespace(scenario=lambda i: {"i": i}, timeout_s=3.0)
+    updates = []
+    bar = SimpleNamespace(update=updates.append)
+    mc._run_local(camp, [0, 1, 2, 3, 4], tmp_path, 1, bar, fly=_stand_in_case)
+    rows = [json.loads((tmp_path / f"case-{i:05d}.json").read_text()) for i in range(5)]
+    assert [r["verdict_class"] for r in rows] == ["flown safely", "timeout", "error", "flown safely", "flown safely"]
+    assert "no answer within 3 s" in rows[1]["reason"] and "died (exit 3)" in rows[2]["reason"]
+    assert rows[3]["pid"] == rows[4]["pid"] and rows[0]["pid"] != rows[3]["pid"]
+    assert len(updates) == 5
+
+
 def test_sigterm_stops_the_campaign_and_its_case_processes(tables, tmp_path):
     """SIGTERM to the campaign (a scheduler's kill, `kill PID`) exits 130 with the resume hint and
     leaves no case process running (before, the parent died at once and its case flew on,
