@@ -494,7 +494,7 @@ class _Built:
     SHARED = ("n", "parametric", "symbolic_world", "repair_points", "rows_per_point", "rows", "cpu_guard", "max_wall_s", "max_iter",
               "options", "watch", "solver", "lbg", "ubg")
     world: tuple              # the terrain, clearance and wind it was built on (kept alive: a DEM keys by its id);
-                              # () where they are parameters (planner.world)
+                              # where they are parameters (planner.world), a DEM alone, or nothing
     baked: object             # the envelope constraint baked in (band form; kept alive: it keys by its id), or None
     n: int
     parametric: object
@@ -521,7 +521,7 @@ class _Built:
 # envelope's ranges bounds, so that a solver built before the failure, or for another failure, is
 # the one a failure's plan uses (issue 12). A Max-Set-of-Gaussians world's numbers are parameters
 # too (planner.world), so that it keys by its structure only (the number of peaks, the clearance
-# zone, the wind's form); a DEM's world keys by identity.
+# zone, the wind's form); a DEM keys by its identity, its clearance and wind parameters.
 # Per thread, as the solve counts are: flights flown side by side in one process (a Dask worker's
 # threads) never share a solver, whose memory and divergence watch one solve at a time may use.
 _BUILT = threading.local()
@@ -601,7 +601,9 @@ class OCP:
         built = table.pop(key, None)
         if built is None or not built.serves(problem):
             self._build(max_wall_s, repair_points, parametric, parametric_world)
-            built = _Built(world=() if parametric_world else _world(problem), baked=None if parametric else problem.envelope,
+            # what a parametric world's NLP keeps of it: a DEM (it keys by its identity), else nothing
+            kept = ((problem.terrain,) if not worlds.gaussian(problem) else ()) if parametric_world else _world(problem)
+            built = _Built(world=kept, baked=None if parametric else problem.envelope,
                            **{k: getattr(self, k) for k in _Built.SHARED})
             _this_thread().builds += 1
             while len(table) >= BUILT_MAX:

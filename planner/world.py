@@ -4,20 +4,21 @@ An NLP of :mod:`planner.ocp` builds its clearance rows, and its dynamics' wind, 
 twin* of the problem's world: a :class:`planner.terrain.GaussianTerrain` whose peaks' centres,
 heights and widths and whose base are CasADi symbols, a :class:`planner.terrain.Clearance` whose
 clearance, approach zone and runway position are symbols, a wind whose speed, shear and direction
-are symbols, and the flown roles' clearance buffer (``[planner] tracking_buffer_m``). The twin's
+are symbols, and the flown roles' clearance buffer (``[planner] tracking_buffer_m``). A DEM
+(:class:`planner.terrain.GridTerrain`) keeps its spline's data baked in: its twin is the DEM itself,
+and its NLPs key by the DEM's identity; its clearance, wind and buffer are parameters as a Gaussian
+world's are (the candidate runways of one DEM share their NLPs). The twin's
 rows are the very formulas of those classes (``clearance_exprs``, ``required_expr``,
 :meth:`planner.disturbances.Wind.expr`), evaluated on symbols instead of numbers, so a world's plan
 on an NLP built for another world is the plan on one built for it (``tests/test_world.py``).
 
-What stays structure, and so keys the NLP (:attr:`ParametricWorld.key`): the number of peaks (one
-clearance row per peak and one for the base), whether a clearance is required at all (h_cl > 0:
-the buffer's taper divides by it), and whether the wind is calm, steady or sheared (a calm wind
-adds no term; a steady one no dependence on altitude: the Jacobian's sparsity is the baked one's).
-A DEM (:class:`planner.terrain.GridTerrain`) keeps its spline's data baked in: its NLPs key by the
-DEM's identity, as before.
+What stays structure, and so keys the NLP (:func:`key`): the number of peaks (one clearance row per
+peak and one for the base) or the DEM, whether a clearance is required at all (h_cl > 0: the
+buffer's taper divides by it), and whether the wind is calm, steady or sheared (a calm wind adds no
+term; a steady one no dependence on altitude: the Jacobian's sparsity is the baked one's).
 
-The parameter vector (:func:`values`), in order: the base [m]; per peak its north, east [m],
-height [m] and widths sx, sy [m]; the clearance h_cl [m], its runway north, east [m] and approach
+The parameter vector (:func:`values`), in order: for a Gaussian world the base [m] and, per peak,
+its north, east [m], height [m] and widths sx, sy [m] (a DEM: none); the clearance h_cl [m], its runway north, east [m] and approach
 radius [m]; the wind's speed [m/s], shear [m/s per km] and the unit vector it blows toward (north,
 east); the tracking buffer [m].
 """
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planner.terrain import Clearance, GaussianTerrain, Peak
+from planner.terrain import Clearance, GaussianTerrain, GridTerrain, Peak
 
 PEAK_FIELDS = ("x", "y", "height", "sx", "sy")
 WIND_FIELDS = ("speed_mps", "shear_mps_per_km", "toward_north", "toward_east")
@@ -74,29 +75,39 @@ class ParametricWorld:
 
 
 def supports(problem) -> bool:
-    """Whether ``problem``'s world can be parameters: a Max-Set-of-Gaussians terrain (a DEM's
-    spline keeps its data baked in)."""
+    """Whether ``problem``'s world can be parameters: a Max-Set-of-Gaussians terrain's numbers
+    and clearance, or a DEM's clearance (its spline keeps its data baked in)."""
+    return isinstance(problem.terrain, (GaussianTerrain, GridTerrain))
+
+
+def gaussian(problem) -> bool:
     return isinstance(problem.terrain, GaussianTerrain)
 
 
 def key(problem) -> tuple:
-    """The structure an NLP built on ``problem``'s world has (see the module docstring)."""
-    return ("gaussian", len(problem.terrain.peaks), problem.clearance.h_cl > 0, wind_form(problem.wind))
+    """The structure an NLP built on ``problem``'s world has (see the module docstring); a DEM by
+    its identity (the NLP keeps it alive, :class:`planner.ocp.OCP`)."""
+    terrain = ("gaussian", len(problem.terrain.peaks)) if gaussian(problem) else ("dem", id(problem.terrain))
+    return (*terrain, problem.clearance.h_cl > 0, wind_form(problem.wind))
 
 
 def symbolic(problem) -> ParametricWorld:
     """The symbolic twin of ``problem``'s world (:func:`supports` must hold)."""
     k = key(problem)
-    n_peaks, form = k[1], k[3]
-    size = 1 + len(PEAK_FIELDS) * n_peaks + 4 + len(WIND_FIELDS) + 1
+    form = k[3]
+    n_peaks = k[1] if gaussian(problem) else 0
+    size = (1 + len(PEAK_FIELDS) * n_peaks if gaussian(problem) else 0) + 4 + len(WIND_FIELDS) + 1
     w = ca.SX.sym("world", size)
     parts = iter(ca.vertsplit(w))
-    base = next(parts)
-    peaks = tuple(Peak(*(next(parts) for _ in PEAK_FIELDS)) for _ in range(n_peaks))
+    if gaussian(problem):
+        base = next(parts)
+        peaks = tuple(Peak(*(next(parts) for _ in PEAK_FIELDS)) for _ in range(n_peaks))
+        terrain = GaussianTerrain(peaks, base, problem.terrain.bounds)
+    else:
+        terrain = problem.terrain
     h_cl, rx, ry, radius = (next(parts) for _ in range(4))
     wind = [next(parts) for _ in WIND_FIELDS]
     buffer = next(parts)
-    terrain = GaussianTerrain(peaks, base, problem.terrain.bounds)
     clearance = Clearance(h_cl, (rx, ry), radius)
     return ParametricWorld(k, w, terrain, clearance,
                            None if form == "calm" else SymbolicWind(*wind, sheared=form == "sheared"), buffer)
@@ -105,11 +116,10 @@ def symbolic(problem) -> ParametricWorld:
 def values(problem) -> np.ndarray:
     """``problem``'s world parameters, in :func:`symbolic`'s order."""
     ter, cl, wind = problem.terrain, problem.clearance, problem.wind
-    peaks = [getattr(p, f) for p in ter.peaks for f in PEAK_FIELDS]
+    shape = [ter.base, *(getattr(p, f) for p in ter.peaks for f in PEAK_FIELDS)] if gaussian(problem) else []
     if wind is None:
         air = [0.0, 0.0, 0.0, 0.0]
     else:
         a = math.radians(wind.from_deg)
         air = [wind.speed_mps, wind.shear_mps_per_km, -math.cos(a), -math.sin(a)]
-    return np.array([ter.base, *peaks, cl.h_cl, *cl.runway_xy, cl.approach_radius, *air, problem.tracking_buffer_m],
-                    float)
+    return np.array([*shape, cl.h_cl, *cl.runway_xy, cl.approach_radius, *air, problem.tracking_buffer_m], float)

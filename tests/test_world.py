@@ -47,6 +47,13 @@ def _worlds(problem):
     return a, b
 
 
+def _dem():
+    from planner.terrain import GridTerrain
+
+    x, y = np.linspace(-2000, 16000, 10), np.linspace(-2000, 10000, 8)
+    return GridTerrain(x, y, 900.0 * np.exp(-((x[:, None] - 6000) / 3000) ** 2 - ((y[None, :] - 3000) / 3000) ** 2))
+
+
 def _values(ocp, x, lam):
     """g, its Jacobian and the Hessian of the Lagrangian at the scaled point x."""
     f = [ocp.solver.get_function(k) for k in ("nlp_g", "nlp_jac_g", "nlp_hess_l")]
@@ -58,8 +65,9 @@ def test_the_parametric_world_is_the_baked_world(mini, monkeypatch):
     """The NLP with the world's numbers as parameters and the one with them baked in (both with
     the envelope's data parameters): constraints, Jacobian and Hessian of the Lagrangian equal, with
     equal sparsity, on a flown segment (tracking buffer, lateral buffer, safe tail in the wind) and a
-    guide. Negative control: the same NLP filled with another world's numbers gives other
-    clearance rows and other dynamics (the wind)."""
+    guide, and on a segment over a DEM (its spline baked in, its clearance and wind parameters).
+    Negative control: the same NLP filled with another world's numbers gives other clearance rows
+    and other dynamics (the wind)."""
     import planner.ocp as ocp_module
     from planner.collocation import Mesh
     from planner.ocp import OCP, clear_built
@@ -68,11 +76,14 @@ def test_the_parametric_world_is_the_baked_world(mini, monkeypatch):
 
     _, problem = mini
     a, b = _worlds(problem)
+    dem = _dem()
     rng = np.random.default_rng(11)
-    for role, mesh in ((SEGMENT, Mesh.uniform(2, 5)), (GUIDE, Mesh.uniform(5, 4))):
+    cases = ((a, b, SEGMENT, Mesh.uniform(2, 5), 1 + 2 * 5), (a, b, GUIDE, Mesh.uniform(5, 4), 1 + 2 * 5),
+             (dataclasses.replace(a, terrain=dem), dataclasses.replace(b, terrain=dem), SEGMENT, Mesh.uniform(2, 5), 0))
+    for a, b, role, mesh, shape in cases:
         clear_built()
         par = OCP(a, mesh, role)
-        assert par.symbolic_world is not None and par.world_values.size == 1 + 2 * 5 + 4 + 4 + 1
+        assert par.symbolic_world is not None and par.world_values.size == shape + 4 + 4 + 1
         with monkeypatch.context() as m:
             m.setattr(ocp_module.worlds, "supports", lambda problem: False)
             baked = OCP(a, mesh, role)
@@ -134,7 +145,7 @@ def test_a_world_planned_on_another_worlds_nlps_is_planned_as_on_its_own(mini, m
 def test_a_world_of_another_structure_builds_its_own_nlp(mini):
     """Numbers are parameters; structure is not: another peak count, a calm, steady or sheared
     wind, no clearance required, or a DEM each build their own NLP; the same structure with other
-    numbers shares it."""
+    numbers shares it (over one DEM, another runway's clearance and another wind too)."""
     from planner.collocation import Mesh
     from planner.disturbances import Wind
     from planner.ocp import OCP, builds_so_far, clear_built
@@ -160,9 +171,9 @@ def test_a_world_of_another_structure_builds_its_own_nlp(mini):
     assert builds(dataclasses.replace(a, wind=Wind(speed_mps=3.0, from_deg=10.0))) == 1         # steady
     assert builds(dataclasses.replace(a, wind=Wind(speed_mps=6.0, from_deg=300.0))) == 0
     assert builds(dataclasses.replace(a, clearance=Clearance(0.0, (12000.0, 6000.0), 6000.0))) == 1
-    x, y = np.linspace(-2000, 16000, 10), np.linspace(-2000, 10000, 8)
-    dem = GridTerrain(x, y, 500.0 * np.exp(-((x[:, None] - 6000) / 3000) ** 2 - ((y[None, :] - 3000) / 3000) ** 2))
+    dem = _dem()
     on_dem = dataclasses.replace(a, terrain=dem)
     assert builds(on_dem) == 1 and builds(on_dem) == 0
+    assert builds(dataclasses.replace(b, terrain=dem)) == 0           # another runway, clearance and wind
     assert builds(dataclasses.replace(a, terrain=GridTerrain(dem.x, dem.y, dem.z + 1.0))) == 1   # a DEM keys by itself
     clear_built()
