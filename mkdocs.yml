@@ -51,5 +51,5 @@ nav:
       - Scenarios: api/planner-scenario.md
       - The co-simulation: api/planner-inflight.md
       - The optimal-control problem: api/planner-ocp.md
-      - The envelope as parameters: api/planner-parametric.md
+      - The envelope and the world as parameters: api/planner-parametric.md
       - The planner's roles: api/planner-roles.md
