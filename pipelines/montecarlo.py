@@ -303,7 +303,10 @@ def run_case(scenario: dict) -> dict:
         td = s.get("sim_touchdown_error_m") or {}
         ledger = s.get("solves") or {"by_role": {}, "slowest": None}
         slowest = ledger["slowest"] or {}
+        pre = s.get("prebuilt") or {}
         row.update(verdict_class=res.verdict, reason=res.reason, cause=res.cause,
+                   prebuild_s=pre.get("seconds"), prebuilt_nlps=pre.get("nlps"),
+                   nlps_built_after_failure=s.get("nlps_built_after_failure"),
                    time_to_first_command_ms=s.get("time_to_first_command_ms"),
                    planning_latency_s=s.get("planning_latency_s"), planning_wall_s=s.get("planning_wall_s"),
                    planning_cpu_s=s.get("planning_cpu_s"),

@@ -491,8 +491,8 @@ BUILT_MAX = 128               # built NLPs kept per thread, the least recently u
 class _Built:
     """One built NLP and its solver, shared by every :class:`OCP` of the same structure."""
 
-    SHARED = ("n", "parametric", "symbolic_world", "repair_points", "rows_per_point", "rows", "cpu_guard", "max_wall_s", "max_iter",
-              "options", "watch", "solver", "lbg", "ubg")
+    SHARED = ("n", "parametric", "symbolic_world", "repair_points", "rows_per_point", "rows", "cpu_guard",
+              "max_wall_s", "max_iter", "options", "watch", "solver", "lbg", "ubg")
     world: tuple              # the terrain, clearance and wind it was built on (kept alive: a DEM keys by its id);
                               # where they are parameters (planner.world), a DEM alone, or nothing
     baked: object             # the envelope constraint baked in (band form; kept alive: it keys by its id), or None
@@ -512,8 +512,8 @@ class _Built:
     ubg: np.ndarray
 
     def serves(self, problem: Problem) -> bool:
-        return ((not self.world or all(a is b or (_hashable(a) and a == b) for a, b in zip(self.world, _world(problem))))
-                and (self.baked is None or self.baked is problem.envelope))
+        same_world = all(a is b or (_hashable(a) and a == b) for a, b in zip(self.world, _world(problem)))
+        return same_world and (self.baked is None or self.baked is problem.envelope)
 
 
 # Built NLPs by structure: everything an NLP bakes in. The failure is not part of it: its envelope's

@@ -18,9 +18,9 @@ buffer's taper divides by it), and whether the wind is calm, steady or sheared (
 term; a steady one no dependence on altitude: the Jacobian's sparsity is the baked one's).
 
 The parameter vector (:func:`values`), in order: for a Gaussian world the base [m] and, per peak,
-its north, east [m], height [m] and widths sx, sy [m] (a DEM: none); the clearance h_cl [m], its runway north, east [m] and approach
-radius [m]; the wind's speed [m/s], shear [m/s per km] and the unit vector it blows toward (north,
-east); the tracking buffer [m].
+its north, east [m], height [m] and widths sx, sy [m] (a DEM: none); the clearance h_cl [m], its
+runway north, east [m] and approach radius [m]; the wind's speed [m/s], shear [m/s per km] and the
+unit vector it blows toward (north, east); the tracking buffer [m].
 """
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ class ParametricWorld:
 
     key: tuple
     symbols: object            # ca.SX column
-    terrain: GaussianTerrain
+    terrain: object            # a GaussianTerrain of symbols, or the DEM itself
     clearance: Clearance
     wind: object               # SymbolicWind, or None (calm)
     tracking_buffer_m: object
@@ -81,6 +81,7 @@ def supports(problem) -> bool:
 
 
 def gaussian(problem) -> bool:
+    """Whether ``problem``'s terrain is a Max-Set-of-Gaussians (its numbers parameters too)."""
     return isinstance(problem.terrain, GaussianTerrain)
 
 

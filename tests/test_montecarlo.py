@@ -73,6 +73,7 @@ def test_campaign_classifies_every_case(campaign):
     assert len(planned) >= 1
     assert (planned.solves_failed <= planned.solves).all() and planned.slowest_solve_role.notna().all()
     assert (planned.slowest_solve_cpu_s > 0).all()
+    assert (df.prebuilt_nlps >= 0).all() and (df.prebuild_s >= 0).all()     # what each case built before its failure
     for f in ("verdicts.png", "map.png", "distributions.png"):
         assert (out / f).is_file()
 
