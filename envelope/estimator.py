@@ -350,9 +350,9 @@ class Estimator:
         P = p0 + (y[: self.K, :, 1].T + 1) * (p1 - p0) / 2
         area = (y[self.K, :, 0] + 1) / 2
         exists = area > EMPTY_AREA
-        if self.margin:
+        if self.margin:             # a slice the area calls empty is not eroded (its points: their mean)
             sV, sP = (v1 - v0), (p1 - p0)
-            u, w, kept = erode(V / sV, P / sP, self.margin)
+            u, w, kept = erode(V / sV, P / sP, self.margin, only=exists)
             exists &= kept
             V, P = u * sV, w * sP
         return V, P, exists
@@ -396,10 +396,12 @@ class Estimator:
                            ["V", "psidot", "area"])
 
 
-def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
+def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8, only: np.ndarray | None = None):
     """Polygons (m, K) of normalised coordinates, counter-clockwise -> the same polygons eroded by
     ``margin``, each again K points (m, K) counter-clockwise, and whether anything is left (m,)
-    bool (not where the input runs clockwise: the networks turned it inside out).
+    bool (not where the input runs clockwise: the networks turned it inside out). With ``only``
+    (m,) bool, the other polygons are not eroded: they come back empty (not kept, their vertices'
+    mean), as any polygon does whose erosion leaves nothing.
 
     The erosion is the set of points of the polygon at least ``margin`` from its boundary (its
     Minkowski difference with a disc), computed by GEOS (vectorised by shapely) to 1 % of the
@@ -415,7 +417,10 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
     m, K = u.shape
     xy = np.stack([u, w], axis=-1)
     ccw = 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1) > 0
-    polys = shapely.polygons(np.concatenate([xy, xy[:, :1]], axis=1))
+    # a clockwise polygon is never kept: it does not go to GEOS (it can be a tangle of dozens of loops
+    # that costs 50 ms to erode; each polygon's erosion is its own, so the others' are the same)
+    todo = np.flatnonzero(ccw if only is None else ccw & only)
+    polys = shapely.polygons(np.concatenate([xy[todo], xy[todo, :1]], axis=1))
     bad = ~shapely.is_valid(polys)                     # a raw polygon that touches itself: its valid parts
     polys[bad] = shapely.make_valid(polys[bad])
     # the polygon less the band of the margin about its boundary. GEOS draws the band's arcs as
@@ -428,6 +433,7 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8):
                           quad_segs=quad_segs)
     eroded = shapely.difference(polys, band)
     parts, owner = shapely.get_parts(eroded, return_index=True)
+    owner = todo[owner]
     parts_area = shapely.area(parts)
     best = np.full(m, -1)
     order = np.lexsort((parts_area, owner))            # by owner, then area: the last of each owner is its largest

@@ -261,3 +261,25 @@ def test_a_slice_erodes_the_same_in_any_batch():
         ui, wi, oki = erode(u[i:i + 1], w[i:i + 1], 0.05)
         assert oki[0] == ok[i]
         assert np.array_equal(ui[0], U[i]) and np.array_equal(wi[0], W[i])
+
+
+def test_a_slice_the_area_calls_empty_is_not_eroded():
+    """Estimator.boundary erodes only the slices its area network says exist (at a 17.5 deg rudder jam
+    two thirds of the rest are tangles of dozens of loops, 50-80 ms each to erode: the whole envelope
+    took 1.8 s, and the first command waited for the start altitude's): every existing slice is the
+    same to the bit as when all are eroded, and an empty one comes back as its vertices' mean.
+    Negative control: eroding every slice keeps some of the empty ones as polygons."""
+    from envelope.estimator import erode
+
+    est = Estimator.load(Path(__file__).resolve().parents[1] / "envelope" / "estimator_data" / "reserved")
+    cons, raw = est.conservative(), Estimator(est.weights, est.meta, 0.0)
+    (v0, v1), (p0, p1) = est.meta["V_range"], est.meta["psidot_range"]
+    H, G = (a.ravel() for a in np.meshgrid(est.meta["h"], est.meta["gamma"], indexing="ij"))
+    V, P, ok = cons.boundary(H, G, np.full(H.size, 17.5), allow_extrapolation=True)
+    rV, rP, area = raw.boundary(H, G, np.full(H.size, 17.5), allow_extrapolation=True)
+    u, w, kept = erode(rV / (v1 - v0), rP / (p1 - p0), cons.margin)          # every slice
+    assert 20 <= ok.sum() and np.array_equal(ok, kept & area)
+    assert np.array_equal(V[ok], u[ok] * (v1 - v0)) and np.array_equal(P[ok], w[ok] * (p1 - p0))
+    np.testing.assert_allclose(V[~area], np.repeat(rV[~area].mean(axis=1, keepdims=True), rV.shape[1], 1), rtol=1e-12)
+    assert (kept & ~area).sum() >= 5                                          # the control: kept when eroded
+    assert not np.allclose(u[kept & ~area] * (v1 - v0), V[kept & ~area])
