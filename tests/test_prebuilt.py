@@ -216,31 +216,39 @@ def test_the_parametric_nlp_is_the_baked_nlp(mini):
         assert np.abs(g_other[block] - gp[block]).max() > 1e-3
 
 
-def test_a_solver_built_for_another_failure_plans_the_failure_as_one_built_for_it(mini):
-    """The guide of a 10 deg jam planned on the NLPs built for a 2 deg jam (none built for the 10
-    deg jam) is the one planned on NLPs built for the 10 deg jam itself, to the last digit; and the
-    NLP with its envelope baked in finds the same plan to the solver's tolerance."""
+def guides_on_shared_and_own_nlps(sc, first, second):
+    """``second``'s guide planned on the NLPs that ``first``'s guide built (its first meshes at least)
+    and on NLPs built for ``second`` itself: both found, the same to the last digit; returns the own."""
     from planner.guide import Guide
-    from planner.ocp import OCP, builds_so_far, clear_built
-    from planner.roles import GUIDE
-
-    sc, problem = mini
-    prob = problem(10.0)
+    from planner.ocp import builds_so_far, clear_built
 
     def guide(p):
         return Guide(p, sc.options.degree).solve(sc.start, sc.runway, sc.V0)
 
     clear_built()
-    guide(problem(2.0))
+    guide(first)
     before = builds_so_far()
-    shared = guide(prob)
+    shared = guide(second)
     built_for_it = builds_so_far() - before
     clear_built()
     before = builds_so_far()
-    own = guide(prob)
-    assert builds_so_far() - before > built_for_it      # the first meshes were the 2 deg jam's
+    own = guide(second)
+    assert builds_so_far() - before > built_for_it      # the first meshes were first's
     assert shared.success and own.success
     assert np.array_equal(shared.X, own.X) and np.array_equal(shared.U, own.U) and shared.tf == own.tf
+    return own
+
+
+def test_a_solver_built_for_another_failure_plans_the_failure_as_one_built_for_it(mini):
+    """The guide of a 10 deg jam planned on the NLPs built for a 2 deg jam (none built for the 10
+    deg jam) is the one planned on NLPs built for the 10 deg jam itself, to the last digit; and the
+    NLP with its envelope baked in finds the same plan to the solver's tolerance."""
+    from planner.ocp import OCP, clear_built
+    from planner.roles import GUIDE
+
+    sc, problem = mini
+    prob = problem(10.0)
+    own = guides_on_shared_and_own_nlps(sc, problem(2.0), prob)
     plain = OCP(prob, own.mesh, GUIDE, parametric=False)
     lbx, ubx = plain.bounds(sc.start, sc.runway)
     ref = plain.solve(lbx, ubx, (own.X, own.U, own.tf))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tests.test_planner import MINI
+from tests.test_prebuilt import guides_on_shared_and_own_nlps
 
 WIND = {"speed_mps": 8.0, "from_deg": 230.0, "shear_mps_per_km": 2.0}
 
@@ -111,27 +112,12 @@ def test_a_world_planned_on_another_worlds_nlps_is_planned_as_on_its_own(mini, m
     on NLPs built for b itself, to the last digit; and the NLP with b's world baked in finds the
     same plan to the solver's tolerance."""
     import planner.ocp as ocp_module
-    from planner.guide import Guide
-    from planner.ocp import OCP, builds_so_far, clear_built
+    from planner.ocp import OCP, clear_built
     from planner.roles import GUIDE
 
     sc, problem = mini
     a, b = _worlds(problem)
-
-    def guide(p):
-        return Guide(p, sc.options.degree).solve(sc.start, sc.runway, sc.V0)
-
-    clear_built()
-    guide(a)
-    before = builds_so_far()
-    shared = guide(b)
-    built_for_it = builds_so_far() - before
-    clear_built()
-    before = builds_so_far()
-    own = guide(b)
-    assert builds_so_far() - before > built_for_it      # its first meshes were a's
-    assert shared.success and own.success
-    assert np.array_equal(shared.X, own.X) and np.array_equal(shared.U, own.U) and shared.tf == own.tf
+    own = guides_on_shared_and_own_nlps(sc, a, b)
     with monkeypatch.context() as m:
         m.setattr(ocp_module.worlds, "supports", lambda problem: False)
         plain = OCP(b, own.mesh, GUIDE)
