@@ -89,8 +89,12 @@ class Leg:
             # the guide was a defect of 0.5 (scaled) in the first interval, and IPOPT's first steps
             # took paper.toml's segment 28 into a loop: 329 iterations and 122 s for a 43 s stretch.
             # The approach's end is fixed at the threshold, and a rigid move would take it away (1 deg
-            # of heading is 120 m at 7 km): its offset fades from the start to none at the end
+            # of heading is 120 m at 7 km): its offset fades from the start to none at the end. The
+            # heading's whole turns do not fade: the flown heading and the guide's can be a turn apart
+            # (each counts its own), and a faded 2 pi was a heading drift that no turn rate of the guess
+            # flies (paper.toml's approach began 3.14 from feasible and took 216 iterations)
             if self.final:
+                Xg[:, 3] += 2 * np.pi * np.round((self.state[3] - Xg[0, 3]) / (2 * np.pi))
                 Xg += (1.0 - tau)[:, None] * (self.state - Xg[0])
             else:
                 Xg = moved_to(Xg, self.state)

@@ -343,3 +343,23 @@ def test_the_approachs_guess_starts_where_the_aircraft_is_and_ends_at_the_guides
     assert np.allclose(X[0], leg.state) and np.allclose(X[-1], end)
     rigid = moved_to(leg.guide.states_at(leg.t_guide + (ocp.mesh.tau_states + 1) / 2 * leg.duration), leg.state)
     assert np.hypot(*(rigid[-1, :2] - end[:2])) > 100.0
+
+
+def test_the_approachs_guess_keeps_the_whole_turns_of_the_flown_heading():
+    """The flown heading and the guide's count their turns each on their own: a leg that starts a full
+    turn (and 10 deg) off its guide's heading is guessed turning as its guide turns, the 10 deg
+    fading and the full turn kept to the end. Negative control: the whole offset faded (the guess until
+    the twenty-seventh stop) drifts a full turn that no turn rate of the guess flies (paper.toml's
+    approach began 3.14 from feasible and took 216 iterations; 92 with the turn kept)."""
+    from dataclasses import replace
+
+    leg, ocp = _guide_leg((0.0, 150.0, 20.0, 2 * np.pi + np.deg2rad(10.0)))
+    leg = replace(leg, final=True)
+    X, _, _ = leg.guess_on(ocp, None)
+    tau = (ocp.mesh.tau_states + 1) / 2
+    guide = leg.guide.states_at(leg.t_guide + tau * leg.duration)
+    assert X[0, 3] == pytest.approx(leg.state[3]) and X[-1, 3] == pytest.approx(guide[-1, 3] + 2 * np.pi)
+    assert np.allclose(X[:, :3], guide[:, :3] + (1.0 - tau)[:, None] * (leg.state[:3] - guide[0, :3]))
+    assert np.abs(np.diff(X[:, 3] - guide[:, 3])).sum() <= np.deg2rad(10.0) + 1e-9
+    faded = guide + (1.0 - tau)[:, None] * (leg.state - guide[0])
+    assert np.abs(np.diff(faded[:, 3] - guide[:, 3])).sum() > 6.0
