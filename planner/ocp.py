@@ -392,7 +392,8 @@ class NodeRows:
     - ``stall_margin`` (h, V, psidot, V_E*) -> the stall margin's row (>= 0) with the floor's equivalent
       airspeed V_E* (a parameter: the failure's), or None where the problem has none;
     - ``clearance`` (x, y, h) -> the terrain clearance rows (>= 0), the role's buffers in them; with
-      a parametric world (:mod:`planner.world`), (x, y, h, world) with the world's parameters.
+      a parametric world (:mod:`planner.world`), (x, y, h, world) with the world's parameters, and
+      with a parametric DEM (x, y, h, world, (z, slope)), the DEM's spline at the point a stand-in.
 
     :class:`OCP` builds its NLP from them, and ``benchmarks/bench_yapss.py`` gives the same Functions
     to a second transcription, so that both solve one problem."""
@@ -435,7 +436,8 @@ def node_rows(problem: Problem, role: Role, world: ParametricWorld | None = None
         return [(c - buffer * taper) / 100.0 for c in ter.clearance_exprs(x, y, h, cl, lateral_m=lateral)]
 
     xs, ys = ca.SX.sym("x"), ca.SX.sym("y")
-    clear_fn = ca.Function("clearance_rows", [xs, ys, hs] + ([world.symbols] if world is not None else []),
+    standins = [world.terrain.standins] if world is not None and world.grid is not None else []
+    clear_fn = ca.Function("clearance_rows", [xs, ys, hs] + ([world.symbols] if world is not None else []) + standins,
                            [ca.vertcat(*clearance_at(xs, ys, hs))])
     return NodeRows(env_fn, floor_fn, clear_fn)
 
@@ -547,7 +549,7 @@ def _world(problem: Problem) -> tuple:
 
 def _structure(problem: Problem, mesh: Mesh, role: Role, max_wall_s, retry: bool, repair_points: int,
                resolve_diverged: bool, parametric: bool, parametric_world: bool) -> tuple:
-    world = (("parametric", worlds.key(problem)) if parametric_world else
+    world = (("parametric", worlds.key(problem, worlds.grid(problem, parametric))) if parametric_world else
              tuple(w if _hashable(w) else ("id", id(w)) for w in _world(problem)))
     envelope = parametric_rows(problem.envelope).key if parametric else ("baked", id(problem.envelope))
     buffer = None if parametric_world else problem.tracking_buffer_m          # a parametric world's is a parameter
@@ -564,6 +566,59 @@ def builds_so_far() -> int:
 def clear_built() -> None:
     """Forget every NLP this thread built: the next of each structure is built anew."""
     _built().clear()
+
+
+class _DemTerms:
+    """A parametric DEM's part of an NLP and of its derivatives (:mod:`planner.dem_spline`). Its
+    clearance rows take stand-ins T, the spline's elevation and slope at each clearance point P(x)
+    (a node, a repair point, a point of the safe tail), so that g = body(x, T(P(x))). By the chain
+    rule, with D = dT/dP (a 2 x 2 block per point, the spline's) and J_P = dP/dx (the SX body's):
+    dg/dx = g_x + g_T D J_P, and the Lagrangian's Hessian in x gains
+    H_xT D J_P + (H_xT D J_P)' + (D J_P)' H_TT D J_P + J_P' (sum_T mu_T d2T/dP2) J_P + sum_P w_P d2P/dx2,
+    mu = g_T' lambda the stand-ins' multipliers and w = D' mu the points'. The spline's intervals
+    are gathered outside every derivative, as the envelope's are."""
+
+    def __init__(self, grid, x_sx, p_sx, dem_points: list, x: ca.MX, pb: ca.MX, p: ca.MX, at: int):
+        P = ca.vertcat(*[ca.vec(ca.vertcat(px, py)) for px, py, _ in dem_points])   # x_0, y_0, x_1, y_1, ...
+        w = ca.SX.sym("w", P.numel())
+        self.n_points = P.numel() // 2
+        points = ca.Function("dem_points", [x_sx, p_sx], [P, ca.jacobian(P, x_sx)])
+        self._points_hess = ca.Function("dem_points_hess", [x_sx, p_sx, w],
+                                        [ca.triu(ca.hessian(ca.dot(w, P), x_sx)[0])])
+        self.x, self.pb = x, pb
+        self.P, self.JP = points(x, pb)
+        xy = ca.reshape(self.P, 2, self.n_points)
+        self._at = lambda order: grid.at(xy[0, :], xy[1, :], p, at, order)
+        k = np.arange(self.n_points)
+        # per point k: rows (z, slope) 2k, 2k + 1, columns (x, y) 2k, 2k + 1; nonzeros column by column
+        rr = np.stack([2 * k, 2 * k + 1, 2 * k, 2 * k + 1], axis=1).ravel()
+        cc = np.stack([2 * k, 2 * k, 2 * k + 1, 2 * k + 1], axis=1).ravel()
+        self._block = ca.Sparsity.triplet(2 * self.n_points, 2 * self.n_points, list(map(int, rr)), list(map(int, cc)))
+
+    def values(self, order: int) -> list:
+        """T (vec of (z, slope) per point); with ``order`` 1 the spline's gradients too, 2 its Hessians too."""
+        out = self._at(order)
+        return [ca.vec(out[0]), *out[1:]]
+
+    def _d(self, G: ca.MX) -> ca.MX:
+        return ca.MX(self._block, ca.vec(ca.vertcat(G[0, :], G[2, :], G[1, :], G[3, :])))
+
+    def jacobian(self, G: ca.MX) -> ca.MX:
+        """dT/dx = D J_P, from the spline's gradients G (4 x points)."""
+        return ca.mtimes(self._d(G), self.JP)
+
+    def hessian(self, G: ca.MX, H: ca.MX, HxT: ca.MX, HTT: ca.MX, mu: ca.MX) -> ca.MX:
+        """The Hessian's upper triangle that the stand-ins add (the class docstring), from the spline's
+        gradients G and Hessians H at the points, the body's H_xT and H_TT, and mu = g_T' lambda."""
+        JF = self.jacobian(G)
+        A = ca.mtimes(HxT, JF)
+        m = ca.reshape(mu, 2, self.n_points)
+        mz, ms = m[0, :], m[1, :]
+        xx, xy, yy = (mz * H[i, :] + ms * H[i + 3, :] for i in range(3))
+        M = ca.MX(self._block, ca.vec(ca.vertcat(xx, xy, xy, yy)))
+        wv = ca.vec(ca.vertcat(mz * G[0, :] + ms * G[2, :], mz * G[1, :] + ms * G[3, :]))
+        return (ca.triu(A + A.T) + ca.triu(ca.mtimes(JF.T, ca.mtimes(HTT, JF)))
+                + ca.triu(ca.mtimes(self.JP.T, ca.mtimes(M, self.JP))) + self._points_hess(self.x, self.pb, wv))
 
 
 class OCP:
@@ -601,8 +656,12 @@ class OCP:
         built = table.pop(key, None)
         if built is None or not built.serves(problem):
             self._build(max_wall_s, repair_points, parametric, parametric_world)
-            # what a parametric world's NLP keeps of it: a DEM (it keys by its identity), else nothing
-            kept = ((problem.terrain,) if not worlds.gaussian(problem) else ()) if parametric_world else _world(problem)
+            # what a parametric world's NLP keeps of it: a baked DEM (it keys by its identity), else nothing
+            if parametric_world:
+                baked_dem = not worlds.gaussian(problem) and self.symbolic_world.grid is None
+                kept = (problem.terrain,) if baked_dem else ()
+            else:
+                kept = _world(problem)
             built = _Built(world=kept, baked=None if parametric else problem.envelope,
                            **{k: getattr(self, k) for k in _Built.SHARED})
             _this_thread().builds += 1
@@ -614,7 +673,8 @@ class OCP:
         table[key] = built                              # the most recently used last
         self.envelope_data = (self.parametric.data(problem.envelope) if self.parametric is not None
                               else np.zeros(0))
-        self.world_values = worlds.values(problem) if self.symbolic_world is not None else np.zeros(0)
+        self.world_values = (worlds.values(problem, self.symbolic_world) if self.symbolic_world is not None
+                             else np.zeros(0))
 
     def _build(self, max_wall_s: float | None, repair_points: int, parametric: bool, parametric_world: bool) -> None:
         """The NLP and its IPOPT solver: everything of the problem that is not a parameter (a DEM,
@@ -632,7 +692,8 @@ class OCP:
         pr = ca.SX.sym("repair", repair_points * (n + 1))   # each point's weights on the n + 1 states
         pf = dict(zip(FAILURE_PARAMETERS, ca.vertsplit(ca.SX.sym("failure", len(FAILURE_PARAMETERS)))))
         # the world's twin, its numbers symbols (planner.world), or None: the world baked in
-        self.symbolic_world = worlds.symbolic(problem) if parametric_world else None
+        self.symbolic_world = (worlds.symbolic(problem, worlds.grid(problem, parametric)) if parametric_world
+                               else None)
         wind = self.symbolic_world.wind if self.symbolic_world is not None else problem.wind
         X = ca.diag(ca.DM(SCALE_X)) @ Xs
         U = ca.diag(ca.DM(SCALE_U)) @ Us
@@ -657,9 +718,16 @@ class OCP:
         clear_fn = nr.clearance
         world_args = [self.symbolic_world.symbols] if self.symbolic_world is not None else []
 
+        grid = self.symbolic_world.grid if self.symbolic_world is not None else None
+        dem_points = []               # a parametric DEM's clearance points: (x, y, their stand-ins (2 x N))
+
         def clearances(x, y, h) -> list:
             """The clearance rows at the points (x, y, h) (rows of equal length), point by point."""
-            return ca.vertsplit(ca.vec(clear_fn.map(x.numel())(x, y, h, *world_args)))
+            standins = []
+            if grid is not None:      # the DEM's spline at the points: stand-ins, filled in _parametric_nlp
+                standins = [ca.SX.sym(f"dem_{len(dem_points)}", 2, x.numel())]
+                dem_points.append((x, y, standins[0]))
+            return ca.vertsplit(ca.vec(clear_fn.map(x.numel())(x, y, h, *world_args, *standins)))
 
         # the fixed start (and a fixed end at the runway) is checked by the scenario; a free end is constrained
         rows.add("clearance", clearances(X[0, 1:n], X[1, 1:n], X[2, 1:n]), 0.0, np.inf)
@@ -723,7 +791,7 @@ class OCP:
                       if role.stop_diverged and problem.resolve_diverged and not resolve_diverged else None)
         callback = {"iteration_callback": self.watch} if self.watch else {}
         if parametric:
-            nlp, derivatives = self._parametric_nlp(x_all, p_all, E, J, rows)
+            nlp, derivatives = self._parametric_nlp(x_all, p_all, E, J, rows, dem_points)
             self.solver = ca.nlpsol("ocp", "ipopt", nlp, {**self.options, **derivatives, **callback})
         else:
             self.solver = ca.nlpsol("ocp", "ipopt", {"x": x_all, "f": J, "g": rows.g(), "p": p_all},
@@ -741,32 +809,44 @@ class OCP:
         return np.r_[(target or Target()).parameters(t0), np.ravel(weights), np.asarray(self.problem.udot_max, float),
                      floor.eas if floor is not None else 1.0, self.world_values, self.envelope_data]
 
-    def _parametric_nlp(self, x_all, p_all, E, J, rows: Rows) -> tuple[dict, dict]:
+    def _parametric_nlp(self, x_all, p_all, E, J, rows: Rows, dem_points: list) -> tuple[dict, dict]:
         """The NLP with the envelope's rows from its parametric rows, and its derivatives assembled
         from the SX body's own and the rows' (planner.parametric_envelope): (nlp, nlpsol's
-        ``grad_f``, ``jac_g`` and ``hess_lag``)."""
+        ``grad_f``, ``jac_g`` and ``hess_lag``). With a parametric DEM (``dem_points``: each block of
+        clearance points' x, y and stand-ins), the stand-ins are the DEM's spline at the points
+        (:class:`_DemTerms`)."""
         pr = self.parametric
         n, nx, ng, R = self.n, x_all.numel(), rows.size, pr.rows_per_node
         g = rows.g()
         env = self.rows["envelope"]
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ng)
-        body = ca.Function("body", [x_all, p_all, E], [J, g])
+        T = ca.vertcat(*[ca.vec(t) for _, _, t in dem_points]) if dem_points else ca.SX(0, 1)
+        body = ca.Function("body", [x_all, p_all, E, T], [J, g])
         body_grad = ca.Function("body_grad", [x_all, p_all], [J, ca.gradient(J, x_all)])
-        body_jac = ca.Function("body_jac", [x_all, p_all, E], [g, ca.jacobian(g, x_all)])
-        hess_body = ca.Function("body_hess", [x_all, p_all, E, lam_f, lam_g],
-                                [ca.triu(ca.hessian(lam_f * J + ca.dot(lam_g, g), x_all)[0])])
+        body_jac = ca.Function("body_jac", [x_all, p_all, E, T], [g, ca.jacobian(g, x_all), ca.jacobian(g, T)])
+        lagrangian = lam_f * J + ca.dot(lam_g, g)
+        hess_body = ca.Function("body_hess", [x_all, p_all, E, T, lam_f, lam_g],
+                                [ca.triu(ca.hessian(lagrangian, x_all)[0]),
+                                 ca.jacobian(ca.gradient(lagrangian, x_all), T), ca.hessian(lagrangian, T)[0]])
         x, p = ca.MX.sym("x", nx), ca.MX.sym("p", p_all.numel() + pr.size)
         lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
         pb, at = p[: p_all.numel()], p_all.numel()
+        world = self.symbolic_world
+        dem = (_DemTerms(world.grid, x_all, p_all, dem_points, x, pb, p,
+                         p_all.numel() - world.symbols.numel() + world.grid_at) if dem_points else None)
         # each node's (h, V, gamma, psidot): their indices in x, and their scales
         iu = 4 * (n + 1) + 3 * np.arange(n)
         idx = np.stack([4 * np.arange(n) + 2, iu, iu + 1, iu + 2])              # (4, n)
         scale = np.array([SCALE_X[2], SCALE_U[0], SCALE_U[1], SCALE_U[2]])
         Z = ca.reshape(x[list(idx.T.ravel())], 4, n) * ca.repmat(ca.DM(scale), 1, n)
-        f0, g0 = body(x, pb, ca.vec(pr.rows(Z, p, at, order=0)[0]))
+        T0 = dem.values(0)[0] if dem else ca.MX(0, 1)
+        f0, g0 = body(x, pb, ca.vec(pr.rows(Z, p, at, order=0)[0]), T0)
         f1, gf = body_grad(x, pb)
         val, grad = pr.rows(Z, p, at, order=1)
-        g1, Jb = body_jac(x, pb, ca.vec(val))
+        T1, DT1 = dem.values(1) if dem else (ca.MX(0, 1), None)
+        g1, Jb, JbT = body_jac(x, pb, ca.vec(val), T1)
+        if dem:
+            Jb = Jb + ca.mtimes(JbT, dem.jacobian(DT1))
         tri = pr.rows(Z, p, at, order=2)[2]
         # the rows' Jacobian: row env.start + R k + i, columns idx[:, k], where the row depends on the
         # variable structurally (pr.patterns); nonzeros in column-major order
@@ -787,12 +867,20 @@ class OCP:
         lam = ca.reshape(lg[env.start: env.stop], R, n)                          # each row's multiplier
         node = sum(tri[10 * i: 10 * (i + 1), :] * ca.repmat(lam[i, :], len(pairs), 1) for i in range(R))
         He = ca.MX(Hsp, ca.vec(node * ca.repmat(weight, 1, n))[list(map(int, horder))])
-        nlp = {"x": x, "p": p, "f": f0, "g": g0}
         # the body's rows are linear in the stand-ins E, so its Lagrangian's Hessian in x holds none of them
+        zeros_e = ca.DM.zeros(n * R)
+        if dem:
+            T2, DT2, HT2 = dem.values(2)
+            Hb, HxT, HTT = hess_body(x, pb, zeros_e, T2, lf, lg)
+            JbT2 = body_jac(x, pb, zeros_e, T2)[2]
+            Hb = Hb + dem.hessian(DT2, HT2, HxT, HTT, ca.mtimes(JbT2.T, lg))
+        else:
+            Hb = hess_body(x, pb, zeros_e, T0, lf, lg)[0]
+        nlp = {"x": x, "p": p, "f": f0, "g": g0}
         derivatives = {
             "grad_f": ca.Function("grad_f", [x, p], [f1, gf], ["x", "p"], ["f", "grad_f_x"]),
             "jac_g": ca.Function("jac_g", [x, p], [g1, Jb + Je], ["x", "p"], ["g", "jac_g_x"]),
-            "hess_lag": ca.Function("hess_lag", [x, p, lf, lg], [hess_body(x, pb, ca.DM.zeros(n * R), lf, lg) + He],
+            "hess_lag": ca.Function("hess_lag", [x, p, lf, lg], [Hb + He],
                                     ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
         }
         return nlp, derivatives

@@ -147,6 +147,19 @@ class GaussianTerrain:
         return self.bounds
 
 
+def _no_lateral(lateral_m) -> bool:
+    return isinstance(lateral_m, (int, float)) and lateral_m == 0
+
+
+def dem_rows(h, z, slope, required, lateral_m, outside: str) -> list:
+    """A DEM's clearance rows at a point (>= 0): h above the spline's elevation ``z`` there, raised by
+    ``lateral_m`` times its ``slope`` (None where no lateral allowance is asked), by the required
+    clearance; and above sea level too where the DEM's ``outside`` policy is "sea-level"."""
+    if not _no_lateral(lateral_m):
+        z = z + lateral_m * slope
+    return [h - z - required] + ([h - required] if outside == "sea-level" else [])
+
+
 @dataclass(frozen=True, eq=False)
 class GridTerrain:
     """A DEM in the planner's local north-east frame (:mod:`planner.frame`): elevation
@@ -278,6 +291,12 @@ class GridTerrain:
         raise ValueError(f"{name}: unknown DEM layout {sorted(keys)}; give north_m, east_m and "
                          "elevation_m[i_north, j_east] arrays in metres")
 
+    def spline_coefficients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The interpolating spline's knots north and east [m] and coefficients [m] (FITPACK's, the
+        spline :meth:`elevation` evaluates; :mod:`planner.dem_spline` gives them to the NLP)."""
+        tx, ty, c = self._np.tck
+        return np.asarray(tx), np.asarray(ty), np.asarray(c)
+
     def covers(self, x, y) -> np.ndarray:
         """Whether the points (north x, east y) [m] lie inside the DEM's extent."""
         x, y = np.asarray(x, float), np.asarray(y, float)
@@ -313,13 +332,9 @@ class GridTerrain:
         # against sea level as well
         xc = ca.fmin(ca.fmax(x, float(self.x[0])), float(self.x[-1]))
         yc = ca.fmin(ca.fmax(y, float(self.y[0])), float(self.y[-1]))
-        req = clearance.required_expr(x, y)
         z = self._spline(ca.vertcat(xc, yc))
-        if not (isinstance(lateral_m, (int, float)) and lateral_m == 0):
-            grad = self._gradient(xc, yc)
-            z = z + lateral_m * ca.sqrt(ca.sumsqr(grad) + SLOPE_EPS)
-        rows = [h - z - req]
-        return rows + ([h - req] if self.outside == "sea-level" else [])
+        slope = (None if _no_lateral(lateral_m) else ca.sqrt(ca.sumsqr(self._gradient(xc, yc)) + SLOPE_EPS))
+        return dem_rows(h, z, slope, clearance.required_expr(x, y), lateral_m, self.outside)
 
     @property
     def extent(self):
