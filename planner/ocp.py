@@ -673,8 +673,9 @@ class OCP:
         table[key] = built                              # the most recently used last
         self.envelope_data = (self.parametric.data(problem.envelope) if self.parametric is not None
                               else np.zeros(0))
-        self.world_values = (worlds.values(problem, self.symbolic_world) if self.symbolic_world is not None
-                             else np.zeros(0))
+        self.world_values = worlds.values(problem) if self.symbolic_world is not None else np.zeros(0)
+        grid = self.symbolic_world.grid if self.symbolic_world is not None else None
+        self.dem_data = grid.data(problem.terrain) if grid is not None else np.zeros(0)
 
     def _build(self, max_wall_s: float | None, repair_points: int, parametric: bool, parametric_world: bool) -> None:
         """The NLP and its IPOPT solver: everything of the problem that is not a parameter (a DEM,
@@ -786,7 +787,7 @@ class OCP:
                         "ipopt.max_iter": self.max_iter,
                         ("ipopt.max_cpu_time" if self.cpu_guard else "ipopt.max_wall_time"): self.max_wall_s}
         x_all, p_all = ca.vertcat(ca.vec(Xs), ca.vec(Us), Ts), ca.vertcat(p, pr, *pf.values(), *world_args)
-        n_p = p_all.numel() + (self.parametric.size if parametric else 0)
+        n_p = p_all.numel() + (self.parametric.size if parametric else 0) + (grid.size if grid else 0)
         self.watch = (DivergenceWatch(x_all.numel(), rows.size, n_p)
                       if role.stop_diverged and problem.resolve_diverged and not resolve_diverged else None)
         callback = {"iteration_callback": self.watch} if self.watch else {}
@@ -802,12 +803,12 @@ class OCP:
                          repair_weights: np.ndarray | None = None) -> np.ndarray:
         """The NLP's parameters: the target's (:data:`PARAMETERS`), the repair points' weights
         (default: none named), the failure's (:data:`FAILURE_PARAMETERS`, from the problem), its
-        world's numbers (planner.world) and its envelope's spline data (planner.parametric_envelope);
-        none of the last two where they are baked in."""
+        world's numbers (planner.world), its envelope's spline data (planner.parametric_envelope) and
+        its DEM's (planner.dem_spline); none of the last three where they are baked in."""
         weights = np.zeros((self.repair_points, self.n + 1)) if repair_weights is None else repair_weights
         floor = self.problem.speed_floor
         return np.r_[(target or Target()).parameters(t0), np.ravel(weights), np.asarray(self.problem.udot_max, float),
-                     floor.eas if floor is not None else 1.0, self.world_values, self.envelope_data]
+                     floor.eas if floor is not None else 1.0, self.world_values, self.envelope_data, self.dem_data]
 
     def _parametric_nlp(self, x_all, p_all, E, J, rows: Rows, dem_points: list) -> tuple[dict, dict]:
         """The NLP with the envelope's rows from its parametric rows, and its derivatives assembled
@@ -828,12 +829,12 @@ class OCP:
         hess_body = ca.Function("body_hess", [x_all, p_all, E, T, lam_f, lam_g],
                                 [ca.triu(ca.hessian(lagrangian, x_all)[0]),
                                  ca.jacobian(ca.gradient(lagrangian, x_all), T), ca.hessian(lagrangian, T)[0]])
-        x, p = ca.MX.sym("x", nx), ca.MX.sym("p", p_all.numel() + pr.size)
+        world = self.symbolic_world
+        grid_size = world.grid.size if dem_points else 0
+        x, p = ca.MX.sym("x", nx), ca.MX.sym("p", p_all.numel() + pr.size + grid_size)
         lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
         pb, at = p[: p_all.numel()], p_all.numel()
-        world = self.symbolic_world
-        dem = (_DemTerms(world.grid, x_all, p_all, dem_points, x, pb, p,
-                         p_all.numel() - world.symbols.numel() + world.grid_at) if dem_points else None)
+        dem = _DemTerms(world.grid, x_all, p_all, dem_points, x, pb, p, at + pr.size) if dem_points else None
         # each node's (h, V, gamma, psidot): their indices in x, and their scales
         iu = 4 * (n + 1) + 3 * np.arange(n)
         idx = np.stack([4 * np.arange(n) + 2, iu, iu + 1, iu + 2])              # (4, n)

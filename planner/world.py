@@ -24,8 +24,9 @@ term; a steady one no dependence on altitude: the Jacobian's sparsity is the bak
 The parameter vector (:func:`values`), in order: for a Gaussian world the base [m] and, per peak,
 its north, east [m], height [m] and widths sx, sy [m] (a DEM: none); the clearance h_cl [m], its
 runway north, east [m] and approach radius [m]; the wind's speed [m/s], shear [m/s per km] and the
-unit vector it blows toward (north, east); the tracking buffer [m]; for a parametric DEM then its
-spline's data (:meth:`planner.dem_spline.GridSpline.data`: x_0, dx, y_0, dy [m], the coefficients [m]).
+unit vector it blows toward (north, east); the tracking buffer [m]. A parametric DEM's spline data
+(:meth:`planner.dem_spline.GridSpline.data`: x_0, dx, y_0, dy [m], the coefficients [m]) are the NLP's
+last parameters, after the envelope's (:meth:`planner.ocp.OCP.parameter_vector`).
 """
 from __future__ import annotations
 
@@ -86,7 +87,10 @@ class GridTwin:
 @dataclass(frozen=True)
 class ParametricWorld:
     """A problem's world as symbols (see the module docstring): ``key`` its structure,
-    ``symbols`` the NLP's world parameters, and the twins the NLP's rows are built from."""
+    ``symbols`` the NLP's world parameters, and the twins the NLP's rows are built from. A
+    parametric DEM's data (:meth:`planner.dem_spline.GridSpline.data`) are not among ``symbols``:
+    only :mod:`planner.ocp`'s gathers read them, from the NLP's parameter vector's end, never a row
+    (each row's Function would copy them)."""
 
     key: tuple
     symbols: object            # ca.SX column
@@ -99,11 +103,6 @@ class ParametricWorld:
     def grid(self) -> GridSpline | None:
         """A parametric DEM's spline structure, or None."""
         return self.terrain.spline if isinstance(self.terrain, GridTwin) else None
-
-    @property
-    def grid_at(self) -> int:
-        """Where a parametric DEM's data begin in :attr:`symbols`."""
-        return self.symbols.numel() - self.grid.size
 
 
 def supports(problem) -> bool:
@@ -145,8 +144,7 @@ def symbolic(problem, grid_spline: bool = False) -> ParametricWorld:
     form = k[-1]
     n_peaks = k[1] if gaussian(problem) else 0
     spline = GridSpline.of(problem.terrain) if grid_spline else None
-    size = ((1 + len(PEAK_FIELDS) * n_peaks if gaussian(problem) else 0) + 4 + len(WIND_FIELDS) + 1
-            + (spline.size if spline else 0))
+    size = (1 + len(PEAK_FIELDS) * n_peaks if gaussian(problem) else 0) + 4 + len(WIND_FIELDS) + 1
     w = ca.SX.sym("world", size)
     parts = iter(ca.vertsplit(w))
     if gaussian(problem):
@@ -165,8 +163,9 @@ def symbolic(problem, grid_spline: bool = False) -> ParametricWorld:
                            None if form == "calm" else SymbolicWind(*wind, sheared=form == "sheared"), buffer)
 
 
-def values(problem, twin: ParametricWorld) -> np.ndarray:
-    """``problem``'s world parameters, in the order of its symbolic ``twin`` (:func:`symbolic`)."""
+def values(problem) -> np.ndarray:
+    """``problem``'s world parameters, in :func:`symbolic`'s order (a parametric DEM's data apart:
+    :meth:`planner.dem_spline.GridSpline.data`)."""
     ter, cl, wind = problem.terrain, problem.clearance, problem.wind
     shape = [ter.base, *(getattr(p, f) for p in ter.peaks for f in PEAK_FIELDS)] if gaussian(problem) else []
     if wind is None:
@@ -174,5 +173,4 @@ def values(problem, twin: ParametricWorld) -> np.ndarray:
     else:
         a = math.radians(wind.from_deg)
         air = [wind.speed_mps, wind.shear_mps_per_km, -math.cos(a), -math.sin(a)]
-    dem = twin.grid.data(ter) if twin.grid is not None else []
-    return np.array([*shape, cl.h_cl, *cl.runway_xy, cl.approach_radius, *air, problem.tracking_buffer_m, *dem], float)
+    return np.array([*shape, cl.h_cl, *cl.runway_xy, cl.approach_radius, *air, problem.tracking_buffer_m], float)

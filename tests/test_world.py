@@ -118,17 +118,17 @@ def test_the_parametric_world_is_the_baked_world(mini, monkeypatch):
     grid = 4 + dem.z.size                       # the DEM's origin, spacings and coefficients
     on_dem, on_uneven = (dataclasses.replace(a, terrain=t) for t in (dem, uneven))
     rng = np.random.default_rng(11)
-    cases = ((a, b, SEGMENT, Mesh.uniform(2, 5), 1 + 2 * 5, 0, True),
-             (a, b, GUIDE, Mesh.uniform(5, 4), 1 + 2 * 5, 0, True),
-             (on_dem, dataclasses.replace(b, terrain=dem), SEGMENT, Mesh.uniform(2, 5), grid, 2, False),
+    cases = ((a, b, SEGMENT, Mesh.uniform(2, 5), 1 + 2 * 5, 0, False),
+             (a, b, GUIDE, Mesh.uniform(5, 4), 1 + 2 * 5, 0, False),
+             (on_dem, dataclasses.replace(b, terrain=dem), SEGMENT, Mesh.uniform(2, 5), 0, 2, True),
              (on_dem, dataclasses.replace(a, terrain=_dem(height=1400.0, east=5000.0)), GUIDE, Mesh.uniform(5, 4),
-              grid, 0, False),
-             (on_uneven, dataclasses.replace(b, terrain=uneven), SEGMENT, Mesh.uniform(2, 5), 0, 0, True))
-    for a, b, role, mesh, shape, repair, same_sparsity in cases:
+              0, 0, True),
+             (on_uneven, dataclasses.replace(b, terrain=uneven), SEGMENT, Mesh.uniform(2, 5), 0, 0, False))
+    for a, b, role, mesh, shape, repair, dem in cases:
         clear_built()
         par = OCP(a, mesh, role, repair_points=repair)
         assert par.symbolic_world is not None and par.world_values.size == shape + 4 + 4 + 1
-        assert (par.symbolic_world.grid is not None) == (shape == grid)
+        assert par.dem_data.size == (grid if dem else 0) and (par.symbolic_world.grid is not None) == dem
         with monkeypatch.context() as m:
             m.setattr(ocp_module.worlds, "supports", lambda problem: False)
             baked = OCP(a, mesh, role, repair_points=repair)
@@ -139,7 +139,7 @@ def test_the_parametric_world_is_the_baked_world(mini, monkeypatch):
         weights = rng.dirichlet(np.ones(par.n + 1), size=repair)
         (gp, Jp, Hp), (gb, Jb, Hb) = _values(par, x, lam, weights), _values(baked, x, lam, weights)
         assert np.abs(gp - gb).max() < 1e-9
-        if same_sparsity:
+        if not dem:
             assert Jp.sparsity() == Jb.sparsity() and Hp.sparsity() == Hb.sparsity()
         Jp, Jb, Hp, Hb = (np.array(ca.densify(v)) for v in (Jp, Jb, Hp, Hb))
         assert np.abs(Jp - Jb).max() < 1e-9
