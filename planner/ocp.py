@@ -496,7 +496,7 @@ class _Built:
     SHARED = ("n", "parametric", "symbolic_world", "repair_points", "rows_per_point", "rows", "cpu_guard",
               "max_wall_s", "max_iter", "options", "watch", "solver", "lbg", "ubg")
     world: tuple              # the terrain, clearance and wind it was built on (kept alive: a DEM keys by its id);
-                              # where they are parameters (planner.world), a DEM alone, or nothing
+                              # where they are parameters (planner.world), a baked DEM alone, or nothing
     baked: object             # the envelope constraint baked in (band form; kept alive: it keys by its id), or None
     n: int
     parametric: object
@@ -523,7 +523,8 @@ class _Built:
 # envelope's ranges bounds, so that a solver built before the failure, or for another failure, is
 # the one a failure's plan uses (issue 12). A Max-Set-of-Gaussians world's numbers are parameters
 # too (planner.world), so that it keys by its structure only (the number of peaks, the clearance
-# zone, the wind's form); a DEM keys by its identity, its clearance and wind parameters.
+# zone, the wind's form); an evenly spaced DEM by its grid's shape (its spline's coefficients parameters,
+# planner.dem_spline), any other DEM by its identity, their clearance and wind parameters.
 # Per thread, as the solve counts are: flights flown side by side in one process (a Dask worker's
 # threads) never share a solver, whose memory and divergence watch one solve at a time may use.
 _BUILT = threading.local()
@@ -626,8 +627,8 @@ class OCP:
     for the same structure (another failure's, before the failure: see ``_BUILT``); :meth:`solve`
     takes start, runway, target and guess. Variables: the scaled states X (4, n+1) and controls
     U (3, n), column by column, then tf; parameters (:meth:`parameter_vector`): :data:`PARAMETERS`,
-    the repair points' weights, :data:`FAILURE_PARAMETERS`, the world's (:mod:`planner.world`) and
-    the envelope's data."""
+    the repair points' weights, :data:`FAILURE_PARAMETERS`, the world's (:mod:`planner.world`), the
+    envelope's data and an evenly spaced DEM's (:mod:`planner.dem_spline`)."""
 
     def __init__(self, problem: Problem, mesh: Mesh, role: Role, max_wall_s: float | None = None,
                  retry: bool = False, repair_points: int = 0, resolve_diverged: bool = False,
@@ -678,9 +679,10 @@ class OCP:
         self.dem_data = grid.data(problem.terrain) if grid is not None else np.zeros(0)
 
     def _build(self, max_wall_s: float | None, repair_points: int, parametric: bool, parametric_world: bool) -> None:
-        """The NLP and its IPOPT solver: everything of the problem that is not a parameter (a DEM,
-        the weights, the envelope's structure) baked in; the failure's transition limits, stall
-        margin and envelope data, and a Gaussian world's numbers, parameters (:meth:`parameter_vector`)."""
+        """The NLP and its IPOPT solver: everything of the problem that is not a parameter (an uneven
+        DEM, the weights, the envelope's structure) baked in; the failure's transition limits, stall
+        margin and envelope data, a Gaussian world's numbers and an even DEM's spline (with a
+        parametric envelope), parameters (:meth:`parameter_vector`)."""
         problem, mesh, role = self.problem, self.mesh, self.role
         retry, resolve_diverged = self.retry, self.resolve_diverged
         n = mesh.n_nodes
