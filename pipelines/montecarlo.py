@@ -7,7 +7,10 @@
 Each case is drawn from the config's distributions with its own seed (the campaign seed and
 the case index): a Max-Set-of-Gaussians world built to be plainly feasible (no peak within
 ``min_peak_distance_to_runway_m`` of the runway, the start at least
-``min_height_above_ground_m`` above the ground beneath it), the start state, the runway and its
+``min_height_above_ground_m`` above the ground beneath it), or with ``[world] kind = "dem"`` a
+place on a real DEM (``dem``: the runway on land where the terrain within
+``min_peak_distance_to_runway_m`` rises at most ``max_relief_near_runway_m`` above the threshold,
+it and the start at least ``edge_margin_m`` inside the DEM), the start state, the runway and its
 heading, the jam degree and its sign, the wind, the turbulence level, the aerodynamic
 dispersion and the error of the failure estimate. ``[campaign] planning_latency_s`` charges every
 solve that fixed time instead of its measured wall time: a campaign whose verdicts do not depend
@@ -98,6 +101,10 @@ class Campaign:
     min_height_above_ground_m: float = 1500.0
     start_V_mps: Range = Range(50.0, 70.0)
     runway_heading_given: float = 0.5          # probability that the runway's heading is imposed
+    terrain: str = "gaussians"                 # [world] kind: "gaussians" or "dem" (a place on a real DEM)
+    dem: str | None = None                     # kind = "dem": the DEM (a path or "sample:NAME", GridTerrain.load)
+    max_relief_near_runway_m: float = 150.0    # kind = "dem": terrain near the runway at most this above it
+    edge_margin_m: float = 35000.0             # kind = "dem": runway and start this far inside the DEM
     kind: str = "rudder"                       # a jammed surface group (models.failures) or "damage"
     degree_deg: Range = Range(0.0, 25.0)       # a jam's (the planner's estimate: within trained_limit_deg)
     both_signs: bool = True
@@ -128,13 +135,24 @@ class Campaign:
         V.table("", d, ("campaign", "world", "start", "failure", "air"), E)
         c = V.table("campaign", d.get("campaign", {}), ("cases", "seed", "timeout_s", "planning_latency_s",
                                                         "resolve_diverged_guides"), E)
-        w = V.table("world", d.get("world", {}), ("peaks", "peak_height_m", "peak_width_m",
-                                                  "min_peak_distance_to_runway_m", "runway_heading_given"), E)
+        w = V.table("world", d.get("world", {}), ("kind", "peaks", "peak_height_m", "peak_width_m",
+                                                  "min_peak_distance_to_runway_m", "runway_heading_given", "dem",
+                                                  "max_relief_near_runway_m", "edge_margin_m"), E)
+        dflt = cls()
+        terrain = V.choice("world", "kind", w.get("kind", dflt.terrain), ("gaussians", "dem"), E)
+        own = {"gaussians": ("peaks", "peak_height_m", "peak_width_m"),
+               "dem": ("dem", "max_relief_near_runway_m", "edge_margin_m")}
+        wrong = [k for k in own["dem" if terrain == "gaussians" else "gaussians"] if k in w]
+        if wrong:
+            raise E(f"[world] {', '.join(wrong)}: not a key of kind = {terrain!r}")
+        dem = None
+        if terrain == "dem":
+            dem = V.text("world", "dem", w.get("dem"), E)
+            dem = dem if dem.startswith("sample:") else str(Path(dem).resolve())
         s = V.table("start", d.get("start", {}), ("distance_m", "h_m", "min_height_above_ground_m", "V_mps"), E)
         f = V.table("failure", d.get("failure", {}), ("kind", "degree_deg", "both_signs", "estimate_error_deg",
                                                       "damage_cases"), E)
         a = V.table("air", d.get("air", {}), ("wind_speed_mps", "turbulence", "dispersion"), E)
-        dflt = cls()
 
         def rng_(sec, key, v, default: Range, lo, hi) -> Range:
             if v is None:
@@ -171,11 +189,14 @@ class Campaign:
             damage = [V.integer("failure", f"damage_cases[{i}]", x, E, 1, 6) for i, x in enumerate(damage)]
         elif "damage_cases" in f:
             raise E(f"[failure] damage_cases is for kind = \"damage\", not a {kind} jam")
-        return cls(
+        camp = cls(
             cases=V.integer("campaign", "cases", c.get("cases", dflt.cases), E, 1, 1_000_000),
             seed=V.integer("campaign", "seed", c.get("seed", dflt.seed), E, 0, 2**32 - 1),
             timeout_s=V.number("campaign", "timeout_s", c.get("timeout_s", dflt.timeout_s), E, 10.0, 86400.0),
-            peaks=pk,
+            peaks=pk, terrain=terrain, dem=dem,
+            max_relief_near_runway_m=V.number("world", "max_relief_near_runway_m", w.get(
+                "max_relief_near_runway_m", dflt.max_relief_near_runway_m), E, 0, 9000),
+            edge_margin_m=V.number("world", "edge_margin_m", w.get("edge_margin_m", dflt.edge_margin_m), E, 0, 1e6),
             peak_height_m=rng_("world", "peak_height_m", w.get("peak_height_m"), dflt.peak_height_m, 0, 9000),
             peak_width_m=rng_("world", "peak_width_m", w.get("peak_width_m"), dflt.peak_width_m, 100, 50000),
             min_peak_distance_to_runway_m=V.number("world", "min_peak_distance_to_runway_m",
@@ -201,6 +222,9 @@ class Campaign:
             V.number("campaign", "planning_latency_s", c["planning_latency_s"], E, 0.0, 600.0),
             resolve_diverged_guides=V.boolean("campaign", "resolve_diverged_guides",
                                               c.get("resolve_diverged_guides", dflt.resolve_diverged_guides), E))
+        if camp.terrain == "dem":
+            camp._sites()                 # the DEM loads, and holds a runway site
+        return camp
 
     def digest(self) -> str:
         """The campaign's identity for a resume; a measured latency and guides not resolved (the
@@ -212,15 +236,55 @@ class Campaign:
             del d["resolve_diverged_guides"]
         if self.kind != "damage":         # a jam campaign's identity is what it was before damage cases
             del d["damage_cases"]
+        if self.terrain == "gaussians":   # and a Gaussian one's what it was before DEM worlds
+            for k in ("terrain", "dem", "max_relief_near_runway_m", "edge_margin_m"):
+                del d[k]
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
     # -- one case
     def scenario(self, index: int) -> dict:
         """The scenario dict of case ``index`` (deterministic in the seed and the index)."""
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, index]))
-        runway = {"x_m": 0.0, "y_m": 0.0, "h_m": 0.0}
+        if self.terrain == "dem":
+            runway, start, terrain = self._dem_place(rng)
+        else:
+            runway, start, terrain = self._gaussian_world(rng)
+        h = min(max(self.start_h_m.draw(rng), start["ground_m"] + self.min_height_above_ground_m), self.start_h_m.hi)
+        if self.kind == "damage":
+            failure = {"kind": "damage", "case": int(rng.choice(self.damage_cases))}
+        else:
+            sign = float(rng.choice([-1.0, 1.0])) if self.both_signs else 1.0
+            degree = sign * self.degree_deg.draw(rng)
+            err = float(rng.uniform(-self.estimate_error_deg, self.estimate_error_deg))
+            lim = trained_limit_deg(self.kind)
+            err = float(np.clip(degree + err, -lim, lim) - degree)
+            failure = {"kind": self.kind, "degree_deg": round(degree, 3), "estimate_error_deg": round(err, 3)}
+        disp = {k: float(rng.uniform(-self.dispersion, self.dispersion)) for k in ("longitudinal", "lateral",
+                                                                                    "control")}
+        return {
+            "name": f"case-{index:05d}",
+            "failure": failure,
+            "start": {"x_m": start["x_m"], "y_m": start["y_m"], "h_m": h, "heading_deg": float(rng.uniform(0, 360)),
+                      "V_mps": self.start_V_mps.draw(rng)},
+            "runway": runway,
+            "terrain": terrain,
+            "wind": {"speed_mps": self.wind_speed_mps.draw(rng), "from_deg": float(rng.uniform(0, 360))},
+            "turbulence": {"level": str(rng.choice(self.turbulence))},
+            "dispersion": disp,
+            "flight": {"seed": int(rng.integers(0, 2**31)),
+                       **({} if self.planning_latency_s is None else {"planning_latency_s": self.planning_latency_s})},
+            **({"planner": {"resolve_diverged_guides": True}} if self.resolve_diverged_guides else {}),
+        }
+
+    def _heading(self, rng, runway: dict) -> dict:
         if rng.uniform() < self.runway_heading_given:
             runway["heading_deg"] = float(rng.uniform(0.0, 360.0))
+        return runway
+
+    def _gaussian_world(self, rng) -> tuple[dict, dict, dict]:
+        """(runway, start (x, y and the ground beneath it), terrain) of a Max-Set-of-Gaussians world
+        built to be plainly feasible (the module docstring), the runway at the origin."""
+        runway = self._heading(rng, {"x_m": 0.0, "y_m": 0.0, "h_m": 0.0})
         peaks = []
         for _ in range(int(rng.integers(self.peaks[0], self.peaks[1] + 1))):
             for _try in range(50):
@@ -239,32 +303,71 @@ class Campaign:
                                                            - ((sy - p["y_m"]) / p["sy_m"]) ** 2) for p in peaks])
             if ground + self.min_height_above_ground_m <= self.start_h_m.hi:
                 break
-        h = min(max(self.start_h_m.draw(rng), ground + self.min_height_above_ground_m), self.start_h_m.hi)
-        if self.kind == "damage":
-            failure = {"kind": "damage", "case": int(rng.choice(self.damage_cases))}
+        return runway, {"x_m": sx, "y_m": sy, "ground_m": ground}, {"kind": "gaussians", "peaks": peaks}
+
+    def _sites(self) -> np.ndarray:
+        return runway_sites(self.dem, self.min_peak_distance_to_runway_m, self.max_relief_near_runway_m,
+                            self.edge_margin_m)
+
+    def _dem_place(self, rng) -> tuple[dict, dict, dict]:
+        """(runway, start (x, y and the ground beneath it), terrain) of a place on the DEM: a runway
+        drawn among :func:`runway_sites`, on the ground there; the start as in a Gaussian world, and
+        inside the edge margin too."""
+        dem, sites = load_dem(self.dem), self._sites()
+        rx, ry = sites[int(rng.integers(len(sites)))]
+        rh = float(dem.elevation(rx, ry))
+        runway = self._heading(rng, {"x_m": float(rx), "y_m": float(ry), "h_m": rh})
+        x0, x1, y0, y1 = dem.extent
+        m = self.edge_margin_m
+        for _try in range(50):
+            dist, bearing = self.start_distance_m.draw(rng), rng.uniform(0, 2 * math.pi)
+            sx, sy = rx + dist * math.cos(bearing), ry + dist * math.sin(bearing)
+            if not (x0 + m <= sx <= x1 - m and y0 + m <= sy <= y1 - m):
+                continue
+            ground = float(dem.elevation(sx, sy))
+            if ground + self.min_height_above_ground_m <= self.start_h_m.hi:
+                break
         else:
-            sign = float(rng.choice([-1.0, 1.0])) if self.both_signs else 1.0
-            degree = sign * self.degree_deg.draw(rng)
-            err = float(rng.uniform(-self.estimate_error_deg, self.estimate_error_deg))
-            lim = trained_limit_deg(self.kind)
-            err = float(np.clip(degree + err, -lim, lim) - degree)
-            failure = {"kind": self.kind, "degree_deg": round(degree, 3), "estimate_error_deg": round(err, 3)}
-        disp = {k: float(rng.uniform(-self.dispersion, self.dispersion)) for k in ("longitudinal", "lateral",
-                                                                                    "control")}
-        return {
-            "name": f"case-{index:05d}",
-            "failure": failure,
-            "start": {"x_m": sx, "y_m": sy, "h_m": h, "heading_deg": float(rng.uniform(0, 360)),
-                      "V_mps": self.start_V_mps.draw(rng)},
-            "runway": runway,
-            "terrain": {"kind": "gaussians", "peaks": peaks},
-            "wind": {"speed_mps": self.wind_speed_mps.draw(rng), "from_deg": float(rng.uniform(0, 360))},
-            "turbulence": {"level": str(rng.choice(self.turbulence))},
-            "dispersion": disp,
-            "flight": {"seed": int(rng.integers(0, 2**31)),
-                       **({} if self.planning_latency_s is None else {"planning_latency_s": self.planning_latency_s})},
-            **({"planner": {"resolve_diverged_guides": True}} if self.resolve_diverged_guides else {}),
-        }
+            raise CampaignError(f"[start] no start {self.start_distance_m.lo:.0f} .. {self.start_distance_m.hi:.0f} m "
+                                f"from the runway at ({rx:.0f}, {ry:.0f}) m lies {m:.0f} m inside the DEM and "
+                                f"{self.min_height_above_ground_m:.0f} m above its ground under "
+                                f"{self.start_h_m.hi:.0f} m; raise [world] edge_margin_m or [start] h_m")
+        return runway, {"x_m": float(sx), "y_m": float(sy), "ground_m": ground}, {"kind": "dem", "path": self.dem}
+
+
+@functools.lru_cache(maxsize=4)
+def load_dem(path: str):
+    """The campaign's DEM (:meth:`planner.terrain.GridTerrain.load`), loaded once per process."""
+    from planner.terrain import GridTerrain
+
+    try:
+        return GridTerrain.load(path)
+    except (OSError, ValueError) as exc:
+        raise CampaignError(f"[world] dem: cannot load {path!r}: {exc}") from None
+
+
+@functools.lru_cache(maxsize=16)
+def runway_sites(path: str, radius_m: float, relief_m: float, margin_m: float) -> np.ndarray:
+    """The DEM's nodes (north, east [m], k x 2) that can be a campaign's runway: on land (above the
+    0 m that sea is floored at), at least ``margin_m`` inside the DEM, with no terrain within
+    ``radius_m`` more than ``relief_m`` above them (the nodes' maximum over a disc)."""
+    from scipy.ndimage import maximum_filter
+
+    dem = load_dem(path)
+    dx, dy = np.diff(dem.x).mean(), np.diff(dem.y).mean()
+    ki, kj = int(radius_m // dx), int(radius_m // dy)
+    I, J = np.mgrid[-ki: ki + 1, -kj: kj + 1]
+    disc = (I * dx) ** 2 + (J * dy) ** 2 <= radius_m ** 2
+    highest = maximum_filter(dem.z, footprint=disc, mode="nearest")
+    X, Y = np.meshgrid(dem.x, dem.y, indexing="ij")
+    x0, x1, y0, y1 = dem.extent
+    ok = ((dem.z > 0.0) & (highest - dem.z <= relief_m)
+          & (X >= x0 + margin_m) & (X <= x1 - margin_m) & (Y >= y0 + margin_m) & (Y <= y1 - margin_m))
+    if not ok.any():
+        raise CampaignError(f"[world] no node of the DEM {path!r} is a runway site: none on land {margin_m:.0f} m "
+                            f"inside it with the terrain within {radius_m:.0f} m at most {relief_m:.0f} m above it; "
+                            "raise max_relief_near_runway_m, or lower edge_margin_m or min_peak_distance_to_runway_m")
+    return np.c_[X[ok], Y[ok]]
 
 
 def run_case(scenario: dict) -> dict:

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pipelines import montecarlo as mc
@@ -128,6 +129,50 @@ def test_cases_are_deterministic_and_feasible_by_construction():
     assert min(degrees) < 0 < max(degrees)                       # both signs
 
 
+def test_a_dem_campaign_places_its_runways_and_starts_on_the_dem():
+    """[world] kind = "dem": every case's runway is a node of the DEM on land, on its ground, with
+    no node within the radius more than the relief above it (checked node by node, against the
+    campaign's disc filter), it and the start inside the edge margin, the start high enough above
+    the ground beneath it; each case loads as a scenario. Negative controls: a relief and margin
+    that leave no site are refused with what to change, and each kind's keys are refused under the other."""
+    from planner.scenario import Scenario
+
+    camp = mc.Campaign.from_dict({"campaign": {"cases": 20, "seed": 3},
+                                  "world": {"kind": "dem", "dem": "sample:topobathy.npz"}})
+    dem = mc.load_dem(camp.dem)
+    x0, x1, y0, y1 = dem.extent
+    m = camp.edge_margin_m
+    X, Y = np.meshgrid(dem.x, dem.y, indexing="ij")
+    assert camp.scenario(4) == camp.scenario(4) and camp.scenario(4) != camp.scenario(5)
+    runways = set()
+    for i in range(20):
+        d = camp.scenario(i)
+        assert d["terrain"] == {"kind": "dem", "path": "sample:topobathy.npz"}
+        rw, st = d["runway"], d["start"]
+        i_n, j_e = int(np.argmin(np.abs(dem.x - rw["x_m"]))), int(np.argmin(np.abs(dem.y - rw["y_m"])))
+        assert (dem.x[i_n], dem.y[j_e]) == (rw["x_m"], rw["y_m"]) and dem.z[i_n, j_e] > 0
+        assert rw["h_m"] == pytest.approx(dem.z[i_n, j_e], abs=1e-6)
+        near = np.hypot(X - rw["x_m"], Y - rw["y_m"]) <= camp.min_peak_distance_to_runway_m
+        assert dem.z[near].max() - rw["h_m"] <= camp.max_relief_near_runway_m + 1e-6
+        for x, y in ((rw["x_m"], rw["y_m"]), (st["x_m"], st["y_m"])):
+            assert x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m
+        ground = float(dem.elevation(st["x_m"], st["y_m"]))
+        assert st["h_m"] - ground >= camp.min_height_above_ground_m - 1e-6 or st["h_m"] == camp.start_h_m.hi
+        assert camp.start_distance_m.lo <= math.hypot(st["x_m"] - rw["x_m"], st["y_m"] - rw["y_m"]) \
+            <= camp.start_distance_m.hi
+        Scenario.from_dict(d)
+        runways.add((rw["x_m"], rw["y_m"]))
+    assert len(runways) > 10
+    with pytest.raises(mc.CampaignError, match="no node of the DEM"):
+        mc.Campaign.from_dict({"world": {"kind": "dem", "dem": "sample:topobathy.npz", "edge_margin_m": 120000}})
+    with pytest.raises(mc.CampaignError, match="peaks: not a key of kind = 'dem'"):
+        mc.Campaign.from_dict({"world": {"kind": "dem", "dem": "sample:topobathy.npz", "peaks": [1, 2]}})
+    with pytest.raises(mc.CampaignError, match="dem: not a key of kind = 'gaussians'"):
+        mc.Campaign.from_dict({"world": {"dem": "sample:topobathy.npz"}})
+    with pytest.raises(mc.CampaignError, match="cannot load"):
+        mc.Campaign.from_dict({"world": {"kind": "dem", "dem": "no-such-dem.npz"}})
+
+
 def test_a_fixed_planning_latency_reaches_every_case_and_keeps_old_digests():
     """[campaign] planning_latency_s charges every solve a fixed time (a campaign that does not
     depend on the machine's load); without it each case charges its measured time, and the
@@ -142,7 +187,8 @@ def test_a_fixed_planning_latency_reaches_every_case_and_keeps_old_digests():
     assert {k: v for k, v in fa.items() if k != "flight"} == {k: v for k, v in ma.items() if k != "flight"}
     assert fixed.digest() != measured.digest()
     legacy = {k: v for k, v in mc.asdict(measured).items()     # the fields before these keys existed
-              if k not in ("planning_latency_s", "damage_cases", "resolve_diverged_guides")}
+              if k not in ("planning_latency_s", "damage_cases", "resolve_diverged_guides", "terrain", "dem",
+                           "max_relief_near_runway_m", "edge_margin_m")}
     assert measured.digest() == mc.hashlib.sha256(mc.json.dumps(legacy, sort_keys=True, default=str)
                                                   .encode()).hexdigest()
     with pytest.raises(mc.CampaignError, match="planning_latency_s"):
