@@ -381,7 +381,9 @@ def run_case(scenario: dict) -> dict:
                                                              scenario["dispersion"].items()},
            "start_x_m": scenario["start"]["x_m"], "start_y_m": scenario["start"]["y_m"],
            "start_h_m": scenario["start"]["h_m"], "start_V_mps": scenario["start"]["V_mps"],
-           "runway_heading_deg": scenario["runway"].get("heading_deg"), "peaks": len(scenario["terrain"]["peaks"])}
+           "runway_heading_deg": scenario["runway"].get("heading_deg"),
+           **{f"runway_{k}": scenario["runway"][k] for k in ("x_m", "y_m", "h_m")},
+           "peaks": len(scenario["terrain"]["peaks"]) if "peaks" in scenario["terrain"] else None}
     try:
         from envelope.estimator import EstimatorError
         from models.aircraft import load as load_aircraft
@@ -686,12 +688,18 @@ def figures(df, out: Path) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     fig, ax = plt.subplots(figsize=(7, 7))
+    # relative to each case's runway (a Gaussian world's is at the origin; rows before the runway's
+    # position was a column had it there)
+    north = df.runway_x_m.fillna(0.0) if "runway_x_m" in df else 0.0
+    east = df.runway_y_m.fillna(0.0) if "runway_y_m" in df else 0.0
     for c, color in colors.items():
-        sel = df[df.verdict_class == c]
-        ax.scatter(sel.start_y_m / 1e3, sel.start_x_m / 1e3, s=14, color=color, label=f"start, {c}")
+        sel = df.verdict_class == c
+        ax.scatter((df.start_y_m - east)[sel] / 1e3, (df.start_x_m - north)[sel] / 1e3, s=14, color=color,
+                   label=f"start, {c}")
     if "worst_x_m" in df:
-        bad = df[df.worst_x_m.notna()]
-        ax.scatter(bad.worst_y_m / 1e3, bad.worst_x_m / 1e3, marker="x", color="C3", label="unsafe: where it first went wrong")
+        bad = df.worst_x_m.notna()
+        ax.scatter((df.worst_y_m - east)[bad] / 1e3, (df.worst_x_m - north)[bad] / 1e3, marker="x", color="C3",
+                   label="unsafe: where it first went wrong")
     ax.plot(0, 0, "ks", label="runway")
     ax.set(xlabel="east of the runway [km]", ylabel="north of the runway [km]", aspect="equal",
            title="where the cases started, and where unsafe ones went wrong")

@@ -163,6 +163,13 @@ def test_a_dem_campaign_places_its_runways_and_starts_on_the_dem():
         Scenario.from_dict(d)
         runways.add((rw["x_m"], rw["y_m"]))
     assert len(runways) > 10
+    # a case's row names its runway (a DEM's is anywhere on it) and no peak count
+    case = camp.scenario(0)
+    case["failure"]["degree_deg"] = 40.0                     # past what is covered: refused before any flight
+    row = mc.run_case(case)
+    assert row["verdict_class"] == "no safe trajectory" and row["cause"] == "coverage"
+    assert row["peaks"] is None and (row["runway_x_m"], row["runway_y_m"]) == (case["runway"]["x_m"],
+                                                                              case["runway"]["y_m"])
     with pytest.raises(mc.CampaignError, match="no node of the DEM"):
         mc.Campaign.from_dict({"world": {"kind": "dem", "dem": "sample:topobathy.npz", "edge_margin_m": 120000}})
     with pytest.raises(mc.CampaignError, match="peaks: not a key of kind = 'dem'"):
