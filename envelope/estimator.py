@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import pickle
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -357,17 +357,27 @@ class Estimator:
             V, P = u * sV, w * sP
         return V, P, exists
 
-    def envelope(self, degree: float, allow_extrapolation: bool = False, h=None) -> "Envelope":
+    def envelope(self, degree: float, allow_extrapolation: bool = False, h=None,
+                 uncertainty_deg: float = 0.0) -> "Envelope":
         """The whole envelope of one failure degree on the database's (h, gamma) grid; or at the
         altitudes ``h`` [m] only (the hold needs one: the first command is not kept waiting for
-        the erosion of every slice)."""
+        the erosion of every slice). With ``uncertainty_deg`` > 0, the envelope at every degree
+        within that of ``degree``: the intersection of the slices at the degree and at its two
+        bounds (kept within the trained range), :class:`Envelope`'s ``also_at``."""
         self._check_degree(np.asarray(degree, float), allow_extrapolation)
         h = np.array(self.meta["h"]) if h is None else np.atleast_1d(np.asarray(h, float))
         g = np.array(self.meta["gamma"])
+        also = ()
+        if uncertainty_deg > 0:
+            lo, hi = self.degree_range
+            bound = max(abs(lo), abs(hi)) if self.mirrors else None
+            also = tuple(float(np.clip(degree + s * uncertainty_deg, -bound if bound else lo, bound if bound else hi))
+                         for s in (-1.0, 1.0))
+        env = Envelope(self, float(degree), h, g, None, None, None, tuple(d for d in also if d != float(degree)))
         H, G = np.meshgrid(h, g, indexing="ij")
-        V, P, ok = self.boundary(H.ravel(), G.ravel(), np.full(H.size, float(degree)), True)
+        V, P, ok = env.boundary(H.ravel(), G.ravel())
         shape = (len(h), len(g), self.K)
-        return Envelope(self, float(degree), h, g, V.reshape(shape), P.reshape(shape), ok.reshape(shape[:2]))
+        return replace(env, V=V.reshape(shape), psidot=P.reshape(shape), exists=ok.reshape(shape[:2]))
 
     # -- CasADi
     def casadi(self):
@@ -442,30 +452,72 @@ def erode(u: np.ndarray, w: np.ndarray, margin: float, quad_segs: int = 8, only:
     kept[kept] &= (shapely.get_type_id(parts[best[kept]]) == 3) & (parts_area[best[kept]] > 0)
     out = np.repeat(xy.mean(axis=1, keepdims=True), K, axis=1)   # an empty slice: its vertices' mean
     if kept.any():
-        ring = shapely.get_exterior_ring(parts[best[kept]])
-        flip = ~shapely.is_ccw(ring)
-        ring[flip] = shapely.reverse(ring[flip])
-        # each ring on its own row (padded), so that a slice's points depend on that slice alone: on a
-        # shared axis they moved by 1e-12 with the batch, which moved paper.toml's touchdown from +16 to
-        # +33 m once its hold was chosen from one altitude's slices (tests/test_estimator.py)
-        c, ix = shapely.get_coordinates(ring, return_index=True)     # closed rings, flat
-        n = np.bincount(ix, minlength=len(ring))
-        col = np.arange(len(ix)) - np.repeat(np.cumsum(n) - n, n)
-        xy2 = np.zeros((len(ring), n.max(), 2))
-        xy2[ix, col] = c
-        seg = np.hypot(*np.moveaxis(np.diff(xy2, axis=1), 2, 0)) * (np.arange(1, n.max())[None, :] < n[:, None])
-        arc = np.concatenate([np.zeros((len(ring), 1)), np.cumsum(seg, axis=1)], axis=1)   # along each ring
-        L = arc[np.arange(len(ring)), n - 1]
-        s0 = shapely.line_locate_point(ring, shapely.points(xy[kept, 0]))
-        t = (s0[:, None] + L[:, None] * np.arange(K)[None, :] / K) % L[:, None]
-        valid = np.arange(n.max())[None, :] < (n - 1)[:, None]         # segment starts
-        jj = ((arc[:, None, :] <= t[:, :, None]) & valid[:, None, :]).sum(axis=2) - 1
-        jj = np.clip(jj, 0, (n - 2)[:, None])
-        a0, a1 = np.take_along_axis(arc, jj, 1), np.take_along_axis(arc, jj + 1, 1)
-        f = np.clip((t - a0) / np.maximum(a1 - a0, 1e-300), 0.0, 1.0)[..., None]
-        p0 = np.take_along_axis(xy2, jj[..., None].repeat(2, 2), 1)
-        p1 = np.take_along_axis(xy2, (jj + 1)[..., None].repeat(2, 2), 1)
-        out[kept] = p0 + f * (p1 - p0)
+        out[kept] = _resampled(parts[best[kept]], xy[kept, 0], K)
+    return out[..., 0], out[..., 1], kept
+
+
+def _resampled(polygons: np.ndarray, first: np.ndarray, K: int) -> np.ndarray:
+    """Each polygon's exterior ring, counter-clockwise, at K points evenly spaced in arc length, the
+    first the ring's point nearest ``first`` (n, 2): (n, K, 2)."""
+    ring = shapely.get_exterior_ring(polygons)
+    flip = ~shapely.is_ccw(ring)
+    ring[flip] = shapely.reverse(ring[flip])
+    # each ring on its own row (padded), so that a slice's points depend on that slice alone: on a
+    # shared axis they moved by 1e-12 with the batch, which moved paper.toml's touchdown from +16 to
+    # +33 m once its hold was chosen from one altitude's slices (tests/test_estimator.py)
+    c, ix = shapely.get_coordinates(ring, return_index=True)     # closed rings, flat
+    n = np.bincount(ix, minlength=len(ring))
+    col = np.arange(len(ix)) - np.repeat(np.cumsum(n) - n, n)
+    xy2 = np.zeros((len(ring), n.max(), 2))
+    xy2[ix, col] = c
+    seg = np.hypot(*np.moveaxis(np.diff(xy2, axis=1), 2, 0)) * (np.arange(1, n.max())[None, :] < n[:, None])
+    arc = np.concatenate([np.zeros((len(ring), 1)), np.cumsum(seg, axis=1)], axis=1)   # along each ring
+    L = arc[np.arange(len(ring)), n - 1]
+    s0 = shapely.line_locate_point(ring, shapely.points(first))
+    t = (s0[:, None] + L[:, None] * np.arange(K)[None, :] / K) % L[:, None]
+    valid = np.arange(n.max())[None, :] < (n - 1)[:, None]         # segment starts
+    jj = ((arc[:, None, :] <= t[:, :, None]) & valid[:, None, :]).sum(axis=2) - 1
+    jj = np.clip(jj, 0, (n - 2)[:, None])
+    a0, a1 = np.take_along_axis(arc, jj, 1), np.take_along_axis(arc, jj + 1, 1)
+    f = np.clip((t - a0) / np.maximum(a1 - a0, 1e-300), 0.0, 1.0)[..., None]
+    p0 = np.take_along_axis(xy2, jj[..., None].repeat(2, 2), 1)
+    p1 = np.take_along_axis(xy2, (jj + 1)[..., None].repeat(2, 2), 1)
+    return p0 + f * (p1 - p0)
+
+
+def intersect(polygons: list[tuple[np.ndarray, np.ndarray, np.ndarray]]):
+    """Slices at several failure degrees, each (u, w (m, K) normalised coordinates counter-clockwise,
+    exists (m,) bool) -> their intersection slice by slice (u, w (m, K), exists (m,)): what lies
+    inside the slice at every degree. Where it splits, the largest part is kept, resampled as
+    :func:`erode` resamples, from the point nearest the first degree's first vertex; a slice
+    missing at any degree (or running clockwise at one) is empty (its first polygon's vertices' mean)."""
+    u0, w0, _ = polygons[0]
+    m, K = u0.shape
+    ok = np.logical_and.reduce([e for _, _, e in polygons])
+    for u, w, _ in polygons:
+        ok &= 0.5 * (u * np.roll(w, -1, 1) - np.roll(u, -1, 1) * w).sum(1) > 0
+    todo = np.flatnonzero(ok)
+    common = None
+    for u, w, _ in polygons:
+        xy = np.stack([u[todo], w[todo]], axis=-1)
+        p = shapely.polygons(np.concatenate([xy, xy[:, :1]], axis=1))
+        bad = ~shapely.is_valid(p)
+        p[bad] = shapely.make_valid(p[bad])
+        common = p if common is None else shapely.intersection(common, p)
+    xy0 = np.stack([u0, w0], axis=-1)
+    out = np.repeat(xy0.mean(axis=1, keepdims=True), K, axis=1)
+    kept = np.zeros(m, bool)
+    if len(todo):
+        parts, owner = shapely.get_parts(common, return_index=True)
+        owner = todo[owner]
+        area = np.where(shapely.get_type_id(parts) == 3, shapely.area(parts), 0.0)
+        best = np.full(m, -1)
+        order = np.lexsort((area, owner))              # the last of each owner is its largest
+        best[owner[order]] = order
+        kept = best >= 0
+        kept[kept] &= area[best[kept]] > 0
+        if kept.any():
+            out[kept] = _resampled(parts[best[kept]], xy0[kept, 0], K)
     return out[..., 0], out[..., 1], kept
 
 
@@ -483,7 +535,9 @@ def _inside(V, P, bV, bP) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class Envelope:
     """The estimated envelope of one failure degree: boundaries on the (h, gamma) grid,
-    V, psidot (nh, ng, K) [m/s, rad/s]; exists (nh, ng)."""
+    V, psidot (nh, ng, K) [m/s, rad/s]; exists (nh, ng). Where the estimate is uncertain,
+    ``also_at`` holds further degrees [deg] (its bounds: :meth:`Estimator.envelope`), and the
+    envelope is what lies inside the estimate at every one of them."""
 
     estimator: Estimator
     degree: float
@@ -492,18 +546,40 @@ class Envelope:
     V: np.ndarray
     psidot: np.ndarray
     exists: np.ndarray
+    also_at: tuple[float, ...] = ()
+
+    @property
+    def degrees(self) -> tuple[float, ...]:
+        """Every degree the envelope holds at: its own first."""
+        return (self.degree, *self.also_at)
+
+    def boundary(self, h, gamma):
+        """The boundary at arbitrary (h [m], gamma [rad]) (broadcast, m points): V (m, K) [m/s],
+        psidot (m, K) [rad/s], exists (m,): the estimator's at the degree, or where ``also_at`` is
+        given the intersection of its slices at every degree (:func:`intersect`)."""
+        h, gamma = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float)) for a in (h, gamma)))
+        out = [self.estimator.boundary(h, gamma, np.full(h.shape, d), True) for d in self.degrees]
+        if len(out) == 1:
+            return out[0]
+        (v0, v1), (p0, p1) = self.estimator.meta["V_range"], self.estimator.meta["psidot_range"]
+        sV, sP = v1 - v0, p1 - p0
+        u, w, ok = intersect([(V / sV, P / sP, e) for V, P, e in out])
+        return u * sV, w * sP, ok
 
     def contains(self, h, V, gamma, psidot) -> np.ndarray:
         """Vectorised membership of manoeuvres (SI) in the estimated envelope; the boundary at
-        each point's own (h, gamma) is evaluated by the networks (no grid interpolation)."""
+        each point's own (h, gamma) is evaluated by the networks (no grid interpolation). Where the
+        envelope holds at several degrees, a member is inside the estimate at every one."""
         h, V, gamma, psidot = np.broadcast_arrays(*(np.asarray(a, float) for a in (h, V, gamma, psidot)))
         if not all(np.all(np.isfinite(a)) for a in (h, V, gamma, psidot)):
             raise EstimatorError("manoeuvre contains NaN or infinity")
         shape = h.shape
         hg, at = np.unique(np.column_stack([h.ravel(), gamma.ravel()]), axis=0, return_inverse=True)
-        bV, bP, ok = self.estimator.boundary(hg[:, 0], hg[:, 1], np.full(len(hg), self.degree), True)
         at = at.ravel()                                  # each (h, gamma) slice evaluated (and eroded) once
-        inside = _inside(V.ravel(), psidot.ravel(), bV[at], bP[at]) & ok[at]
+        inside = np.ones(h.size, bool)
+        for d in self.degrees:
+            bV, bP, ok = self.estimator.boundary(hg[:, 0], hg[:, 1], np.full(len(hg), d), True)
+            inside &= _inside(V.ravel(), psidot.ravel(), bV[at], bP[at]) & ok[at]
         inside &= (h.ravel() >= self.h[0]) & (h.ravel() <= self.h[-1])
         inside &= (gamma.ravel() >= self.gamma[0] - 1e-12) & (gamma.ravel() <= self.gamma[-1] + 1e-12)
         return inside.reshape(shape)

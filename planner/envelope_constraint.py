@@ -325,7 +325,7 @@ def _boundary_samples(env: Envelope) -> tuple[list[np.ndarray], np.ndarray]:
     th_g = [(x, (k,)) for k, x in enumerate(g)] + [(0.5 * (g[k] + g[k + 1]), (k, k + 1)) for k in range(len(g) - 1)]
     HG = np.array([[a, b] for a, _ in th_h for b, _ in th_g])
     own = [([ih * len(g) + ig for ih in nh for ig in ng] * 4)[:4] for _, nh in th_h for _, ng in th_g]
-    V, P, ok = env.estimator.boundary(HG[:, 0], HG[:, 1], np.full(len(HG), env.degree), allow_extrapolation=True)
+    V, P, ok = env.boundary(HG[:, 0], HG[:, 1])
     s = np.linspace(0.0, 1.0, EDGE_SAMPLES, endpoint=False)
     nxt = np.roll(np.arange(V.shape[1]), -1)
     n = np.flatnonzero(ok)

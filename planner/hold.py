@@ -93,7 +93,7 @@ def _well_inside(envelope, h: float, V, G, P) -> np.ndarray:
     (V +- DV, psidot +- DPSIDOT) inside the networks' own boundary at (h, gamma)."""
     ok = np.zeros(len(V), bool)
     for g in np.unique(G):
-        bV, bP, exists = envelope.estimator.boundary(h, g, envelope.degree, allow_extrapolation=True)
+        bV, bP, exists = envelope.boundary(h, g)
         if not exists[0]:
             continue
         sel = np.flatnonzero(G == g)

@@ -38,6 +38,9 @@ class PlannerOptions:
                                             # campaign it took case 40 from 478 to 95 s of planning CPU time and
                                             # the 121 flights with a hold from 3120 to 2637 s, but case 120 was
                                             # refused in flight (docs/main-job.md, twenty-first stop)
+    estimate_uncertainty_deg: float = 0.0   # the planning envelope holds at every failure degree within this of
+                                            # the estimate: the estimate's slices intersected with those at its
+                                            # bounds (envelope.estimator.Estimator.envelope); 0 = the estimate alone
     design_turbulence: str = DESIGN_TURBULENCE   # the air the planner assumes: a failure whose first hold the
                                                  # tracking loop cannot hold in it is refused at the failure
                                                  # (planner.gust_response); "none" turns the check off

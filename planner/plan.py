@@ -59,14 +59,17 @@ def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
 def envelope_for(sc: Scenario, estimator: Estimator, h=None, degree_deg: float | None = None):
     """The planning envelope: the estimate for the degree the planner believes (or
     ``degree_deg``), its slices eroded by the estimator's margin and the scenario's flight margin
-    (:mod:`planner.margins`); on the database's grid, or at the altitudes ``h`` [m] only
-    (Estimator.envelope)."""
+    (:mod:`planner.margins`), and intersected with the estimate's at the bounds of its uncertainty
+    (``[planner] estimate_uncertainty_deg``); on the database's grid, or at the altitudes ``h`` [m]
+    only (Estimator.envelope)."""
     check_scenario(sc, estimator)
     m = margins_for(sc, estimator)
     if m.flight:
         estimator = estimator.conservative(m.boundary)
     # the planner knows the estimate, not the truth
-    return estimator.envelope(sc.planned_degree_deg if degree_deg is None else degree_deg, h=h)
+    uncertainty = sc.options.estimate_uncertainty_deg if sc.failure_kind != "damage" else 0.0
+    return estimator.envelope(sc.planned_degree_deg if degree_deg is None else degree_deg, h=h,
+                              uncertainty_deg=uncertainty)
 
 
 @dataclass(frozen=True)

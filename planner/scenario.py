@@ -301,7 +301,10 @@ class Scenario:
             resolve_diverged_guides=V.boolean("planner", "resolve_diverged_guides",
                                               p.get("resolve_diverged_guides", dflt.resolve_diverged_guides), E),
             design_turbulence=V.choice("planner", "design_turbulence",
-                                       p.get("design_turbulence", dflt.design_turbulence), LEVELS, E))
+                                       p.get("design_turbulence", dflt.design_turbulence), LEVELS, E),
+            estimate_uncertainty_deg=V.number("planner", "estimate_uncertainty_deg",
+                                              p.get("estimate_uncertainty_deg", dflt.estimate_uncertainty_deg),
+                                              E, 0.0, 10.0))
         name = V.text("", "name", d.get("name", default_name), E)
         wind = Wind(V.number("wind", "speed_mps", wd.get("speed_mps", 0.0), E, 0.0, 50.0),
                     V.number("wind", "from_deg", wd.get("from_deg", 0.0), E, -360.0, 360.0),
