@@ -113,6 +113,8 @@ class Campaign:
     turbulence: tuple[str, ...] = ("moderate",)
     dispersion: float = 0.10                   # each of longitudinal, lateral, control within +-
     estimate_error_deg: float = 1.0            # uniform within +-
+    estimate_uncertainty_deg: float | None = None   # what every case's planner is told its estimate's error is
+                                                    # within ([planner] estimate_uncertainty_deg); None: nothing
     planning_latency_s: float | None = None    # None: every case charges its measured planning time
     resolve_diverged_guides: bool = False      # every case's [planner] resolve_diverged_guides (planner.options)
 
@@ -151,7 +153,7 @@ class Campaign:
             dem = dem if dem.startswith("sample:") else str(Path(dem).resolve())
         s = V.table("start", d.get("start", {}), ("distance_m", "h_m", "min_height_above_ground_m", "V_mps"), E)
         f = V.table("failure", d.get("failure", {}), ("kind", "degree_deg", "both_signs", "estimate_error_deg",
-                                                      "damage_cases"), E)
+                                                      "estimate_uncertainty_deg", "damage_cases"), E)
         a = V.table("air", d.get("air", {}), ("wind_speed_mps", "turbulence", "dispersion"), E)
 
         def rng_(sec, key, v, default: Range, lo, hi) -> Range:
@@ -180,7 +182,8 @@ class Campaign:
                         E)
         damage = f.get("damage_cases", list(dflt.damage_cases))
         if kind == "damage":
-            jam_keys = [k for k in ("degree_deg", "both_signs", "estimate_error_deg") if k in f]
+            jam_keys = [k for k in ("degree_deg", "both_signs", "estimate_error_deg", "estimate_uncertainty_deg")
+                        if k in f]
             if jam_keys:
                 raise E(f"[failure] {', '.join(jam_keys)}: a jam's keys; kind = \"damage\" draws its case from "
                         "damage_cases (planned as it is, without an estimate error)")
@@ -215,6 +218,8 @@ class Campaign:
             both_signs=kind != "damage" and V.boolean("failure", "both_signs", f.get("both_signs", dflt.both_signs), E),
             estimate_error_deg=0.0 if kind == "damage" else V.number(
                 "failure", "estimate_error_deg", f.get("estimate_error_deg", dflt.estimate_error_deg), E, 0, 10),
+            estimate_uncertainty_deg=None if f.get("estimate_uncertainty_deg") is None else V.number(
+                "failure", "estimate_uncertainty_deg", f["estimate_uncertainty_deg"], E, 0, 10),
             wind_speed_mps=rng_("air", "wind_speed_mps", a.get("wind_speed_mps"), dflt.wind_speed_mps, 0, 50),
             turbulence=turb,
             dispersion=V.number("air", "dispersion", a.get("dispersion", dflt.dispersion), E, 0, 0.5),
@@ -234,6 +239,8 @@ class Campaign:
             del d["planning_latency_s"]
         if not d["resolve_diverged_guides"]:
             del d["resolve_diverged_guides"]
+        if d["estimate_uncertainty_deg"] is None:
+            del d["estimate_uncertainty_deg"]
         if self.kind != "damage":         # a jam campaign's identity is what it was before damage cases
             del d["damage_cases"]
         if self.terrain == "gaussians":   # and a Gaussian one's what it was before DEM worlds
@@ -259,6 +266,9 @@ class Campaign:
             lim = trained_limit_deg(self.kind)
             err = float(np.clip(degree + err, -lim, lim) - degree)
             failure = {"kind": self.kind, "degree_deg": round(degree, 3), "estimate_error_deg": round(err, 3)}
+        planner = {**({"resolve_diverged_guides": True} if self.resolve_diverged_guides else {}),
+                   **({"estimate_uncertainty_deg": self.estimate_uncertainty_deg}
+                      if self.estimate_uncertainty_deg is not None else {})}
         disp = {k: float(rng.uniform(-self.dispersion, self.dispersion)) for k in ("longitudinal", "lateral",
                                                                                     "control")}
         return {
@@ -273,7 +283,7 @@ class Campaign:
             "dispersion": disp,
             "flight": {"seed": int(rng.integers(0, 2**31)),
                        **({} if self.planning_latency_s is None else {"planning_latency_s": self.planning_latency_s})},
-            **({"planner": {"resolve_diverged_guides": True}} if self.resolve_diverged_guides else {}),
+            **({"planner": planner} if planner else {}),
         }
 
     def _heading(self, rng, runway: dict) -> dict:

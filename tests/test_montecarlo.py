@@ -129,6 +129,20 @@ def test_cases_are_deterministic_and_feasible_by_construction():
     assert min(degrees) < 0 < max(degrees)                       # both signs
 
 
+def test_a_campaign_can_tell_every_planner_its_estimates_uncertainty():
+    """[failure] estimate_uncertainty_deg reaches every case's [planner] (and the campaign's identity);
+    without it no case has the key (the campaign is what it was); a damage campaign refuses it."""
+    from planner.scenario import Scenario
+
+    told = mc.Campaign.from_dict({"campaign": {"cases": 3, "seed": 3}, "failure": {"estimate_uncertainty_deg": 1.0}})
+    plain = mc.Campaign.from_dict({"campaign": {"cases": 3, "seed": 3}})
+    assert Scenario.from_dict(told.scenario(1)).options.estimate_uncertainty_deg == 1.0
+    assert "planner" not in plain.scenario(1) and told.digest() != plain.digest()
+    assert {k: v for k, v in told.scenario(1).items() if k != "planner"} == plain.scenario(1)
+    with pytest.raises(mc.CampaignError, match="a jam's keys"):
+        mc.Campaign.from_dict({"failure": {"kind": "damage", "estimate_uncertainty_deg": 1.0}})
+
+
 def test_a_dem_campaign_places_its_runways_and_starts_on_the_dem():
     """[world] kind = "dem": every case's runway is a node of the DEM on land, on its ground, with
     no node within the radius more than the relief above it (checked node by node, against the
@@ -195,7 +209,7 @@ def test_a_fixed_planning_latency_reaches_every_case_and_keeps_old_digests():
     assert fixed.digest() != measured.digest()
     legacy = {k: v for k, v in mc.asdict(measured).items()     # the fields before these keys existed
               if k not in ("planning_latency_s", "damage_cases", "resolve_diverged_guides", "terrain", "dem",
-                           "max_relief_near_runway_m", "edge_margin_m")}
+                           "max_relief_near_runway_m", "edge_margin_m", "estimate_uncertainty_deg")}
     assert measured.digest() == mc.hashlib.sha256(mc.json.dumps(legacy, sort_keys=True, default=str)
                                                   .encode()).hexdigest()
     with pytest.raises(mc.CampaignError, match="planning_latency_s"):
