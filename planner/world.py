@@ -17,9 +17,10 @@ rows are the very formulas of those classes (``clearance_exprs``, ``required_exp
 on an NLP built for another world is the plan on one built for it (``tests/test_world.py``).
 
 What stays structure, and so keys the NLP (:func:`key`): the number of peaks (one clearance row per
-peak and one for the base), or a parametric DEM's grid shape and outside policy, or a baked DEM, whether a clearance is required at all (h_cl > 0: the
-buffer's taper divides by it), and whether the wind is calm, steady or sheared (a calm wind adds no
-term; a steady one no dependence on altitude: the Jacobian's sparsity is the baked one's).
+peak and one for the base), or a parametric DEM's grid shape and outside policy, or a baked DEM;
+whether a clearance is required at all (h_cl > 0: the buffer's taper divides by it); and whether
+the wind is calm, steady or sheared (a calm wind adds no term; a steady one no dependence on
+altitude: the Jacobian's sparsity is the baked one's).
 
 The parameter vector (:func:`values`), in order: for a Gaussian world the base [m] and, per peak,
 its north, east [m], height [m] and widths sx, sy [m] (a DEM: none); the clearance h_cl [m], its
