@@ -553,6 +553,14 @@ class Envelope:
         """Every degree the envelope holds at: its own first."""
         return (self.degree, *self.also_at)
 
+    @property
+    def described(self) -> str:
+        """How a message names it: "the estimated envelope", and where it holds at several degrees, which."""
+        if not self.also_at:
+            return "the estimated envelope"
+        return (f"the estimated envelope of every degree from {min(self.degrees):g} to {max(self.degrees):g} deg "
+                f"(the estimate, {self.degree:g} deg, and its uncertainty: [planner] estimate_uncertainty_deg)")
+
     def boundary(self, h, gamma):
         """The boundary at arbitrary (h [m], gamma [rad]) (broadcast, m points): V (m, K) [m/s],
         psidot (m, K) [rad/s], exists (m,): the estimator's at the degree, or where ``also_at`` is

@@ -67,7 +67,8 @@ class EnvelopeConstraint:
             raise ValueError(f"envelope constraint form must be one of {FORMS} or None, got {self.form!r}")
         env = self.envelope
         if not np.any(env.exists):
-            raise EmptyEnvelope(f"the estimated envelope of degree {env.degree:g} has no manoeuvre at any altitude "
+            named = env.described if env.also_at else f"the estimated envelope of degree {env.degree:g}"
+            raise EmptyEnvelope(f"{named} has no manoeuvre at any altitude "
                                 "or flight-path angle: there is nothing to plan in")
         (v0, v1), (p0, p1) = env.estimator.meta["V_range"], env.estimator.meta["psidot_range"]
         sV, sP = v1 - v0, p1 - p0

@@ -80,7 +80,7 @@ def _grid(envelope, h: float, gammas) -> tuple[np.ndarray, np.ndarray, np.ndarra
     lim = envelope.limits()
     ih = int(np.argmin(np.abs(envelope.h - h)))
     if not np.isfinite(lim["V_min"][ih]).any():          # every slice at this altitude is empty
-        raise NoHold(f"the estimated envelope has no manoeuvre at {h:.0f} m")
+        raise NoHold(f"{envelope.described} has no manoeuvre at {h:.0f} m")
     Vmin, Vmax = np.nanmin(lim["V_min"][ih]), np.nanmax(lim["V_max"][ih])
     pmin, pmax = np.nanmin(lim["psidot_min"][ih]), np.nanmax(lim["psidot_max"][ih])
     V, G, P = np.meshgrid(np.arange(np.ceil(Vmin), np.floor(Vmax) + 0.5, 1.0), gammas, np.linspace(pmin, pmax, 41),

@@ -31,11 +31,11 @@ def envelope_at(envelope, h: float) -> str:
     held = [(g, envelope.contains(h, VV, g, PP)) for g in envelope.gamma]
     held = [(g, ok) for g, ok in held if ok.any()]
     if not held:
-        return f"the estimated envelope has no manoeuvre at {h:.0f} m"
+        return f"{envelope.described} has no manoeuvre at {h:.0f} m"
     ok = np.any([k for _, k in held], axis=0)
     deg = np.rad2deg
     straight = bool((ok & (PP == 0.0)).any())
-    return (f"the estimated envelope at {h:.0f} m holds flight-path angles {deg(held[0][0]):+.0f} to "
+    return (f"{envelope.described} at {h:.0f} m holds flight-path angles {deg(held[0][0]):+.0f} to "
             f"{deg(held[-1][0]):+.0f} deg, at {VV[ok].min():.0f}-{VV[ok].max():.0f} m/s, turning "
             f"{deg(PP[ok].min()):+.1f} to {deg(PP[ok].max()):+.1f} deg/s (+ right)"
             + ("" if straight else ", never straight"))

@@ -102,3 +102,15 @@ def test_the_scenario_takes_the_uncertainty_and_the_planner_plans_in_it(reserved
     assert envelope_for(Scenario.from_dict(MINI), est).degrees == (10.0,)
     with pytest.raises(ScenarioError, match="estimate_uncertainty_deg"):
         Scenario.from_dict({**MINI, "planner": {**MINI["planner"], "estimate_uncertainty_deg": -1.0}})
+
+
+def test_a_refusal_names_the_uncertainty_it_planned_for(reserved):
+    """Where the bounds of the estimate's uncertainty hold no manoeuvre (a 19 deg jam estimated to
+    +-1 deg: the conservative reserved envelope is empty from 19.5 deg), the hold's refusal says which
+    degrees the envelope was to hold at; the estimate alone still holds manoeuvres (the control)."""
+    from planner.hold import NoHold, _grid
+
+    env = reserved.envelope(19.0, uncertainty_deg=1.0)
+    assert not env.exists.any() and reserved.envelope(19.0).exists.any()
+    with pytest.raises(NoHold, match=r"every degree from 18 to 20 deg .*estimate_uncertainty_deg"):
+        _grid(env, 5000.0, env.gamma)
