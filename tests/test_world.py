@@ -102,7 +102,8 @@ def test_the_parametric_world_is_the_baked_world(mini, monkeypatch):
     flown segment (tracking buffer, lateral buffer, safe tail in the wind) and a guide, with equal
     sparsity; on a segment and a guide over an evenly spaced DEM (its spline's coefficients
     parameters, the clearance points repair points too, some nodes beyond the DEM, where it is
-    clamped), against CasADi's bspline interpolant and its derivatives; and on a segment over an
+    clamped; and with the sea-level row of outside = "sea-level"), against CasADi's bspline
+    interpolant and its derivatives; and on a segment over an
     uneven DEM (its spline baked in, its clearance and wind parameters). Negative control: the same
     NLP filled with another world's numbers gives other clearance rows and other dynamics (the
     wind), and over a DEM another DEM of the grid gives other clearance rows."""
@@ -123,6 +124,8 @@ def test_the_parametric_world_is_the_baked_world(mini, monkeypatch):
              (on_dem, dataclasses.replace(b, terrain=dem), SEGMENT, Mesh.uniform(2, 5), 0, 2, True),
              (on_dem, dataclasses.replace(a, terrain=_dem(height=1400.0, east=5000.0)), GUIDE, Mesh.uniform(5, 4),
               0, 0, True),
+             (dataclasses.replace(a, terrain=dem.with_outside("sea-level")),
+              dataclasses.replace(b, terrain=dem.with_outside("sea-level")), SEGMENT, Mesh.uniform(2, 5), 0, 0, True),
              (on_uneven, dataclasses.replace(b, terrain=uneven), SEGMENT, Mesh.uniform(2, 5), 0, 0, False))
     for a, b, role, mesh, shape, repair, dem in cases:
         clear_built()
