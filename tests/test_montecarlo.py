@@ -129,6 +129,17 @@ def test_cases_are_deterministic_and_feasible_by_construction():
     assert min(degrees) < 0 < max(degrees)                       # both signs
 
 
+def test_every_shipped_campaign_config_loads_and_its_first_case_is_a_scenario():
+    """Each configs/montecarlo*.toml is a valid campaign whose first case loads as a scenario (the
+    keys a config ships are the keys the campaign reads; bad keys are refused: test_bad_campaign_configs)."""
+    from planner.scenario import Scenario
+
+    paths = sorted((ROOT / "configs").glob("montecarlo*.toml"))
+    assert len(paths) >= 8
+    for path in paths:
+        Scenario.from_dict(mc.Campaign.load(path).scenario(0))
+
+
 def test_a_campaign_can_tell_every_planner_its_estimates_uncertainty():
     """[failure] estimate_uncertainty_deg reaches every case's [planner] (and the campaign's identity);
     without it no case has the key (the campaign is what it was); a damage campaign refuses it."""
