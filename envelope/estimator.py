@@ -370,9 +370,9 @@ class Estimator:
         also = ()
         if uncertainty_deg > 0:
             lo, hi = self.degree_range
-            bound = max(abs(lo), abs(hi)) if self.mirrors else None
-            also = tuple(float(np.clip(degree + s * uncertainty_deg, -bound if bound else lo, bound if bound else hi))
-                         for s in (-1.0, 1.0))
+            if self.mirrors:                  # -d by symmetry: the range either side of 0
+                lo, hi = -max(abs(lo), abs(hi)), max(abs(lo), abs(hi))
+            also = tuple(float(np.clip(degree + s * uncertainty_deg, lo, hi)) for s in (-1.0, 1.0))
         env = Envelope(self, float(degree), h, g, None, None, None, tuple(d for d in also if d != float(degree)))
         H, G = np.meshgrid(h, g, indexing="ij")
         V, P, ok = env.boundary(H.ravel(), G.ravel())
