@@ -341,7 +341,8 @@ class Campaign:
             raise CampaignError(f"[start] no start {self.start_distance_m.lo:.0f} .. {self.start_distance_m.hi:.0f} m "
                                 f"from the runway at ({rx:.0f}, {ry:.0f}) m lies {m:.0f} m inside the DEM and "
                                 f"{self.min_height_above_ground_m:.0f} m above its ground under "
-                                f"{self.start_h_m.hi:.0f} m; raise [world] edge_margin_m or [start] h_m")
+                                f"{self.start_h_m.hi:.0f} m; lower [world] edge_margin_m or [start] distance_m, "
+                                "or raise [start] h_m")
         return runway, {"x_m": float(sx), "y_m": float(sy), "ground_m": ground}, {"kind": "dem", "path": self.dem}
 
 
