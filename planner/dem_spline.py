@@ -188,11 +188,16 @@ class GridSpline:
     def value(self, x: np.ndarray, y: np.ndarray, data: np.ndarray) -> np.ndarray:
         """(z, slope) at the points (x, y) numerically (2 x N), with the parameter vector ``data``."""
         x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
-        xs, ys, P = ca.MX.sym("x", 1, x.size), ca.MX.sym("y", 1, y.size), ca.MX.sym("P", self.size)
-        f = ca.Function("dem_value", [xs, ys, P], self.at(xs, ys, P))
-        return np.array(f(x.reshape(1, -1), y.reshape(1, -1), data))
+        return np.array(_value_function(self, x.size)(x.reshape(1, -1), y.reshape(1, -1), data))
 
 
 @lru_cache(maxsize=16)
 def _axis(n: int) -> Axis:
     return Axis(n)
+
+
+@lru_cache(maxsize=16)
+def _value_function(spline: GridSpline, n: int) -> ca.Function:
+    """:meth:`GridSpline.value`'s Function at n points, built once: the NLP's own gathers and spline."""
+    xs, ys, P = ca.MX.sym("x", 1, n), ca.MX.sym("y", 1, n), ca.MX.sym("P", spline.size)
+    return ca.Function("dem_value", [xs, ys, P], spline.at(xs, ys, P))
