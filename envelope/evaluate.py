@@ -184,11 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     if not degrees or missing:
         print(f"error: degrees {missing or degrees} are not in {args.db}", file=sys.stderr)
         return ExitCode.BAD_INPUT
-    same = est.meta.get("db_sha256") == b.sha256
+    same = b.sha256 in (est.meta.get("db_sha256"), est.meta.get("held_out_db_sha256"))
     if not same:
-        print(f"warning: {args.db} is not the database this estimator was trained on (content sha256 "
-              f"{b.sha256[:12]}…, trained on {str(est.meta.get('db_sha256'))[:12]}…): its held-out degrees may "
-              "not be held out here", file=sys.stderr)
+        print(f"warning: {args.db} is not the database this estimator was trained on, nor the one it was measured "
+              f"on (content sha256 {b.sha256[:12]}…, trained on {str(est.meta.get('db_sha256'))[:12]}…): its held-out "
+              "degrees may not be held out here", file=sys.stderr)
     res = evaluate(est, b, degrees)
     res["same_database_as_training"] = same
     if args.figure:

@@ -17,9 +17,13 @@ unchanged. Held-out metrics: for damage cases, database slices the table did not
 on every other flight-path angle, and separately every other altitude, predict the slices in
 between, at twice the shipped spacing); for jams, held-out degrees. The conservative margin is
 calibrated on slices the table did not see (for jams: leave-one-degree-out), never on the held-out ones.
+A jam's held-out degrees are either left out of the table (``--hold-out``: the table then measured is
+coarser there than the whole database's), or are those of a second database on the same grid
+(``--held-out-db``: the table as shipped, measured at degrees between its own).
 
     python -m envelope.slices --mfe-db data/mfe-damage.h5 --out envelope/estimator_data/damage-reserved
     python -m envelope.slices --mfe-db data/mfe-aileron.h5 --hold-out 2.5,7.5,12.5,17.5 --out DIR
+    python -m envelope.slices --mfe-db data/mfe-elevator.h5 --held-out-db data/mfe-elevator-midpoints.h5 --out DIR
 """
 from __future__ import annotations
 
@@ -196,16 +200,47 @@ def held_out_metrics(b: store.Boundaries, margin: float) -> dict:
     return out
 
 
-def build(b: store.Boundaries, bound: float = BOUND, hold_out=()) -> Estimator:
+def truth_problems(b: store.Boundaries, truth: store.Boundaries) -> list[str]:
+    """Why the slices of ``truth`` cannot measure a table built on ``b`` (empty list: they can): the
+    same aircraft, failure kind, envelope and control reserve, the same (h, gamma, V, psidot) grid and
+    K, and none of the table's degrees."""
+    from envelope.train import failure_kind
+
+    problems = [f"{name} is {x!r} there and {y!r} in the table's database"
+                for name, x, y in (("the aircraft", truth.aircraft, b.aircraft),
+                                   ("the failure kind", failure_kind(truth), failure_kind(b)),
+                                   ("the envelope", truth.envelope, b.envelope),
+                                   ("the control reserve", truth.control_reserve, b.control_reserve),
+                                   ("K", truth.V.shape[-1], b.V.shape[-1])) if x != y]
+    problems += [f"its {name} axis is not the table's database's" for name in ("h", "gamma", "V_axis", "psidot_axis")
+                 if not np.array_equal(getattr(truth, name), getattr(b, name))]
+    shared = sorted(set(failure_degrees(truth)) & set(failure_degrees(b)))
+    if shared:
+        problems.append(f"it holds the table's own degrees {shared}: those are not held out")
+    if not failure_degrees(truth):
+        problems.append("it holds no failure degree")
+    return problems
+
+
+def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.Boundaries | None = None) -> Estimator:
     """The table of ``b`` with its conservative margin calibrated on slices it did not see
     (:func:`envelope.train.calibrate_margin`) and its held-out metrics in its metadata. Damage
     cases: all cases, held-out slices (:func:`held_out_pairs`). Jams: every degree but
     ``hold_out``, calibrated leave-one-degree-out, measured on the held-out degrees
-    (:func:`envelope.evaluate.evaluate`, as a network is)."""
+    (:func:`envelope.evaluate.evaluate`, as a network is); or, with ``truth`` (a database of other
+    degrees on the same grid, :func:`truth_problems`), every degree of ``b`` in the table, measured on
+    every degree of ``truth``: the table as shipped, at degrees between its own."""
     from envelope.evaluate import evaluate
     from envelope.train import calibrate_margin, failure_kind
 
     t0 = time.perf_counter()
+    if truth is not None and hold_out:
+        raise ValueError("give held-out degrees or a database of held-out degrees, not both")
+    if truth is not None:
+        problems = (["damage cases are not interpolated: their held-out metrics are of slices"]
+                    if failure_kind(b) == "damage" else truth_problems(b, truth))
+        if problems:
+            raise ValueError(f"the held-out database cannot measure this table: {'; '.join(problems)}")
     if failure_kind(b) == "damage":
         if hold_out:
             raise ValueError("damage cases are not interpolated, so none is held out: their held-out metrics are "
@@ -225,8 +260,12 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=()) -> Estimator:
         est = table(b, degrees=train)
         est.meta.update(held_out_degrees_deg=held, conservative_margin=margin, conservative_calibration=(
             f"leave-one-degree-out tables below {bound:g} false-safe area"))
+        if truth is not None:
+            held = failure_degrees(truth)
+            est.meta.update(held_out_degrees_deg=held, held_out_db_sha256=truth.sha256)
         if held:
-            est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b, held).items() if k != "per_degree"}
+            est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b if truth is None else truth, held).items()
+                                            if k != "per_degree"}
     est.meta["build_time_s"] = time.perf_counter() - t0
     return est
 
@@ -276,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--false-safe-bound", type=float, default=BOUND)
     ap.add_argument("--hold-out", default="", help="jams: comma-separated degrees left out of the table and measured "
                                                    "(as envelope.train's); damage cases: none")
+    ap.add_argument("--held-out-db", type=Path, help="jams: a database of other degrees on the same grid (its own "
+                    "config): every degree of --mfe-db goes in the table, and it is measured on these")
     args = ap.parse_args(argv)
     try:
         hold_out = tuple(float(x) for x in args.hold_out.split(",") if x.strip())
@@ -292,7 +333,13 @@ def main(argv: list[str] | None = None) -> int:
         if problems:
             raise ValueError(f"{args.mfe_db} is not a sound MFE database: {'; '.join(problems)}")
         b = store.read_boundaries(args.mfe_db, args.envelope)
-        est = build(b, args.false_safe_bound, hold_out)
+        truth = None
+        if args.held_out_db is not None:
+            problems = store.check(args.held_out_db)
+            if problems:
+                raise ValueError(f"{args.held_out_db} is not a sound MFE database: {'; '.join(problems)}")
+            truth = store.read_boundaries(args.held_out_db, args.envelope)
+        est = build(b, args.false_safe_bound, hold_out, truth)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT

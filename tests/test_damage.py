@@ -100,6 +100,36 @@ def test_a_jam_table_is_measured_on_degrees_it_never_held():
         slices.build(_ellipses(_affine), hold_out=(1.0,))
 
 
+def test_a_jam_table_is_measured_on_a_database_of_degrees_between_its_own():
+    """With a second database on the same grid (``truth``), every degree of the first goes in the table
+    and the held-out metrics are of the second's degrees: for the affine family the table is exact
+    between its degrees, so they score 1. The control: a truth whose slices at those degrees are
+    25 m/s faster than the family's scores far less, so the measurement reads the truth. A truth that
+    shares a degree with the table, lies on another grid, or comes with held-out degrees as well, is
+    refused, naming why."""
+    b = _ellipses(_affine, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder")
+    truth = _ellipses(_affine, degrees=(0.5, 2.5), kind="rudder")
+    est = slices.build(b, truth=truth)
+    assert est.meta["train_degrees_deg"] == [0.0, 1.0, 2.0, 3.0, 4.0] and est.meta["held_out_degrees_deg"] == [0.5, 2.5]
+    assert est.meta["held_out_db_sha256"] == truth.sha256
+    m = est.meta["held_out_metrics"]
+    assert m["median_iou"] > 0.99 and m["false_safe_area"] < 0.01
+    faster = _ellipses(lambda h, g, d: (_affine(h, g, d)[0] + 25.0, _affine(h, g, d)[1]), degrees=(0.5, 2.5),
+                       kind="rudder")
+    m = slices.build(b, truth=faster).meta["held_out_metrics"]
+    assert m["median_iou"] < 0.5 and m["false_safe_area"] > 0.5
+    with pytest.raises(ValueError, match=r"the table's own degrees \[2.0\]"):
+        slices.build(b, truth=_ellipses(_affine, degrees=(0.5, 2.0), kind="rudder"))
+    other = _ellipses(_affine, degrees=(0.5,), kind="rudder")
+    with pytest.raises(ValueError, match="its h axis"):
+        slices.build(b, truth=store.Boundaries(*(other.h[:2] if f == "h" else getattr(other, f)
+                                                 for f in store.Boundaries.__dataclass_fields__)))
+    with pytest.raises(ValueError, match="not both"):
+        slices.build(b, hold_out=(2.0,), truth=truth)
+    with pytest.raises(ValueError, match="damage cases are not interpolated"):
+        slices.build(_ellipses(_affine), truth=_ellipses(_affine, degrees=(3.0,)))
+
+
 def test_a_cell_next_to_an_empty_slice_is_empty_and_a_case_between_cases_is_refused():
     est = slices.table(_ellipses(_affine, empty=[(1, 1, 1)]))        # case 1, h = 1000 m, gamma = -2 deg
     _, _, ok = est.boundary(np.array([500.0, 500.0, 2000.0, 500.0]), np.array([-3, -1, -3, 1]) * DEG, 1.0)
