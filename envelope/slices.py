@@ -38,15 +38,16 @@ import numpy as np
 
 from envelope import store
 from envelope.estimator import Estimator, EstimatorError
+from envelope.lift_coordinates import bands, from_lift, to_lift
 from models.exit_codes import ExitCode
 
 FILE = "slices.npz"         # a slice-table estimator directory: slices.npz + meta.json
-# The kinds whose speeds a table interpolates as a shape about each slice's mean speed, that mean linear in
-# 1/V^2 (SliceTable.speed_range). With the elevator jammed the pitching moment's balance holds alpha, and so
-# the lift coefficient, nearly fixed by the jam: each slice is a band of speeds that moves with the jam as
-# 1/sqrt(C_L) (lift = weight n), and its neighbours' bands hardly overlap. Linear in V, the
-# table put a held-out jam's band between its neighbours' and too wide (docs/failures.md).
-SPEED_SCALED = frozenset({"elevator"})
+# The kinds whose table holds each slice as bands of lift coordinates and interpolates them there
+# (envelope.lift_coordinates, SliceTable.lift). With the elevator jammed the pitching moment's balance holds
+# alpha, and so the lift coefficient, nearly fixed by the jam: each slice is a crescent of speeds that moves
+# with the jam as 1/sqrt(C_L), and its neighbours' hardly overlap. Linear in (V, psidot), the table put a
+# held-out jam's crescent between its neighbours' and too wide (docs/failures.md).
+LIFT_COORDINATES = frozenset({"elevator"})
 BOUND = 0.005               # the conservative margin's false-safe bound (as envelope.train's default)
 
 
@@ -61,9 +62,9 @@ class SliceTable:
     degree: np.ndarray
     y: np.ndarray
     discrete: bool = True       # damage cases: exactly one of the degrees; jams: linear between them
-    speed_range: tuple | None = None  # (V_lo, V_hi) [m/s] of the normalised speeds: each slice's speeds are
-                                      # interpolated as a shape about its mean speed, the mean linear in 1/V^2
-                                      # (SPEED_SCALED kinds); None: the speeds linear, as the other outputs
+    lift: tuple | None = None   # (V_lo, V_hi [m/s], psidot_lo, psidot_hi [rad/s]) of the normalised outputs: the
+                                # points are interpolated in lift coordinates (LIFT_COORDINATES kinds,
+                                # envelope.lift_coordinates); None: linear in the normalised outputs
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """x (m, 3) normalised (h, gamma, degree) -> (K + 1, m, 2), the interface of
@@ -82,27 +83,24 @@ class SliceTable:
                                    (i1, j1, wh * wg))]
         out = np.zeros((x.shape[0], self.y.shape[3], 2))
         area = np.full(x.shape[0], np.inf)
-        shape, inv_mean2 = np.zeros((x.shape[0], self.y.shape[3] - 1)), np.zeros((x.shape[0], 1))
         for d, i, j, w in corners:
             yc = self.y[d, i, j]                                       # (m, K + 1, 2)
-            out += w[:, None, None] * yc
+            points = yc[:, :-1] if self.lift is None else np.stack(to_lift(*self._points(yc[:, :-1])), -1)
+            out[:, :-1] += w[:, None, None] * points
             area = np.where(w > 1e-12, np.minimum(area, yc[:, -1, 0]), area)
-            if self.speed_range is not None:
-                V = self._speed(yc[:, :-1, 0])
-                mean = V.mean(axis=1, keepdims=True)
-                shape += w[:, None] * V / mean
-                inv_mean2 += w[:, None] / mean**2
-        if self.speed_range is not None:
-            lo, hi = self.speed_range
-            out[:, :-1, 0] = 2 * (shape / np.sqrt(inv_mean2) - lo) / (hi - lo) - 1
+        if self.lift is not None:
+            V, P = from_lift(out[:, :-1, 0], out[:, :-1, 1])
+            v0, v1, p0, p1 = self.lift
+            out[:, :-1, 0], out[:, :-1, 1] = 2 * (V - v0) / (v1 - v0) - 1, 2 * (P - p0) / (p1 - p0) - 1
         out[:, -1, 0] = area                                           # the smallest area around: an empty
         out[:, -1, 1] = 0.0                                            # neighbour empties the cell
         return out.transpose(1, 0, 2)
 
-    def _speed(self, y: np.ndarray) -> np.ndarray:
-        """Speeds [m/s] of normalised outputs; an empty slice's (y 0) are the range's middle."""
-        lo, hi = self.speed_range
-        return lo + (y + 1) / 2 * (hi - lo)
+    def _points(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(V [m/s], psidot [rad/s]) of normalised boundary points; an empty slice's (y 0) are the
+        ranges' middle."""
+        v0, v1, p0, p1 = self.lift
+        return v0 + (y[..., 0] + 1) / 2 * (v1 - v0), p0 + (y[..., 1] + 1) / 2 * (p1 - p0)
 
 
 def _bracket(axis: np.ndarray, v: np.ndarray):
@@ -141,6 +139,10 @@ def table(b: store.Boundaries, ih=None, ig=None, degrees=None) -> Estimator:
     sel = np.ix_(fi, ih, ig)
     empty = (b.flags[sel] & 1).astype(bool)
     V, P = b.V[sel], b.psidot[sel]
+    if kind in LIFT_COORDINATES:
+        V, P = V.copy(), P.copy()
+        for idx in zip(*np.nonzero(~empty)):
+            V[idx], P[idx] = bands(V[idx], P[idx])
     yV = np.where(empty[..., None], 0.0, 2 * (V - vr[0]) / (vr[1] - vr[0]) - 1)
     yP = np.where(empty[..., None], 0.0, 2 * (P - pr[0]) / (pr[1] - pr[0]) - 1)
     A = np.where(empty, 0.0, b.area[sel] / (np.ptp(b.V_axis) * np.ptp(b.psidot_axis)))
@@ -151,7 +153,7 @@ def table(b: store.Boundaries, ih=None, ig=None, degrees=None) -> Estimator:
             "h": h.tolist(), "gamma": g.tolist(), "train_degrees_deg": degrees, "held_out_degrees_deg": [],
             "db_sha256": b.sha256, "envelope": b.envelope, "control_reserve": b.control_reserve}
     return Estimator(SliceTable(*norm, y.astype(np.float32), kind == "damage",
-                                tuple(vr) if kind in SPEED_SCALED else None), meta)
+                                (*vr, *pr) if kind in LIFT_COORDINATES else None), meta)
 
 
 def held_out_pairs(b: store.Boundaries) -> list[tuple[Estimator, np.ndarray]]:
@@ -273,7 +275,7 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
 def save(est: Estimator, path: Path) -> None:
     t = est.weights
     path.mkdir(parents=True, exist_ok=True)
-    extra = {} if t.speed_range is None else {"speed_range": np.asarray(t.speed_range, float)}
+    extra = {} if t.lift is None else {"lift": np.asarray(t.lift, float)}
     np.savez_compressed(path / FILE, h=t.h, gamma=t.gamma, degree=t.degree, y=t.y, discrete=t.discrete, **extra)
     (path / "meta.json").write_text(json.dumps(est.meta, indent=1, sort_keys=True))
 
@@ -298,9 +300,12 @@ def _replace(est: Estimator, out: Path) -> None:
 def load(path: Path) -> SliceTable:
     try:
         with np.load(path / FILE) as z:
-            speed = tuple(float(v) for v in z["speed_range"]) if "speed_range" in z.files else None
+            if "speed_range" in z.files:
+                raise ValueError("its speeds are scaled about each slice's mean, an interpolation this program no "
+                                 "longer reads (lift coordinates replaced it)")
+            lift = tuple(float(v) for v in z["lift"]) if "lift" in z.files else None
             return SliceTable(*(np.asarray(z[k], float) for k in ("h", "gamma", "degree", "y")), bool(z["discrete"]),
-                              speed)
+                              lift)
     except (OSError, KeyError, ValueError) as exc:
         raise EstimatorError(f"cannot load a slice table from {path}: {exc}; rebuild it with "
                              "`python -m envelope.slices`") from None

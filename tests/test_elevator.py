@@ -3,61 +3,125 @@ from __future__ import annotations
 
 import numpy as np
 
+from envelope.lift_coordinates import bands, from_lift, to_lift
 from envelope.slices import SliceTable
 
+V_RANGE, P_RANGE = (20.0, 100.0), (-0.3, 0.3)
 
-def _table(speeds_at, speed_range):
-    """A jam table on normalised axes h, gamma, degree = (-1, 1), every slice the band of
-    ``speeds_at(degree)`` (K,) [m/s] and a circle's psidot."""
-    K, (lo, hi) = 32, (20.0, 100.0)
+
+def _rectangle(c_lo, c_hi, phi=(-0.4, 0.5), n=100):
+    """A slice that is a rectangle in lift coordinates (c between c_lo and c_hi [s^2/m^2] at every bank
+    in ``phi`` [rad]), its boundary n points a side, counter-clockwise in (V, psidot)."""
+    t = np.linspace(0, 1, n, endpoint=False)
+    f = np.r_[phi[0] + t * (phi[1] - phi[0]), np.full(n, phi[1]), phi[1] - t * (phi[1] - phi[0]), np.full(n, phi[0])]
+    c = np.r_[np.full(n, c_lo), c_lo + t * (c_hi - c_lo), np.full(n, c_hi), c_hi - t * (c_hi - c_lo)]
+    return from_lift(f, c)
+
+
+def _signed_area(V, P):
+    return 0.5 * np.sum(V * np.roll(P, -1) - np.roll(V, -1) * P)
+
+
+def _table(slices_at, lift):
+    """A jam table on normalised axes h, gamma, degree = (-1, 1), every slice ``slices_at(degree)``
+    (V, psidot) of K points."""
+    (v0, v1), (p0, p1) = V_RANGE, P_RANGE
+    K = slices_at(-1.0)[0].size
     y = np.zeros((2, 2, 2, K + 1, 2))
     for d, deg in enumerate((-1.0, 1.0)):
-        y[d, :, :, :-1, 0] = 2 * (speeds_at(deg) - lo) / (hi - lo) - 1
-        y[d, :, :, :-1, 1] = np.sin(np.linspace(0, 2 * np.pi, K, endpoint=False))
+        V, P = slices_at(deg)
+        y[d, :, :, :-1, 0], y[d, :, :, :-1, 1] = 2 * (V - v0) / (v1 - v0) - 1, 2 * (P - p0) / (p1 - p0) - 1
         y[d, :, :, -1, 0] = 0.0
     axis = np.array([-1.0, 1.0])
-    return SliceTable(axis, axis, axis, y, False, speed_range), (lo, hi)
+    return SliceTable(axis, axis, axis, y, False, (*V_RANGE, *P_RANGE) if lift else None)
 
 
-def test_a_speed_scaled_table_moves_a_band_as_the_lift_coefficient_does():
-    """With the elevator jammed, the pitching moment's balance sets alpha and so C_L: a slice's band
-    of speeds scales as 1/sqrt(C_L) (lift = weight), C_L nearly linear in the jam. Two jams' slices of
-    one shape s_k / sqrt(c(d)), c = 1 + 0.25 d: the speed-scaled table gives the jam between them
-    exactly, s_k / sqrt(c(0)). The control: interpolated linearly in V (the other kinds' tables), the
-    band comes out up to 1.7 m/s too fast (a tenth of its 16 m/s width; the database's bands move
-    5-10 m/s a 1.25 deg step)."""
-    s = 60.0 + 8.0 * np.cos(np.linspace(0, 2 * np.pi, 32, endpoint=False))
-
-    def band(d):
-        return s / np.sqrt(1.0 + 0.25 * d)
-
-    for speed_range, exact in (((20.0, 100.0), True), (None, False)):
-        table, (lo, hi) = _table(band, speed_range)
-        out = table.forward(np.array([[0.3, -0.2, 0.0]]))
-        V = lo + (out[:-1, 0, 0] + 1) / 2 * (hi - lo)
-        err = np.abs(V - band(0.0)).max()
-        assert (err < 1e-9) if exact else (err > 1.0), err
-        np.testing.assert_allclose(out[:-1, 0, 1], np.sin(np.linspace(0, 2 * np.pi, 32, endpoint=False)))
+def _answer(table):
+    out = table.forward(np.array([[0.3, -0.2, 0.0]]))
+    (v0, v1), (p0, p1) = V_RANGE, P_RANGE
+    return v0 + (out[:-1, 0, 0] + 1) / 2 * (v1 - v0), p0 + (out[:-1, 0, 1] + 1) / 2 * (p1 - p0)
 
 
-def test_the_shipped_table_is_speed_scaled_and_covers_the_jams_it_was_built_on():
-    """The shipped elevator table (``elevator-reserved``) interpolates its speeds scaled, covers the
-    jams -5 .. 5 deg either sign, and refuses one beyond them naming the range."""
+def test_lift_coordinates_invert_and_bands_keep_a_slice_inside_itself():
+    """``to_lift`` and ``from_lift`` are each other's inverse, and c is the lift coefficient's proxy:
+    a level turn's lift is the weight / cos(phi) (Stevens & Lewis §3.6), so at one speed c grows as
+    1 / cos(phi), and at zero bank it is 1 / V^2. The bands of a slice are counter-clockwise and hold
+    its area to 0.1 % (their chords on its curved edges; a tip drawn as one chord would stand 1 % out).
+    A slotted slice (stations that cross it four times) keeps the widest
+    interval: its bands add no area outside it. The control: the bands of the slice without its slot
+    lie outside the slotted one, so the check sees a slot filled in."""
+    from matplotlib.path import Path as MPath
+
+    V, P = np.array([40.0, 60.0, 80.0]), np.array([-0.1, 0.0, 0.15])
+    phi, c = to_lift(V, P)
+    np.testing.assert_allclose(from_lift(phi, c), (V, P), rtol=1e-12)
+    np.testing.assert_allclose(c[1], 1 / 60.0**2)
+    np.testing.assert_allclose(c * V**2, 1 / np.cos(np.arctan(V * P / 9.80665)))
+
+    Vs, Ps = _rectangle(1 / 70.0**2, 1 / 55.0**2)
+    Vb, Pb = bands(Vs[::5], Ps[::5])
+    assert Vb.size == Vs[::5].size and _signed_area(Vb, Pb) > 0
+    assert 0.99 < _signed_area(Vb, Pb) / _signed_area(Vs[::5], Ps[::5]) < 1.001     # chords on the curved edges
+    # a slot cut from the right turns' tip down to phi = 0.1, between two prongs 0.3 and 0.5 of the band
+    # wide: the stations through it cross the boundary four times
+    lo, d = 1 / 70.0**2, 1 / 55.0**2 - 1 / 70.0**2
+    corners = np.array([(-0.4, lo), (0.5, lo), (0.5, lo + 0.3 * d), (0.1, lo + 0.3 * d), (0.1, lo + 0.5 * d),
+                        (0.5, lo + 0.5 * d), (0.5, lo + d), (-0.4, lo + d)])
+    t = np.linspace(0, 1, 40, endpoint=False)[:, None]
+    ring = np.concatenate([a + t * (b - a) for a, b in zip(corners, np.roll(corners, -1, axis=0))])
+    Vn, Pn = from_lift(ring[:, 0], ring[:, 1])
+    grid = np.column_stack([a.ravel() for a in np.meshgrid(np.linspace(Vn.min(), Vn.max(), 300),
+                                                           np.linspace(Pn.min(), Pn.max(), 300))])
+    slotted = MPath(np.column_stack([Vn, Pn])).contains_points(grid)
+
+    def outside(V, P):
+        inside = MPath(np.column_stack([V, P])).contains_points(grid)
+        return (inside & ~slotted).sum() / inside.sum()
+
+    assert outside(*bands(Vn, Pn)) < 0.005                      # the chords across the slot's foot
+    assert outside(*bands(Vs, Ps)) > 0.05                       # the control: the slot filled in
+
+
+def test_a_lift_coordinate_table_moves_a_band_as_the_lift_coefficient_does():
+    """With the elevator jammed, the pitching moment's balance sets alpha and so C_L: a slice is a band
+    of lift coefficient across the banks, C_L nearly linear in the jam. Two jams' slices that are such a
+    band, c between (1 + 0.25 d) / 75^2 and (1 + 0.25 d) / 60^2: the table in lift coordinates gives the
+    jam between them exactly, band by band. The control: interpolated linearly in (V, psidot) (the
+    other kinds' tables), the band comes out off by more than 0.5 m/s (a jam's bands in the database
+    move 3-10 m/s a 1.25 deg step)."""
+    def slice_at(d):
+        return bands(*_rectangle((1 + 0.25 * d) / 75.0**2, (1 + 0.25 * d) / 60.0**2))
+
+    truth = slice_at(0.0)
+    for lift, exact in ((True, True), (False, False)):
+        V, P = _answer(_table(slice_at, lift))
+        err = max(np.abs(V - truth[0]).max(), 60.0 * np.abs(P - truth[1]).max())
+        assert (err < 1e-6) if exact else (err > 0.5), (lift, err)
+
+
+def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_between_its_own():
+    """The shipped elevator table (``elevator-reserved``) holds every jam of the elevator database,
+    interpolates in lift coordinates, was measured on the 16 jams halfway between them
+    (``configs/database-elevator-midpoints.toml``), covers -5 .. 5 deg either sign, and refuses a jam
+    beyond them naming the range."""
     import pytest
 
     from envelope.estimator import Estimator, EstimatorError, shipped_path
     from models.limits import CONTROL_RESERVE
 
     est = Estimator.load(shipped_path(CONTROL_RESERVE, "elevator"))
-    assert est.kind == "elevator" and est.weights.speed_range is not None and not est.mirrors
-    assert est.meta["held_out_degrees_deg"] == [-3.125, -0.625, 0.625, 3.125]
+    assert est.kind == "elevator" and est.weights.lift is not None and not est.mirrors
+    train, held = np.array(est.meta["train_degrees_deg"]), np.array(est.meta["held_out_degrees_deg"])
+    np.testing.assert_allclose(train, np.arange(-5.0, 5.01, 0.625))
+    np.testing.assert_allclose(held, (train[1:] + train[:-1]) / 2)
+    assert est.meta["held_out_db_sha256"] and est.meta["held_out_metrics"]["false_safe_area"] <= 0.02
     est.check_covers("elevator", -4.0)
     with pytest.raises(EstimatorError, match="5"):
         est.check_covers("elevator", 6.0)
 
 
 def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trimmer):
-    """At the held-out jams 0.625 and 3.125 deg (not in the table), at 3000 m, gamma -4 and 0 deg, a
+    """At the held-out jams 0.9375 and 2.8125 deg (not in the table), at 3000 m, gamma -4 and 0 deg, a
     grid over the conservative estimate's slices (8098 points inside) trims the elevator-jammed aircraft
     as MFE members that keep 15 % of every working control's travel, their elevator at the jam, but for
     14 points (0.17 %; 0.58 % of the 3.125 deg, -4 deg slice, at its edge, past the 30 deg bank limit):
@@ -75,7 +139,7 @@ def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trim
 
     est = Estimator.load(shipped_path(CONTROL_RESERVE, "elevator")).conservative()
     inside, missed = 0, 0
-    for jam in (0.625, 3.125):
+    for jam in (0.9375, 2.8125):
         env = est.envelope(jam)
         tr = trimmer(f"elevator-jam:{jam:g}")
         ib = tr.structure.unknowns.index("beta")
@@ -104,6 +168,6 @@ def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trim
             ok = np.any(member, axis=0)
             assert not ok[-1] and (~ok[:-1]).mean() < 0.01, (jam, gamma_deg, int((~ok[:-1]).sum()))
             inside, missed = inside + k.size, missed + int((~ok[:-1]).sum())
-            if (jam, gamma_deg) == (0.625, -4):
+            if (jam, gamma_deg) == (0.9375, -4):
                 assert (~member[0][:-1]).mean() > 0.1       # the control: the cold guess alone misses many
     assert missed <= 0.005 * inside, (missed, inside)
