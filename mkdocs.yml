@@ -48,6 +48,7 @@ nav:
       - Linear models: api/envelope-linear.md
       - The root finder: api/envelope-newton.md
       - The estimator: api/envelope-estimator.md
+      - Slice tables: api/envelope-slices.md
       - Scenarios: api/planner-scenario.md
       - The co-simulation: api/planner-inflight.md
       - The optimal-control problem: api/planner-ocp.md

@@ -19,7 +19,8 @@ between, at twice the shipped spacing); for jams, held-out degrees. The conserva
 calibrated on slices the table did not see (for jams: leave-one-degree-out), never on the held-out ones.
 A jam's held-out degrees are either left out of the table (``--hold-out``: the table then measured is
 coarser there than the whole database's), or are those of a second database on the same grid
-(``--held-out-db``: the table as shipped, measured at degrees between its own).
+(``--held-out-db``: the table as shipped, measured at degrees between its own; every other one of them
+calibrates the margin instead, since leave-one-degree-out measures the table at twice its spacing).
 
     python -m envelope.slices --mfe-db data/mfe-damage.h5 --out envelope/estimator_data/damage-reserved
     python -m envelope.slices --mfe-db data/mfe-aileron.h5 --hold-out 2.5,7.5,12.5,17.5 --out DIR
@@ -230,8 +231,9 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
     cases: all cases, held-out slices (:func:`held_out_pairs`). Jams: every degree but
     ``hold_out``, calibrated leave-one-degree-out, measured on the held-out degrees
     (:func:`envelope.evaluate.evaluate`, as a network is); or, with ``truth`` (a database of other
-    degrees on the same grid, :func:`truth_problems`), every degree of ``b`` in the table, measured on
-    every degree of ``truth``: the table as shipped, at degrees between its own."""
+    degrees on the same grid, :func:`truth_problems`), every degree of ``b`` in the table: the table as
+    shipped, at degrees between its own, its margin calibrated on every other degree of ``truth`` (the
+    first, the third, ...) and measured on the others."""
     from envelope.evaluate import evaluate
     from envelope.train import calibrate_margin, failure_kind
 
@@ -258,13 +260,25 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
             raise ValueError(f"held-out degrees {list(hold_out)} are not all in the database "
                              f"({failure_degrees(b)})")
         train = [d for d in failure_degrees(b) if d not in held]
-        margin = calibrate_margin(leave_one_degree_out(b, train), b, bound)
         est = table(b, degrees=train)
-        est.meta.update(held_out_degrees_deg=held, conservative_margin=margin, conservative_calibration=(
-            f"leave-one-degree-out tables below {bound:g} false-safe area"))
-        if truth is not None:
-            held = failure_degrees(truth)
-            est.meta.update(held_out_degrees_deg=held, held_out_db_sha256=truth.sha256)
+        if truth is None:
+            margin = calibrate_margin(leave_one_degree_out(b, train), b, bound)
+            est.meta.update(held_out_degrees_deg=held, conservative_margin=margin, conservative_calibration=(
+                f"leave-one-degree-out tables below {bound:g} false-safe area"))
+        else:
+            # every other degree of truth calibrates the margin (the table as shipped, at degrees between its
+            # own: leave-one-degree-out would measure it at twice its spacing), the others are measured
+            calibration, held = failure_degrees(truth)[0::2], failure_degrees(truth)[1::2]
+            if not held:
+                raise ValueError("the held-out database holds one degree: it needs two at least, every other one "
+                                 "calibrating the conservative margin and the others measured")
+            H, G = np.meshgrid(truth.h, truth.gamma, indexing="ij")
+            margin = calibrate_margin([(est, np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)]))
+                                       for d in calibration], truth, bound)
+            est.meta.update(held_out_degrees_deg=held, calibration_degrees_deg=calibration, conservative_margin=margin,
+                            held_out_db_sha256=truth.sha256, conservative_calibration=(
+                                f"every other degree of the held-out database (calibration_degrees_deg) below {bound:g} "
+                                "false-safe area"))
         if held:
             est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b if truth is None else truth, held).items()
                                             if k != "per_degree"}
@@ -321,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hold-out", default="", help="jams: comma-separated degrees left out of the table and measured "
                                                    "(as envelope.train's); damage cases: none")
     ap.add_argument("--held-out-db", type=Path, help="jams: a database of other degrees on the same grid (its own "
-                    "config): every degree of --mfe-db goes in the table, and it is measured on these")
+                    "config): every degree of --mfe-db goes in the table, every other one of these calibrates its "
+                    "margin, and it is measured on the rest")
     args = ap.parse_args(argv)
     try:
         hold_out = tuple(float(x) for x in args.hold_out.split(",") if x.strip())

@@ -101,23 +101,28 @@ def test_a_jam_table_is_measured_on_degrees_it_never_held():
 
 
 def test_a_jam_table_is_measured_on_a_database_of_degrees_between_its_own():
-    """With a second database on the same grid (``truth``), every degree of the first goes in the table
-    and the held-out metrics are of the second's degrees: for the affine family the table is exact
-    between its degrees, so they score 1. The control: a truth whose slices at those degrees are
-    25 m/s faster than the family's scores far less, so the measurement reads the truth. A truth that
+    """With a second database on the same grid (``truth``), every degree of the first goes in the table,
+    every other degree of the second calibrates the margin and the rest are measured: for the affine
+    family the table is exact between its degrees, so they score 1 and need no margin. The control: a
+    truth whose slices at those degrees are 25 m/s faster than the family's scores far less and needs
+    a large margin, so the measurement and the calibration read the truth. A truth that
     shares a degree with the table, lies on another grid, or comes with held-out degrees as well, is
     refused, naming why."""
     b = _ellipses(_affine, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder")
-    truth = _ellipses(_affine, degrees=(0.5, 2.5), kind="rudder")
+    truth = _ellipses(_affine, degrees=(0.5, 1.5, 2.5), kind="rudder")
     est = slices.build(b, truth=truth)
-    assert est.meta["train_degrees_deg"] == [0.0, 1.0, 2.0, 3.0, 4.0] and est.meta["held_out_degrees_deg"] == [0.5, 2.5]
+    assert est.meta["train_degrees_deg"] == [0.0, 1.0, 2.0, 3.0, 4.0] and est.meta["held_out_degrees_deg"] == [1.5]
+    assert est.meta["calibration_degrees_deg"] == [0.5, 2.5] and est.meta["conservative_margin"] == 0.0
     assert est.meta["held_out_db_sha256"] == truth.sha256
     m = est.meta["held_out_metrics"]
     assert m["median_iou"] > 0.99 and m["false_safe_area"] < 0.01
-    faster = _ellipses(lambda h, g, d: (_affine(h, g, d)[0] + 25.0, _affine(h, g, d)[1]), degrees=(0.5, 2.5),
+    faster = _ellipses(lambda h, g, d: (_affine(h, g, d)[0] + 25.0, _affine(h, g, d)[1]), degrees=(0.5, 1.5, 2.5),
                        kind="rudder")
-    m = slices.build(b, truth=faster).meta["held_out_metrics"]
-    assert m["median_iou"] < 0.5 and m["false_safe_area"] > 0.5
+    est = slices.build(b, truth=faster)
+    assert est.meta["held_out_metrics"]["median_iou"] < 0.5 and est.meta["held_out_metrics"]["false_safe_area"] > 0.5
+    assert est.meta["conservative_margin"] > 0.1                # calibrated on the truth, which is far off
+    with pytest.raises(ValueError, match="needs two at least"):
+        slices.build(b, truth=_ellipses(_affine, degrees=(0.5,), kind="rudder"))
     with pytest.raises(ValueError, match=r"the table's own degrees \[2.0\]"):
         slices.build(b, truth=_ellipses(_affine, degrees=(0.5, 2.0), kind="rudder"))
     other = _ellipses(_affine, degrees=(0.5,), kind="rudder")

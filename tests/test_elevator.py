@@ -101,8 +101,9 @@ def test_a_lift_coordinate_table_moves_a_band_as_the_lift_coefficient_does():
 
 def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_between_its_own():
     """The shipped elevator table (``elevator-reserved``) holds every jam of the elevator database,
-    interpolates in lift coordinates, was measured on the 16 jams halfway between them
-    (``configs/database-elevator-midpoints.toml``), covers -5 .. 5 deg either sign, and refuses a jam
+    interpolates in lift coordinates, had its margin calibrated on every other one of the 16 jams
+    halfway between them (``configs/database-elevator-midpoints.toml``) and was measured on the other 8,
+    covers -5 .. 5 deg either sign, and refuses a jam
     beyond them naming the range."""
     import pytest
 
@@ -113,7 +114,9 @@ def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_betwe
     assert est.kind == "elevator" and est.weights.lift is not None and not est.mirrors
     train, held = np.array(est.meta["train_degrees_deg"]), np.array(est.meta["held_out_degrees_deg"])
     np.testing.assert_allclose(train, np.arange(-5.0, 5.01, 0.625))
-    np.testing.assert_allclose(held, (train[1:] + train[:-1]) / 2)
+    calibration = np.array(est.meta["calibration_degrees_deg"])
+    np.testing.assert_allclose(np.sort(np.r_[calibration, held]), (train[1:] + train[:-1]) / 2)
+    np.testing.assert_allclose(held, ((train[1:] + train[:-1]) / 2)[1::2])
     assert est.meta["held_out_db_sha256"] and est.meta["held_out_metrics"]["false_safe_area"] <= 0.02
     est.check_covers("elevator", -4.0)
     with pytest.raises(EstimatorError, match="5"):
