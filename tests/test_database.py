@@ -174,18 +174,19 @@ def test_repair_options_reach_the_slabs_and_leave_other_configs_as_they_were():
     assert '"mirror_seeds": true' in elevator.to_json() and '"retry_limits": true' in elevator.to_json()
 
 
-def test_the_elevator_midpoints_are_the_elevator_grid_at_jams_halfway_between_its_own():
-    """The held-out elevator database (``database-elevator-midpoints.toml``, envelope.slices --held-out-db)
-    keeps the elevator database's grid, boundary and repair, and its jams lie halfway between that
-    database's, none of them shared. Control: the elevator config differs from it in its jams."""
+@pytest.mark.parametrize("kind", ["elevator", "aileron-left"])
+def test_a_midpoints_database_is_its_kinds_grid_at_jams_halfway_between_its_own(kind):
+    """A held-out database (``database-<kind>-midpoints.toml``, envelope.slices --held-out-db) keeps its
+    kind's database's grid, boundary and repair, and its jams lie halfway between that database's, none
+    of them shared. Control: the kind's own config differs from it in its jams."""
     import dataclasses
 
-    elevator = DatabaseConfig.load(SMOKE.parent / "database-elevator.toml")
-    mid = DatabaseConfig.load(SMOKE.parent / "database-elevator-midpoints.toml")
-    assert dataclasses.replace(mid, degrees_deg=elevator.degrees_deg, unimpaired=elevator.unimpaired) == elevator
-    jams, halfway = np.array(elevator.degrees_deg), np.array(mid.degrees_deg)
+    own = DatabaseConfig.load(SMOKE.parent / f"database-{kind}.toml")
+    mid = DatabaseConfig.load(SMOKE.parent / f"database-{kind}-midpoints.toml")
+    assert dataclasses.replace(mid, degrees_deg=own.degrees_deg, unimpaired=own.unimpaired) == own
+    jams, halfway = np.array(own.degrees_deg), np.array(mid.degrees_deg)
     np.testing.assert_allclose(halfway, (jams[1:] + jams[:-1]) / 2)
-    assert mid.degrees_deg != elevator.degrees_deg and not set(mid.degrees_deg) & set(elevator.degrees_deg)
+    assert mid.degrees_deg != own.degrees_deg and not set(mid.degrees_deg) & set(own.degrees_deg)
 
 
 def _content(path):
