@@ -124,15 +124,15 @@ def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_betwe
 
 
 def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trimmer):
-    """At the held-out jams 0.9375 and 2.8125 deg (not in the table), at 3000 m, gamma -4 and 0 deg, a
-    grid over the conservative estimate's slices (8098 points inside) trims the elevator-jammed aircraft
-    as MFE members that keep 15 % of every working control's travel, their elevator at the jam, but for
-    14 points (0.17 %; 0.58 % of the 3.125 deg, -4 deg slice, at its edge, past the 30 deg bank limit):
-    the estimate's conservative false-safe area is 0.51 % on held-out jams, and the planner re-trims
-    every manoeuvre it plans (planner.trimmable). The trim has several roots (envelope.trim,
+    """At the held-out jams 0.9375 and 2.8125 deg (halfway between the table's), at 3000 m, gamma -4 and
+    0 deg, a grid over the conservative estimate's slices (8276 points inside) trims the elevator-jammed
+    aircraft as MFE members that keep 15 % of every working control's travel, their elevator at the jam,
+    but for 6 points (0.07 %, all in the 2.8125 deg, 0 deg slice): the estimate's conservative false-safe
+    area is 0.10 % on held-out jams, and the planner re-trims every manoeuvre it plans
+    (planner.trimmable). The trim has several roots (envelope.trim,
     retry_limits): a manoeuvre is a member when one of them is, so each point is trimmed from the cold
-    guess and from it with 0.1 rad of sideslip either way. The controls: from the cold guess alone, 354
-    of the 1550 at 0.625 deg, -4 deg land on a root past a limit; a point far outside (fast, in a
+    guess and from it with 0.1 rad of sideslip either way. The controls: from the cold guess alone, 399
+    of the 1519 at 0.9375 deg, -4 deg land on a root past a limit; a point far outside (fast, in a
     tight left turn) trims from none of the guesses."""
     from envelope.estimator import Estimator, shipped_path
     from envelope.membership import in_mfe
