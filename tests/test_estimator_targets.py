@@ -1,7 +1,9 @@
 """The shipped estimators against the issue's targets on their databases (``slow``: they need
-``data/mfe.h5``, ``data/mfe-aileron.h5``, ``data/mfe-aileron-left.h5`` and ``data/mfe-damage.h5``
-from ``make database``; run by ``make bench``). The ailerons' and the damage cases' estimators are
-slice tables (:mod:`envelope.slices`); the damage cases' held-out set is slices, not degrees."""
+``data/mfe.h5``, ``data/mfe-aileron.h5``, ``data/mfe-aileron-left.h5`` (and its midpoints),
+``data/mfe-elevator.h5`` (and its midpoints) and ``data/mfe-damage.h5`` from ``make database``; run by
+``make bench``). The ailerons', the elevator's and the damage cases' estimators are slice tables
+(:mod:`envelope.slices`); the damage cases' held-out set is slices, not degrees; a table measured on a
+held-out database (``--held-out-db``) is measured on it here."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,31 +16,36 @@ from envelope.evaluate import evaluate
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 DB = {"rudder": DATA / "mfe.h5", "aileron": DATA / "mfe-aileron.h5", "aileron-left": DATA / "mfe-aileron-left.h5",
-      "damage": DATA / "mfe-damage.h5"}
+      "damage": DATA / "mfe-damage.h5", "elevator": DATA / "mfe-elevator.h5"}
+HELD_OUT_DB = {"aileron-left": DATA / "mfe-aileron-left-midpoints.h5", "elevator": DATA / "mfe-elevator-midpoints.h5"}
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module", params=[("rudder", "plain", 0.0), ("rudder", "reserved", 0.15),
                                         ("aileron", "reserved", 0.15), ("aileron-left", "reserved", 0.15),
-                                        ("damage", "reserved", 0.15)],
-                ids=["rudder-plain", "rudder-reserved", "aileron-reserved", "aileron-left-reserved", "damage-reserved"])
+                                        ("damage", "reserved", 0.15), ("elevator", "reserved", 0.15)],
+                ids=["rudder-plain", "rudder-reserved", "aileron-reserved", "aileron-left-reserved", "damage-reserved",
+                     "elevator-reserved"])
 def shipped(request):
-    """Each shipped estimator with the boundaries of the envelope it learned."""
+    """Each shipped estimator with the boundaries it is measured on: of the envelope it learned, in its
+    held-out database where it has one."""
     kind, envelope, reserve = request.param
-    if not DB[kind].is_file():
-        pytest.skip(f"{DB[kind]} is absent: run `make database`")
-    b = store.read_boundaries(DB[kind], envelope)
     est = Estimator.load(shipped_path(reserve, kind))
-    if est.meta["db_sha256"] != b.sha256:
-        pytest.skip("data/mfe.h5 is not the database the shipped estimator was trained on")
+    path = HELD_OUT_DB[kind] if "held_out_db_sha256" in est.meta else DB[kind]
+    if not path.is_file():
+        pytest.skip(f"{path} is absent: run `make database`")
+    b = store.read_boundaries(path, envelope)
+    if b.sha256 not in (est.meta["db_sha256"], est.meta.get("held_out_db_sha256")):
+        pytest.skip(f"{path} is not the database the shipped estimator was trained or measured on")
     return est, b
 
 
 def test_held_out_targets(shipped, request):
     est, b = shipped
-    if est.kind == "aileron-left":        # a known miss, recorded: the day it passes, this says so
-        request.applymarker(pytest.mark.xfail(strict=True, reason="plain held-out false-safe 2.63 % (all of it at "
-                                              "17.5 deg), target 2 %; the conservative 0.20 % meets its 0.5 %"))
+    if est.kind == "elevator":            # a known miss, recorded: the day it passes, this says so
+        request.applymarker(pytest.mark.xfail(strict=True, reason="held-out median IoU 0.945, target 0.97: two of "
+                                              "its eight held-out jams lie where the envelope closes (IoU 0); the "
+                                              "false-safe 1.40 % and the conservative 0.18 % meet theirs"))
     if est.kind == "damage":
         from envelope.slices import held_out_metrics
 
