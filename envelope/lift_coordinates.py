@@ -19,7 +19,7 @@ is the same station (the same bank, as a fraction of the slice's range of banks)
 table interpolating point by point in (phi, c) (:class:`envelope.slices.SliceTable`) moves each edge as
 the lift coefficient does. Measured on the elevator database, at the 16 jams halfway between its own
 (``configs/database-elevator-midpoints.toml``): the false-safe area 2.37 % interpolated as before (the
-speeds scaled about each slice's mean) and 1.29 % in these coordinates (docs/failures.md).
+speeds scaled about each slice's mean) and 1.27 % in these coordinates (docs/failures.md).
 """
 from __future__ import annotations
 
