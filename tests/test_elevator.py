@@ -174,3 +174,21 @@ def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trim
             if (jam, gamma_deg) == (0.9375, -4):
                 assert (~member[0][:-1]).mean() > 0.1       # the control: the cold guess alone misses many
     assert missed <= 0.005 * inside, (missed, inside)
+
+
+def test_a_table_saved_with_speeds_scaled_is_refused_with_what_to_do(tmp_path):
+    """A slice table written before the lift coordinates (its speeds scaled about each slice's mean, a
+    ``speed_range`` in slices.npz) is not read as something else: loading it names the interpolation
+    and says to rebuild. The control: the same table without that key loads."""
+    import pytest
+
+    from envelope.estimator import EstimatorError
+    from envelope.slices import FILE, load
+
+    table = _table(lambda d: _rectangle(1 / 75.0**2, 1 / 60.0**2, n=8), lift=False)
+    arrays = dict(h=table.h, gamma=table.gamma, degree=table.degree, y=table.y, discrete=table.discrete)
+    np.savez(tmp_path / FILE, **arrays)
+    assert load(tmp_path).lift is None                         # the control
+    np.savez(tmp_path / FILE, **arrays, speed_range=np.array([20.0, 100.0]))
+    with pytest.raises(EstimatorError, match="scaled about each slice's mean.*rebuild it"):
+        load(tmp_path)
