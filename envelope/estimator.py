@@ -279,11 +279,31 @@ class Estimator:
             raise EstimatorError(f"a {self.kind} estimator is not the mirror image of {kind} failures")
         return Estimator(self.weights, {**self.meta, "kind": kind, "mirror_of": self.kind}, self.margin)
 
-    def conservative(self, margin: float | None = None) -> "Estimator":
+    def margin_at(self, degrees) -> float:
+        """The calibrated conservative margin for failures of ``degrees`` [deg] (the largest over
+        them): from ``conservative_margin_by_interval`` where the calibration gave one (a table
+        calibrated on a held-out database, :func:`envelope.slices.build`: the margin of each interval
+        between the table's degrees; a negative jam that mirrors a positive one reads it at its
+        magnitude), else the one ``conservative_margin``, whatever the degree."""
+        profile = self.meta.get("conservative_margin_by_interval")
+        if profile is None:
+            return float(self.meta.get("conservative_margin", 0.0))
+        d = np.abs(np.ravel(degrees)) if self.mirrors else np.ravel(np.asarray(degrees, float))
+        edges, m = np.asarray(profile["edges_deg"], float), np.asarray(profile["margin"], float)
+        k = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, len(m) - 1)
+        # a degree on an edge between two intervals takes the larger of their margins
+        on = np.isclose(d[:, None], edges[None, 1:-1]).any(axis=1)
+        k_lo = np.clip(k - 1, 0, len(m) - 1)
+        return float(np.max(np.where(on, np.maximum(m[k], m[k_lo]), m[k])))
+
+    def conservative(self, margin: float | None = None, at=None) -> "Estimator":
         """The same estimator with every boundary eroded by ``margin`` (:func:`erode`; in
         coordinates normalised by the database's V and psidot ranges; default: the margin
-        calibrated at training time). A slice thinner than twice the margin vanishes."""
-        m = self.meta.get("conservative_margin", 0.0) if margin is None else margin
+        calibrated at training time: for the failure degrees ``at`` where the calibration gave one
+        per degree, :meth:`margin_at`; without ``at``, the largest, its ``conservative_margin``). A slice
+        thinner than twice the margin vanishes."""
+        m = (self.margin_at(at) if at is not None else self.meta.get("conservative_margin", 0.0)) \
+            if margin is None else margin
         number = isinstance(m, (int, float, np.integer, np.floating)) and not isinstance(m, bool)
         m = float(m) if number else float("nan")
         if not (np.isfinite(m) and m >= 0.0):      # a negative erosion would grow the envelope: a silent false-safe

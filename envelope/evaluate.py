@@ -115,14 +115,16 @@ def summarise(plain: list[dict], cons: list[dict] | None = None) -> dict:
 
 
 def evaluate(est: Estimator, b: store.Boundaries, degrees: list[float]) -> dict:
-    cons = est.conservative()
+    """Metrics of ``est`` at each of ``degrees``, plain and conservative (each degree with its own
+    calibrated margin, :meth:`envelope.estimator.Estimator.margin_at`), and over all of them."""
     per = {}
     for d in degrees:
         fi = int(np.flatnonzero(np.isclose(b.failure_degree_deg, d))[0])
-        per[f"{d:g}"] = evaluate_degree(est, b, fi, cons)
+        per[f"{d:g}"] = evaluate_degree(est, b, fi, est.conservative(at=[d]))
+        per[f"{d:g}"]["conservative"]["margin"] = est.margin_at([d])
     return {"held_out_degrees": degrees,
             **summarise([v["plain"] for v in per.values()], [v["conservative"] for v in per.values()]),
-            "conservative_margin": cons.margin, "per_degree": per}
+            "conservative_margin": est.margin_at(degrees), "per_degree": per}
 
 
 def _figure(est: Estimator, b: store.Boundaries, degrees: list[float], out: Path) -> Path:
@@ -196,11 +198,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
-    print(f"{'degree':>7} {'median IoU':>11} {'min IoU':>8} {'false-safe':>11} {'cons. false-safe':>17} {'mean err':>9}")
+    print(f"{'degree':>7} {'median IoU':>11} {'min IoU':>8} {'false-safe':>11} {'cons. false-safe':>17} {'margin':>7} "
+          f"{'mean err':>9}")
     for d, v in res["per_degree"].items():
         p, c = v["plain"], v["conservative"]
         print(f"{d:>7} {p['median_iou']:11.4f} {p['min_iou']:8.4f} {100 * p['false_safe_area']:10.2f}% "
-              f"{100 * c['false_safe_area']:16.2f}% {p['mean_point_error']:9.4f}")
+              f"{100 * c['false_safe_area']:16.2f}% {c['margin']:7.4f} {p['mean_point_error']:9.4f}")
     print(f"median_iou={res['median_iou']:.4f} min_iou={res['min_iou']:.4f} false_safe_area={res['false_safe_area']:.4f} "
           f"false_safe_area_conservative={res['false_safe_area_conservative']:.4f} "
           f"area_given_up_conservative={res['area_given_up_conservative']:.4f}")

@@ -225,6 +225,22 @@ def truth_problems(b: store.Boundaries, truth: store.Boundaries) -> list[str]:
     return problems
 
 
+def margin_by_interval(degrees: list[float], need: dict[float, float]) -> list[float]:
+    """The conservative margin of each interval between the sorted table ``degrees``: the largest
+    ``need`` (calibration degree -> its margin, :func:`envelope.train.calibrate_margin`) of the
+    degrees inside it, or where it holds none, the larger of its neighbours' (a held-out degree lies in
+    such an interval: its margin is never its own). An interval with no neighbour calibrated either takes
+    the largest need of all."""
+    inside = [[m for d, m in need.items() if lo < d < hi] for lo, hi in zip(degrees[:-1], degrees[1:])]
+    own = [max(v) if v else None for v in inside]
+    worst = max(need.values())
+    out = []
+    for k, m in enumerate(own):
+        near = [x for x in (own[k - 1] if k else None, own[k + 1] if k + 1 < len(own) else None) if x is not None]
+        out.append(float(m if m is not None else (max(near) if near else worst)))
+    return out
+
+
 def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.Boundaries | None = None) -> Estimator:
     """The table of ``b`` with its conservative margin calibrated on slices it did not see
     (:func:`envelope.train.calibrate_margin`) and its held-out metrics in its metadata. Damage
@@ -232,8 +248,8 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
     ``hold_out``, calibrated leave-one-degree-out, measured on the held-out degrees
     (:func:`envelope.evaluate.evaluate`, as a network is); or, with ``truth`` (a database of other
     degrees on the same grid, :func:`truth_problems`), every degree of ``b`` in the table: the table as
-    shipped, at degrees between its own, its margin calibrated on every other degree of ``truth`` (the
-    first, the third, ...) and measured on the others."""
+    shipped, at degrees between its own, its margin calibrated interval by interval on every other degree
+    of ``truth`` (the first, the third, ...: :func:`margin_by_interval`) and measured on the others."""
     from envelope.evaluate import evaluate
     from envelope.train import calibrate_margin, failure_kind
 
@@ -273,12 +289,16 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
                 raise ValueError("the held-out database holds one degree: it needs two at least, every other one "
                                  "calibrating the conservative margin and the others measured")
             H, G = np.meshgrid(truth.h, truth.gamma, indexing="ij")
-            margin = calibrate_margin([(est, np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)]))
-                                       for d in calibration], truth, bound)
-            est.meta.update(held_out_degrees_deg=held, calibration_degrees_deg=calibration, conservative_margin=margin,
-                            held_out_db_sha256=truth.sha256, conservative_calibration=(
-                                f"every other degree of the held-out database (calibration_degrees_deg) below {bound:g} "
-                                "false-safe area"))
+            need = {d: calibrate_margin([(est, np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)]))],
+                                        truth, bound) for d in calibration}
+            profile = margin_by_interval(train, need)
+            est.meta.update(held_out_degrees_deg=held, calibration_degrees_deg=calibration,
+                            conservative_margin=max(profile), held_out_db_sha256=truth.sha256,
+                            conservative_margin_by_interval={"edges_deg": train, "margin": profile},
+                            conservative_calibration=(
+                                f"each interval between the table's degrees: the margin that keeps its degree of the "
+                                f"held-out database (every other one, calibration_degrees_deg) below {bound:g} false-safe "
+                                "area, or the larger of its neighbours' where it holds none"))
         if held:
             est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b if truth is None else truth, held).items()
                                             if k != "per_degree"}

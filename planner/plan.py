@@ -56,6 +56,15 @@ def margins_for(sc: Scenario, estimator: Estimator) -> PlanningMargins:
     return PlanningMargins(estimator.margin, sc.options.flight_margin)
 
 
+def planning_degrees(sc: Scenario) -> tuple[float, ...]:
+    """The failure degrees a plan of ``sc`` reads the estimate at: the one it believes and, where it is
+    told its estimate is uncertain, the bounds of that (:func:`envelope_for`); the degrees whose
+    calibrated margin the planning estimator takes (``Estimator.conservative(at=...)``)."""
+    u = sc.options.estimate_uncertainty_deg if sc.failure_kind != "damage" else 0.0
+    d = sc.planned_degree_deg
+    return (d - u, d, d + u) if u > 0 else (d,)
+
+
 def envelope_for(sc: Scenario, estimator: Estimator, h=None, degree_deg: float | None = None):
     """The planning envelope: the estimate for the degree the planner believes (or
     ``degree_deg``), its slices eroded by the estimator's margin and the scenario's flight margin

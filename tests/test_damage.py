@@ -135,6 +135,31 @@ def test_a_jam_table_is_measured_on_a_database_of_degrees_between_its_own():
         slices.build(_ellipses(_affine), truth=_ellipses(_affine, degrees=(3.0,)))
 
 
+def test_a_margin_by_interval_is_its_own_calibration_or_its_neighbours_never_a_held_out_degrees():
+    """Calibrated on a held-out database, each interval between the table's degrees takes the margin its
+    own calibration degree needs, or, holding none (a held-out degree's interval), the larger of its
+    neighbours'; the estimator reads it at the planned degrees (the largest over them), a degree on an
+    edge the larger of its two intervals', a negative rudder jam at its magnitude. Without ``at`` it
+    erodes by the largest (``conservative_margin``). The control: an estimator with one margin gives
+    it at every degree."""
+    m = slices.margin_by_interval([0.0, 1.0, 2.0, 3.0, 4.0], {0.5: 0.1, 2.5: 0.0})
+    assert m == [0.1, 0.1, 0.0, 0.0]
+    assert slices.margin_by_interval([0.0, 1.0, 2.0], {0.5: 0.02}) == [0.02, 0.02]
+    est = slices.table(_ellipses(_affine, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder"))
+    plain = Estimator(est.weights, {**est.meta, "conservative_margin": 0.07})
+    assert [plain.margin_at(d) for d in (0.5, 2.5, -3.0)] == [0.07, 0.07, 0.07]          # the control
+    est = Estimator(est.weights, {**est.meta, "conservative_margin": 0.1,
+                                  "conservative_margin_by_interval": {"edges_deg": [0.0, 1.0, 2.0, 3.0, 4.0],
+                                                                      "margin": m}})
+    assert est.margin_at([0.5]) == 0.1 and est.margin_at([2.5, 3.5]) == 0.0 and est.margin_at([2.0]) == 0.1
+    assert est.margin_at([-2.5]) == 0.0 and est.margin_at([-1.5]) == 0.1                 # mirrored
+    assert est.conservative(at=[2.5]).margin == 0.0 and est.conservative().margin == 0.1
+    assert est.conservative(0.03, at=[0.5]).margin == 0.03                               # a margin given wins
+    truth = _ellipses(_affine, degrees=(0.5, 1.5, 2.5, 3.5), kind="rudder")
+    built = slices.build(_ellipses(_affine, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder"), truth=truth)
+    assert built.meta["conservative_margin_by_interval"]["margin"] == [0.0, 0.0, 0.0, 0.0]
+
+
 def test_a_cell_next_to_an_empty_slice_is_empty_and_a_case_between_cases_is_refused():
     est = slices.table(_ellipses(_affine, empty=[(1, 1, 1)]))        # case 1, h = 1000 m, gamma = -2 deg
     _, _, ok = est.boundary(np.array([500.0, 500.0, 2000.0, 500.0]), np.array([-3, -1, -3, 1]) * DEG, 1.0)
