@@ -6,7 +6,8 @@ V and psidot normalised by the MFE database's ranges (a margin of 0.01 on the GT
 and -16 .. 12 deg/s is 0.74 m/s and 0.28 deg/s):
 
 1. ``estimator``: the estimator's calibrated conservative margin (``conservative_margin`` in its
-   ``meta.json``, leave-one-degree-out at training, :mod:`envelope.train`): how far its boundary
+   ``meta.json``, leave-one-degree-out at training, :mod:`envelope.train`; for a table calibrated on a
+   held-out database, the margin of the degrees planned, ``Estimator.margin_at``): how far its boundary
    may lie outside the true one for a failure it was not trained on. 0 for ``--plain-envelope``.
 2. ``flight``: the scenario's ``[planner] flight_margin`` (default 0.03): headroom for the
    tracking controller, which flies the manoeuvres in gusts and with model error.
