@@ -49,6 +49,12 @@ FILE = "slices.npz"         # a slice-table estimator directory: slices.npz + me
 # with the jam as 1/sqrt(C_L), and its neighbours' hardly overlap. Linear in (V, psidot), the table put a
 # held-out jam's crescent between its neighbours' and too wide (docs/failures.md).
 LIFT_COORDINATES = frozenset({"elevator"})
+# The kinds whose table, calibrated on a held-out database, keeps one conservative margin for every degree
+# (the largest any calibration degree needs) instead of a margin by interval (margin_by_interval). With the
+# elevator jammed the estimator's margin is also the flight's headroom at a band's edge: at the margins by
+# interval (0 from 1.25 deg up, where one margin gives 0.015), two cases of the elevator campaign flown
+# safely before passed 30 deg of bank (docs/failures.md).
+ONE_MARGIN = frozenset({"elevator"})
 BOUND = 0.005               # the conservative margin's false-safe bound (as envelope.train's default)
 
 
@@ -249,7 +255,8 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
     (:func:`envelope.evaluate.evaluate`, as a network is); or, with ``truth`` (a database of other
     degrees on the same grid, :func:`truth_problems`), every degree of ``b`` in the table: the table as
     shipped, at degrees between its own, its margin calibrated interval by interval on every other degree
-    of ``truth`` (the first, the third, ...: :func:`margin_by_interval`) and measured on the others."""
+    of ``truth`` (the first, the third, ...: :func:`margin_by_interval`; one margin for them all in the
+    :data:`ONE_MARGIN` kinds) and measured on the others."""
     from envelope.evaluate import evaluate
     from envelope.train import calibrate_margin, failure_kind
 
@@ -289,16 +296,23 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
                 raise ValueError("the held-out database holds one degree: it needs two at least, every other one "
                                  "calibrating the conservative margin and the others measured")
             H, G = np.meshgrid(truth.h, truth.gamma, indexing="ij")
-            need = {d: calibrate_margin([(est, np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)]))],
-                                        truth, bound) for d in calibration}
-            profile = margin_by_interval(train, need)
+            inputs = {d: (est, np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)])) for d in calibration}
             est.meta.update(held_out_degrees_deg=held, calibration_degrees_deg=calibration,
-                            conservative_margin=max(profile), held_out_db_sha256=truth.sha256,
-                            conservative_margin_by_interval={"edges_deg": train, "margin": profile},
-                            conservative_calibration=(
-                                f"each interval between the table's degrees: the margin that keeps its degree of the "
-                                f"held-out database (every other one, calibration_degrees_deg) below {bound:g} false-safe "
-                                "area, or the larger of its neighbours' where it holds none"))
+                            held_out_db_sha256=truth.sha256)
+            if failure_kind(b) in ONE_MARGIN:       # one margin, its bound on the calibration degrees together
+                est.meta.update(conservative_margin=calibrate_margin(list(inputs.values()), truth, bound),
+                                conservative_calibration=(
+                                    f"every other degree of the held-out database (calibration_degrees_deg) below "
+                                    f"{bound:g} false-safe area"))
+            else:
+                need = {d: calibrate_margin([x], truth, bound) for d, x in inputs.items()}
+                profile = margin_by_interval(train, need)
+                est.meta.update(conservative_margin=max(profile),
+                                conservative_margin_by_interval={"edges_deg": train, "margin": profile},
+                                conservative_calibration=(
+                                    f"each interval between the table's degrees: the margin that keeps its degree of "
+                                    f"the held-out database (every other one, calibration_degrees_deg) below {bound:g} "
+                                    "false-safe area, or the larger of its neighbours' where it holds none"))
         if held:
             est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b if truth is None else truth, held).items()
                                             if k != "per_degree"}

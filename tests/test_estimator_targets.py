@@ -45,7 +45,7 @@ def test_held_out_targets(shipped, request):
     if est.kind == "elevator":            # a known miss, recorded: the day it passes, this says so
         request.applymarker(pytest.mark.xfail(strict=True, reason="held-out median IoU 0.945, target 0.97: two of "
                                               "its eight held-out jams lie where the envelope closes (IoU 0); the "
-                                              "false-safe 1.40 % and the conservative 0.18 % meet theirs"))
+                                              "false-safe 1.40 % and the conservative 0.10 % meet theirs"))
     if est.kind == "damage":
         from envelope.slices import held_out_metrics
 
