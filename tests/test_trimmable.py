@@ -18,11 +18,17 @@ H, V, PSIDOT = 5775.0, 60.5, 1.62 * DEG      # a manoeuvre of the aileron-left f
 
 @pytest.fixture(scope="module")
 def left(trimmer):
-    """The aileron-left scenario's problem, with its trim check, and its trimmer."""
+    """The aileron-left scenario's problem, with its trim check, and its trimmer; planned on the table's
+    boundary (its conservative margin at 10 deg is 0), without the scenario's flight margin, where the band
+    that does not trim lies (with the flight margin the planning envelope leaves it out)."""
+    import tomllib
+    from pathlib import Path
+
     from planner.plan import load_estimator, problem_for
     from planner.scenario import Scenario
 
-    sc = Scenario.load("scenarios/aileron-left.toml")
+    d = tomllib.loads(Path("scenarios/aileron-left.toml").read_text())
+    sc = Scenario.from_dict({**d, "planner": {**d["planner"], "flight_margin": 0.0}})
     tr = trimmer(sc.failure(planned=True).label)
     problem = problem_for(sc, load_estimator(sc), trimmer=tr)[0]
     return sc, problem, tr
