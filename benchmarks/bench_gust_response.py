@@ -31,7 +31,7 @@ from planner.disturbances import LEVELS, Turbulence
 from planner.gust_response import gust_response
 from planner.hold import NoHold
 from planner.inflight import _helix_histories, first_command, first_plan_lead_s
-from planner.plan import load_estimator
+from planner.plan import load_estimator, planning_estimator
 from planner.scenario import Scenario
 
 
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         trimmer = Trimmer(ac, sc.failure(planned=True), jit=False)
         t0 = time.perf_counter()
         try:
-            hold = first_command(sc, load_estimator(sc).conservative(), trimmer, first_plan_lead_s(sc)[1])
+            hold = first_command(sc, planning_estimator(sc, load_estimator(sc)), trimmer, first_plan_lead_s(sc)[1])
         except NoHold:
             no_hold += 1
             continue

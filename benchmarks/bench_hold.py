@@ -24,7 +24,7 @@ from models.aircraft import load as load_aircraft
 from planner import inflight
 from planner.closedloop import ClosedLoop, Schedule
 from planner.disturbances import LEVELS, Turbulence
-from planner.plan import load_estimator
+from planner.plan import load_estimator, planning_estimator
 from planner.scenario import Scenario
 
 DEPARTED_PHI_DEG = 30.0          # the main job's bank limit for the GTM (models.limits)
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     g_pre = np.array([pre.elevator, pre.aileron, pre.rudder, pre.throttle])
     x8_pre = [pre.V, pre.alpha, pre.beta, pre.p, pre.q, pre.r, pre.phi, pre.theta]
     _, lead = inflight.first_plan_lead_s(sc)
-    hold = inflight.first_command(sc, load_estimator(sc).conservative(), trimmer, lead)
+    hold = inflight.first_command(sc, planning_estimator(sc, load_estimator(sc)), trimmer, lead)
     hist = inflight._helix_histories(trimmer, hold, sc.start, 0.0, args.seconds + 30.0, sc.wind)
     sched = Schedule.from_histories(trimmer, hist)
     print(f"{args.scenario}: hold {hold.V:.1f} m/s, gamma {np.rad2deg(hold.gamma):.2f} deg, "

@@ -21,7 +21,7 @@ def fly(args: tuple) -> dict:
     from envelope.estimator import EstimatorError
     from models.aircraft import load as load_aircraft
     from planner.inflight import fly_from_failure
-    from planner.plan import load_estimator, planning_degrees
+    from planner.plan import load_estimator, planning_estimator
     from planner.scenario import Scenario
 
     t = time.perf_counter()
@@ -33,7 +33,7 @@ def fly(args: tuple) -> dict:
     except EstimatorError as exc:
         return {"degree": degree, "class": "no safe trajectory", "reason": f"not covered: {exc}", "s": 0.0}
     try:
-        res = fly_from_failure(sc, est.conservative(at=planning_degrees(sc)), load_aircraft("gtm"))
+        res = fly_from_failure(sc, planning_estimator(sc, est), load_aircraft("gtm"))
     except Exception as exc:  # noqa: BLE001 -- a program error is reported as such, never hidden
         return {"degree": degree, "class": "error", "reason": f"{type(exc).__name__}: {exc}", "s": 0.0}
     s = res.summary

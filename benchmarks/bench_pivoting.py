@@ -25,7 +25,7 @@ import planner.ocp as ocp
 import planner.roles as roles
 from models.aircraft import load as load_aircraft
 from planner.inflight import fly_from_failure
-from planner.plan import load_estimator
+from planner.plan import load_estimator, planning_estimator
 from planner.scenario import Scenario
 
 class _Captured(BaseException):
@@ -44,7 +44,7 @@ def first_guide(scenario: str):
 
     ocp.OCP.solve = capture
     try:
-        fly_from_failure(sc, load_estimator(sc).conservative(), load_aircraft(sc.aircraft), "piecewise")
+        fly_from_failure(sc, planning_estimator(sc, load_estimator(sc)), load_aircraft(sc.aircraft), "piecewise")
     except _Captured as c:
         return c.args
     finally:

@@ -54,7 +54,7 @@ from planner.onepiece import OnePiece
 from planner.piecewise import Piecewise
 from planner.refusal import NoSafeTrajectory
 from planner.ocp import builds_so_far, clear_built
-from planner.plan import envelope_for, prebuild, problem_for
+from planner.plan import envelope_for, planning_estimator, prebuild, problem_for
 from planner.roles import ONE_PIECE
 from planner.scenario import Scenario
 
@@ -196,7 +196,7 @@ def main(argv=None) -> int:
         return 1
 
     sc = Scenario.load(args.scenario)
-    est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
+    est = planning_estimator(sc, Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)))
     aircraft = load_aircraft(sc.aircraft)
     trimmer = Trimmer(aircraft, sc.failure(planned=True), jit=False)
     clear_built()

@@ -52,7 +52,7 @@ from planner.continuation import MeshSolver, Step
 from planner.ocp import (IPOPT, IPOPT_RETRY, SCALE_T, SCALE_U, SCALE_X, TF_MAX_S, Problem, Runway, Solution, State,
                          box_bounds, dynamics, final_heading, node_rows, running_cost)
 from planner.onepiece import OnePiece
-from planner.plan import envelope_for, prebuild, problem_for
+from planner.plan import envelope_for, planning_estimator, prebuild, problem_for
 from planner.refusal import NoSafeTrajectory
 from planner.roles import ONE_PIECE, Role
 from planner.scenario import Scenario
@@ -226,7 +226,7 @@ def main(argv=None) -> int:
               "(it pins casadi <= 3.7.2; with --no-deps it runs on the project's casadi)", file=sys.stderr)
         return 2
     sc = Scenario.load(args.scenario)
-    est = Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)).conservative()
+    est = planning_estimator(sc, Estimator.load(shipped_path(sc.options.control_reserve, sc.failure_kind)))
     t = time.perf_counter()
     env = envelope_for(sc, est)
     problem, _, _ = problem_for(sc, est, env)

@@ -62,7 +62,7 @@ def _run(args) -> int:
     from models.outputs import OutputError, check_output_dir, publish_dir
     from planner.inflight import check_commanded, fly_from_failure
     from planner.ocp import running_cost
-    from planner.plan import load_estimator, planning_degrees
+    from planner.plan import load_estimator, planning_estimator
     from planner.result import FLOWN_SAFELY, NO_SAFE_TRAJECTORY, Stopwatch
     from planner.scenario import Scenario, ScenarioError
     from planner.writer import write_plan
@@ -79,7 +79,7 @@ def _run(args) -> int:
             out = check_output_dir(args.out or Path("out") / sc.name)
             est = load_estimator(sc, args.estimator)
             if not args.plain_envelope:
-                est = est.conservative(at=planning_degrees(sc))
+                est = planning_estimator(sc, est)
             aircraft = load_aircraft(sc.aircraft)
             trimmer = Trimmer(aircraft, sc.failure(planned=True), jit=False)
         said("load")

@@ -403,13 +403,13 @@ def run_case(scenario: dict) -> dict:
 
         try:
             sc = Scenario.from_dict(scenario)
-            from planner.plan import load_estimator, planning_degrees
+            from planner.plan import load_estimator, planning_estimator
 
             est = load_estimator(sc)
         except (ScenarioError, EstimatorError) as exc:
             row.update(verdict_class="no safe trajectory", reason=f"outside what is covered: {exc}", cause="coverage")
             return {**row, "wall_s": time.perf_counter() - t0}
-        res = fly_from_failure(sc, est.conservative(at=planning_degrees(sc)), load_aircraft(sc.aircraft))
+        res = fly_from_failure(sc, planning_estimator(sc, est), load_aircraft(sc.aircraft))
         s = res.summary
         worst = None
         if res.flight is not None and res.verdict == "unsafe":   # where it first went wrong (else where it ended)

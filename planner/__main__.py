@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     from models.aircraft import AircraftDataError
     from models.aircraft import load as load_aircraft
     from models.outputs import OutputError, check_output_dir, publish_dir, sigterm_as_interrupt
-    from planner.plan import load_estimator, planning_degrees, run
+    from planner.plan import load_estimator, planning_estimator, run
     from planner.scenario import Scenario, ScenarioError
     from planner.writer import write_plan
 
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         check_output_dir(args.out)
         est = load_estimator(sc, args.estimator)
         if not args.plain_envelope:
-            est = est.conservative(at=planning_degrees(sc))
+            est = planning_estimator(sc, est)
         trimmer = Trimmer(load_aircraft(sc.aircraft), sc.failure_label, jit=False)
         res = run(sc, args.mode or sc.options.mode, est, trimmer, not args.no_trim_check)
         res = res.adding({"envelope_mode": "plain" if args.plain_envelope else

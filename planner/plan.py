@@ -65,6 +65,13 @@ def planning_degrees(sc: Scenario) -> tuple[float, ...]:
     return (d - u, d, d + u) if u > 0 else (d,)
 
 
+def planning_estimator(sc: Scenario, estimator: Estimator) -> Estimator:
+    """The estimator a plan of ``sc`` flies: ``estimator`` eroded by its calibrated conservative margin at
+    the degrees planned (:func:`planning_degrees`); what the main job, the campaign and the planner's CLI
+    plan in, but for ``--plain-envelope``."""
+    return estimator.conservative(at=planning_degrees(sc))
+
+
 def envelope_for(sc: Scenario, estimator: Estimator, h=None, degree_deg: float | None = None):
     """The planning envelope: the estimate for the degree the planner believes (or
     ``degree_deg``), its slices eroded by the estimator's margin and the scenario's flight margin

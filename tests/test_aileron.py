@@ -103,3 +103,26 @@ def test_the_right_aileron_trims_inside_the_mirrored_table(trimmer):
     inside = reserved_members(trimmer, "aileron-right-jam:6.9", h, g, np.r_[V, 95.0], np.r_[P, 15 * DEG])
     assert inside[:-1].all() and not inside[-1]
     assert not reserved_members(trimmer, "aileron-right-jam:18", h, g, V, P).all()
+
+
+def test_the_planner_takes_the_left_aileron_tables_margin_at_the_jam_it_plans():
+    """The left aileron's table is calibrated interval by interval on its midpoints database
+    (envelope.slices.margin_by_interval): 0 at 10 deg, where every calibration jam about it is exact to
+    0.5 %, and 0.175 from 13.75 to 17.5 deg, where the thrust floor bites. The planner flies the margin of
+    the jam it plans (planner.plan.planning_estimator), and of its bounds when told the estimate is
+    uncertain; the right aileron, the left's mirror image, the left's at the same jam. Control: without
+    the degrees, the estimator erodes by the largest, 0.175, at every jam."""
+    from planner.plan import load_estimator, planning_estimator
+    from planner.scenario import Scenario
+    from tests.test_planner import MINI
+
+    def margin(kind, degree, uncertainty=0.0):
+        sc = Scenario.from_dict({**MINI, "failure": {"kind": kind, "degree_deg": degree},
+                                 "planner": {**MINI.get("planner", {}), "estimate_uncertainty_deg": uncertainty}})
+        return planning_estimator(sc, load_estimator(sc)).margin
+
+    assert margin("aileron-left", 10.0) == 0.0 and margin("aileron-left", -10.0) == 0.0
+    assert margin("aileron-left", 15.0) == pytest.approx(0.175) == margin("aileron-right", 15.0)
+    assert margin("aileron-left", 12.5, uncertainty=1.5) == pytest.approx(0.175)     # its upper bound's
+    sc = Scenario.from_dict({**MINI, "failure": {"kind": "aileron-left", "degree_deg": 10.0}})
+    assert load_estimator(sc).conservative().margin == pytest.approx(0.175)         # the control
