@@ -34,7 +34,7 @@ bench:
 	$(BIN)/python benchmarks/bench_yapss.py
 	$(BIN)/python benchmarks/bench_pivoting.py
 
-database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5
+database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5 data/mfe-elevator-left-midpoints.h5
 
 data/mfe.h5: configs/database.toml
 	$(BIN)/python -m pipelines.database --config configs/database.toml --out $@ --resume
@@ -43,7 +43,7 @@ data/mfe-%.h5: configs/database-%.toml
 	$(BIN)/python -m pipelines.database --config $< --out $@ --resume
 
 # trained and evaluated into data/estimators/; nothing shipped changes until `make promote-estimators`
-estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5
+estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5 data/mfe-elevator-left-midpoints.h5
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --out data/estimators/plain
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --envelope reserved --out data/estimators/reserved
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator data/estimators/plain --figure out/figures
@@ -61,7 +61,8 @@ estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-ail
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-elevator-midpoints.h5 --estimator data/estimators/elevator-reserved
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-rudder-upper.h5 --envelope reserved --hold-out 3.75,8.75,13.75,18.75 --out data/estimators/rudder-upper-reserved
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-rudder-lower.h5 --envelope reserved --hold-out 3.75,8.75,13.75,18.75 --out data/estimators/rudder-lower-reserved
-	$(BIN)/python -m envelope.slices --mfe-db data/mfe-elevator-left.h5 --envelope reserved --hold-out=-17.5,-12.5,-7.5,-2.5,2.5,7.5,12.5,17.5 --out data/estimators/elevator-left-reserved
+	$(BIN)/python -m envelope.slices --mfe-db data/mfe-elevator-left.h5 --envelope reserved --held-out-db data/mfe-elevator-left-midpoints.h5 --out data/estimators/elevator-left-reserved
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-elevator-left-midpoints.h5 --estimator data/estimators/elevator-left-reserved
 
 # the explicit step: each trained estimator checked and swapped in as the shipped one of its name
 promote-estimators:

@@ -174,7 +174,7 @@ def test_repair_options_reach_the_slabs_and_leave_other_configs_as_they_were():
     assert '"mirror_seeds": true' in elevator.to_json() and '"retry_limits": true' in elevator.to_json()
 
 
-@pytest.mark.parametrize("kind", ["elevator", "aileron-left"])
+@pytest.mark.parametrize("kind", ["elevator", "aileron-left", "elevator-left"])
 def test_a_midpoints_database_is_its_kinds_grid_at_jams_halfway_between_its_own(kind):
     """A held-out database (``database-<kind>-midpoints.toml``, envelope.slices --held-out-db) keeps its
     kind's database's grid, boundary and repair, and its jams lie halfway between that database's, none

@@ -1,6 +1,6 @@
 """The shipped estimators against the issue's targets on their databases (``slow``: they need
 ``data/mfe.h5``, ``data/mfe-aileron.h5``, ``data/mfe-aileron-left.h5`` (and its midpoints),
-``data/mfe-elevator.h5`` (and its midpoints) and ``data/mfe-damage.h5`` from ``make database``; run by
+``data/mfe-elevator.h5``, ``data/mfe-elevator-left.h5`` (each with its midpoints) and ``data/mfe-damage.h5`` from ``make database``; run by
 ``make bench``). The ailerons', the elevator's and the damage cases' estimators are slice tables
 (:mod:`envelope.slices`); the damage cases' held-out set is slices, not degrees; a table measured on a
 held-out database (``--held-out-db``) is measured on it here."""
@@ -16,16 +16,19 @@ from envelope.evaluate import evaluate
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 DB = {"rudder": DATA / "mfe.h5", "aileron": DATA / "mfe-aileron.h5", "aileron-left": DATA / "mfe-aileron-left.h5",
-      "damage": DATA / "mfe-damage.h5", "elevator": DATA / "mfe-elevator.h5"}
-HELD_OUT_DB = {"aileron-left": DATA / "mfe-aileron-left-midpoints.h5", "elevator": DATA / "mfe-elevator-midpoints.h5"}
+      "damage": DATA / "mfe-damage.h5", "elevator": DATA / "mfe-elevator.h5",
+      "elevator-left": DATA / "mfe-elevator-left.h5"}
+HELD_OUT_DB = {"aileron-left": DATA / "mfe-aileron-left-midpoints.h5", "elevator": DATA / "mfe-elevator-midpoints.h5",
+               "elevator-left": DATA / "mfe-elevator-left-midpoints.h5"}
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module", params=[("rudder", "plain", 0.0), ("rudder", "reserved", 0.15),
                                         ("aileron", "reserved", 0.15), ("aileron-left", "reserved", 0.15),
-                                        ("damage", "reserved", 0.15), ("elevator", "reserved", 0.15)],
+                                        ("damage", "reserved", 0.15), ("elevator", "reserved", 0.15),
+                                        ("elevator-left", "reserved", 0.15)],
                 ids=["rudder-plain", "rudder-reserved", "aileron-reserved", "aileron-left-reserved", "damage-reserved",
-                     "elevator-reserved"])
+                     "elevator-reserved", "elevator-left-reserved"])
 def shipped(request):
     """Each shipped estimator with the boundaries it is measured on: of the envelope it learned, in its
     held-out database where it has one."""
