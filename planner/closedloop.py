@@ -73,6 +73,13 @@ I_H, I_Y, I_X = 1 / (4 * T_H), 1 / (4 * T_Y), 1 / (4 * T_X)   # 1/s
 
 CLIP_H, CLIP_Y, CLIP_X = 3 * DEG, 20 * DEG, 5.0                # the corrections' clips (gamma, heading, V)
 CLIP_PHI = 10 * DEG                                          # the bank correction's clip
+# The inner loop's speed error is clipped as the along-track loop's speed correction is (CLIP_X): the
+# LQR is a design for small deviations, and a hold chosen at the failure may lie far from the speed
+# flown then. With the left elevator pair jammed at -10.9 deg at 66 m/s, its hold at 47 m/s (the
+# left-elevator campaign's case 13), the unclipped 19 m/s asked the working pair for a nose-up pitch
+# on top of the jam's: q 80 deg/s, alpha 13.0 deg at 0.4 s, past the 10.5 deg limit. Clipped, alpha
+# stays under 7 deg (tests/test_controller.py). A speed error within the clip is flown as before.
+CLIP_V_ERROR = CLIP_X
 # The heading loop's bank correction comes with the body rates of the turn it asks for
 # (turn_rates): a bank reference offset with the trim's own rates kept asks the inner loop for a
 # bank without its turn, which no steady flight has. With a rudder the LQR trades the two; with
@@ -351,7 +358,9 @@ class ClosedLoop:
         over = ca.fmax(alpha - ca.fmax(alpha_protect, xr[1] + ALPHA_PROTECT_MARGIN), 0.0)
         r_[1] = r_[1] - K_ALPHA * over
         r_[7] = r_[7] - K_ALPHA * over
-        du = -ca.mtimes(Kt, x8 - r_)
+        dx = x8 - r_
+        dx[0] = ca.fmin(ca.fmax(dx[0], -CLIP_V_ERROR), CLIP_V_ERROR)
+        du = -ca.mtimes(Kt, dx)
         # --- the aircraft: aerodynamics see the air-relative velocity less the gusts
         u20 = self.model.layout.vector(act, jact if nj else ca.DM(), f.jams)
         x12 = X[0:12]

@@ -592,3 +592,36 @@ def test_past_its_onset_the_bank_reference_is_pulled_back_in_proportion_to_the_e
     excess = np.maximum(np.abs(banks) - 27 * DEG, 0.0)
     np.testing.assert_allclose(pulled, -6.0 * np.sign(banks) * excess, atol=1e-9)
     assert pulled[0] == 0.0 and pulled[2] < -8 * DEG and pulled[3] > 8 * DEG
+
+
+def _left_elevator_jam_to_a_slow_hold(gtm, monkeypatch, clip: float) -> float:
+    """The left-elevator campaign's case 13 (configs/montecarlo-elevator-left.toml) in still air: the
+    unimpaired GTM trimmed level at 4298 m, 66 m/s; at t = 0 the left elevator pair jams at -10.857 deg
+    (trailing edge up); the controller flies the hold the planner chose at the failure, 47 m/s level,
+    +1.35 deg/s, for 5 s. Returns the largest alpha flown [rad]."""
+    import planner.closedloop as cl
+    from envelope.trim import Trimmer
+    from models import eom
+    from planner.closedloop import ClosedLoop
+    from planner.disturbances import Wind
+    from planner.hold import Hold
+
+    monkeypatch.setattr(cl, "CLIP_V_ERROR", clip)                    # compiled in at construction
+    sched, _, _ = _hold(gtm, "elevator-left-jam:-10.857", Hold(47.0, 0.0, 1.349 * DEG, 60.0, 0.0), 4298.5, 60.0)
+    loop = ClosedLoop(gtm, "elevator-left-jam:-10.857", Wind())
+    pre = Trimmer(gtm, "none", jit=False).trim(4298.5, 66.05, 0.0, 0.0)
+    g = [pre.elevator, pre.aileron, pre.rudder, pre.throttle]
+    x8 = [pre.V, pre.alpha, pre.beta, pre.p, pre.q, pre.r, pre.phi, pre.theta]
+    start = loop.trimmed_state(0.0, 0.0, 0.0, 4298.5, 0.0, x8, g, jam_now=loop.jam_segments_at(g))
+    out = loop.fly(start, sched, 5.0, np.random.default_rng(0))
+    return float(np.nanmax(eom.wind_angles(out[:, 1:4].T)[1]))
+
+
+def test_a_hold_far_from_the_speed_at_the_failure_is_entered_without_pitching_past_the_alpha_limit(gtm, monkeypatch):
+    """The inner loop's speed error is clipped at the along-track loop's clip (planner.closedloop
+    .CLIP_V_ERROR = CLIP_X, 5 m/s): entering a hold 19 m/s slower than the speed at the failure, the
+    aircraft with its left elevator pair jammed trailing edge up stays under 8 deg of alpha (measured:
+    6.6). Negative control: unclipped, the LQR asks the working pair for a nose-up pitch on top of the
+    jam's, and alpha passes the 10.5 deg limit within half a second (13.0 deg)."""
+    assert _left_elevator_jam_to_a_slow_hold(gtm, monkeypatch, 5.0) < 8 * DEG
+    assert _left_elevator_jam_to_a_slow_hold(gtm, monkeypatch, np.inf) > 10.5 * DEG
