@@ -50,7 +50,7 @@ FILE = "slices.npz"         # a slice-table estimator directory: slices.npz + me
 # held-out jam's crescent between its neighbours' and too wide (docs/failures.md).
 LIFT_COORDINATES = frozenset({"elevator"})
 # The kinds whose table, calibrated on a held-out database, keeps one conservative margin for every degree
-# (the largest any calibration degree needs) instead of a margin by interval (margin_by_interval). With the
+# (its bound met on the calibration degrees together) instead of a margin by interval (margin_by_interval). With the
 # elevator jammed the estimator's margin is also the flight's headroom at a band's edge: at the margins by
 # interval (0 from 1.25 deg up, where one margin gives 0.015), two cases of the elevator campaign flown
 # safely before passed 30 deg of bank (docs/failures.md).

@@ -5,7 +5,8 @@ turbulence and model error):
 
 * inner loop: LQR on the 8-state linearisation [V, alpha, beta, p, q, r, phi, theta] at every
   re-trimmed node (central differences, SPEC §10), the lost surfaces removed from the inputs,
-  gains scheduled in time (linear between nodes), about the scheduled trim states and controls;
+  gains scheduled in time (linear between nodes), about the scheduled trim states and controls, its
+  speed error clipped at the along-track loop's clip (planner.closedloop.CLIP_V_ERROR);
 * outer loop: altitude error -> flight-path (pitch) correction, with its thrust W sin(d_gamma) on
   the throttle, cross-track and heading errors -> bank correction, along-track error -> speed
   correction (all clipped), each a time constant whatever the airspeed (the gains scaled by the
