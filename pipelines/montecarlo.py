@@ -459,8 +459,9 @@ def _case_in_process(scenario: dict, path: str) -> None:
 
 
 def _serve_cases(conn, fly) -> None:
-    """A case worker's loop: ``fly`` each case sent (it writes the case's row), answer its index;
-    until told to stop."""
+    """A case worker's loop: for each case sent, say it has started (its timeout counts from
+    then, not from the worker's start-up), ``fly`` it (it writes the case's row) and say it is
+    done; until told to stop."""
     while True:
         try:
             job = conn.recv()
@@ -469,8 +470,9 @@ def _serve_cases(conn, fly) -> None:
         if job is None:
             return
         i, scenario, path = job
+        conn.send(("started", i))
         fly(scenario, path)
-        conn.send(i)
+        conn.send(("done", i))
 
 
 class _CaseWorker:
@@ -479,7 +481,12 @@ class _CaseWorker:
     are parameters, planner.world), and the modules, tables and estimator are loaded once. A case
     is flown exactly as in a fresh process (tests/test_world.py: a plan on NLPs built for another
     world is the plan on its own). A worker past a case's timeout is killed, and another started.
-    ``fly(scenario, path)``: what flies a case and writes its row (a module's function)."""
+    ``fly(scenario, path)``: what flies a case and writes its row (a module's function).
+    A case's timeout counts from the moment the worker takes it up, so that a spawned worker's
+    start-up (its imports, longer on a loaded machine) is not charged to the case; a worker that
+    has not taken its case up within ``STARTUP_S`` is as hung as one past the case's timeout."""
+
+    STARTUP_S = 120.0
 
     def __init__(self, ctx, fly):
         self.conn, child = ctx.Pipe()
@@ -487,22 +494,34 @@ class _CaseWorker:
         self.process.start()
         child.close()
         self.case: int | None = None
-        self.started = 0.0
+        self.sent = 0.0
+        self.started: float | None = None
 
     def send(self, i: int, scenario: dict, path: Path) -> None:
         self.conn.send((i, scenario, str(path)))
-        self.case, self.started = i, time.monotonic()
+        self.case, self.sent, self.started = i, time.monotonic(), None
 
     def done(self) -> bool:
-        """Whether the case sent has been answered (its row written)."""
+        """Whether the case sent has been answered (its row written); notes when it was taken up."""
         try:
-            if self.conn.poll():
-                self.conn.recv()
-                self.case = None
-                return True
+            while self.conn.poll():
+                what, _ = self.conn.recv()
+                if what == "started":
+                    self.started = time.monotonic()
+                else:
+                    self.case = None
+                    return True
         except (EOFError, OSError):
             pass
         return False
+
+    def overdue(self, timeout_s: float) -> bool:
+        """Whether the case has run past ``timeout_s`` since it was taken up (or has not been
+        taken up within ``STARTUP_S`` of being sent)."""
+        now = time.monotonic()
+        if self.started is None:
+            return now - self.sent > max(self.STARTUP_S, timeout_s)
+        return now - self.started > timeout_s
 
     def kill(self) -> None:
         self.process.kill()
@@ -549,7 +568,7 @@ def _run_local(camp: Campaign, todo: list[int], cases_dir: Path, workers: int, b
                     finish(w, None if _case_path(cases_dir, i).is_file() else
                            {"verdict_class": "error", "reason": f"the case process died (exit {w.process.exitcode})"})
                     pool[k] = _CaseWorker(ctx, fly)
-                elif time.monotonic() - w.started > camp.timeout_s:
+                elif w.overdue(camp.timeout_s):
                     w.kill()
                     finish(w, {"verdict_class": "timeout", "reason": f"no answer within {camp.timeout_s:g} s"})
                     pool[k] = _CaseWorker(ctx, fly)

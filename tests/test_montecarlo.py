@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -404,6 +405,36 @@ def test_case_workers_fly_cases_one_after_another_and_are_replaced_when_a_case_h
     assert "no answer within 3 s" in rows[1]["reason"] and "died (exit 3)" in rows[2]["reason"]
     assert rows[3]["pid"] == rows[4]["pid"] and rows[0]["pid"] != rows[3]["pid"]
     assert len(updates) == 5
+
+
+class _SlowStartCase:
+    """A case flier whose worker takes 5 s to start (unpickling it, in the spawned worker's
+    start-up, sleeps): a machine loaded enough to make a worker's imports slow."""
+
+    def __setstate__(self, state):
+        import time
+        time.sleep(5.0)
+
+    def __reduce__(self):
+        return (_SlowStartCase, (), {"slow": True})
+
+    def __call__(self, scenario: dict, path: str) -> None:
+        Path(path).write_text(json.dumps({"case": f"case-{scenario['i']:05d}", "verdict_class": "flown safely"}))
+
+
+def test_a_case_timeout_counts_from_when_its_worker_takes_it_up_not_from_the_workers_start_up(tmp_path):
+    """A worker 5 s in starting, a 3 s case timeout: the case is flown, not timed out (before, the
+    clock ran from the case's sending, and a loaded machine's slow imports timed cases out).
+    Control: the case was sent more than 3 s before its row came back, so a clock from the
+    sending would have timed it out; and a case that hangs once taken up is still timed out
+    (the test above)."""
+    from types import SimpleNamespace
+
+    camp = SimpleNamespace(scenario=lambda i: {"i": i}, timeout_s=3.0)
+    t0 = time.monotonic()
+    mc._run_local(camp, [0], tmp_path, 1, SimpleNamespace(update=lambda n: None), fly=_SlowStartCase())
+    assert json.loads((tmp_path / "case-00000.json").read_text())["verdict_class"] == "flown safely"
+    assert time.monotonic() - t0 > camp.timeout_s
 
 
 def test_sigterm_stops_the_campaign_and_its_case_processes(tables, tmp_path):
