@@ -361,7 +361,9 @@ def load(path: Path) -> SliceTable:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m envelope.slices", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--mfe-db", required=True, type=Path, help="the MFE database (python -m pipelines.database)")
+    ap.add_argument("--mfe-db", required=True, type=Path, nargs="+",
+                    help="the MFE database (python -m pipelines.database); several on the same grid make one table "
+                         "of all their failures (store.merge_boundaries)")
     ap.add_argument("--out", required=True, type=Path, help="the estimator directory to write (a new one)")
     ap.add_argument("--envelope", choices=sorted(store.BOUNDARY_PREFIXES), default="reserved",
                     help="the plain MFE, or the one that keeps the database's control reserve (default)")
@@ -383,10 +385,11 @@ def main(argv: list[str] | None = None) -> int:
               "slices.npz, nothing else): nothing there is deleted; choose another --out", file=sys.stderr)
         return ExitCode.BAD_INPUT
     try:
-        problems = store.check(args.mfe_db)
-        if problems:
-            raise ValueError(f"{args.mfe_db} is not a sound MFE database: {'; '.join(problems)}")
-        b = store.read_boundaries(args.mfe_db, args.envelope)
+        for db in args.mfe_db:
+            problems = store.check(db)
+            if problems:
+                raise ValueError(f"{db} is not a sound MFE database: {'; '.join(problems)}")
+        b = store.merge_boundaries([store.read_boundaries(db, args.envelope) for db in args.mfe_db])
         truth = None
         if args.held_out_db is not None:
             problems = store.check(args.held_out_db)

@@ -289,6 +289,40 @@ class Boundaries:
                  "neighbours": [float(lo[f, i, g]), float(hi[f, i, g])]} for f, i, g in zip(*np.nonzero(hole))]
 
 
+def merge_boundaries(parts: list[Boundaries]) -> Boundaries:
+    """One set of boundaries of the failures of several databases on the same grid (a table built
+    on two databases, each one of which builds within the time allowed: the elevator's jams and the
+    jams halfway between them, docs/failures.md), the failures sorted by degree (the unimpaired
+    aircraft first). Refused where the aircraft, envelope, control reserve, K or an axis differ, or a
+    failure is in two of them. Its ``sha256`` joins the parts' with ``+``."""
+    if len(parts) == 1:
+        return parts[0]
+    first = parts[0]
+    for b in parts[1:]:
+        problems = [name for name, x, y in (("aircraft", b.aircraft, first.aircraft),
+                                            ("envelope", b.envelope, first.envelope),
+                                            ("control reserve", b.control_reserve, first.control_reserve),
+                                            ("K", b.V.shape[-1], first.V.shape[-1])) if x != y]
+        problems += [f"{name} axis" for name in ("h", "gamma", "V_axis", "psidot_axis")
+                     if not np.array_equal(getattr(b, name), getattr(first, name))]
+        if problems:
+            raise ValueError(f"databases to merge differ in their {', '.join(problems)}: build them from "
+                             "configs with the same grid, boundary and aircraft")
+    labels = [label for b in parts for label in b.failure_label]
+    twice = sorted({label for label in labels if labels.count(label) > 1})
+    if twice:
+        raise ValueError(f"databases to merge share the failures {twice}: give each failure once")
+    degree = np.concatenate([b.failure_degree_deg for b in parts])
+    order = np.argsort(np.where(np.isfinite(degree), degree, -np.inf), kind="stable")
+
+    def cat(name):
+        return np.concatenate([getattr(b, name) for b in parts])[order]
+
+    return Boundaries(tuple(labels[i] for i in order), degree[order], first.h, first.gamma, first.V_axis,
+                      first.psidot_axis, cat("V"), cat("psidot"), cat("flags"), cat("area"),
+                      "+".join(b.sha256 for b in parts), first.envelope, first.control_reserve, first.aircraft)
+
+
 def read_boundaries(path: Path, envelope: str = "plain") -> Boundaries:
     """The boundaries and axes of a database (checked to be complete): of the plain MFE, or of
     the ``"reserved"`` one."""

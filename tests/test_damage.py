@@ -4,6 +4,8 @@ the damaged aircraft where the table interpolates), the scenario, and the refusa
 what is covered."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -133,6 +135,36 @@ def test_a_jam_table_is_measured_on_a_database_of_degrees_between_its_own():
         slices.build(b, hold_out=(2.0,), truth=truth)
     with pytest.raises(ValueError, match="damage cases are not interpolated"):
         slices.build(_ellipses(_affine), truth=_ellipses(_affine, degrees=(3.0,)))
+
+
+def test_two_databases_on_one_grid_merge_into_one_table_of_all_their_jams():
+    """The jams of two databases (0, 2, 4 and 1, 3) make the table of all five, sorted, each slice the
+    one its database holds, the unimpaired aircraft once and first; the table is the one built on a
+    single database of the five to the bit. Controls: databases on other grids, of another envelope,
+    or sharing a failure are refused, naming why."""
+    def bent(h, g, d):                          # a centre curved in the degree: the odd jams are not
+        V, P = _curved(h, g, d)                 # their even neighbours' interpolation
+        return V + 2.0 * d**2, P
+
+    whole = _ellipses(bent, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder")
+    even = _ellipses(bent, degrees=(0.0, 2.0, 4.0), kind="rudder")
+    odd = _ellipses(bent, degrees=(1.0, 3.0), kind="rudder")
+    odd = replace(odd, failure_label=odd.failure_label[1:], failure_degree_deg=odd.failure_degree_deg[1:],
+                  V=odd.V[1:], psidot=odd.psidot[1:], flags=odd.flags[1:], area=odd.area[1:])   # no unimpaired
+    m = store.merge_boundaries([odd, even])
+    assert m.failure_label == whole.failure_label and m.sha256 == "synthetic+synthetic"
+    for f in ("failure_degree_deg", "V", "psidot", "flags", "area"):
+        np.testing.assert_array_equal(getattr(m, f), getattr(whole, f))
+    at = (np.array([2500.0, 800.0]), np.array([0.02, -0.05]), np.array([1.5, 3.7]))
+    for a, b in zip(slices.table(m).boundary(*at), slices.table(whole).boundary(*at)):
+        np.testing.assert_array_equal(a, b)
+    assert np.abs(slices.table(even).boundary(*at)[0] - slices.table(whole).boundary(*at)[0]).min() > 0.5  # odd jams count
+    with pytest.raises(ValueError, match="share the failures"):
+        store.merge_boundaries([even, even])
+    with pytest.raises(ValueError, match="h axis"):
+        store.merge_boundaries([even, replace(odd, h=odd.h + 1.0)])
+    with pytest.raises(ValueError, match="envelope"):
+        store.merge_boundaries([even, replace(odd, envelope="plain")])
 
 
 def test_a_margin_by_interval_is_its_own_calibration_or_its_neighbours_never_a_held_out_degrees():
