@@ -34,7 +34,7 @@ bench:
 	$(BIN)/python benchmarks/bench_yapss.py
 	$(BIN)/python benchmarks/bench_pivoting.py
 
-database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5 data/mfe-elevator-left-midpoints.h5
+database: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-elevator-quarters.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5 data/mfe-elevator-left-midpoints.h5
 
 data/mfe.h5: configs/database.toml
 	$(BIN)/python -m pipelines.database --config configs/database.toml --out $@ --resume
@@ -43,7 +43,7 @@ data/mfe-%.h5: configs/database-%.toml
 	$(BIN)/python -m pipelines.database --config $< --out $@ --resume
 
 # trained and evaluated into data/estimators/; nothing shipped changes until `make promote-estimators`
-estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5 data/mfe-elevator-left-midpoints.h5
+estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-aileron-left-midpoints.h5 data/mfe-f16.h5 data/mfe-damage.h5 data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 data/mfe-elevator-quarters.h5 data/mfe-rudder-upper.h5 data/mfe-rudder-lower.h5 data/mfe-elevator-left.h5 data/mfe-elevator-left-midpoints.h5
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --out data/estimators/plain
 	$(BIN)/python -m envelope.train --mfe-db data/mfe.h5 --envelope reserved --out data/estimators/reserved
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe.h5 --estimator data/estimators/plain --figure out/figures
@@ -57,8 +57,8 @@ estimator: data/mfe.h5 data/mfe-aileron.h5 data/mfe-aileron-left.h5 data/mfe-ail
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-damage.h5 --envelope reserved --out data/estimators/damage-reserved
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-aileron-left.h5 --envelope reserved --held-out-db data/mfe-aileron-left-midpoints.h5 --out data/estimators/aileron-left-reserved
 	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-aileron-left-midpoints.h5 --estimator data/estimators/aileron-left-reserved
-	$(BIN)/python -m envelope.slices --mfe-db data/mfe-elevator.h5 --envelope reserved --held-out-db data/mfe-elevator-midpoints.h5 --out data/estimators/elevator-reserved
-	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-elevator-midpoints.h5 --estimator data/estimators/elevator-reserved
+	$(BIN)/python -m envelope.slices --mfe-db data/mfe-elevator.h5 data/mfe-elevator-midpoints.h5 --envelope reserved --held-out-db data/mfe-elevator-quarters.h5 --out data/estimators/elevator-reserved
+	$(BIN)/python -m envelope.evaluate --mfe-db data/mfe-elevator-quarters.h5 --estimator data/estimators/elevator-reserved
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-rudder-upper.h5 --envelope reserved --hold-out 3.75,8.75,13.75,18.75 --out data/estimators/rudder-upper-reserved
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-rudder-lower.h5 --envelope reserved --hold-out 3.75,8.75,13.75,18.75 --out data/estimators/rudder-lower-reserved
 	$(BIN)/python -m envelope.slices --mfe-db data/mfe-elevator-left.h5 --envelope reserved --held-out-db data/mfe-elevator-left-midpoints.h5 --out data/estimators/elevator-left-reserved

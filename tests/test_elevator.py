@@ -6,6 +6,8 @@ import numpy as np
 from envelope.lift_coordinates import bands, from_lift, to_lift
 from envelope.slices import SliceTable
 
+HELD_JAMS = (0.78125, 3.28125)      # held out of the shipped table (configs/database-elevator-quarters.toml)
+
 V_RANGE, P_RANGE = (20.0, 100.0), (-0.3, 0.3)
 
 
@@ -100,11 +102,12 @@ def test_a_lift_coordinate_table_moves_a_band_as_the_lift_coefficient_does():
 
 
 def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_between_its_own():
-    """The shipped elevator table (``elevator-reserved``) holds every jam of the elevator database,
-    interpolates in lift coordinates, had its margin calibrated on every other one of the 16 jams
-    halfway between them (``configs/database-elevator-midpoints.toml``) and was measured on the other 8,
-    covers -5 .. 5 deg either sign, and refuses a jam
-    beyond them naming the range."""
+    """The shipped elevator table (``elevator-reserved``) holds every jam of the elevator database and
+    of the database of the jams halfway between them (33 jams, 0.3125 deg apart), interpolates in lift
+    coordinates, had its margin calibrated on every other one of the 16 jams of
+    ``configs/database-elevator-quarters.toml`` (each halfway between two of the table's) and was
+    measured on the other 8, covers -5 .. 5 deg either sign, and refuses a jam beyond them naming the
+    range."""
     import pytest
 
     from envelope.estimator import Estimator, EstimatorError, shipped_path
@@ -113,10 +116,11 @@ def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_betwe
     est = Estimator.load(shipped_path(CONTROL_RESERVE, "elevator"))
     assert est.kind == "elevator" and est.weights.lift is not None and not est.mirrors
     train, held = np.array(est.meta["train_degrees_deg"]), np.array(est.meta["held_out_degrees_deg"])
-    np.testing.assert_allclose(train, np.arange(-5.0, 5.01, 0.625))
+    np.testing.assert_allclose(train, np.arange(-5.0, 5.01, 0.3125))
     calibration = np.array(est.meta["calibration_degrees_deg"])
-    np.testing.assert_allclose(np.sort(np.r_[calibration, held]), (train[1:] + train[:-1]) / 2)
-    np.testing.assert_allclose(held, ((train[1:] + train[:-1]) / 2)[1::2])
+    between = (train[1:] + train[:-1]) / 2
+    np.testing.assert_allclose(np.sort(np.r_[calibration, held]), between[::2])
+    np.testing.assert_allclose(held, between[2::4])
     assert est.meta["held_out_db_sha256"] and est.meta["held_out_metrics"]["false_safe_area"] <= 0.02
     est.check_covers("elevator", -4.0)
     with pytest.raises(EstimatorError, match="5"):
@@ -124,16 +128,17 @@ def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_betwe
 
 
 def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trimmer):
-    """At the held-out jams 0.9375 and 2.8125 deg (halfway between the table's), at 3000 m, gamma -4 and
-    0 deg, a grid over the conservative estimate's slices (8276 points inside) trims the elevator-jammed
-    aircraft as MFE members that keep 15 % of every working control's travel, their elevator at the jam,
-    but for 6 points (0.07 %, all in the 2.8125 deg, 0 deg slice): the estimate's conservative false-safe
-    area is 0.10 % on held-out jams, and the planner re-trims every manoeuvre it plans
-    (planner.trimmable). The trim has several roots (envelope.trim,
-    retry_limits): a manoeuvre is a member when one of them is, so each point is trimmed from the cold
-    guess and from it with 0.1 rad of sideslip either way. The controls: from the cold guess alone, 399
-    of the 1519 at 0.9375 deg, -4 deg land on a root past a limit; a point far outside (fast, in a
-    tight left turn) trims from none of the guesses."""
+    """At the held-out jams 0.78125 and 3.28125 deg (HELD_JAMS: halfway between two of the table's), at
+    3000 m, gamma -4 and 0 deg, a grid over the conservative estimate's slices (7926 points inside) trims
+    the elevator-jammed aircraft as MFE members that keep 15 % of every working control's travel, their
+    elevator at the jam, but for 11 points (0.14 %, all in the 3.28125 deg, -4 deg slice): the estimate's
+    conservative false-safe area is 0.00 % on held-out jams, and the planner re-trims every manoeuvre it
+    plans (planner.trimmable). The trim has several roots (envelope.trim, retry_limits): a manoeuvre is a
+    member when one of them is, so each point is trimmed from the cold guess and from it with 0.1 and
+    0.2 rad of sideslip either way (with 0.1 rad alone, 50 points of the 3.28125 deg, 0 deg slice, inside
+    the database's slice there, found no member root; -0.2 rad trims them all). The controls: from the
+    cold guess alone, 331 of the 1487 at 0.78125 deg, -4 deg land on a root past a limit; a point far
+    outside (fast, in a tight left turn) trims from none of the guesses."""
     from envelope.estimator import Estimator, shipped_path
     from envelope.membership import in_mfe
     from envelope.reserve import keeps_reserve
@@ -141,8 +146,8 @@ def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trim
     from models.units import DEG
 
     est = Estimator.load(shipped_path(CONTROL_RESERVE, "elevator")).conservative()
-    inside, missed = 0, 0
-    for jam in (0.9375, 2.8125):
+    counts = []                 # (jam, gamma, points inside, missed, missed from the cold guess alone)
+    for jam in HELD_JAMS:
         env = est.envelope(jam)
         tr = trimmer(f"elevator-jam:{jam:g}")
         ib = tr.structure.unknowns.index("beta")
@@ -159,7 +164,7 @@ def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trim
             V, P = np.r_[gV[k], 95.0], np.r_[gP[k], -10 * DEG]
             h, g = np.full(V.size, 3000.0), np.full(V.size, env.gamma[ig])
             member = []
-            for beta in (None, 0.1, -0.1):
+            for beta in (None, 0.1, -0.1, 0.2, -0.2):
                 z = tr.cold_guess(h, V, g, P)
                 if beta is not None:
                     z[ib] = beta
@@ -169,11 +174,11 @@ def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trim
                 assert np.allclose(np.rad2deg(b.g[ok, 0]), jam)      # the elevator stays at its jam
                 member.append(ok)
             ok = np.any(member, axis=0)
-            assert not ok[-1] and (~ok[:-1]).mean() < 0.01, (jam, gamma_deg, int((~ok[:-1]).sum()))
-            inside, missed = inside + k.size, missed + int((~ok[:-1]).sum())
-            if (jam, gamma_deg) == (0.9375, -4):
-                assert (~member[0][:-1]).mean() > 0.1       # the control: the cold guess alone misses many
-    assert missed <= 0.005 * inside, (missed, inside)
+            assert not ok[-1]                                # the control: a point far outside never trims
+            counts.append((jam, gamma_deg, k.size, int((~ok[:-1]).sum()), int((~member[0][:-1]).sum())))
+    assert all(miss < 0.01 * n for _, _, n, miss, _ in counts), counts
+    assert sum(c[3] for c in counts) <= 0.005 * sum(c[2] for c in counts), counts
+    assert counts[0][4] > 0.1 * counts[0][2], counts      # the control: the cold guess alone misses many
 
 
 def test_a_table_saved_with_speeds_scaled_is_refused_with_what_to_do(tmp_path):

@@ -1,6 +1,7 @@
 """The shipped estimators against the issue's targets on their databases (``slow``: they need
 ``data/mfe.h5``, ``data/mfe-aileron.h5``, ``data/mfe-aileron-left.h5`` (and its midpoints),
-``data/mfe-elevator.h5``, ``data/mfe-elevator-left.h5`` (each with its midpoints) and ``data/mfe-damage.h5`` from ``make database``; run by
+``data/mfe-elevator.h5``, ``data/mfe-elevator-left.h5`` (each with its midpoints; the elevator's quarters too) and
+``data/mfe-damage.h5`` from ``make database``; run by
 ``make bench``). The ailerons', the elevator's and the damage cases' estimators are slice tables
 (:mod:`envelope.slices`); the damage cases' held-out set is slices, not degrees; a table measured on a
 held-out database (``--held-out-db``) is measured on it here."""
@@ -18,7 +19,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 DB = {"rudder": DATA / "mfe.h5", "aileron": DATA / "mfe-aileron.h5", "aileron-left": DATA / "mfe-aileron-left.h5",
       "damage": DATA / "mfe-damage.h5", "elevator": DATA / "mfe-elevator.h5",
       "elevator-left": DATA / "mfe-elevator-left.h5"}
-HELD_OUT_DB = {"aileron-left": DATA / "mfe-aileron-left-midpoints.h5", "elevator": DATA / "mfe-elevator-midpoints.h5",
+HELD_OUT_DB = {"aileron-left": DATA / "mfe-aileron-left-midpoints.h5", "elevator": DATA / "mfe-elevator-quarters.h5",
                "elevator-left": DATA / "mfe-elevator-left-midpoints.h5"}
 pytestmark = pytest.mark.slow
 
@@ -43,12 +44,8 @@ def shipped(request):
     return est, b
 
 
-def test_held_out_targets(shipped, request):
+def test_held_out_targets(shipped):
     est, b = shipped
-    if est.kind == "elevator":            # a known miss, recorded: the day it passes, this says so
-        request.applymarker(pytest.mark.xfail(strict=True, reason="held-out median IoU 0.945, target 0.97: two of "
-                                              "its eight held-out jams lie where the envelope closes (IoU 0); the "
-                                              "false-safe 1.40 % and the conservative 0.10 % meet theirs"))
     if est.kind == "damage":
         from envelope.slices import held_out_metrics
 
