@@ -49,12 +49,14 @@ FILE = "slices.npz"         # a slice-table estimator directory: slices.npz + me
 # with the jam as 1/sqrt(C_L), and its neighbours' hardly overlap. Linear in (V, psidot), the table put a
 # held-out jam's crescent between its neighbours' and too wide (docs/failures.md).
 LIFT_COORDINATES = frozenset({"elevator"})
-# The least conservative margin of a kind's table, calibrated on a held-out database, in every interval: with
-# the elevator jammed the estimator's margin is also the flight's headroom at a band's edge. On the table of
-# 17 jams, margins by interval (0 from 1.25 deg up) let two cases of the elevator campaign flown safely at
-# 0.015 pass 30 deg of bank (twenty-ninth stop); so no interval of the elevator's table is eroded by less
-# than 0.015, the margin those flights were flown on (docs/failures.md).
-MARGIN_FLOOR = {"elevator": 0.015}
+# The kinds whose table, calibrated on a held-out database, keeps one conservative margin for every degree
+# (its bound met on the calibration degrees together) instead of a margin by interval (margin_by_interval). With the
+# elevator jammed the estimator's margin is also the flight's headroom at a band's edge: on the table of 17
+# jams, at the margins by interval (0 from 1.25 deg up, where one margin gives 0.015), two cases of the
+# elevator campaign flown safely before passed 30 deg of bank (twenty-ninth stop); on the table of 33 jams,
+# margins by interval with none below 0.015 flew two of its first 12 cases unsafe, one margin (0.0275) one,
+# the case every table flies unsafe (thirty-first stop, docs/failures.md).
+ONE_MARGIN = frozenset({"elevator"})
 BOUND = 0.005               # the conservative margin's false-safe bound (as envelope.train's default)
 
 
@@ -258,8 +260,8 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
     (:func:`envelope.evaluate.evaluate`, as a network is); or, with ``truth`` (a database of other
     degrees on the same grid, :func:`truth_problems`), every degree of ``b`` in the table: the table as
     shipped, at degrees between its own, its margin calibrated interval by interval on every other degree
-    of ``truth`` (the first, the third, ...: :func:`margin_by_interval`, none below the kind's
-    :data:`MARGIN_FLOOR`) and measured on the others."""
+    of ``truth`` (the first, the third, ...: :func:`margin_by_interval`; one margin for them all in the
+    :data:`ONE_MARGIN` kinds) and measured on the others."""
     from envelope.evaluate import evaluate
     from envelope.train import calibrate_margin, failure_kind
 
@@ -302,16 +304,21 @@ def build(b: store.Boundaries, bound: float = BOUND, hold_out=(), truth: store.B
             inputs = {d: (est, np.column_stack([H.ravel(), G.ravel(), np.full(H.size, d)])) for d in calibration}
             est.meta.update(held_out_degrees_deg=held, calibration_degrees_deg=calibration,
                             held_out_db_sha256=truth.sha256)
-            need = {d: calibrate_margin([x], truth, bound) for d, x in inputs.items()}
-            floor = MARGIN_FLOOR.get(failure_kind(b), 0.0)
-            profile = [max(m, floor) for m in margin_by_interval(train, need)]
-            est.meta.update(conservative_margin=max(profile),
-                            conservative_margin_by_interval={"edges_deg": train, "margin": profile},
-                            conservative_calibration=(
-                                f"each interval between the table's degrees: the margin that keeps its degree of "
-                                f"the held-out database (every other one, calibration_degrees_deg) below {bound:g} "
-                                "false-safe area, or the larger of the nearest calibrated intervals' where it holds "
-                                "none" + (f"; none below {floor:g} (envelope.slices.MARGIN_FLOOR)" if floor else "")))
+            if failure_kind(b) in ONE_MARGIN:       # one margin, its bound on the calibration degrees together
+                est.meta.update(conservative_margin=calibrate_margin(list(inputs.values()), truth, bound),
+                                conservative_calibration=(
+                                    f"every other degree of the held-out database (calibration_degrees_deg) below "
+                                    f"{bound:g} false-safe area"))
+            else:
+                need = {d: calibrate_margin([x], truth, bound) for d, x in inputs.items()}
+                profile = margin_by_interval(train, need)
+                est.meta.update(conservative_margin=max(profile),
+                                conservative_margin_by_interval={"edges_deg": train, "margin": profile},
+                                conservative_calibration=(
+                                    f"each interval between the table's degrees: the margin that keeps its degree of "
+                                    f"the held-out database (every other one, calibration_degrees_deg) below {bound:g} "
+                                    "false-safe area, or the larger of the nearest calibrated intervals' where it "
+                                    "holds none"))
         if held:
             est.meta["held_out_metrics"] = {k: v for k, v in evaluate(est, b if truth is None else truth, held).items()
                                             if k != "per_degree"}

@@ -192,26 +192,28 @@ def test_a_margin_by_interval_is_its_own_calibration_or_its_neighbours_never_a_h
     assert built.meta["conservative_margin_by_interval"]["margin"] == [0.0, 0.0, 0.0, 0.0]
 
 
-def test_a_floor_kind_erodes_no_interval_by_less_than_its_floor(monkeypatch):
-    """The elevator's table erodes no interval by less than its floor (envelope.slices.MARGIN_FLOOR: its
-    margin is also the elevator loop's headroom at a band's edge). Calibrated on a held-out database whose
-    0.5 deg slice lies 3 m/s beside the table's interpolation, a table erodes the intervals about it and
-    not the others; with a floor the others take the floor and the eroded ones keep their own. The
-    control: the same table without a floor, whose far degrees take none."""
+def test_a_one_margin_kind_keeps_one_margin_for_every_degree(monkeypatch):
+    """The elevator's table keeps one margin (envelope.slices.ONE_MARGIN: its margin is also the elevator
+    loop's headroom at a band's edge). Calibrated on a held-out database whose 0.5 deg slice lies 3 m/s
+    beside the table's interpolation, a table of a margin-by-interval kind erodes the intervals about it
+    and not the others; a table of a one-margin kind erodes every degree by the margin of the calibration
+    degrees together. The control: the same kind's table by interval, whose far degrees take none."""
     def shifted(h, g, d):
         V, P = _affine(h, g, d)
         return V + (3.0 if np.isclose(d, 0.5) else 0.0), P
 
-    assert slices.MARGIN_FLOOR == {"elevator": 0.015}
+    assert "elevator" in slices.ONE_MARGIN
     table_db = _ellipses(_affine, degrees=(0.0, 1.0, 2.0, 3.0, 4.0), kind="rudder")
     truth = _ellipses(shifted, degrees=(0.5, 1.5, 2.5, 3.5), kind="rudder")
     by_interval = slices.build(table_db, truth=truth)
     m = by_interval.meta["conservative_margin_by_interval"]["margin"]
-    assert m[0] > 0.02 and m[1] == m[0] and m[2] == m[3] == 0.0                  # the control
+    assert m[0] > 0.0 and m[1] == m[0] and m[2] == m[3] == 0.0                  # the control
     assert by_interval.margin_at([3.5]) == 0.0
-    monkeypatch.setattr(slices, "MARGIN_FLOOR", {"rudder": 0.02})
-    floored = slices.build(table_db, truth=truth).meta["conservative_margin_by_interval"]["margin"]
-    assert floored == [m[0], m[0], 0.02, 0.02]
+    monkeypatch.setattr(slices, "ONE_MARGIN", frozenset({"rudder"}))
+    one = slices.build(table_db, truth=truth)
+    assert "conservative_margin_by_interval" not in one.meta
+    assert 0.0 < one.meta["conservative_margin"] <= m[0]
+    assert one.margin_at([3.5]) == one.meta["conservative_margin"] == one.margin_at([0.5])
 
 
 def test_an_interval_far_from_a_calibration_takes_the_nearest_calibrated_on_either_side():

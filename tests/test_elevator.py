@@ -129,27 +129,26 @@ def test_the_shipped_table_is_in_lift_coordinates_and_was_measured_at_jams_betwe
 
 def test_inside_the_estimate_the_aircraft_trims_at_jams_the_table_never_saw(trimmer):
     """At the held-out jams 0.78125 and 3.28125 deg (HELD_JAMS: halfway between two of the table's), at
-    3000 m, gamma -4 and 0 deg, a grid over the conservative estimate's slices, each eroded by its
-    interval's margin as the planner erodes it (8152 points inside), trims the elevator-jammed aircraft as
-    MFE members that keep 15 % of every working control's travel, their elevator at the jam, but for 7
-    points (0.09 %, all in the 3.28125 deg, -4 deg slice): the table's conservative false-safe area is
-    0.00 % on held-out jams, and the planner re-trims every manoeuvre it plans (planner.trimmable). The
-    trim has several roots (envelope.trim, retry_limits): a manoeuvre is a member when one of them is, so
-    each point is trimmed from the cold guess and from it with 0.1 and 0.2 rad of sideslip either way
-    (with 0.1 rad alone, tens of points of the 3.28125 deg, 0 deg slice, inside the database's slice
-    there, found no member root; -0.2 rad trims them). The controls: from the cold guess alone, 390 of
-    the 1537 at 0.78125 deg, -4 deg land on a root past a limit; a point far outside (fast, in a tight
-    left turn) trims from none of the guesses."""
+    3000 m, gamma -4 and 0 deg, a grid over the conservative estimate's slices (7926 points inside) trims
+    the elevator-jammed aircraft as MFE members that keep 15 % of every working control's travel, their
+    elevator at the jam, but for 11 points (0.14 %, all in the 3.28125 deg, -4 deg slice): the estimate's
+    conservative false-safe area is 0.00 % on held-out jams, and the planner re-trims every manoeuvre it
+    plans (planner.trimmable). The trim has several roots (envelope.trim, retry_limits): a manoeuvre is a
+    member when one of them is, so each point is trimmed from the cold guess and from it with 0.1 and
+    0.2 rad of sideslip either way (with 0.1 rad alone, 50 points of the 3.28125 deg, 0 deg slice, inside
+    the database's slice there, found no member root; -0.2 rad trims them all). The controls: from the
+    cold guess alone, 331 of the 1487 at 0.78125 deg, -4 deg land on a root past a limit; a point far
+    outside (fast, in a tight left turn) trims from none of the guesses."""
     from envelope.estimator import Estimator, shipped_path
     from envelope.membership import in_mfe
     from envelope.reserve import keeps_reserve
     from models.limits import CONTROL_RESERVE
     from models.units import DEG
 
-    table = Estimator.load(shipped_path(CONTROL_RESERVE, "elevator"))
+    est = Estimator.load(shipped_path(CONTROL_RESERVE, "elevator")).conservative()
     counts = []                 # (jam, gamma, points inside, missed, missed from the cold guess alone)
     for jam in HELD_JAMS:
-        env = table.conservative(at=[jam]).envelope(jam)        # eroded by its interval's margin, as planned
+        env = est.envelope(jam)
         tr = trimmer(f"elevator-jam:{jam:g}")
         ib = tr.structure.unknowns.index("beta")
         ih = int(np.flatnonzero(env.h == 3000.0)[0])
