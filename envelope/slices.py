@@ -54,8 +54,8 @@ LIFT_COORDINATES = frozenset({"elevator"})
 # elevator jammed the estimator's margin is also the flight's headroom at a band's edge: on the table of 17
 # jams, at the margins by interval (0 from 1.25 deg up, where one margin gives 0.015), two cases of the
 # elevator campaign flown safely before passed 30 deg of bank (twenty-ninth stop); on the table of 33 jams,
-# margins by interval with none below 0.015 flew two of its first 12 cases unsafe, one margin (0.0275) one,
-# the case every table flies unsafe (thirty-first stop, docs/failures.md).
+# margins by interval with none below 0.015 flew 4 of the campaign's first 24 cases unsafe, one margin
+# (0.0275) 2 (thirty-first stop, docs/failures.md).
 ONE_MARGIN = frozenset({"elevator"})
 BOUND = 0.005               # the conservative margin's false-safe bound (as envelope.train's default)
 
