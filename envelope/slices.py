@@ -217,14 +217,10 @@ def truth_problems(b: store.Boundaries, truth: store.Boundaries) -> list[str]:
     K, and none of the table's degrees."""
     from envelope.train import failure_kind
 
-    problems = [f"{name} is {x!r} there and {y!r} in the table's database"
-                for name, x, y in (("the aircraft", truth.aircraft, b.aircraft),
-                                   ("the failure kind", failure_kind(truth), failure_kind(b)),
-                                   ("the envelope", truth.envelope, b.envelope),
-                                   ("the control reserve", truth.control_reserve, b.control_reserve),
-                                   ("K", truth.V.shape[-1], b.V.shape[-1])) if x != y]
-    problems += [f"its {name} axis is not the table's database's" for name in ("h", "gamma", "V_axis", "psidot_axis")
-                 if not np.array_equal(getattr(truth, name), getattr(b, name))]
+    problems = [f"it differs from the table's database in {d}" for d in store.grid_differences(b, truth)]
+    if failure_kind(truth) != failure_kind(b):
+        problems.append(f"the failure kind is {failure_kind(truth)!r} there and {failure_kind(b)!r} in the table's "
+                        "database")
     shared = sorted(set(failure_degrees(truth)) & set(failure_degrees(b)))
     if shared:
         problems.append(f"it holds the table's own degrees {shared}: those are not held out")

@@ -289,6 +289,20 @@ class Boundaries:
                  "neighbours": [float(lo[f, i, g]), float(hi[f, i, g])]} for f, i, g in zip(*np.nonzero(hole))]
 
 
+def grid_differences(a: Boundaries, b: Boundaries) -> list[str]:
+    """What keeps the slices of ``b`` from comparing with those of ``a``, each named with both values
+    where they are scalars (empty: they compare): the aircraft, the envelope, the control reserve, K and
+    the (h, gamma, V, psidot) axes. Merging databases (:func:`merge_boundaries`) and measuring a table on
+    a held-out database (``envelope.slices.truth_problems``) both ask it."""
+    out = [f"{name} ({y!r} against {x!r})" for name, x, y in (("the aircraft", a.aircraft, b.aircraft),
+                                                              ("the envelope", a.envelope, b.envelope),
+                                                              ("the control reserve", a.control_reserve,
+                                                               b.control_reserve),
+                                                              ("K", a.V.shape[-1], b.V.shape[-1])) if x != y]
+    return out + [f"the {name} axis" for name in ("h", "gamma", "V_axis", "psidot_axis")
+                  if not np.array_equal(getattr(a, name), getattr(b, name))]
+
+
 def merge_boundaries(parts: list[Boundaries]) -> Boundaries:
     """One set of boundaries of the failures of several databases on the same grid (a table built
     on two databases, each one of which builds within the time allowed: the elevator's jams and the
@@ -299,14 +313,9 @@ def merge_boundaries(parts: list[Boundaries]) -> Boundaries:
         return parts[0]
     first = parts[0]
     for b in parts[1:]:
-        problems = [name for name, x, y in (("aircraft", b.aircraft, first.aircraft),
-                                            ("envelope", b.envelope, first.envelope),
-                                            ("control reserve", b.control_reserve, first.control_reserve),
-                                            ("K", b.V.shape[-1], first.V.shape[-1])) if x != y]
-        problems += [f"{name} axis" for name in ("h", "gamma", "V_axis", "psidot_axis")
-                     if not np.array_equal(getattr(b, name), getattr(first, name))]
+        problems = grid_differences(first, b)
         if problems:
-            raise ValueError(f"databases to merge differ in their {', '.join(problems)}: build them from "
+            raise ValueError(f"databases to merge differ in {', '.join(problems)}: build them from "
                              "configs with the same grid, boundary and aircraft")
     labels = [label for b in parts for label in b.failure_label]
     twice = sorted({label for label in labels if labels.count(label) > 1})

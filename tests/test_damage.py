@@ -128,7 +128,7 @@ def test_a_jam_table_is_measured_on_a_database_of_degrees_between_its_own():
     with pytest.raises(ValueError, match=r"the table's own degrees \[2.0\]"):
         slices.build(b, truth=_ellipses(_affine, degrees=(0.5, 2.0), kind="rudder"))
     other = _ellipses(_affine, degrees=(0.5,), kind="rudder")
-    with pytest.raises(ValueError, match="its h axis"):
+    with pytest.raises(ValueError, match="differs from the table.s database in the h axis"):
         slices.build(b, truth=store.Boundaries(*(other.h[:2] if f == "h" else getattr(other, f)
                                                  for f in store.Boundaries.__dataclass_fields__)))
     with pytest.raises(ValueError, match="not both"):
@@ -163,7 +163,7 @@ def test_two_databases_on_one_grid_merge_into_one_table_of_all_their_jams():
         store.merge_boundaries([even, even])
     with pytest.raises(ValueError, match="h axis"):
         store.merge_boundaries([even, replace(odd, h=odd.h + 1.0)])
-    with pytest.raises(ValueError, match="envelope"):
+    with pytest.raises(ValueError, match=r"the envelope \('plain' against 'reserved'\)"):
         store.merge_boundaries([even, replace(odd, envelope="plain")])
 
 
